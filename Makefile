@@ -1,0 +1,34 @@
+# panda bench — the two commands of the README are `make bench` and `make test`.
+# Both create .venv with Python 3.12 (PATH or pyenv) and install the project into it when needed.
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.panda-bench-installed
+SOURCES := pyproject.toml $(shell find panda_bench_sim panda_bench_controllers panda_bench_tasks panda_bench_analysis config urdf resource -type f -not -name '*.pyc' 2>/dev/null)
+OUT ?= results
+PYTEST_ARGS ?=
+
+.PHONY: bench test perf install clean
+
+bench: $(STAMP)
+	$(VENV)/bin/panda-bench suite --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+perf: $(STAMP)
+	$(PY) test/perf/run_perf.py
+
+install: $(STAMP)
+
+$(PY):
+	@py=$$(sh tools/python312.sh) || exit 1; echo "creating $(VENV) with $$py"; "$$py" -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+# A regular (non-editable) install: pip's editable mode skips data files, and the ament index
+# entries (share/ament_index, lib/<pkg>/<exe>) are data files. Re-run whenever a source changes.
+$(STAMP): $(PY) $(SOURCES)
+	$(PY) -m pip install --quiet ".[test]"
+	@touch $@
+
+clean:
+	rm -rf $(VENV) build *.egg-info

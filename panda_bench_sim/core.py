@@ -1,0 +1,414 @@
+"""The PyBullet Panda plant and its model queries, with no ROS import.
+
+:class:`PandaPlant` is the simulated arm: effort in (clamped as the preset
+says), friction and damping applied, external wrenches, 1 ms steps, state out.
+:class:`PandaModel` answers the model queries controllers need (gravity, mass
+matrix, inverse dynamics including the preset's friction) from the same URDF,
+on a PyBullet client of its own so queries never disturb a running plant.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet
+
+from .config import (ConfigError, as_bool, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
+                     resolve_named)
+from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
+
+GRAVITY = 9.81
+EFFORT_LIMITS = ("hard", "gazebo_soft")
+
+
+class SimulationDiverged(RuntimeError):
+    """The physics produced a non-finite state or a velocity far beyond the joint limits."""
+
+
+@dataclass(frozen=True)
+class PlantPreset:
+    """A plant configuration: which URDF, which joint losses, which effort clamp."""
+
+    name: str
+    source: str
+    description: str
+    urdf_path: Path
+    joint_damping: np.ndarray
+    friction_phi: np.ndarray | None  # (3, 7): phi1, phi2, phi3 rows; None = no friction
+    effort_limit: str = "hard"
+    k_position: float = 100.0
+    k_velocity: float = 40.0
+    payload_mass: float = 0.0
+    payload_com: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def as_dict(self) -> dict:
+        """JSON-friendly description written into every bag's metadata."""
+        return {
+            "name": self.name, "description": self.description, "urdf": str(self.urdf_path),
+            "joint_damping": self.joint_damping.tolist(),
+            "friction_phi": None if self.friction_phi is None else self.friction_phi.tolist(),
+            "effort_limit": self.effort_limit, "k_position": self.k_position, "k_velocity": self.k_velocity,
+            "payload_mass": self.payload_mass, "payload_com": self.payload_com.tolist(),
+        }
+
+
+_PRESET_KEYS = {"description", "urdf", "joint_damping", "friction", "effort_limit", "soft_limits", "payload"}
+
+
+def load_preset(name_or_path: str) -> PlantPreset:
+    """Load ``config/plant/<name>.yaml`` (or a YAML path), validating every key."""
+    path = resolve_named("plant", name_or_path)
+    data = load_yaml(path)
+    check_keys(data, _PRESET_KEYS, path)
+    if "urdf" not in data:
+        raise ConfigError(path, "urdf", "missing")
+    urdf = Path(as_str(data["urdf"], path, "urdf"))
+    if not urdf.is_absolute():
+        urdf = data_dir("urdf") / urdf
+    if not urdf.is_file():
+        raise ConfigError(path, "urdf", f"URDF file not found: {urdf}")
+    friction = data.get("friction")
+    phi = None
+    if friction is not None:
+        if not isinstance(friction, dict):
+            raise ConfigError(path, "friction", "expected a mapping with phi1, phi2, phi3 or null")
+        check_keys(friction, {"phi1", "phi2", "phi3"}, path, "friction.")
+        for key in ("phi1", "phi2", "phi3"):
+            if key not in friction:
+                raise ConfigError(path, f"friction.{key}", "missing")
+        phi = np.vstack([as_vector(friction[k], path, f"friction.{k}", N_JOINTS) for k in ("phi1", "phi2", "phi3")])
+    soft = data.get("soft_limits") or {}
+    if not isinstance(soft, dict):
+        raise ConfigError(path, "soft_limits", "expected a mapping")
+    check_keys(soft, {"k_position", "k_velocity"}, path, "soft_limits.")
+    payload = data.get("payload") or {}
+    if not isinstance(payload, dict):
+        raise ConfigError(path, "payload", "expected a mapping with mass and com")
+    check_keys(payload, {"mass", "com"}, path, "payload.")
+    return PlantPreset(
+        name=path.stem,
+        source=str(path),
+        description=as_str(data.get("description", ""), path, "description"),
+        urdf_path=urdf,
+        joint_damping=as_vector(data.get("joint_damping", 0.0), path, "joint_damping", N_JOINTS, min_value=0.0),
+        friction_phi=phi,
+        effort_limit=as_str(data.get("effort_limit", "hard"), path, "effort_limit", EFFORT_LIMITS),
+        k_position=as_float(soft.get("k_position", 100.0), path, "soft_limits.k_position", min_value=0.0),
+        k_velocity=as_float(soft.get("k_velocity", 40.0), path, "soft_limits.k_velocity", min_value=0.0),
+        payload_mass=as_float(payload.get("mass", 0.0), path, "payload.mass", min_value=0.0),
+        payload_com=as_vector(payload.get("com", [0.0, 0.0, 0.0]), path, "payload.com", 3),
+    )
+
+
+def friction_torque(phi: np.ndarray | None, qd: np.ndarray) -> np.ndarray:
+    """Gaz et al. 2019 sigmoid friction τ_f(q̇), zero at rest; the plant subtracts it (it opposes motion)."""
+    if phi is None:
+        return np.zeros_like(qd)
+    phi1, phi2, phi3 = phi
+    return phi1 / (1.0 + np.exp(-phi2 * (qd + phi3))) - phi1 / (1.0 + np.exp(-phi2 * phi3))
+
+
+class _Friction:
+    """friction_torque with its constants folded, for the physics hot path."""
+
+    def __init__(self, phi: np.ndarray | None):
+        self.enabled = phi is not None
+        if self.enabled:
+            self._phi1 = phi[0].copy()
+            self._neg_phi2 = -phi[1]
+            self._shift = -phi[1] * phi[2]
+            self._offset = phi[0] / (1.0 + np.exp(-phi[1] * phi[2]))
+
+    def __call__(self, qd: np.ndarray) -> np.ndarray:
+        return self._phi1 / (1.0 + np.exp(self._neg_phi2 * qd + self._shift)) - self._offset
+
+
+def urdf_for_preset(preset: PlantPreset) -> tuple[str, ET.Element]:
+    """The URDF file to load for ``preset`` (a temporary copy when a payload is added) and its XML root."""
+    try:
+        root = ET.parse(preset.urdf_path).getroot()
+    except ET.ParseError as exc:
+        raise ConfigError(preset.urdf_path, "", f"malformed URDF: {exc}") from None
+    joints = {j.get("name") for j in root.iter("joint")}
+    missing = [n for n in JOINT_NAMES if n not in joints]
+    if missing:
+        raise ConfigError(preset.urdf_path, "", f"not a Panda URDF: joints {missing} missing")
+    if preset.payload_mass <= 0.0:
+        return str(preset.urdf_path), root
+    # The payload is a small sphere fixed to the flange; its inertia is that of a 2 cm solid sphere.
+    m = preset.payload_mass
+    inertia = 0.4 * m * 0.02 ** 2
+    com = " ".join(f"{c:.10g}" for c in preset.payload_com)
+    link = ET.SubElement(root, "link", name="panda_payload")
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=com, rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=f"{m:.10g}")
+    ET.SubElement(inertial, "inertia", ixx=f"{inertia:.10g}", iyy=f"{inertia:.10g}", izz=f"{inertia:.10g}",
+                  ixy="0", ixz="0", iyz="0")
+    joint = ET.SubElement(root, "joint", name="panda_payload_joint", type="fixed")
+    ET.SubElement(joint, "parent", link="panda_link8")
+    ET.SubElement(joint, "child", link="panda_payload")
+    ET.SubElement(joint, "origin", xyz="0 0 0", rpy="0 0 0")
+    fd, tmp = tempfile.mkstemp(prefix="panda_bench_payload_", suffix=".urdf")
+    with os.fdopen(fd, "w") as f:
+        f.write(ET.tostring(root, encoding="unicode"))
+    return tmp, root
+
+
+class _Bullet:
+    """One PyBullet DIRECT client with the Panda loaded and its default motors disabled."""
+
+    def __init__(self, preset: PlantPreset, physics_step: float):
+        self.client = pybullet.connect(pybullet.DIRECT)
+        c = self.client
+        pybullet.setGravity(0, 0, -GRAVITY, physicsClientId=c)
+        pybullet.setTimeStep(physics_step, physicsClientId=c)
+        path, _ = urdf_for_preset(preset)
+        try:
+            self.body = pybullet.loadURDF(path, useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+                                          physicsClientId=c)
+        except pybullet.error as exc:
+            pybullet.disconnect(c)
+            raise ConfigError(preset.urdf_path, "", f"PyBullet cannot load the URDF: {exc}") from None
+        finally:
+            if path != str(preset.urdf_path):
+                os.unlink(path)
+        names = {}
+        self.link_index = {pybullet.getBodyInfo(self.body, physicsClientId=c)[0].decode(): -1}
+        for j in range(pybullet.getNumJoints(self.body, physicsClientId=c)):
+            info = pybullet.getJointInfo(self.body, j, physicsClientId=c)
+            names[info[1].decode()] = j
+            self.link_index[info[12].decode()] = j
+        self.joints = [names[n] for n in JOINT_NAMES]
+        # Joint-space queries (inverse dynamics, mass matrix) take every movable DOF: the Panda has 7.
+        n_movable = sum(1 for j in range(pybullet.getNumJoints(self.body, physicsClientId=c))
+                        if pybullet.getJointInfo(self.body, j, physicsClientId=c)[2] != pybullet.JOINT_FIXED)
+        assert n_movable == N_JOINTS, "the Panda URDF must have exactly 7 movable joints"
+        for link in range(-1, pybullet.getNumJoints(self.body, physicsClientId=c)):
+            # PyBullet's default link damping (0.04) and joint damping would be unmodelled losses.
+            pybullet.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                                    physicsClientId=c)
+        # Every joint starts with a velocity motor that holds it: zero force disables it.
+        pybullet.setJointMotorControlArray(self.body, self.joints, pybullet.VELOCITY_CONTROL,
+                                           forces=[0.0] * N_JOINTS, physicsClientId=c)
+
+    def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        return np.array(pybullet.calculateInverseDynamics(self.body, list(map(float, q)), list(map(float, qd)),
+                                                          list(map(float, qdd)), physicsClientId=self.client))
+
+    def mass_matrix(self, q) -> np.ndarray:
+        return np.array(pybullet.calculateMassMatrix(self.body, list(map(float, q)), physicsClientId=self.client))
+
+    def close(self):
+        if self.client is not None and pybullet.isConnected(self.client):
+            pybullet.disconnect(self.client)
+        self.client = None
+
+
+class _ModelQueries:
+    """Model queries answered from a loaded URDF; shared by the model and the plant."""
+
+    preset: PlantPreset
+    _bullet: _Bullet
+
+    def gravity(self, q) -> np.ndarray:
+        """g(q), N·m."""
+        zeros = [0.0] * N_JOINTS
+        return self._bullet.inverse_dynamics(q, zeros, zeros)
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """M(q), 7×7 kg·m²."""
+        return self._bullet.mass_matrix(q)
+
+    def rigid_body_inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        """M(q) q̈ + c(q, q̇) + g(q), without joint losses."""
+        return self._bullet.inverse_dynamics(q, qd, qdd)
+
+    def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        """Motor torque that produces q̈ at (q, q̇) on this plant: rigid body + damping + friction."""
+        qd = np.asarray(qd, dtype=float)
+        return (self._bullet.inverse_dynamics(q, qd, qdd) + self.preset.joint_damping * qd
+                + friction_torque(self.preset.friction_phi, qd))
+
+
+class PandaModel(_ModelQueries):
+    """Nominal model of a plant preset: what a model-based controller knows about the arm.
+
+    ``inverse_dynamics`` includes the preset's joint damping and friction, so an
+    open-loop feedforward from it reproduces the plant exactly in the absence of
+    disturbances. It runs on a PyBullet client of its own.
+    """
+
+    def __init__(self, preset: PlantPreset):
+        self.preset = preset
+        self._bullet = _Bullet(preset, 0.001)
+
+    def close(self):
+        self._bullet.close()
+
+
+class PandaPlant(_ModelQueries):
+    """The simulated Panda: zero-order-hold effort in, 1 ms physics steps, state out.
+
+    Effort commands are clamped (hard limits or Gazebo's soft clamp) and the
+    clamped value is what :meth:`state` reports as effort, the torque actually
+    applied by the motors. Friction, damping, optional gravity compensation and
+    the held external wrench are added on every physics step, because PyBullet
+    forgets torques and external forces after one ``stepSimulation``.
+    """
+
+    def __init__(self, preset: PlantPreset, physics_step: float = 0.001, gravity_compensation: bool = False,
+                 divergence_velocity_factor: float = 25.0):
+        if not (physics_step > 0 and math.isfinite(physics_step)):
+            raise ValueError(f"physics_step must be a positive number of seconds, got {physics_step}")
+        self.preset = preset
+        self.physics_step = physics_step
+        self.gravity_compensation = gravity_compensation
+        self._bullet = _Bullet(preset, physics_step)
+        self._client = self._bullet.client
+        self._body = self._bullet.body
+        self._joints = self._bullet.joints
+        self.link_names = tuple(self._bullet.link_index)
+        self.tau_limit = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[10]
+                                   for j in self._joints])
+        self.q_lower = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[8]
+                                 for j in self._joints])
+        self.q_upper = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[9]
+                                 for j in self._joints])
+        self._qd_diverged = divergence_velocity_factor * QD_MAX
+        self._friction = _Friction(preset.friction_phi)
+        self._damping = preset.joint_damping if np.any(preset.joint_damping) else None
+        self._zeros = [0.0] * N_JOINTS
+        self._command = np.zeros(N_JOINTS)
+        self._applied = np.zeros(N_JOINTS)
+        self._wrench_link: int | None = None
+        self._force = [0.0, 0.0, 0.0]
+        self._torque = [0.0, 0.0, 0.0]
+        self.steps = 0
+        self.reset(np.zeros(N_JOINTS))
+
+    # -- state -------------------------------------------------------------------------------
+    def reset(self, q, qd=None) -> None:
+        """Put the arm at rest (or at ``qd``) at ``q``; clears the command and any wrench."""
+        q = np.asarray(q, dtype=float)
+        qd = np.zeros(N_JOINTS) if qd is None else np.asarray(qd, dtype=float)
+        for i, j in enumerate(self._joints):
+            pybullet.resetJointState(self._body, j, float(q[i]), float(qd[i]), physicsClientId=self._client)
+        self._command[:] = 0.0
+        self.clear_wrench()
+        self.steps = 0
+        self._read()
+        self._applied = self._clamp(self._command)
+
+    def _read(self) -> None:
+        states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
+        self._q = np.array([s[0] for s in states])
+        self._qd = np.array([s[1] for s in states])
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, q̇, applied motor effort) as copies, joint order ``panda_joint1..7``."""
+        return self._q.copy(), self._qd.copy(), self._applied.copy()
+
+    # -- inputs ------------------------------------------------------------------------------
+    def set_effort(self, tau) -> np.ndarray:
+        """Hold a new effort command (zero-order hold until the next call); returns the clamped value."""
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (N_JOINTS,):
+            raise ValueError(f"effort command must have {N_JOINTS} values, got shape {tau.shape}")
+        if not np.all(np.isfinite(tau)):
+            raise ValueError("effort command contains NaN or infinite values")
+        self._command = tau.copy()
+        self._applied = self._clamp(tau)
+        return self._applied.copy()
+
+    def _clamp(self, tau: np.ndarray) -> np.ndarray:
+        lim = self.tau_limit
+        if self.preset.effort_limit == "hard":
+            return np.clip(tau, -lim, lim)
+        # Gazebo's soft limits (REFERENCE §4): the allowed effort range shrinks near the position limits.
+        kp, kv = self.preset.k_position, self.preset.k_velocity
+        v_lo = np.clip(-kp * (self._q - self.q_lower), -QD_MAX, QD_MAX)
+        v_hi = np.clip(-kp * (self._q - self.q_upper), -QD_MAX, QD_MAX)
+        lo = np.clip(-kv * (self._qd - v_lo), -lim, lim)
+        hi = np.clip(-kv * (self._qd - v_hi), -lim, lim)
+        return np.clip(tau, lo, hi)
+
+    def set_wrench(self, link: str, force, torque=(0.0, 0.0, 0.0)) -> None:
+        """Hold an external wrench (world frame, at the link's centre of mass) until replaced or cleared."""
+        if link not in self._bullet.link_index:
+            raise KeyError(f"unknown link '{link}'; known: {', '.join(self.link_names)}")
+        force = [float(f) for f in force]
+        torque = [float(t) for t in torque]
+        if not all(math.isfinite(v) for v in force + torque):
+            raise ValueError("wrench contains NaN or infinite values")
+        if not any(force) and not any(torque):
+            self.clear_wrench()
+            return
+        self._wrench_link = self._bullet.link_index[link]
+        self._force, self._torque = force, torque
+
+    def clear_wrench(self) -> None:
+        self._wrench_link = None
+        self._force = [0.0, 0.0, 0.0]
+        self._torque = [0.0, 0.0, 0.0]
+
+    # -- stepping ----------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps with the held command; raises SimulationDiverged on blow-up."""
+        c, body = self._client, self._body
+        for _ in range(n):
+            if self.preset.effort_limit != "hard":
+                self._applied = self._clamp(self._command)  # the soft clamp depends on the state
+            tau = self._applied
+            if self._friction.enabled:
+                tau = tau - self._friction(self._qd)
+            if self._damping is not None:
+                tau = tau - self._damping * self._qd
+            if self.gravity_compensation:
+                tau = tau + self._bullet.inverse_dynamics(self._q, self._zeros, self._zeros)
+            pybullet.setJointMotorControlArray(body, self._joints, pybullet.TORQUE_CONTROL, forces=tau.tolist(),
+                                               physicsClientId=c)
+            if self._wrench_link is not None:
+                link = self._wrench_link
+                com = (pybullet.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=c)[0]
+                       if link >= 0 else pybullet.getBasePositionAndOrientation(body, physicsClientId=c)[0])
+                pybullet.applyExternalForce(body, link, self._force, com, pybullet.WORLD_FRAME, physicsClientId=c)
+                if any(self._torque):
+                    pybullet.applyExternalTorque(body, link, self._torque, pybullet.WORLD_FRAME, physicsClientId=c)
+            pybullet.stepSimulation(physicsClientId=c)
+            self.steps += 1
+            self._read()
+            self._check_divergence()
+
+    def _check_divergence(self) -> None:
+        # One vectorised comparison on the hot path; NaN compares False, so it fails too.
+        if (np.abs(self._qd) < self._qd_diverged).all() and np.isfinite(self._q).all():
+            return
+        bad = ~np.isfinite(self._q) | ~(np.abs(self._qd) < self._qd_diverged)
+        j = int(np.flatnonzero(bad)[0])
+        raise SimulationDiverged(
+            f"simulation diverged at physics step {self.steps} (t = {self.steps * self.physics_step:.3f} s): "
+            f"{JOINT_NAMES[j]} q = {self._q[j]:.4g} rad, qd = {self._qd[j]:.4g} rad/s")
+
+    # -- queries -----------------------------------------------------------------------------
+    def link_position(self, link: str) -> np.ndarray:
+        """World position of a link frame's origin (URDF frame), m."""
+        idx = self._bullet.link_index[link]
+        if idx < 0:
+            return np.array(pybullet.getBasePositionAndOrientation(self._body, physicsClientId=self._client)[0])
+        return np.array(pybullet.getLinkState(self._body, idx, computeForwardKinematics=1,
+                                              physicsClientId=self._client)[4])
+
+    def close(self) -> None:
+        self._bullet.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,361 @@
+"""``sim_node``: the PyBullet Panda on topics (a thin adapter around :class:`PandaPlant`).
+
+Publishes ``clock`` every physics step and ``joint_states`` every control tick,
+takes ``effort_command`` and ``disturbance``, reports on ``events``. Starts
+paused; ``~/start`` begins the run, ``~/reset`` puts it back at the initial pose.
+
+Lockstep (default): ``joint_states`` for tick k goes out, and the plant steps
+only once the ``effort_command`` stamped with tick k has arrived, so results
+depend on the configuration alone. Free-run: the plant steps at wall-clock rate
+with the latest command, and missed deadlines and command latency are reported.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from . import events as ev
+from .config import ConfigError
+from .core import PandaPlant, SimulationDiverged, load_preset
+from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
+from .ros_io import LATCHED_ALL_QOS, NS_PER_S, STREAM_QOS, float_array, set_stamp, stamp_ns
+
+MODES = ("lockstep", "free_run")
+
+
+def _descriptor(description: str, lo: float | None = None, hi: float | None = None) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description)
+    if lo is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    return d
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("sim_node", **kwargs)
+        self.declare_parameter("plant", "gaz2019", _descriptor("plant preset name (config/plant/<name>.yaml) or YAML path"))
+        self.declare_parameter("initial_pose", READY_POSE.tolist(), _descriptor("initial joint positions, rad (7 values)"))
+        self.declare_parameter("physics_step", 0.001, _descriptor("physics step, s", 1e-5, 0.01))
+        self.declare_parameter("control_period", 0.001,
+                               _descriptor("control period, s; a whole multiple of physics_step", 1e-5, 1.0))
+        self.declare_parameter("mode", "lockstep", _descriptor("lockstep (deterministic) or free_run (wall clock)"))
+        self.declare_parameter("lockstep_timeout", 5.0,
+                               _descriptor("wall-clock seconds to wait for a command before the run fails", 0.01, 3600.0))
+        self.declare_parameter("stop_time", 0.0, _descriptor("sim time at which the run ends, s; 0 = never", 0.0, 1e7))
+        self.declare_parameter("gravity_compensation", False,
+                               _descriptor("add g(q) inside the plant (Franka's effort-without-gravity convention)"))
+        self.declare_parameter("autostart", False, _descriptor("start stepping right away instead of waiting for ~/start"))
+        p = {name: self.get_parameter(name).value for name in
+             ("plant", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout", "stop_time",
+              "gravity_compensation", "autostart")}
+        src = "sim_node parameters"
+        if p["mode"] not in MODES:
+            raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
+        q0 = np.asarray(p["initial_pose"], dtype=float)
+        if q0.shape != (N_JOINTS,) or not np.all(np.isfinite(q0)):
+            raise ConfigError(src, "initial_pose", f"expected {N_JOINTS} finite numbers, got {list(p['initial_pose'])}")
+        if outside_limits(q0):
+            raise ConfigError(src, "initial_pose", f"outside the joint limits at {outside_limits(q0)}")
+        ratio = p["control_period"] / p["physics_step"]
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(src, "control_period", f"{p['control_period']} s is not a whole multiple of "
+                              f"physics_step {p['physics_step']} s")
+        self.preset = load_preset(p["plant"])
+        self.plant = PandaPlant(self.preset, p["physics_step"], p["gravity_compensation"])
+        self.q0 = q0
+        self.mode = p["mode"]
+        self.substeps = int(round(ratio))
+        self.physics_ns = int(round(p["physics_step"] * NS_PER_S))
+        self.period_ns = self.physics_ns * self.substeps
+        self.lockstep_timeout = p["lockstep_timeout"]
+        self.n_ticks = int(round(p["stop_time"] * NS_PER_S / self.period_ns)) if p["stop_time"] > 0 else None
+
+        self.clock_pub = self.create_publisher(Clock, "clock", STREAM_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", STREAM_QOS)
+        self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
+        self.create_subscription(JointState, "effort_command", self._on_command, STREAM_QOS)
+        self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, LATCHED_ALL_QOS)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+
+        self._state_msg = JointState()
+        self._state_msg.name = list(JOINT_NAMES)
+        self._clock_msg = Clock()
+        self._event_msg = String()
+        # Disturbance schedule: (stamp_ns, arrival order, link, force, torque), applied in stamp order.
+        self._schedule: list[tuple[int, int, str, list, list]] = []
+        self._arrivals = 0
+        self._reset_run()
+        self._watchdog = self.create_timer(0.05, self._check_timeout)
+        self.get_logger().info(f"plant '{self.preset.name}', {self.mode}, control {self.period_ns / 1e6:g} ms, "
+                               f"physics {self.physics_ns / 1e6:g} ms, paused until ~/start")
+        if p["autostart"]:
+            self.start()
+
+    # -- run state ---------------------------------------------------------------------------
+    def _reset_run(self) -> None:
+        self.plant.reset(self.q0)
+        self.tick = 0
+        self.physics_steps = 0
+        self.running = False
+        self.finished = False
+        self.status = None
+        self._next_disturbance = 0
+        self._active_disturbance = None
+        self._last_publish_wall = None
+        self._latencies: list[float] = []
+        self._missed = 0
+        self._command_stamp_ns = None
+
+    @property
+    def now_ns(self) -> int:
+        return self.physics_steps * self.physics_ns
+
+    def event(self, event: str, **fields) -> None:
+        self._event_msg.data = ev.make_event("sim", event, self.now_ns, **fields)
+        self.events_pub.publish(self._event_msg)
+
+    def error(self, message: str, fail: bool = True) -> None:
+        self.get_logger().error(message)
+        self.event(ev.ERROR, message=message)
+        if fail and self.running:
+            self.finish("failed", message)
+
+    def start(self) -> tuple[bool, str]:
+        if self.running:
+            return False, "already running"
+        if self.finished:
+            return False, "run finished; call ~/reset first"
+        self.running = True
+        self.event(ev.RUN_STARTED, mode=self.mode, period_ns=self.period_ns, physics_ns=self.physics_ns,
+                   ticks=self.n_ticks, plant=self.preset.name)
+        self._publish_clock()
+        self._publish_state()
+        if self.mode == "free_run":
+            self._next_deadline = time.monotonic() + self.period_ns * 1e-9
+        return True, "started"
+
+    def finish(self, status: str, reason: str = "") -> None:
+        self.running = False
+        self.finished = True
+        self.status = status
+        fields = {"status": status, "ticks": self.tick, "physics_steps": self.physics_steps}
+        if reason:
+            fields["reason"] = reason
+        if self.mode == "free_run" and self._latencies:
+            lat = np.array(self._latencies) * 1e6
+            fields.update(missed_deadlines=self._missed, latency_mean_us=float(lat.mean()),
+                          latency_p99_us=float(np.percentile(lat, 99)), latency_max_us=float(lat.max()))
+        self.event(ev.RUN_FINISHED, **fields)
+        self.get_logger().info(f"run {status} at t = {self.now_ns * 1e-9:.3f} s after {self.tick} ticks"
+                               + (f": {reason}" if reason else ""))
+
+    # -- publishing --------------------------------------------------------------------------
+    def _publish_clock(self) -> None:
+        set_stamp(self._clock_msg.clock, self.now_ns)
+        self.clock_pub.publish(self._clock_msg)
+
+    def _publish_state(self) -> None:
+        q, qd, tau = self.plant.state()
+        msg = self._state_msg
+        set_stamp(msg.header.stamp, self.now_ns)
+        msg.position = float_array(q)
+        msg.velocity = float_array(qd)
+        msg.effort = float_array(tau)
+        self.state_pub.publish(msg)
+        self._last_publish_wall = time.monotonic()
+
+    # -- stepping ----------------------------------------------------------------------------
+    def _advance(self) -> None:
+        """One control period: the held command through ``substeps`` physics steps, then the next state."""
+        try:
+            for _ in range(self.substeps):
+                self._apply_due_disturbances()
+                self.plant.step()
+                self.physics_steps += 1
+                self._publish_clock()
+        except SimulationDiverged as exc:
+            self.error(str(exc))
+            return
+        self.tick += 1
+        if self.n_ticks is not None and self.tick >= self.n_ticks:
+            self.finish("completed")
+            return
+        self._publish_state()
+
+    def _apply_due_disturbances(self) -> None:
+        now = self.now_ns
+        while self._next_disturbance < len(self._schedule) and self._schedule[self._next_disturbance][0] <= now:
+            stamp, _, link, force, torque = self._schedule[self._next_disturbance]
+            self._next_disturbance += 1
+            self.plant.set_wrench(link, force, torque)
+            ending = not any(force) and not any(torque)
+            self.event(ev.DISTURBANCE_END if ending else ev.DISTURBANCE_START, link=link, force=force, torque=torque,
+                       scheduled_ns=stamp)
+
+    # -- callbacks ---------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        if not self.running:
+            return
+        stamp = stamp_ns(msg.header.stamp)
+        where = f"effort_command at t = {stamp * 1e-9:.3f} s"
+        try:
+            order = joint_index(msg.name, where) if msg.name else None
+        except JointNameError as exc:
+            self.error(f"rejected {exc}")
+            return
+        if len(msg.effort) != N_JOINTS:
+            self.error(f"rejected {where}: {len(msg.effort)} effort values, expected {N_JOINTS}")
+            return
+        tau = np.frombuffer(msg.effort, dtype=np.float64) if hasattr(msg.effort, "tobytes") else np.array(msg.effort)
+        if order is not None:
+            tau = tau[order]
+        if not np.all(np.isfinite(tau)):
+            bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(tau))]
+            self.error(f"rejected {where}: NaN or infinite effort on {bad}")
+            return
+        if self.mode == "lockstep":
+            if stamp != self.now_ns:
+                kind = "stale" if stamp < self.now_ns else "future"
+                self.error(f"rejected {where}: {kind} stamp, the current tick is t = {self.now_ns * 1e-9:.3f} s")
+                return
+            self.plant.set_effort(tau)
+            self._advance()
+        else:
+            self.plant.set_effort(tau)
+            if stamp == self.now_ns and self._last_publish_wall is not None:
+                self._latencies.append(time.monotonic() - self._last_publish_wall)
+
+    def _on_disturbance(self, msg: WrenchStamped) -> None:
+        link = msg.header.frame_id
+        stamp = stamp_ns(msg.header.stamp)
+        if link not in self.plant.link_names:
+            self.error(f"rejected disturbance at t = {stamp * 1e-9:.3f} s: unknown link '{link}'; known: "
+                       f"{', '.join(self.plant.link_names)}", fail=False)
+            return
+        f, m = msg.wrench.force, msg.wrench.torque
+        force, torque = [f.x, f.y, f.z], [m.x, m.y, m.z]
+        if not all(math.isfinite(v) for v in force + torque):
+            self.error(f"rejected disturbance on {link} at t = {stamp * 1e-9:.3f} s: NaN or infinite wrench",
+                       fail=False)
+            return
+        # A stamp in the past means now: it sorts before every pending entry and applies next step.
+        stamp = max(stamp, self.now_ns)
+        entry = (stamp, self._arrivals, link, force, torque)
+        self._arrivals += 1
+        pos = bisect.bisect_right([e[:2] for e in self._schedule], entry[:2], lo=self._next_disturbance)
+        self._schedule.insert(pos, entry)
+
+    def _on_start(self, request, response):
+        response.success, response.message = self.start()
+        return response
+
+    def _on_reset(self, request, response):
+        self._reset_run()
+        for i, e in enumerate(self._schedule):  # keep the latched schedule, replay it from the start
+            self._schedule[i] = e
+        self.event("reset")
+        response.success, response.message = True, "reset to the initial pose, paused"
+        return response
+
+    def _check_timeout(self) -> None:
+        if not self.running:
+            return
+        if self.mode == "free_run":
+            return
+        waited = time.monotonic() - self._last_publish_wall
+        if waited > self.lockstep_timeout:
+            self.error(f"no command from controller for t = {self.now_ns * 1e-9:.3f} s "
+                       f"(waited {waited:.1f} s wall clock, lockstep_timeout {self.lockstep_timeout:g} s)")
+
+    # -- free-run loop -----------------------------------------------------------------------
+    def free_run_step_if_due(self) -> float:
+        """Step when the wall-clock deadline has passed; returns seconds until the next deadline."""
+        if not (self.running and self.mode == "free_run"):
+            return 0.01
+        now = time.monotonic()
+        if now < self._next_deadline:
+            return self._next_deadline - now
+        if now - self._next_deadline > self.period_ns * 1e-9:
+            self._missed += 1
+        self._next_deadline += self.period_ns * 1e-9
+        self._advance()
+        return max(0.0, self._next_deadline - time.monotonic())
+
+
+def make_executor():
+    """The fastest executor rclpy offers here: the events executor where available (Jazzy)."""
+    import os
+
+    if os.environ.get("PANDA_BENCH_EXECUTOR") == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
+def run_node(factory, name: str, args=None) -> int:
+    """Shared ``main`` of every node: one clear line and exit 2 on bad configuration, clean SIGINT/SIGTERM."""
+    import signal
+
+    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    node = None
+    try:
+        node = factory()
+        spin = getattr(node, "spin", None)
+        if spin is not None:
+            spin()
+        else:
+            executor = make_executor()
+            executor.add_node(node)
+            executor.spin()
+        return 0
+    except ConfigError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.try_shutdown()
+
+
+class _SimRunner(SimNode):
+    def spin(self) -> None:
+        executor = make_executor()
+        executor.add_node(self)
+        if self.mode == "lockstep":
+            executor.spin()
+            return
+        while rclpy.ok():
+            wait = self.free_run_step_if_due()
+            executor.spin_once(timeout_sec=min(wait, 0.01))
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(_SimRunner, "sim_node", args))
+
+
+if __name__ == "__main__":
+    main()

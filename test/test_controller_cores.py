@@ -1,0 +1,432 @@
+"""Controller cores: laws against hand arithmetic, lifecycle, commands, configuration errors."""
+import math
+
+import numpy as np
+import pytest
+
+from panda_bench_controllers.core import (CONTROLLERS, ActiveInferenceController, JointEffortController,
+                                          JointPositionController, JointVelocityController,
+                                          ModelReferenceAdaptiveController, ParamSpec, make_controller)
+from panda_bench_controllers.trajectory import Trajectory, quintic_move, step_schedule
+from panda_bench_sim.config import ConfigError
+from panda_bench_sim.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, Q_MAX, READY_POSE
+
+Q0 = READY_POSE + np.array([0.01, -0.02, 0.03, 0.015, -0.01, 0.02, -0.03])
+QD0 = np.array([0.1, -0.05, 0.02, 0.0, 0.3, -0.2, 0.05])
+
+
+class FakeModel:
+    """Decoupled test dynamics: τ = m q̈ + b q̇ + g sin(q) per joint; records its calls."""
+
+    m = np.array([3.0, 2.5, 2.0, 1.5, 1.0, 0.5, 0.25])
+    b = np.full(7, 0.4)
+    g = np.array([0.0, 20.0, 1.0, 15.0, 0.5, 2.0, 0.1])
+
+    def __init__(self):
+        self.calls = []
+
+    def inverse_dynamics(self, q, qd, qdd):
+        self.calls.append((np.array(q), np.array(qd), np.array(qdd)))
+        return self.m * qdd + self.b * qd + self.g * np.sin(q)
+
+
+# ---------------------------------------------------------------------------- AIC
+AIC_PARAMS = dict(sigma_q=[1.0, 0.8, 1.2, 0.9, 1.1, 1.3, 0.7], sigma_qdot=[1.0, 1.5, 0.5, 2.0, 1.0, 0.9, 1.1],
+                  sigma_mu=[5.0, 4.0, 6.0, 5.5, 4.5, 5.0, 3.0], sigma_mudot=10.0, k_mu=11.67, k_a=700.0,
+                  period=0.001)
+
+
+def aic_by_hand(mu, mu_p, mu_pp, u, q, qd, mu_d, p):
+    """REFERENCE.md §6, one joint at a time with plain floats. Returns new state, F and errors."""
+    sq, sqd, smu = p["sigma_q"], p["sigma_qdot"], p["sigma_mu"]
+    smud = [p["sigma_mudot"]] * 7
+    k_mu, k_a, h = p["k_mu"], p["k_a"], p["period"]
+    new = {"mu": [], "mu_p": [], "mu_pp": [], "u": [], "e_q": [], "e_qdot": []}
+    F = 0.0
+    for j in range(7):
+        m, mp, mpp, uj = float(mu[j]), float(mu_p[j]), float(mu_pp[j]), float(u[j])
+        qj, qdj, mdj = float(q[j]), float(qd[j]), float(mu_d[j])
+        e_q, e_qd = qj - m, qdj - mp
+        e_mu, e_mud = mp + m - mdj, mpp + mp
+        F += e_q**2 / sq[j] + e_qd**2 / sqd[j] + e_mu**2 / smu[j] + e_mud**2 / smud[j]
+        dm = mp - k_mu * (-e_q / sq[j] + e_mu / smu[j])
+        dmp = mpp - k_mu * (-e_qd / sqd[j] + e_mu / smu[j] + e_mud / smud[j])
+        dmpp = -k_mu * e_mud / smud[j]
+        m2, mp2, mpp2 = m + h * dm, mp + h * dmp, mpp + h * dmpp
+        u2 = uj - h * k_a * ((qdj - mp2) / sqd[j] + (qj - m2) / sq[j])
+        for key, val in zip(new, (m2, mp2, mpp2, u2, e_q, e_qd)):
+            new[key].append(val)
+    return {k: np.array(v) for k, v in new.items()}, F
+
+
+def _aic():
+    c = ActiveInferenceController()
+    c.configure(AIC_PARAMS)
+    return c
+
+
+def test_aic_activation_then_two_ticks_match_hand_computation():
+    c = _aic()
+    c.activate(0.0, Q0, QD0)
+    np.testing.assert_array_equal(c.mu, Q0)
+    np.testing.assert_array_equal(c.mu_p, QD0)
+    np.testing.assert_array_equal(c.mu_pp, 0.0)
+    np.testing.assert_array_equal(c.u, 0.0)
+    goal = P2_PLACE
+    c.set_reference(Trajectory.hold(goal))
+    state = dict(mu=Q0, mu_p=QD0, mu_pp=np.zeros(7), u=np.zeros(7))
+    q, qd = Q0, QD0
+    for k in range(2):
+        tau = c.update(0.001 * (k + 1), q, qd)
+        new, F = aic_by_hand(state["mu"], state["mu_p"], state["mu_pp"], state["u"], q, qd, goal, AIC_PARAMS)
+        for key in ("mu", "mu_p", "mu_pp", "u"):
+            np.testing.assert_allclose(getattr(c, key), new[key], rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(tau, new["u"], rtol=1e-10, atol=1e-13)
+        assert c.free_energy() == pytest.approx(F, rel=1e-12)
+        state = {key: new[key] for key in ("mu", "mu_p", "mu_pp", "u")}
+        q, qd = q + 0.002, qd - 0.01
+
+
+def test_aic_tick_from_a_nontrivial_state():
+    c = _aic()
+    c.activate(0.0, Q0, QD0)
+    rng = np.random.default_rng(3)
+    mu, mu_p, mu_pp, u = (Q0 + rng.normal(0, 0.05, 7), rng.normal(0, 0.2, 7), rng.normal(0, 0.5, 7),
+                          rng.normal(0, 5.0, 7))
+    c.set_beliefs(mu, mu_p, mu_pp, u)
+    traj = quintic_move(0.0, 1.0, Q0, P1_LEFT_BIN)
+    t = 0.4
+    q = Q0 + 0.1
+    qd = QD0 + 0.3
+    tau = c.update(t, q, qd)
+    mu_d = traj.sample(t)[0]
+    c.set_reference(traj)  # set after: the first update must have used the hold pose Q0 ...
+    new_hold, _ = aic_by_hand(mu, mu_p, mu_pp, u, q, qd, Q0, AIC_PARAMS)
+    np.testing.assert_allclose(tau, new_hold["u"], rtol=1e-10, atol=1e-12)
+    # ... and the next update follows the trajectory sample.
+    state = [getattr(c, k).copy() for k in ("mu", "mu_p", "mu_pp", "u")]
+    tau = c.update(t, q, qd)
+    new, F = aic_by_hand(*state, q, qd, mu_d, AIC_PARAMS)
+    np.testing.assert_allclose(tau, new["u"], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(c.mu_pp, new["mu_pp"], rtol=1e-10, atol=1e-13)
+    labels, values = c.state_labels(), c.state_values()
+    assert len(labels) == len(values)
+    assert values[labels.index("free_energy")] == pytest.approx(F, rel=1e-12)
+    np.testing.assert_allclose(values[labels.index("e_q/panda_joint1"):][:7], new["e_q"], atol=1e-14)
+    np.testing.assert_allclose(values[labels.index("mu_d/panda_joint1"):][:7], mu_d)
+
+
+# ---------------------------------------------------------------------------- MRAC
+MRAC_DEFAULTS = dict(alpha1=[40, 200, 40, 200, 200, 200, 40], alpha2=[4.0] * 7, e01=[20, 40, 20, 40, 20, 40, 20],
+                     e02=[2, 4, 2, 4, 2, 4, 2], e11=[10, 20, 10, 20, 10, 20, 10], e12=[1, 2, 1, 2, 1, 2, 1],
+                     f01=[10, 10, 10, 10, 50, 50, 50], f02=[1.0] * 7, h=0.001, p2=0.125, p3=0.15625)
+
+
+def mrac_by_hand(ticks, quirk, p=MRAC_DEFAULTS):
+    """REFERENCE.md §7 with nested loops over plain floats; returns τ, K0, K1, Q0, f, x of the last tick."""
+    n = 7
+    x = [0.0] * n
+    S_q = [[0.0] * n for _ in range(n)]
+    S_qd = [[0.0] * n for _ in range(n)]
+    S_qr = [[0.0] * n for _ in range(n)]
+    for q, qd, qr in ticks:
+        q, qd, qr = [list(map(float, a)) for a in (q, qd, qr)]
+        qe = [p["p2"] * (qr[i] - q[i]) + p["p3"] * (0.0 - qd[i]) for i in range(n)]
+        f = [p["alpha1"][i] * qe[i] + p["alpha2"][i] * x[i] for i in range(n)]
+        x = [x[i] + p["h"] * qe[i] for i in range(n)]
+        K0 = [[p["e01"][i] * qe[i] * q[j] + p["e02"][i] * S_q[i][j] for j in range(n)] for i in range(n)]
+        if quirk:
+            K1 = [[p["e11"][i] * qe[i] * qd[j] + p["e12"][i] * (S_q[i][j] + qe[i] * q[j]) for j in range(n)]
+                  for i in range(n)]
+        else:
+            K1 = [[p["e11"][i] * qe[i] * qd[j] + p["e12"][i] * S_qd[i][j] for j in range(n)] for i in range(n)]
+        Q0 = [[p["f01"][i] * qe[i] * qr[j] + p["f02"][i] * S_qr[i][j] for j in range(n)] for i in range(n)]
+        tau = [sum(K0[i][j] * q[j] + K1[i][j] * qd[j] + Q0[i][j] * qr[j] for j in range(n)) + f[i]
+               for i in range(n)]
+        for i in range(n):
+            for j in range(n):
+                S_q[i][j] += qe[i] * q[j]
+                S_qd[i][j] += qe[i] * qd[j]
+                S_qr[i][j] += qe[i] * qr[j]
+    return (np.array(tau), np.array(K0), np.array(K1), np.array(Q0), np.array(f), np.array(x))
+
+
+MRAC_TICKS = [
+    (Q0, QD0, P1_LEFT_BIN),
+    (Q0 + 0.01, QD0 * 0.5 + 0.02, P1_LEFT_BIN),
+    (Q0 + 0.03, QD0 * 0.2 - 0.01, P2_PLACE),
+]
+
+
+@pytest.mark.parametrize("k1_sum", ["position_quirk", "velocity"])
+@pytest.mark.parametrize("n_ticks", [1, 2, 3])
+def test_mrac_ticks_match_hand_computation(k1_sum, n_ticks):
+    c = ModelReferenceAdaptiveController()
+    c.configure({"k1_sum": k1_sum})
+    c.activate(0.0, Q0, QD0)
+    for k, (q, qd, qr) in enumerate(MRAC_TICKS[:n_ticks]):
+        c.set_command(qr)
+        tau = c.update(0.001 * (k + 1), q, qd)
+    e_tau, e_K0, e_K1, e_Q0, e_f, e_x = mrac_by_hand(MRAC_TICKS[:n_ticks], quirk=(k1_sum == "position_quirk"))
+    np.testing.assert_allclose(tau, e_tau, rtol=1e-10, atol=1e-10)
+    K0, K1, Qr0 = c.gains()
+    np.testing.assert_allclose(K0, e_K0, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(K1, e_K1, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(Qr0, e_Q0, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(c.f, e_f, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(c.x, e_x, rtol=1e-12, atol=1e-16)
+    q, qd, qr = MRAC_TICKS[n_ticks - 1]
+    np.testing.assert_allclose(tau, K0 @ q + K1 @ qd + Qr0 @ qr + c.f, rtol=1e-10, atol=1e-10)
+
+
+def test_mrac_k1_quirk_versus_velocity_sum():
+    taus = {}
+    for mode in ("position_quirk", "velocity"):
+        c = make_controller("mrac")
+        c.configure({"k1_sum": mode})
+        c.activate(0.0, Q0, QD0)
+        c.set_command(P1_LEFT_BIN)
+        taus[mode] = c.update(0.001, Q0, QD0)
+    # Tick 1: the velocity sum is still empty, the quirk's position sum already holds q_e qᵀ,
+    # so the difference is E12 (q_e qᵀ) q̇ = e12 q_e (q·q̇).
+    qe = 0.125 * (P1_LEFT_BIN - Q0) - 0.15625 * QD0
+    e12 = np.array(MRAC_DEFAULTS["e12"], dtype=float)
+    np.testing.assert_allclose(taus["position_quirk"] - taus["velocity"], e12 * qe * float(Q0 @ QD0), rtol=1e-9)
+    assert np.abs(taus["position_quirk"] - taus["velocity"]).max() > 1e-3
+
+
+def test_mrac_reference_model_weights():
+    c = ModelReferenceAdaptiveController()
+    c.configure({})
+    assert (c.p2, c.p3) == (0.125, 0.15625)
+    c.configure({"omega": 3.0, "zeta": 0.7})
+    assert c.p2 == pytest.approx(1 / 18)
+    assert c.p3 == pytest.approx(1 / (4 * 0.7 * 3) + 1 / (4 * 0.7 * 27))
+    c.activate(0.0, Q0, QD0)
+    c.update(0.001, Q0, QD0)  # hold: q_r = activation pose
+    np.testing.assert_allclose(c.q_e, -c.p3 * QD0)
+    labels, values = c.state_labels(), c.state_values()
+    assert len(labels) == len(values) and "K1_norm" in labels
+
+
+# ---------------------------------------------------------------------------- PID controllers
+P_DEF = np.array([600, 600, 600, 600, 250, 150, 50], dtype=float)
+D_DEF = np.array([30, 30, 30, 30, 10, 10, 5], dtype=float)
+
+
+def test_lifecycle_zero_effort_and_hold_on_activation():
+    c = make_controller("joint_position_controller")
+    np.testing.assert_array_equal(c.update(0.0, Q0, QD0), 0.0)  # unconfigured
+    with pytest.raises(RuntimeError):
+        c.activate(0.0, Q0, QD0)
+    c.configure({})
+    assert c.lifecycle_state == "inactive"
+    np.testing.assert_array_equal(c.update(0.0, Q0, QD0), 0.0)  # inactive
+    c.activate(1.0, Q0, np.zeros(7))
+    assert c.is_active and c.reference_mode == "hold"
+    delta = np.array([0.05, -0.02, 0.01, 0.03, -0.04, 0.02, 0.1])
+    tau = c.update(1.001, Q0 + delta, np.zeros(7))
+    np.testing.assert_allclose(tau, -P_DEF * delta)  # restoring, toward the activation pose; no kick on tick 1
+    tau = c.update(1.002, Q0 + delta, np.zeros(7))
+    np.testing.assert_allclose(tau, -P_DEF * delta)
+    with pytest.raises(RuntimeError):
+        c.configure({})
+    c.deactivate()
+    assert c.lifecycle_state == "inactive"
+    np.testing.assert_array_equal(c.update(1.003, Q0 + delta, np.zeros(7)), 0.0)
+    # Re-activation resets the hold pose to the new measurement.
+    c.activate(2.0, Q0 + delta, np.zeros(7))
+    np.testing.assert_allclose(c.update(2.001, Q0 + delta, np.zeros(7)), 0.0, atol=1e-12)
+
+
+def test_position_controller_derivative_kick_and_velocity_reference():
+    c = JointPositionController()
+    c.configure({})
+    c.activate(0.0, Q0, np.zeros(7))
+    c.update(0.001, Q0, np.zeros(7))
+    c.set_command(P2_PLACE)  # a position command: finite-difference derivative -> kick
+    tau = c.update(0.002, Q0, np.zeros(7))
+    e = P2_PLACE - Q0
+    np.testing.assert_allclose(tau, P_DEF * e + D_DEF * e / 0.001, rtol=1e-6)
+    tau = c.update(0.003, Q0, np.zeros(7))
+    np.testing.assert_allclose(tau, P_DEF * e, rtol=1e-9)
+    # A trajectory with velocities: ė = q̇_d − q̇, no kick.
+    vel = np.full((2, 7), 0.3)
+    traj = Trajectory.from_points(JOINT_NAMES, 0.0, [0.0, 1.0], [Q0, Q0 + 0.3], vel)
+    c.set_reference(traj)
+    assert c.reference_mode == "trajectory"
+    qd = np.full(7, 0.1)
+    tau = c.update(0.5, Q0, qd)
+    q_d, qd_d, _ = traj.sample(0.5)
+    np.testing.assert_allclose(tau, P_DEF * (q_d - Q0) + D_DEF * (qd_d - qd), rtol=1e-9)
+
+
+def test_position_target_is_clamped_to_joint_limits():
+    c = JointPositionController()
+    c.configure({"d": 0.0})
+    c.activate(0.0, Q0, np.zeros(7))
+    c.set_command(Q_MAX + 1.0)
+    np.testing.assert_allclose(c.update(0.001, Q0, np.zeros(7)), P_DEF * (Q_MAX - Q0))
+
+
+def test_velocity_controller_outer_loop_and_command():
+    c = JointVelocityController()
+    c.configure({"k_pos": [5.0] * 7})
+    p = np.array([30, 30, 30, 30, 10, 10, 5], dtype=float)
+    c.activate(0.0, Q0, np.zeros(7))
+    q = Q0 + 0.02
+    tau = c.update(0.001, q, QD0)
+    np.testing.assert_allclose(tau, p * (5.0 * (Q0 - q) - QD0))
+    traj = Trajectory.from_points(JOINT_NAMES, 0.0, [0.0, 1.0], [Q0, Q0 + 0.5], np.full((2, 7), 0.2))
+    c.set_reference(traj)
+    q_d, qd_d, _ = traj.sample(0.25)
+    tau = c.update(0.25, q, QD0)
+    np.testing.assert_allclose(tau, p * (qd_d + 5.0 * (q_d - q) - QD0), rtol=1e-9)
+    v = np.linspace(-0.5, 0.5, 7)
+    c.set_command(v)  # velocity setpoints, used directly
+    assert c.reference_mode == "command"
+    c.deactivate()
+    c.activate(1.0, Q0, np.zeros(7))
+    np.testing.assert_allclose(c.update(1.001, q, QD0), p * (v - QD0))
+
+
+def test_command_replaces_trajectory_and_vice_versa():
+    c = JointPositionController()
+    c.configure({"d": 0.0})
+    c.activate(0.0, Q0, np.zeros(7))
+    traj = step_schedule([0.0], [P1_LEFT_BIN])
+    c.set_reference(traj)
+    c.set_command(P2_PLACE)
+    assert c.reference_mode == "command" and c.trajectory is None
+    np.testing.assert_allclose(c.update(0.001, Q0, np.zeros(7)), P_DEF * (P2_PLACE - Q0))
+    c.set_reference(traj)
+    np.testing.assert_allclose(c.update(0.002, Q0, np.zeros(7)), P_DEF * (P1_LEFT_BIN - Q0))
+    c.set_reference(None)  # back to holding the last measured position
+    np.testing.assert_allclose(c.update(0.003, Q0, np.zeros(7)), 0.0, atol=1e-12)
+    with pytest.raises(ValueError):
+        c.set_command(np.zeros(6))
+    with pytest.raises(ValueError):
+        c.set_command([math.nan] * 7)
+
+
+def test_position_controller_closes_the_loop_on_a_unit_inertia_plant():
+    for name in ("joint_position_controller", "joint_velocity_controller"):
+        c = make_controller(name)
+        c.configure({})
+        q, qd = READY_POSE.copy(), np.zeros(7)
+        c.activate(0.0, q, qd)
+        c.set_reference(step_schedule([0.0, 0.01], [READY_POSE, P2_PLACE]))
+        for k in range(1, 3001):
+            tau = c.update(k * 0.001, q, qd)
+            qd = qd + 0.001 * tau  # unit inertia, semi-implicit Euler
+            q = q + 0.001 * qd
+        np.testing.assert_allclose(q, P2_PLACE, atol=1e-3, err_msg=name)
+
+
+# ---------------------------------------------------------------------------- effort
+def test_effort_controller_feeds_forward_inverse_dynamics_of_the_reference():
+    model = FakeModel()
+    c = make_controller("joint_effort_controller", model=model)
+    c.configure({})
+    c.activate(0.0, Q0, QD0)
+    tau = c.update(0.001, Q0 + 0.3, QD0)  # holding: gravity of the activation pose, not of the measurement
+    np.testing.assert_allclose(tau, FakeModel.g * np.sin(Q0))
+    traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)
+    c.set_reference(traj)
+    for t in (0.3, 1.0, 1.7):
+        tau = c.update(t, np.full(7, 9.0), np.full(7, -9.0))  # measurement must not matter
+        q_d, qd_d, qdd_d = traj.sample(t)
+        np.testing.assert_allclose(tau, FakeModel.m * qdd_d + FakeModel.b * qd_d + FakeModel.g * np.sin(q_d))
+        np.testing.assert_allclose(model.calls[-1][0], q_d)
+    c.set_command(np.arange(7.0))
+    np.testing.assert_array_equal(c.update(2.0, Q0, QD0), np.arange(7.0))
+
+
+def test_effort_controller_without_model():
+    c = JointEffortController()
+    c.configure({}, source="effort.yaml")
+    c.activate(0.0, Q0, QD0)
+    np.testing.assert_array_equal(c.update(0.001, Q0, QD0), 0.0)
+    c.set_command([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])
+    np.testing.assert_array_equal(c.update(0.002, Q0, QD0), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])
+    with pytest.raises(ConfigError, match="effort.yaml: model: .*needs a dynamics model"):
+        c.set_reference(quintic_move(0.0, 1.0, Q0, P2_PLACE))
+    with pytest.raises(TypeError):
+        JointEffortController(model=object())
+
+
+# ---------------------------------------------------------------------------- configuration
+@pytest.mark.parametrize("name, params, key, problem", [
+    ("joint_position_controller", {"bogus": 1.0}, "bogus", "unknown key"),
+    ("joint_position_controller", {"p": [1.0] * 6}, "p", "expected a list of 7 numbers, got 6"),
+    ("joint_position_controller", {"d": "stiff"}, "d", "expected a list of 7 numbers"),
+    ("joint_position_controller", {"p": [1, 2, 3, -4, 5, 6, 7]}, "p[3]", "must be >= 0.0"),
+    ("joint_position_controller", {"antiwindup": "clamp"}, "antiwindup", "expected one of"),
+    ("joint_position_controller", {"i_clamp_min": 1.0, "i_clamp_max": -1.0}, "i_clamp_min[0]", "must be <="),
+    ("joint_velocity_controller", {"k_pos": [1.0] * 8}, "k_pos", "got 8"),
+    ("aic", {"sigma_q": [1, 1, -1, 1, 1, 1, 1]}, "sigma_q[2]", "must be > 0.0"),
+    ("aic", {"sigma_mu": 0.0}, "sigma_mu[0]", "must be > 0.0"),
+    ("aic", {"k_mu": "fast"}, "k_mu", "expected a number"),
+    ("aic", {"k_a": True}, "k_a", "expected a number"),
+    ("aic", {"period": 0.0}, "period", "must be > 0.0"),
+    ("mrac", {"k1_sum": "textbook"}, "k1_sum", "expected one of position_quirk, velocity"),
+    ("mrac", {"e01": [1.0] * 3}, "e01", "got 3"),
+    ("mrac", {"omega": -2.0}, "omega", "must be > 0.0"),
+    ("joint_effort_controller", {"p": 1.0}, "p", "unknown key"),
+])
+def test_configure_errors_name_the_key(name, params, key, problem):
+    c = make_controller(name)
+    with pytest.raises(ConfigError) as info:
+        c.configure(params, source="gains.yaml")
+    assert info.value.key == key
+    assert str(info.value).startswith(f"gains.yaml: {key}: ")
+    assert problem in str(info.value)
+    assert c.lifecycle_state == "unconfigured"
+
+
+def test_scalars_broadcast_and_infinite_clamps_allowed():
+    c = JointPositionController()
+    c.configure({"p": 10, "i_clamp_min": -math.inf, "i_clamp_max": 2.0, "u_clamp_max": [math.inf] * 7})
+    np.testing.assert_array_equal(c.params["p"], np.full(7, 10.0))
+    assert c.params["i_clamp_min"][0] == -math.inf
+    with pytest.raises(ConfigError, match="p"):
+        c.configure({"p": math.inf})
+    import array  # rclpy hands double arrays over as array.array; numpy arrays come from the engine
+    c.configure({"p": array.array("d", [1.0] * 7), "d": np.arange(7)})
+    np.testing.assert_array_equal(c.params["d"], np.arange(7.0))
+
+
+def test_unknown_controller():
+    with pytest.raises(ConfigError) as info:
+        make_controller("lqr")
+    assert str(info.value).startswith("controller: lqr: unknown controller; known: joint_position_controller")
+
+
+def test_parameters_declare_default_description_range_and_published_gains():
+    assert set(CONTROLLERS) == {"joint_position_controller", "joint_velocity_controller",
+                                "joint_effort_controller", "aic", "mrac"}
+    for name, cls in CONTROLLERS.items():
+        for key, spec in cls.PARAMETERS.items():
+            assert isinstance(spec, ParamSpec) and len(spec) == 3
+            default, description, _ = spec
+            assert description, f"{name}.{key} has no description"
+        c = cls(model=FakeModel())
+        c.configure({})  # the defaults validate
+        c.activate(0.0, Q0, QD0)
+        c.set_reference(quintic_move(0.0, 1.0, Q0, P2_PLACE))
+        tau = c.update(0.5, Q0, QD0)
+        assert tau.shape == (7,) and tau.dtype == np.float64
+        assert len(c.state_labels()) == len(c.state_values())
+        assert c.name == name
+    pos = JointPositionController.PARAMETERS
+    assert pos["p"].default == (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
+    assert pos["d"].default == (30.0, 30.0, 30.0, 30.0, 10.0, 10.0, 5.0)
+    assert pos["i"].default == (0.0,) * 7
+    assert JointVelocityController.PARAMETERS["p"].default == (30.0, 30.0, 30.0, 30.0, 10.0, 10.0, 5.0)
+    aic = ActiveInferenceController.PARAMETERS
+    assert [aic[k].default[0] for k in ("sigma_q", "sigma_qdot", "sigma_mu", "sigma_mudot")] == [1, 1, 5, 10]
+    assert (aic["k_mu"].default, aic["k_a"].default, aic["period"].default) == (11.67, 700.0, 0.001)
+    mrac = ModelReferenceAdaptiveController.PARAMETERS
+    for key in ("alpha1", "alpha2", "e01", "e02", "e11", "e12", "f01", "f02"):
+        assert list(mrac[key].default) == [float(v) for v in MRAC_DEFAULTS[key]], key
+    assert mrac["k1_sum"].default == "position_quirk"
