@@ -479,9 +479,15 @@ class JointEffortController(Controller):
 
     * trajectory reference: ``τ = model.inverse_dynamics(q_d, q̇_d, q̈_d)`` of
       the reference sample (never of the measurement), so this is feed-forward
-      only. A positions-only (step) trajectory gives its linear-segment
-      velocity and zero acceleration: give this controller a smooth
-      (quintic) reference.
+      only. With ``feedforward: discrete`` (default) q̇_d and q̈_d are the
+      backward / central differences of the reference sampled at the control
+      period h, (q_d(t) − q_d(t−h))/h and (q_d(t+h) − 2 q_d(t) + q_d(t−h))/h²:
+      exactly the velocity and acceleration a zero-order-hold effort produces
+      in a semi-implicit Euler plant, so the nominal plant follows the
+      reference to round-off. ``continuous`` uses the analytic derivatives;
+      its O(h) mismatch grows quickly wherever gravity makes the open-loop arm
+      unstable. A positions-only (step) trajectory gives huge ramp
+      velocities: give this controller a smooth (quintic) reference.
     * ``set_command``: ``τ`` = the last command (ROS 1 JointEffortController).
     * holding: gravity (and friction at rest) of the activation pose from the
       model, or zero without a model.
@@ -494,7 +500,12 @@ class JointEffortController(Controller):
 
     name = "joint_effort_controller"
     COMMAND_INTERFACE = "effort"
-    PARAMETERS: ClassVar[dict[str, ParamSpec]] = {}
+    PARAMETERS: ClassVar[dict[str, ParamSpec]] = {
+        "feedforward": ParamSpec("discrete", "derivatives of the reference for inverse dynamics: discrete "
+                                 "(finite differences at the control period, exact for a ZOH plant) or "
+                                 "continuous (analytic spline derivatives)", ("discrete", "continuous")),
+        "period": ParamSpec(0.001, "control period h of the discrete feedforward, s", PERIOD),
+    }
 
     def _require_model(self) -> None:
         if self.model is None and self._trajectory is not None:
@@ -505,6 +516,8 @@ class JointEffortController(Controller):
         self._require_model()
         self._tau = np.zeros(N_JOINTS)
         self._hold_tau = np.zeros(N_JOINTS)
+        self._discrete = v["feedforward"] == "discrete"
+        self._h = v["period"]
 
     def _on_activate(self, t, q, qd) -> None:
         self._require_model()
@@ -525,7 +538,15 @@ class JointEffortController(Controller):
     def _compute(self, t, q, qd):
         traj = self._trajectory
         if traj is not None:
-            q_d, qd_d, qdd_d = traj.sample(t)
+            if self._discrete:
+                h = self._h
+                q_prev = traj.sample(t - h)[0]
+                q_d = traj.sample(t)[0]
+                q_next = traj.sample(t + h)[0]
+                qd_d = (q_d - q_prev) / h
+                qdd_d = (q_next - 2.0 * q_d + q_prev) / (h * h)
+            else:
+                q_d, qd_d, qdd_d = traj.sample(t)
             tau = np.array(self.model.inverse_dynamics(q_d, qd_d, qdd_d), dtype=float)
         elif self._command is not None:
             tau = self._command.copy()

@@ -34,7 +34,7 @@ import numpy as np
 
 from panda_bench_sim.panda import JOINT_NAMES, joint_index
 
-__all__ = ["Trajectory", "step_schedule", "quintic_schedule", "quintic_move"]
+__all__ = ["Trajectory", "step_schedule", "quintic_schedule", "quintic_move", "trajectory_from_msg"]
 
 _N_COEF = 6  # quintic: powers 0..5
 _HOLD_POWERS = np.zeros(_N_COEF)
@@ -374,3 +374,21 @@ def quintic_schedule(t_switches, poses, duration: float, q_start=None) -> Trajec
 def quintic_move(t0: float, duration: float, q_from, q_to) -> Trajectory:
     """One minimum-jerk move from ``q_from`` at ``t0`` to ``q_to`` at ``t0 + duration`` (holds outside)."""
     return quintic_schedule([t0], [q_to], duration, q_start=q_from)
+
+
+def trajectory_from_msg(msg) -> Trajectory:
+    """A trajectory_msgs/JointTrajectory (rclpy or rosbags object, read by attribute) → Trajectory.
+
+    Absolute point times are (header stamp + time_from_start) in integer nanoseconds, converted
+    to seconds once, so a live node, the in-process engine and the analysis of a bag sample
+    bit-identical references.
+    """
+    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    times = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec) * 1e-9 for p in msg.points]
+
+    def column(attr):
+        rows = [list(getattr(p, attr)) for p in msg.points]
+        return rows if rows and all(len(r) for r in rows) else None
+
+    return Trajectory.from_points(list(msg.joint_names), 0.0, times, [list(p.positions) for p in msg.points],
+                                  column("velocities"), column("accelerations"))

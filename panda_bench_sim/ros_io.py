@@ -75,3 +75,61 @@ def isolated_env(domain_id: int, base=None) -> dict:
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+# -- message conversions shared by the nodes and the in-process engine ---------------------------
+
+def trajectory_to_msg(trajectory, stamp: int = 0):
+    """A :class:`~panda_bench_controllers.trajectory.Trajectory` as trajectory_msgs/JointTrajectory.
+
+    Point times become ``time_from_start`` in whole nanoseconds after ``stamp`` (ns); the receiver
+    rebuilds absolute times as stamp + time_from_start, which is exact in integer nanoseconds.
+    """
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    msg = JointTrajectory()
+    set_stamp(msg.header.stamp, stamp)
+    msg.joint_names = list(trajectory.joint_names)
+    for k, t in enumerate(trajectory.times):
+        point = JointTrajectoryPoint()
+        point.positions = float_array(trajectory.positions[k])
+        if trajectory.velocities is not None:
+            point.velocities = float_array(trajectory.velocities[k])
+        if trajectory.accelerations is not None:
+            point.accelerations = float_array(trajectory.accelerations[k])
+        sec, nanosec = divmod(int(round(t * NS_PER_S)) - stamp, NS_PER_S)
+        point.time_from_start = Duration(sec=sec, nanosec=nanosec)
+        msg.points.append(point)
+    return msg
+
+
+def trajectory_from_msg(msg):
+    """trajectory_msgs/JointTrajectory → Trajectory (joint columns reordered by name)."""
+    from panda_bench_controllers.trajectory import trajectory_from_msg as convert
+
+    return convert(msg)
+
+
+def wrench_msg(stamp: int, link: str, force, torque=(0.0, 0.0, 0.0)):
+    """geometry_msgs/WrenchStamped for the ``disturbance`` topic (world frame, at the link's CoM)."""
+    from geometry_msgs.msg import WrenchStamped
+
+    msg = WrenchStamped()
+    set_stamp(msg.header.stamp, stamp)
+    msg.header.frame_id = link
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
+    msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(v) for v in torque)
+    return msg
+
+
+def joint_state_msg(msg, stamp: int, q=None, qd=None, tau=None):
+    """Fill a reusable sensor_msgs/JointState (names set once by the caller) for one tick."""
+    set_stamp(msg.header.stamp, stamp)
+    if q is not None:
+        msg.position = float_array(q)
+    if qd is not None:
+        msg.velocity = float_array(qd)
+    if tau is not None:
+        msg.effort = float_array(tau)
+    return msg

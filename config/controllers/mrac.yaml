@@ -1,0 +1,3 @@
+controller_node:
+  ros__parameters:
+    controller: mrac

@@ -1,0 +1,410 @@
+"""PandaPlant / PandaModel against independent physics: gravity from the REFERENCE tables, clamps,
+friction, wrenches, holding, model queries, preset validation and divergence (no ROS)."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from panda_bench_sim.config import ConfigError
+from panda_bench_sim.core import (PandaModel, PandaPlant, SimulationDiverged, friction_torque, load_preset)
+from panda_bench_sim.panda import (P1_LEFT_BIN, P3_RIGHT_BIN, Q_MAX, Q_MIN, QD_MAX, READY_POSE, TAU_MAX)
+
+G = 9.81
+
+# ---------------------------------------------------------------- REFERENCE.md tables, typed in here
+# §2 joint origins (parent -> child): xyz, rpy; every axis local z. The flange (link8) is fixed.
+JOINT_ORIGINS = [
+    ((0.0, 0.0, 0.333), (0.0, 0.0, 0.0)),
+    ((0.0, 0.0, 0.0), (-math.pi / 2, 0.0, 0.0)),
+    ((0.0, -0.316, 0.0), (math.pi / 2, 0.0, 0.0)),
+    ((0.0825, 0.0, 0.0), (math.pi / 2, 0.0, 0.0)),
+    ((-0.0825, 0.384, 0.0), (-math.pi / 2, 0.0, 0.0)),
+    ((0.0, 0.0, 0.0), (math.pi / 2, 0.0, 0.0)),
+    ((0.088, 0.0, 0.0), (math.pi / 2, 0.0, 0.0)),
+]
+FLANGE_XYZ = (0.0, 0.0, 0.107)
+# §3 Gaz et al. 2019: links 1..7 mass (kg) and CoM in the link frame (m).
+GAZ_MASS = [4.970684, 0.646926, 3.228604, 3.587895, 1.225946, 1.666555, 0.735522]
+GAZ_COM = [(3.875e-3, 2.081e-3, -0.04762), (-3.141e-3, -2.872e-2, 3.495e-3), (2.7518e-2, 3.9252e-2, -6.6502e-2),
+           (-5.317e-2, 0.104419, 2.7454e-2), (-1.1953e-2, 4.1065e-2, -3.8437e-2),
+           (6.0149e-2, -1.4117e-2, -1.0517e-2), (1.0517e-2, -4.252e-3, 6.1597e-2)]
+# §4 original Gazebo model: links 1..7 plus link8 (0.001 kg at the flange origin, rigid with link 7).
+GZ_MASS = [2.34471, 2.36414, 2.38050, 2.42754, 3.49611, 1.46736, 0.45606]
+GZ_COM = [(0.000011, -0.031266, -0.069373), (-0.000013, -0.070322, 0.031178), (0.044348, 0.024928, -0.038130),
+          (-0.038550, 0.039526, 0.024716), (-0.000064, 0.038412, -0.109970), (0.051002, 0.006933, 0.006169),
+          (0.0, 0.0, 0.0)]
+GZ_LINK8_MASS = 0.001
+# §3 friction.
+PHI = np.array([[0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489],
+                [5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336],
+                [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526]])
+
+RANDOM_POSE = np.random.default_rng(7).uniform(Q_MIN + 0.1, Q_MAX - 0.1)
+POSES = {"ready": READY_POSE, "P1": P1_LEFT_BIN, "P3": P3_RIGHT_BIN, "random": RANDOM_POSE}
+
+
+def _rot_x(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_z(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def forward_kinematics(q):
+    """World origin o_j, axis z_j and rotation R_j of joint frames 1..7 (base at the world origin)."""
+    R, p = np.eye(3), np.zeros(3)
+    origins, axes, rotations = [], [], []
+    for (xyz, (roll, pitch, yaw)), qj in zip(JOINT_ORIGINS, q):
+        assert pitch == 0.0 and yaw == 0.0  # the Panda's joint origins only roll
+        p = p + R @ np.array(xyz)
+        R = R @ _rot_x(roll) @ _rot_z(qj)
+        origins.append(p)
+        axes.append(R[:, 2])
+        rotations.append(R)
+    return origins, axes, rotations
+
+
+def point_masses(q, masses, coms, extra=()):
+    """World CoM of every link 1..7, plus ``extra`` (mass, point in the flange frame) rigid with link 7."""
+    origins, _, rotations = forward_kinematics(q)
+    points = [(m, o + R @ np.array(c)) for m, c, o, R in zip(masses, coms, origins, rotations)]
+    flange = origins[6] + rotations[6] @ np.array(FLANGE_XYZ)
+    for m, c in extra:
+        points.append((m, flange + rotations[6] @ np.array(c)))
+    return points, flange
+
+
+def gravity_by_hand(q, masses, coms, extra=()):
+    """Holding torque g(q): τ_j = −Σ_{i ≥ j} (z_j × (c_i − o_j)) · (m_i g), g = (0, 0, −9.81)."""
+    origins, axes, _ = forward_kinematics(q)
+    points, _ = point_masses(q, masses, coms, extra)
+    g = np.array([0.0, 0.0, -G])
+    tau = np.zeros(7)
+    for j in range(7):
+        # Link i (and anything fixed to link 7) hangs below joint j exactly when i >= j.
+        for i, (m, c) in enumerate(points):
+            if min(i, 6) >= j:
+                tau[j] -= np.cross(axes[j], c - origins[j]) @ (m * g)
+    return tau
+
+
+@pytest.fixture(scope="module")
+def gaz():
+    return load_preset("gaz2019")
+
+
+@pytest.fixture(scope="module")
+def plant(gaz):
+    p = PandaPlant(gaz)
+    yield p
+    p.close()
+
+
+@pytest.fixture(scope="module")
+def plant_gc(gaz):
+    p = PandaPlant(gaz, gravity_compensation=True)
+    yield p
+    p.close()
+
+
+def write_preset(tmp_path: Path, text: str, name="custom.yaml") -> str:
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+# ---------------------------------------------------------------------------- gravity
+@pytest.mark.parametrize("pose", POSES, ids=list(POSES))
+def test_gravity_matches_hand_computation_from_reference_tables(plant, pose):
+    q = POSES[pose]
+    expected = gravity_by_hand(q, GAZ_MASS, GAZ_COM)
+    np.testing.assert_allclose(plant.gravity(q), expected, rtol=0, atol=1e-6)
+    # Not trivially zero: the shoulder carries several N·m at every one of these poses.
+    assert np.abs(expected[1]) > 1.0 or np.abs(expected[3]) > 1.0
+
+
+@pytest.mark.parametrize("pose", POSES, ids=list(POSES))
+def test_gazebo_reference_gravity_matches_section4_inertials(pose):
+    q = POSES[pose]
+    with PandaPlant(load_preset("gazebo_reference")) as p:
+        expected = gravity_by_hand(q, GZ_MASS, GZ_COM, extra=[(GZ_LINK8_MASS, (0.0, 0.0, 0.0))])
+        np.testing.assert_allclose(p.gravity(q), expected, rtol=0, atol=1e-6)
+        # The two presets are different arms: the hand computation must tell them apart.
+        assert np.abs(expected - gravity_by_hand(q, GAZ_MASS, GAZ_COM)).max() > 0.1
+
+
+def test_flange_position_matches_hand_kinematics(plant):
+    for q in POSES.values():
+        plant.reset(q)
+        _, flange = point_masses(q, GAZ_MASS, GAZ_COM)
+        np.testing.assert_allclose(plant.link_position("panda_link8"), flange, atol=1e-9)
+
+
+def test_payload_adds_analytic_gravity_torque_on_joint2(tmp_path, plant):
+    path = write_preset(tmp_path, "urdf: panda.urdf\nfriction: null\npayload:\n  mass: 1.0\n  com: [0.0, 0.0, 0.0]\n")
+    q = READY_POSE
+    origins, axes, _ = forward_kinematics(q)
+    _, flange = point_masses(q, GAZ_MASS, GAZ_COM)
+    # Joint 2's axis is horizontal at q1 = 0; the lever arm of a vertical force is the horizontal
+    # distance from the axis to the flange, perpendicular to the axis.
+    assert abs(axes[1][2]) < 1e-12
+    lever = np.cross(axes[1], flange - origins[1])[2]
+    expected_delta = 1.0 * G * lever
+    assert abs(expected_delta) > 1.0
+    with PandaPlant(load_preset(path)) as loaded:
+        delta = loaded.gravity(q) - plant.gravity(q)
+    assert delta[1] == pytest.approx(expected_delta, abs=1e-6)
+    # ... and everywhere, it is the hand computation with one more point mass at the flange.
+    np.testing.assert_allclose(delta, gravity_by_hand(q, [0.0] * 7, GAZ_COM, extra=[(1.0, (0.0, 0.0, 0.0))]),
+                               atol=1e-6)
+
+
+# ---------------------------------------------------------------------------- effort clamp
+def test_hard_clamp_clips_to_tau_max_and_reports_applied(plant):
+    plant.reset(READY_POSE)
+    inside = 0.5 * TAU_MAX * np.array([1, -1, 1, -1, 1, -1, 1])
+    np.testing.assert_array_equal(plant.set_effort(inside), inside)
+    np.testing.assert_array_equal(plant.state()[2], inside)
+    wild = np.array([200.0, -200.0, 87.5, -1e6, 12.01, -50.0, 1e9])
+    applied = plant.set_effort(wild)
+    np.testing.assert_array_equal(applied, np.clip(wild, -TAU_MAX, TAU_MAX))
+    np.testing.assert_array_equal(plant.state()[2], applied)
+    plant.step()
+    np.testing.assert_array_equal(plant.state()[2], applied)  # held through the step (zero-order hold)
+
+
+def soft_range_by_hand(q, qd, k_p=100.0, k_v=40.0):
+    """REFERENCE §4: Gazebo's soft effort limits."""
+    v_lo = np.clip(-k_p * (q - Q_MIN), -QD_MAX, QD_MAX)
+    v_hi = np.clip(-k_p * (q - Q_MAX), -QD_MAX, QD_MAX)
+    return np.clip(-k_v * (qd - v_lo), -TAU_MAX, TAU_MAX), np.clip(-k_v * (qd - v_hi), -TAU_MAX, TAU_MAX)
+
+
+def test_gazebo_soft_clamp_shrinks_range_near_position_limits():
+    with PandaPlant(load_preset("gazebo_reference")) as p:
+        # Near the upper limit of joints 1-3, the lower limit of 4-7, with various velocities.
+        q = np.array([Q_MAX[0] - 0.005, Q_MAX[1] - 0.001, Q_MAX[2] - 0.05, Q_MIN[3] + 0.004, Q_MIN[4] + 0.0,
+                      Q_MIN[5] + 0.01, 0.0])
+        qd = np.array([0.0, 0.3, -0.2, 0.0, -0.1, 0.05, 0.0])
+        p.reset(q, qd)
+        lo, hi = soft_range_by_hand(q, qd)
+        assert hi[0] == pytest.approx(20.0) and lo[3] == pytest.approx(-16.0)  # the formula at work
+        for command in (TAU_MAX * 10, -TAU_MAX * 10, np.zeros(7)):
+            applied = p.set_effort(command)
+            np.testing.assert_allclose(applied, np.clip(command, lo, hi), atol=1e-12)
+            np.testing.assert_allclose(p.state()[2], applied, atol=1e-12)
+        # Far from the limits at rest the whole ±τ_max range is available.
+        p.reset(READY_POSE)
+        np.testing.assert_allclose(p.set_effort(TAU_MAX * 10), TAU_MAX)
+
+
+# ---------------------------------------------------------------------------- friction
+def test_friction_function_zero_at_rest_and_opposes_motion():
+    np.testing.assert_array_equal(friction_torque(PHI, np.zeros(7)), np.zeros(7))
+    assert np.array_equal(friction_torque(None, np.ones(7)), np.zeros(7))
+    for speed in (0.06, 0.2, 1.0, 2.5):
+        qd = np.array([1, -1, 1, -1, 1, -1, 1]) * speed
+        assert np.all(np.abs(qd) > np.abs(PHI[2]))
+        tau = friction_torque(PHI, qd)
+        np.testing.assert_array_equal(np.sign(tau), np.sign(qd))
+        np.testing.assert_array_equal(np.sign(friction_torque(PHI, -qd)), -np.sign(qd))
+    # Value check against the formula at one speed.
+    qd = np.full(7, 0.3)
+    by_hand = PHI[0] / (1 + np.exp(-PHI[1] * (qd + PHI[2]))) - PHI[0] / (1 + np.exp(-PHI[1] * PHI[2]))
+    np.testing.assert_allclose(friction_torque(PHI, qd), by_hand, rtol=1e-12)
+
+
+def test_friction_decelerates_a_gravity_compensated_joint(plant_gc):
+    qd0 = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+    plant_gc.reset(READY_POSE, qd0)
+    plant_gc.set_effort(np.zeros(7))
+    energies, speeds = [], []
+    for _ in range(10):
+        q, qd, _ = plant_gc.state()
+        energies.append(0.5 * qd @ plant_gc.mass_matrix(q) @ qd)
+        speeds.append(qd[3])
+        plant_gc.step(50)
+    # Gravity is compensated and nothing else drives the arm: friction only removes energy.
+    assert np.all(np.diff(energies) < 0)
+    assert np.all(np.diff(speeds) < 0) and speeds[-1] < 0.8 * speeds[0]
+
+
+def test_no_friction_preset_keeps_energy(tmp_path):
+    # Control for the test above: without friction the same motion keeps its kinetic energy.
+    path = write_preset(tmp_path, "urdf: panda.urdf\nfriction: null\n")
+    with PandaPlant(load_preset(path), gravity_compensation=True) as p:
+        p.reset(READY_POSE, np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]))
+        q, qd, _ = p.state()
+        e0 = 0.5 * qd @ p.mass_matrix(q) @ qd
+        p.step(450)
+        q, qd, _ = p.state()
+        assert 0.5 * qd @ p.mass_matrix(q) @ qd == pytest.approx(e0, rel=0.02)
+
+
+# ---------------------------------------------------------------------------- wrench, hold
+@pytest.mark.parametrize("force", [(20.0, 0.0, 0.0), (0.0, -20.0, 0.0), (14.0, 14.0, 0.0)])
+def test_wrench_on_link7_moves_flange_along_force(plant_gc, force):
+    plant_gc.reset(READY_POSE)
+    p0 = plant_gc.link_position("panda_link8")
+    plant_gc.set_wrench("panda_link7", force)
+    plant_gc.step(30)
+    d = plant_gc.link_position("panda_link8") - p0
+    assert np.linalg.norm(d) > 1e-3
+    assert d @ np.array(force) / (np.linalg.norm(d) * np.linalg.norm(force)) > 0.9
+    # Clearing the wrench: with gravity compensated and friction the arm now only slows down.
+    plant_gc.clear_wrench()
+    qd_before = np.linalg.norm(plant_gc.state()[1])
+    plant_gc.step(5)
+    assert np.linalg.norm(plant_gc.state()[1]) < qd_before
+
+
+def test_wrench_rejects_unknown_link(plant):
+    with pytest.raises(KeyError, match="panda_link99"):
+        plant.set_wrench("panda_link99", (1.0, 0.0, 0.0))
+
+
+def test_gravity_command_holds_ready_pose_for_two_seconds(plant):
+    plant.reset(READY_POSE)
+    worst = 0.0
+    for _ in range(2000):
+        q = plant.state()[0]
+        plant.set_effort(plant.gravity(q))
+        plant.step()
+        worst = max(worst, np.abs(plant.state()[0] - READY_POSE).max())
+    assert worst < 1e-4
+    # Control: without the command the arm falls well beyond that within the same time.
+    plant.reset(READY_POSE)
+    plant.step(200)
+    assert np.abs(plant.state()[0] - READY_POSE).max() > 0.01
+
+
+# ---------------------------------------------------------------------------- model queries
+def test_mass_matrix_symmetric_positive_definite(plant):
+    for q in POSES.values():
+        M = plant.mass_matrix(q)
+        assert M.shape == (7, 7)
+        np.testing.assert_allclose(M, M.T, atol=1e-10)
+        assert np.linalg.eigvalsh(0.5 * (M + M.T)).min() > 0
+
+
+def test_inverse_dynamics_at_rest_is_gravity(plant):
+    for q in POSES.values():
+        np.testing.assert_allclose(plant.inverse_dynamics(q, np.zeros(7), np.zeros(7)), plant.gravity(q),
+                                   atol=1e-12)
+
+
+def test_inverse_dynamics_adds_friction_to_rigid_body(plant):
+    q, qd, qdd = P1_LEFT_BIN, np.array([0.3, -0.2, 0.1, 0.4, -0.5, 0.2, 0.6]), np.linspace(-1, 1, 7)
+    rigid = plant.rigid_body_inverse_dynamics(q, qd, qdd)
+    np.testing.assert_allclose(plant.inverse_dynamics(q, qd, qdd), rigid + friction_torque(PHI, qd), atol=1e-12)
+    # The rigid part is M q̈ + (terms independent of q̈).
+    np.testing.assert_allclose(rigid - plant.rigid_body_inverse_dynamics(q, qd, np.zeros(7)),
+                               plant.mass_matrix(q) @ qdd, atol=1e-9)
+
+
+def test_model_and_plant_agree(gaz, plant):
+    model = PandaModel(gaz)
+    try:
+        qd, qdd = np.array([0.1, 0.2, -0.3, 0.4, -0.5, 0.6, -0.7]), np.linspace(0.5, -0.5, 7)
+        for q in POSES.values():
+            np.testing.assert_allclose(model.gravity(q), plant.gravity(q), atol=1e-12)
+            np.testing.assert_allclose(model.mass_matrix(q), plant.mass_matrix(q), atol=1e-12)
+            np.testing.assert_allclose(model.inverse_dynamics(q, qd, qdd), plant.inverse_dynamics(q, qd, qdd),
+                                       atol=1e-12)
+    finally:
+        model.close()
+
+
+def test_model_queries_do_not_disturb_the_plant(gaz):
+    with PandaPlant(gaz) as a, PandaPlant(gaz) as b:
+        a.reset(READY_POSE)
+        b.reset(READY_POSE)
+        for _ in range(20):
+            a.step()
+            b.gravity(P1_LEFT_BIN)
+            b.mass_matrix(P3_RIGHT_BIN)
+            b.step()
+        np.testing.assert_array_equal(a.state()[0], b.state()[0])
+        np.testing.assert_array_equal(a.state()[1], b.state()[1])
+
+
+# ---------------------------------------------------------------------------- presets
+def test_unknown_preset_names_it_and_lists_known():
+    with pytest.raises(ConfigError) as info:
+        load_preset("no_such_plant")
+    text = str(info.value)
+    assert "no_such_plant" in text and "gaz2019" in text and "gazebo_reference" in text
+    assert "\n" not in text
+
+
+def test_preset_unknown_key(tmp_path):
+    path = write_preset(tmp_path, "urdf: panda.urdf\njoint_dampin: 0.5\n")
+    with pytest.raises(ConfigError) as info:
+        load_preset(path)
+    assert info.value.source == path and info.value.key == "joint_dampin"
+    assert str(info.value).startswith(f"{path}: joint_dampin:") and "\n" not in str(info.value)
+
+
+def test_preset_nested_unknown_key(tmp_path):
+    path = write_preset(tmp_path, "urdf: panda.urdf\nfriction:\n  phi1: 0.1\n  phi2: 1\n  phi3: 0\n  phi4: 2\n")
+    with pytest.raises(ConfigError) as info:
+        load_preset(path)
+    assert info.value.source == path and info.value.key == "friction.phi4"
+
+
+def test_preset_missing_urdf_file(tmp_path):
+    missing = tmp_path / "nowhere.urdf"
+    path = write_preset(tmp_path, f"urdf: {missing}\n")
+    with pytest.raises(ConfigError) as info:
+        load_preset(path)
+    assert info.value.source == path and info.value.key == "urdf"
+    assert str(missing) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_preset_malformed_urdf(tmp_path):
+    urdf = tmp_path / "broken.urdf"
+    urdf.write_text('<?xml version="1.0"?>\n<robot name="panda">\n  <link name="a">\n</robot>\n')
+    path = write_preset(tmp_path, f"urdf: {urdf}\n")
+    preset = load_preset(path)
+    with pytest.raises(ConfigError) as info:
+        PandaPlant(preset)
+    assert info.value.source == str(urdf)
+    assert "malformed URDF" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_preset_urdf_that_is_not_a_panda(tmp_path):
+    urdf = tmp_path / "box.urdf"
+    urdf.write_text('<?xml version="1.0"?>\n<robot name="box"><link name="a"/></robot>\n')
+    with pytest.raises(ConfigError) as info:
+        PandaPlant(load_preset(write_preset(tmp_path, f"urdf: {urdf}\n")))
+    assert info.value.source == str(urdf) and "panda_joint1" in str(info.value)
+
+
+def test_preset_bad_value_names_key(tmp_path):
+    path = write_preset(tmp_path, "urdf: panda.urdf\njoint_damping: [1, 2, 3]\n")
+    with pytest.raises(ConfigError) as info:
+        load_preset(path)
+    assert info.value.key == "joint_damping"
+
+
+# ---------------------------------------------------------------------------- divergence
+def test_divergence_on_huge_velocity_names_joint(plant):
+    qd = np.zeros(7)
+    qd[4] = 80.0  # far beyond joint 5's 2.61 rad/s
+    plant.reset(READY_POSE, qd)
+    with pytest.raises(SimulationDiverged, match="panda_joint5"):
+        plant.step()
+    plant.reset(READY_POSE)  # the plant is usable again after a reset
+    plant.step(3)
+
+
+def test_divergence_on_huge_wrench(plant):
+    plant.reset(READY_POSE)
+    plant.set_wrench("panda_link7", (1e6, 0.0, 0.0))
+    with pytest.raises(SimulationDiverged, match=r"panda_joint\d"):
+        plant.step(100)
+    plant.reset(READY_POSE)
