@@ -563,20 +563,24 @@ class JointEffortController(Controller):
 
 
 # ---------------------------------------------------------------------------- AIC
-def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, *, sigma_q, sigma_qdot, sigma_mu, sigma_mudot, k_mu, k_a, h):
+def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, *, sigma_q, sigma_qdot, sigma_mu, sigma_mudot, k_mu, k_a, h,
+             beta=1.0):
     """One AIC tick written literally from REFERENCE.md §6; returns the new ``(μ, μ', μ'', u)``.
 
     Vectorised over joints (arguments are arrays or scalars). All right-hand
     sides use the old beliefs, then explicit Euler; the action uses the new
     μ, μ'. :class:`ActiveInferenceController` compiles this function into a
     matrix once, so this is the single statement of the law.
+
+    ``beta`` is the attractor rate of the generative model (see the class
+    docstring); ``beta = 1`` is the reference code exactly.
     """
-    e_q = q - mu                    # sensory prediction error, position
-    e_qd = qd - mu_p                # sensory prediction error, velocity
-    e_mu = mu_p + mu - mu_d         # state prediction error, first order
-    e_mud = mu_pp + mu_p            # state prediction error, second order
-    d_mu = mu_p - k_mu * (-e_q / sigma_q + e_mu / sigma_mu)
-    d_mu_p = mu_pp - k_mu * (-e_qd / sigma_qdot + e_mu / sigma_mu + e_mud / sigma_mudot)
+    e_q = q - mu                      # sensory prediction error, position
+    e_qd = qd - mu_p                  # sensory prediction error, velocity
+    e_mu = mu_p + beta * (mu - mu_d)  # state prediction error, first order: μ' − f(μ)
+    e_mud = mu_pp + beta * mu_p       # state prediction error, second order: μ'' − (∂f/∂μ) μ'
+    d_mu = mu_p - k_mu * (-e_q / sigma_q + beta * e_mu / sigma_mu)
+    d_mu_p = mu_pp - k_mu * (-e_qd / sigma_qdot + e_mu / sigma_mu + beta * e_mud / sigma_mudot)
     d_mu_pp = -k_mu * e_mud / sigma_mudot
     mu = mu + h * d_mu
     mu_p = mu_p + h * d_mu_p
@@ -611,14 +615,33 @@ class ActiveInferenceController(Controller):
     reference code — the node and the engine guarantee the rate), all
     right-hand sides use the old beliefs, then explicit Euler::
 
-        μ̇   = μ'  − k_μ [ −(q − μ)/σ_q + (μ' + μ − μ_d)/σ_μ ]
-        μ̇'  = μ'' − k_μ [ −(q̇ − μ')/σ_q' + (μ' + μ − μ_d)/σ_μ + (μ'' + μ')/σ_μ' ]
-        μ̇'' = −k_μ (μ'' + μ')/σ_μ'
+        μ̇   = μ'  − k_μ [ −(q − μ)/σ_q + β e_μ/σ_μ ]
+        μ̇'  = μ'' − k_μ [ −(q̇ − μ')/σ_q' + e_μ/σ_μ + β e_μ'/σ_μ' ]
+        μ̇'' = −k_μ e_μ'/σ_μ'
         μ += h μ̇,  μ' += h μ̇',  μ'' += h μ̇''
         u  ← u − h k_a [ (q̇ − μ')/σ_q' + (q − μ)/σ_q ]      (new μ, μ')
 
+    with the state prediction errors e_μ = μ' + β(μ − μ_d), e_μ' = μ'' + β μ'.
     τ = u; μ_d is the sampled reference position (or the command / hold pose).
     Activation sets μ = q, μ' = q̇, μ'' = 0, u = 0.
+
+    Attractor rate β (``beta``, 1/s, per joint). The reference code's
+    generative model is the attractor f(μ) = μ_d − μ, a fixed unit rate: with
+    fast perception the loop approaches q̇ ≈ −(q − μ_d), a 1 s time constant
+    whatever σ, k_μ, k_a (a 2 rad step is still 2·e⁻⁴ ≈ 0.037 rad away after
+    4 s). ``beta`` generalises the prior to f(μ) = β(μ_d − μ). In generalised
+    coordinates the model predicts μ' = f(μ) and μ'' = (∂f/∂μ) μ' = −β μ', so
+
+        F = |q − μ|²/σ_q + |q̇ − μ'|²/σ_q' + |μ' + β(μ − μ_d)|²/σ_μ + |μ'' + β μ'|²/σ_μ'
+
+    and (½ of) its gradient, which the updates above descend, is::
+
+        ∂F/∂μ   = −(q − μ)/σ_q + β e_μ/σ_μ
+        ∂F/∂μ'  = −(q̇ − μ')/σ_q' + e_μ/σ_μ + β e_μ'/σ_μ'
+        ∂F/∂μ'' = e_μ'/σ_μ'
+
+    The action's gradient (through the sensory errors only) does not involve
+    β. ``beta = 1`` is the reference code exactly (REFERENCE.md §6).
 
     Why a matrix: the tick is linear in ``z = [μ, μ', μ'', u, q, q̇, μ_d]``
     (49 numbers), so :func:`aic_step` — the literal equations — is compiled at
@@ -641,13 +664,16 @@ class ActiveInferenceController(Controller):
         "k_mu": ParamSpec(11.67, "belief update (perception) learning rate k_μ", NONNEG),
         "k_a": ParamSpec(700.0, "action learning rate k_a (Gazebo reference code; real robot 200)", NONNEG),
         "period": ParamSpec(0.001, "integration step h, s (fixed, as in the reference code)", PERIOD),
+        "beta": ParamSpec(_vec(1.0), "attractor rate β of the generative model f(μ) = β(μ_d − μ), 1/s "
+                          "(1 = reference code)", POSITIVE),
     }
 
     def _on_configure(self, v: dict) -> None:
         self._period = v["period"]
+        self._beta = v["beta"]
         self._sig = np.stack((v["sigma_q"], v["sigma_qdot"], v["sigma_mu"], v["sigma_mudot"]))
         gains = dict(sigma_q=v["sigma_q"], sigma_qdot=v["sigma_qdot"], sigma_mu=v["sigma_mu"],
-                     sigma_mudot=v["sigma_mudot"], k_mu=v["k_mu"], k_a=v["k_a"], h=v["period"])
+                     sigma_mudot=v["sigma_mudot"], k_mu=v["k_mu"], k_a=v["k_a"], h=v["period"], beta=v["beta"])
         self._A = _compile_linear(lambda *z: aic_step(*z, **gains), 7)
         n = N_JOINTS
         # z = [μ, μ', μ'', u, q, q̇, μ_d]; two buffers: the current one and the previous tick's
@@ -692,12 +718,16 @@ class ActiveInferenceController(Controller):
         return z_next[21:28].copy()
 
     def prediction_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q − μ, q̇ − μ', μ' + μ − μ_d, μ'' + μ')`` of the last tick, before its step."""
+        """``(q − μ, q̇ − μ', μ' + β(μ − μ_d), μ'' + β μ')`` of the last tick, before its step."""
         mu, mu_p, mu_pp, _, q, qd, mu_d = self._z_prev.reshape(7, N_JOINTS)
-        return q - mu, qd - mu_p, mu_p + mu - mu_d, mu_pp + mu_p
+        beta = self._beta
+        return q - mu, qd - mu_p, mu_p + beta * (mu - mu_d), mu_pp + beta * mu_p
 
     def free_energy(self) -> float:
-        """F = |q − μ|²/σ_q + |q̇ − μ'|²/σ_q' + |μ' + μ − μ_d|²/σ_μ + |μ'' + μ'|²/σ_μ' (pre-step beliefs)."""
+        """F = |q − μ|²/σ_q + |q̇ − μ'|²/σ_q' + |μ' + β(μ − μ_d)|²/σ_μ + |μ'' + β μ'|²/σ_μ'.
+
+        Of the pre-step beliefs (no ½, as published); β = 1 is the reference code's F.
+        """
         e = np.stack(self.prediction_errors())
         return float(np.sum(e * e / self._sig))
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .panda import JOINT_NAMES, N_JOINTS
+from .panda import JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN
 
 __all__ = ["Kinematics", "FLANGE_LINK"]
 
@@ -222,8 +222,6 @@ class Kinematics:
 
     def moving_links(self) -> tuple[str, ...]:
         """Links whose frame origin moves with the joints (panda_link0..2 origins never do)."""
-        from .panda import Q_MAX, Q_MIN
-
         # Deterministic sample of in-limit configurations; a fixed origin has zero spread over all of them.
         Q = np.random.default_rng(0).uniform(Q_MIN, Q_MAX, size=(8, N_JOINTS))
         return tuple(link for link in self.link_names if np.ptp(self.positions_many(Q, link), axis=0).max() > 1e-9)

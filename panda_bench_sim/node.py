@@ -20,6 +20,7 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -57,9 +58,13 @@ class SimNode(Node):
         self.declare_parameter("gravity_compensation", False,
                                _descriptor("add g(q) inside the plant (Franka's effort-without-gravity convention)"))
         self.declare_parameter("autostart", False, _descriptor("start stepping right away instead of waiting for ~/start"))
+        self.declare_parameter("required_state_subscribers", 0, ParameterDescriptor(
+            description="~/start is refused until joint_states has this many matched subscriptions (no lost ticks)"))
+        self.declare_parameter("required_clock_subscribers", 0, ParameterDescriptor(
+            description="~/start is refused until clock has this many matched subscriptions"))
         p = {name: self.get_parameter(name).value for name in
              ("plant", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout", "stop_time",
-              "gravity_compensation", "autostart")}
+              "gravity_compensation", "autostart", "required_state_subscribers", "required_clock_subscribers")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
@@ -81,6 +86,8 @@ class SimNode(Node):
         self.period_ns = self.physics_ns * self.substeps
         self.lockstep_timeout = p["lockstep_timeout"]
         self.n_ticks = int(round(p["stop_time"] * NS_PER_S / self.period_ns)) if p["stop_time"] > 0 else None
+        self.required_subscribers = {"joint_states": p["required_state_subscribers"],
+                                     "clock": p["required_clock_subscribers"]}
 
         self.clock_pub = self.create_publisher(Clock, "clock", STREAM_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", STREAM_QOS)
@@ -138,6 +145,10 @@ class SimNode(Node):
             return False, "already running"
         if self.finished:
             return False, "run finished; call ~/reset first"
+        for topic, pub in (("joint_states", self.state_pub), ("clock", self.clock_pub)):
+            matched, required = pub.get_subscription_count(), self.required_subscribers[topic]
+            if matched < required:
+                return False, f"not wired yet: {topic} has {matched} of {required} subscriptions matched"
         self.running = True
         self.event(ev.RUN_STARTED, mode=self.mode, period_ns=self.period_ns, physics_ns=self.physics_ns,
                    ticks=self.n_ticks, plant=self.preset.name)
@@ -252,11 +263,15 @@ class SimNode(Node):
                        fail=False)
             return
         # A stamp in the past means now: it sorts before every pending entry and applies next step.
-        stamp = max(stamp, self.now_ns)
+        # Only during a run: between runs the clock still shows the last run's end, but the next run
+        # starts from t = 0 after ~/reset, so a wrench meant for it must keep its stamp.
+        if self.running:
+            stamp = max(stamp, self.now_ns)
         entry = (stamp, self._arrivals, link, force, torque)
         self._arrivals += 1
         pos = bisect.bisect_right([e[:2] for e in self._schedule], entry[:2], lo=self._next_disturbance)
         self._schedule.insert(pos, entry)
+        self.event("disturbance_scheduled", link=link, scheduled_ns=stamp, force=force, torque=torque)
 
     def _on_start(self, request, response):
         response.success, response.message = self.start()
@@ -326,16 +341,18 @@ def run_node(factory, name: str, args=None) -> int:
     except ConfigError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - the context may already be shut down by a signal
+                pass
+        rclpy.try_shutdown()
 
 
 class _SimRunner(SimNode):

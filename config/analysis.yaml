@@ -1,0 +1,22 @@
+# Parameters of `panda-bench analyze` (REFERENCE.md §9). Every number the analysis uses is set here, once,
+# and written next to the results (report "Metric definitions and parameters", metrics.json "parameters").
+# Pass another file with `panda-bench analyze RESULTS_DIR --params FILE`; keys it omits keep these values.
+
+metrics:                      # -> panda_bench_analysis.metrics.MetricParameters
+  abs_band_rad: 0.01          # joint band for time to reach / absolute settling, rad (max over joints)
+  rel_band: 0.02              # relative settling band, fraction of the step (0.02 = 2 %)
+  ee_band_m: 0.001            # end-effector band for time to reach and recovery, m
+  steady_window_s: 0.5        # steady-state error = mean |q_target - q| over the last part of a segment, s
+  hf_cutoff_hz: 10.0          # jitter: share of applied-torque power above this frequency (Welch), Hz
+  welch_nperseg: 1024         # Welch segment length, samples (clipped to the signal)
+  dominant_fmin_hz: 0.5       # lowest frequency considered for the dominant oscillation, Hz
+  recovery_band_rad: 0.01     # a push is recovered when every joint's deviation is back in this band and stays, rad
+  recovery_timeout_s: 3.0     # ... within this time after the push ends, s
+  saturation_tol: 1.0e-9      # |tau| >= tau_max - tol counts as saturated, N·m
+
+analysis:                     # how the analysis applies the metrics
+  rise_low: 0.1               # rise time from this fraction of the step ...
+  rise_high: 0.9              # ... to this one
+  min_step_rad: 0.05          # relative metrics (rise, 2 % settling, overshoot) only for joints moving at least this, rad
+  ee_link: panda_link8        # end-effector frame for the Cartesian metrics (the flange)
+  figure_dpi: 100             # resolution of the report's PNG figures

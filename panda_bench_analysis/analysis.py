@@ -1,0 +1,633 @@
+"""Per-run and per-suite metrics of recorded runs (REFERENCE.md §9), from :mod:`.bag` data and :mod:`.metrics`.
+
+A run is cut into **goal segments** at the reference's segment starts
+(:meth:`Trajectory.segment_starts`: the first point and the start of every
+motion); a segment lasts until the next one starts (the last until the data
+end) and its **target** is the reference position at its last sample. Per
+segment, in joint space and at the end effector (forward kinematics of the
+run's URDF, :class:`panda_bench_sim.kinematics.Kinematics`):
+
+* tracking error ``e = q_d(t) − q(t)`` (the moving reference) → IAE, ISE, ITAE, RMSE;
+* error to the target ``e_f = q_target − q(t)`` → time to reach (all joints in
+  the absolute band, held to the segment end), steady-state error;
+* the response ``q(t)`` from the measured start to the target → rise time,
+  relative (2 %) settling time, overshoot, for joints that move at least
+  ``min_step_rad``.
+
+Jitter, saturation and energy use the applied torque over the whole run.
+Each push (:class:`~.bag.Disturbance`) is judged on the deviation from the
+**undisturbed behaviour**: the same controller's run of the same reference on
+the same plant without pushes when the results hold one (lockstep runs are
+deterministic, so the difference is exactly the push's effect), else the
+reference itself. Every parameter comes from ``config/analysis.yaml`` and is
+written into the results.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field, fields
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from panda_bench_sim.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml
+from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
+
+from . import metrics as m
+from .bag import Disturbance, Results, RunData
+
+__all__ = ["AnalysisParameters", "load_parameters", "Segment", "RunAnalysis", "SuiteAnalysis", "goal_segments",
+           "analyze_run", "analyze_results", "find_baseline", "UNITS", "DEFINITIONS", "PAPER_LABELS"]
+
+DEFAULT_PARAMETERS = "analysis.yaml"
+
+# Paper's names of our controllers (REFERENCE.md §1).
+PAPER_LABELS = {
+    "joint_effort_controller": "effort",
+    "joint_position_controller": "position",
+    "joint_velocity_controller": "velocity",
+    "aic": "AIC",
+    "mrac": "MRAC",
+}
+
+
+# ---------------------------------------------------------------------------------- parameters
+_ANALYSIS_KEYS = {"rise_low": float, "rise_high": float, "min_step_rad": float, "ee_link": str, "figure_dpi": float}
+
+
+@dataclass(frozen=True)
+class AnalysisParameters:
+    """The metric parameters (:class:`metrics.MetricParameters`) plus how the analysis applies them."""
+
+    metrics: m.MetricParameters
+    rise_low: float
+    rise_high: float
+    min_step_rad: float
+    ee_link: str
+    figure_dpi: float
+    source: str = ""
+
+    def as_dict(self) -> dict:
+        out = self.metrics.as_dict()
+        out.update(rise_low=self.rise_low, rise_high=self.rise_high, min_step_rad=self.min_step_rad,
+                   ee_link=self.ee_link, figure_dpi=self.figure_dpi)
+        return out
+
+
+def _section(data: dict, key: str, source) -> dict:
+    value = data.get(key, {})
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ConfigError(source, key, "expected a mapping")
+    return value
+
+
+def _read_parameter_file(path: Path) -> tuple[dict, dict]:
+    data = load_yaml(path)
+    check_keys(data, {"metrics", "analysis"}, path)
+    metric_fields = {f.name: f for f in fields(m.MetricParameters)}
+    mp = _section(data, "metrics", path)
+    check_keys(mp, metric_fields, path, "metrics.")
+    values = {}
+    for k, v in mp.items():
+        if metric_fields[k].type in ("int", int):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+                raise ConfigError(path, f"metrics.{k}", f"expected an integer >= 2, got {v!r}")
+            values[k] = v
+        else:
+            values[k] = as_float(v, path, f"metrics.{k}", min_value=0.0)
+    ap = _section(data, "analysis", path)
+    check_keys(ap, _ANALYSIS_KEYS, path, "analysis.")
+    avalues = {}
+    for k, v in ap.items():
+        if _ANALYSIS_KEYS[k] is str:
+            avalues[k] = as_str(v, path, f"analysis.{k}")
+        else:
+            avalues[k] = as_float(v, path, f"analysis.{k}", min_value=0.0)
+    return values, avalues
+
+
+def load_parameters(path=None) -> AnalysisParameters:
+    """Parameters from ``config/analysis.yaml``, overlaid with ``path`` (a YAML file) when given.
+
+    Unknown keys and bad values raise :class:`ConfigError` naming file and key.
+    """
+    default = data_dir("config") / DEFAULT_PARAMETERS
+    mv, av = _read_parameter_file(default)
+    metric_names = {f.name for f in fields(m.MetricParameters)}
+    missing = sorted((metric_names - set(mv)) | (set(_ANALYSIS_KEYS) - set(av)))
+    if missing:
+        raise ConfigError(default, missing[0], "missing (the shipped defaults must list every parameter)")
+    source = str(default)
+    if path is not None:
+        umv, uav = _read_parameter_file(Path(path))
+        mv.update(umv)
+        av.update(uav)
+        source = f"{path} (over {default})"
+    if not 0.0 <= av["rise_low"] < av["rise_high"] <= 1.0:
+        raise ConfigError(source, "analysis.rise_low", "need 0 <= rise_low < rise_high <= 1")
+    return AnalysisParameters(metrics=m.MetricParameters(**mv), source=source, **av)
+
+
+# ---------------------------------------------------------------------------------- units and definitions
+UNITS = {
+    "time_to_reach_s": "s", "rise_time_s": "s", "settling_time_rel_s": "s", "overshoot_pct": "%",
+    "steady_state_error_rad": "rad", "iae_rad_s": "rad·s", "ise_rad2_s": "rad²·s", "itae_rad_s2": "rad·s²",
+    "rmse_rad": "rad", "step_rad": "rad", "max_abs_error_rad": "rad",
+    "steady_state_error_m": "m", "rmse_m": "m", "iae_m_s": "m·s", "step_m": "m", "max_error_m": "m",
+    "tv_rate_Nm_s": "N·m/s", "rms_rate_Nm_s": "N·m/s", "hf_ratio": "1", "dominant_hz": "Hz",
+    "saturation_ratio": "1", "effort_energy_N2m2s": "N²·m²·s", "work_J": "J",
+    "peak_deviation_rad": "rad", "recovery_time_s": "s", "response_time_s": "s", "peak_deviation_m": "m",
+    "recovered": "bool", "cycle_time_s": "s",
+}
+
+DEFINITIONS = [
+    ("goal segment", "from one reference segment start (first point, start of each motion) to the next; target "
+     "q_target = reference position at the segment's last sample; a 'move' when the measured start is outside "
+     "abs_band_rad of the target, else a 'hold'"),
+    ("time to reach", "time from the segment start until max over joints |q_target − q| ≤ abs_band_rad and stays "
+     "there until the segment ends (first sample after the last violation); per joint the same with that joint "
+     "alone (= absolute-band settling time); end effector: ‖FK(q_target) − FK(q)‖ ≤ ee_band_m"),
+    ("rise time", "time for q to go from rise_low to rise_high of the step q_target − q(start), first crossings, "
+     "linear interpolation; joints with |step| ≥ min_step_rad; segment value = slowest joint"),
+    ("settling time (relative)", "time from the segment start until |q − q_target| ≤ rel_band·|step| holds to the "
+     "segment end; joints with |step| ≥ min_step_rad; segment value = slowest joint"),
+    ("overshoot", "100·max(0, (peak − q_target)·sign(step)/|step|) in the step direction; segment value = max"),
+    ("steady-state error", "mean |q_target − q| over the last steady_window_s of the segment; segment value = "
+     "worst joint; end effector: mean ‖FK(q_target) − FK(q)‖"),
+    ("IAE / ISE / ITAE", "∫|e|dt, ∫e²dt, ∫(t − t_start)|e|dt of the tracking error e = q_d(t) − q(t) over the "
+     "segment (trapezoid rule); segment value = sum over joints"),
+    ("RMSE", "sqrt(mean e²) over the samples; all joints = RMS over joints and samples; end effector: RMS of "
+     "‖FK(q_d) − FK(q)‖"),
+    ("jitter: total variation rate", "Σ|τ_{k+1} − τ_k| / duration of the applied torque at the full control rate; "
+     "all joints = sum"),
+    ("jitter: RMS of τ̇", "sqrt(mean ((τ_{k+1} − τ_k)/Δt)²); all joints = worst joint"),
+    ("jitter: high-frequency ratio", "share of the Welch PSD (welch_nperseg samples, Hann, mean removed) of the "
+     "applied torque above hf_cutoff_hz; all joints = worst joint"),
+    ("jitter: dominant frequency", "largest Welch PSD peak at or above dominant_fmin_hz (parabolic refinement); "
+     "reported for the joint with the highest high-frequency ratio"),
+    ("saturation ratio", "fraction of samples with |τ| ≥ τ_max − saturation_tol (τ_max = 87/12 N·m); all joints = "
+     "worst joint"),
+    ("energy", "∫τ²dt (effort energy) and ∫|τ q̇|dt (mechanical work) of the applied torque; all joints = sum"),
+    ("push deviation", "d(t) = q_base(t) − q(t), with q_base the same controller's undisturbed run of the same "
+     "reference (when the results hold one), else q_d(t); end effector: ‖FK(q_base) − FK(q)‖"),
+    ("peak deviation", "max |d| from push onset to the end of the recovery window (push end + recovery_timeout_s, "
+     "cut at the next push; with the reference as baseline also at the next goal segment)"),
+    ("recovery time", "time from the push's end until every joint's |d| ≤ recovery_band_rad holds to the end of "
+     "the window; not recovered (—) when the last sample of the window is outside"),
+    ("response time", "the paper's Table 1/2 column: push duration + recovery time, i.e. from the onset of the "
+     "force until the arm is back"),
+    ("disturbance IAE", "∫|d|dt over the window; all joints = sum"),
+    ("cycle time", "time from the first sample until the last goal segment's target is reached"),
+]
+
+
+# ---------------------------------------------------------------------------------- helpers
+def _quiet(fn, *args, **kw):
+    """Call ``fn`` with numpy's all-NaN / empty-slice warnings silenced (NaN results are meaningful)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return fn(*args, **kw)
+
+
+def _nanmax(x) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(_quiet(np.nanmax, x)) if x.size and np.isfinite(x).any() else math.nan
+
+
+def _nanmean(x) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(_quiet(np.nanmean, x)) if x.size and np.isfinite(x).any() else math.nan
+
+
+def _strict_max(x) -> float:
+    """max, NaN if any entry is NaN (a joint that never settles makes the segment unsettled), NaN if empty."""
+    x = np.asarray(x, dtype=float)
+    return float(np.max(x)) if x.size else math.nan
+
+
+def _per_joint(values) -> dict:
+    v = np.asarray(values, dtype=float).reshape(-1)
+    return {name: float(v[i]) for i, name in enumerate(JOINT_NAMES)}
+
+
+def _worst_joint(values) -> str | None:
+    v = np.asarray(values, dtype=float)
+    if not np.isfinite(v).any():
+        return None
+    return JOINT_NAMES[int(_quiet(np.nanargmax, v))]
+
+
+@lru_cache(maxsize=8)
+def _kinematics(urdf: str):
+    from panda_bench_sim.kinematics import Kinematics
+
+    return Kinematics.from_urdf(urdf)
+
+
+def _urdf_for(run: RunData) -> tuple[str, str | None]:
+    """The URDF for a run's forward kinematics and a warning when the recorded one is not available here."""
+    plant = run.config.get("plant") if isinstance(run.config.get("plant"), dict) else {}
+    recorded = plant.get("urdf")
+    urdf_dir = data_dir("urdf")
+    if recorded:
+        p = Path(recorded)
+        if p.is_file():
+            return str(p), None
+        if (urdf_dir / p.name).is_file():
+            return str(urdf_dir / p.name), None
+        return str(urdf_dir / "panda.urdf"), (f"recorded URDF {recorded} not found; end-effector metrics use "
+                                              f"{urdf_dir / 'panda.urdf'} (same kinematics)")
+    return str(urdf_dir / "panda.urdf"), None
+
+
+# ---------------------------------------------------------------------------------- segments
+@dataclass(frozen=True)
+class Segment:
+    index: int
+    t_start: float
+    t_end: float          # exclusive (the next segment's start), or the last sample's time for the last segment
+    i0: int               # sample slice [i0, i1)
+    i1: int
+    kind: str             # "move" or "hold"
+    pose: str | None      # from the task's segment_start event, when one matches
+    target: np.ndarray
+
+
+def goal_segments(run: RunData, params: AnalysisParameters) -> list[Segment]:
+    """The run's goal segments (see module docstring), labelled from matching ``segment_start`` events."""
+    t = run.t
+    starts = run.reference.segment_starts()
+    starts = starts[(starts <= t[-1])]
+    if starts.size == 0 or starts[0] > t[0]:
+        starts = np.concatenate(([t[0]], starts))  # before the reference's first point it holds that point
+    idx = np.searchsorted(t, starts, side="left")
+    # Two starts within one sample collapse into one segment.
+    keep = np.concatenate(([True], np.diff(idx) > 0))
+    starts, idx = starts[keep], idx[keep]
+    bounds = np.concatenate((idx, [t.size]))
+    tol = max(run.control_period, 1e-6) * 1.01
+    labels = run.events_named("segment_start")
+    out = []
+    for k in range(starts.size):
+        i0, i1 = int(bounds[k]), int(bounds[k + 1])
+        if i1 - i0 < 2:
+            continue
+        target = run.q_ref[i1 - 1].copy()
+        moving = bool(np.max(np.abs(target - run.q[i0])) > params.metrics.abs_band_rad)
+        pose = None
+        for e in labels:
+            if abs(int(e.get("stamp_ns", 0)) * 1e-9 - starts[k]) <= tol:
+                pose = e.get("pose")
+                break
+        t_end = float(starts[k + 1]) if k + 1 < starts.size else float(t[-1])
+        out.append(Segment(len(out), float(t[i0]), t_end, i0, i1, "move" if moving else "hold",
+                           None if pose is None else str(pose), target))
+    return out
+
+
+# ---------------------------------------------------------------------------------- run analysis
+@dataclass(eq=False)
+class RunAnalysis:
+    """One run's metrics (``metrics``: JSON-ready) and the derived signals the figures need."""
+
+    run: RunData
+    metrics: dict
+    segments: list[Segment]
+    ee: np.ndarray            # (N, 3) end-effector position, m
+    ee_ref: np.ndarray        # (N, 3) FK of the reference
+    baseline_q: np.ndarray    # (N, 7) undisturbed behaviour for the push deviation
+    baseline_ee: np.ndarray
+    baseline_name: str        # "reference" or the undisturbed run's name
+    windows: list[tuple[float, float]] = field(default_factory=list)  # push evaluation windows
+
+    @property
+    def name(self) -> str:
+        return self.run.name
+
+
+def _segment_metrics(run: RunData, seg: Segment, ee: np.ndarray, ee_ref: np.ndarray, fk_target: np.ndarray,
+                     p: AnalysisParameters) -> dict:
+    mp = p.metrics
+    sl = slice(seg.i0, seg.i1)
+    t = run.t[sl]
+    q = run.q[sl]
+    e = run.q_ref[sl] - q
+    e_f = seg.target - q
+    q0 = q[0]
+    step = seg.target - q0
+    eligible = np.abs(step) >= p.min_step_rad
+
+    ttr_j = m.time_to_reach(t, e_f, mp.abs_band_rad, seg.t_start)
+    rise = np.where(eligible, m.rise_time(t, q, q0, seg.target, p.rise_low, p.rise_high), np.nan)
+    settle = np.where(eligible, m.settling_time_relative(t, q, q0, seg.target, mp.rel_band, seg.t_start), np.nan)
+    over = np.where(eligible, m.overshoot_percent(q, q0, seg.target), np.nan)
+    sse = m.steady_state_error(t, e_f, mp.steady_window_s)
+    iae = m.iae(t, e)
+    ise = m.ise(t, e)
+    itae = m.itae(t, e, seg.t_start)
+    rmse = m.rmse(e)
+
+    ee_seg = ee[sl]
+    ee_err = np.linalg.norm(ee_ref[sl] - ee_seg, axis=1)
+    ee_err_f = np.linalg.norm(fk_target - ee_seg, axis=1)
+    return {
+        "index": seg.index, "kind": seg.kind, "pose": seg.pose, "t_start": seg.t_start, "t_end": seg.t_end,
+        "target_rad": _per_joint(seg.target),
+        "joint": {
+            "step_rad": _per_joint(step), "time_to_reach_s": _per_joint(ttr_j), "rise_time_s": _per_joint(rise),
+            "settling_time_rel_s": _per_joint(settle), "overshoot_pct": _per_joint(over),
+            "steady_state_error_rad": _per_joint(sse), "iae_rad_s": _per_joint(iae), "ise_rad2_s": _per_joint(ise),
+            "itae_rad_s2": _per_joint(itae), "rmse_rad": _per_joint(rmse),
+        },
+        "all": {
+            "step_rad": float(np.max(np.abs(step))),
+            "time_to_reach_s": m.time_to_reach_all(t, e_f, mp.abs_band_rad, seg.t_start),
+            "rise_time_s": _strict_max(rise[eligible]),
+            "settling_time_rel_s": _strict_max(settle[eligible]),
+            "overshoot_pct": _strict_max(over[eligible]),
+            "steady_state_error_rad": float(np.max(sse)),
+            "iae_rad_s": float(np.sum(iae)), "ise_rad2_s": float(np.sum(ise)), "itae_rad_s2": float(np.sum(itae)),
+            "rmse_rad": float(np.sqrt(np.mean(rmse ** 2))),
+        },
+        "ee": {
+            "step_m": float(ee_err_f[0]),
+            "time_to_reach_s": m.time_to_reach(t, ee_err_f, mp.ee_band_m, seg.t_start),
+            "steady_state_error_m": m.steady_state_error(t, ee_err_f, mp.steady_window_s),
+            "rmse_m": m.rmse(ee_err), "iae_m_s": m.iae(t, ee_err),
+        },
+    }
+
+
+def _jitter_metrics(run: RunData, p: AnalysisParameters) -> dict:
+    mp = p.metrics
+    t, tau = run.t, run.tau
+    tv = m.total_variation_rate(t, tau)
+    rr = m.rms_rate(t, tau)
+    hf = m.high_frequency_ratio(t, tau, mp.hf_cutoff_hz, mp.welch_nperseg)
+    dom = m.dominant_frequency(t, tau, mp.dominant_fmin_hz)
+    sat = m.saturation_ratio(tau, TAU_MAX, mp.saturation_tol)
+    worst_hf = _worst_joint(hf)
+    return {
+        "joint": {"tv_rate_Nm_s": _per_joint(tv), "rms_rate_Nm_s": _per_joint(rr), "hf_ratio": _per_joint(hf),
+                  "dominant_hz": _per_joint(dom), "saturation_ratio": _per_joint(sat)},
+        "all": {"tv_rate_Nm_s": float(np.sum(tv)), "tv_worst_joint": _worst_joint(tv),
+                "rms_rate_Nm_s": _nanmax(rr), "hf_ratio": _nanmax(hf), "hf_worst_joint": worst_hf,
+                "dominant_hz": (float(dom[JOINT_NAMES.index(worst_hf)]) if worst_hf else math.nan),
+                "saturation_ratio": _nanmax(sat)},
+    }
+
+
+def _energy_metrics(run: RunData) -> dict:
+    en = m.effort_energy(run.t, run.tau)
+    wk = m.mechanical_work(run.t, run.tau, run.qd)
+    return {"joint": {"effort_energy_N2m2s": _per_joint(en), "work_J": _per_joint(wk)},
+            "all": {"effort_energy_N2m2s": float(np.sum(en)), "work_J": float(np.sum(wk))}}
+
+
+def _tracking_metrics(run: RunData, ee: np.ndarray, ee_ref: np.ndarray) -> dict:
+    e = run.q_ref - run.q
+    ee_err = np.linalg.norm(ee_ref - ee, axis=1)
+    iae = m.iae(run.t, e)
+    rmse = m.rmse(e)
+    mx = np.max(np.abs(e), axis=0)
+    return {"joint": {"iae_rad_s": _per_joint(iae), "rmse_rad": _per_joint(rmse), "max_abs_error_rad": _per_joint(mx)},
+            "all": {"iae_rad_s": float(np.sum(iae)), "rmse_rad": float(np.sqrt(np.mean(rmse ** 2))),
+                    "max_abs_error_rad": float(np.max(mx))},
+            "ee": {"rmse_m": m.rmse(ee_err), "iae_m_s": m.iae(run.t, ee_err), "max_error_m": float(np.max(ee_err))}}
+
+
+def _push_window(run: RunData, d: Disturbance, segments: list[Segment], p: AnalysisParameters,
+                 clip_at_segment: bool) -> tuple[float, float]:
+    t_off = d.t_off if d.t_off is not None else float(run.t[-1])
+    end = min(t_off + p.metrics.recovery_timeout_s, float(run.t[-1]))
+    for other in run.disturbances:
+        if other.t_on > d.t_on:
+            end = min(end, other.t_on)
+            break
+    if clip_at_segment:
+        for s in segments:
+            if s.t_start > t_off:
+                end = min(end, s.t_start)
+                break
+    return t_off, max(end, t_off)
+
+
+def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, float], dev: np.ndarray,
+                         ee_dev: np.ndarray, p: AnalysisParameters) -> dict:
+    mp = p.metrics
+    t = run.t
+    t_off, t_end = window
+    timeout = t_end - t_off
+    peak = m.peak_deviation(t, dev, d.t_on, t_end)
+    rec_j = m.recovery_time(t, dev, t_off, mp.recovery_band_rad, timeout)
+    rec = m.recovery_time_all(t, dev, t_off, mp.recovery_band_rad, timeout)
+    diae = m.disturbance_iae(t, dev, d.t_on, t_end)
+    mask = (t >= d.t_on) & (t <= t_end)
+    sat = m.saturation_ratio(run.tau[mask], TAU_MAX, mp.saturation_tol) if mask.any() else np.full(N_JOINTS, np.nan)
+    tv = (m.total_variation_rate(t[mask], run.tau[mask]) if mask.sum() > 1 else np.full(N_JOINTS, np.nan))
+    ee_peak = m.peak_deviation(t, ee_dev, d.t_on, t_end)
+    ee_rec = m.recovery_time(t, ee_dev, t_off, mp.ee_band_m, timeout)
+    duration = t_off - d.t_on
+    return {
+        "index": d.index, "link": d.link, "force_N": list(d.force), "force_norm_N": d.force_norm,
+        "t_on": d.t_on, "t_off": d.t_off, "duration_s": duration, "window_end": t_end, "source": d.source,
+        "joint": {"peak_deviation_rad": _per_joint(peak), "recovery_time_s": _per_joint(rec_j),
+                  "iae_rad_s": _per_joint(diae), "saturation_ratio": _per_joint(sat),
+                  "tv_rate_Nm_s": _per_joint(tv)},
+        "all": {"peak_deviation_rad": _nanmax(peak), "peak_joint": _worst_joint(peak), "recovery_time_s": rec,
+                "response_time_s": duration + rec if not math.isnan(rec) else math.nan,
+                "recovered": not math.isnan(rec), "iae_rad_s": float(np.sum(diae)),
+                "saturation_ratio": _nanmax(sat), "tv_rate_Nm_s": float(np.nansum(tv)) if np.isfinite(tv).any()
+                else math.nan},
+        "ee": {"peak_deviation_m": ee_peak, "recovery_time_s": ee_rec, "recovered": not math.isnan(ee_rec)},
+    }
+
+
+def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, tracking: dict, dist: list[dict]) -> dict:
+    moves = [s for s in segs if s["kind"] == "move"]
+    ttr = np.array([s["all"]["time_to_reach_s"] for s in moves], dtype=float)
+    reached = int(np.isfinite(ttr).sum())
+    last = segs[-1] if segs else None
+    cycle = math.nan
+    if last is not None and not math.isnan(last["all"]["time_to_reach_s"]):
+        cycle = last["t_start"] + last["all"]["time_to_reach_s"] - float(run.t[0])
+    rec = np.array([d["all"]["recovery_time_s"] for d in dist], dtype=float)
+    resp = np.array([d["all"]["response_time_s"] for d in dist], dtype=float)
+    return {
+        "moves": len(moves), "moves_reached": reached,
+        "time_to_reach_mean_s": _nanmean(ttr), "time_to_reach_max_s": _strict_max(ttr),
+        "ee_time_to_reach_mean_s": _nanmean([s["ee"]["time_to_reach_s"] for s in moves]),
+        "rise_time_mean_s": _nanmean([s["all"]["rise_time_s"] for s in moves]),
+        "settling_time_rel_mean_s": _nanmean([s["all"]["settling_time_rel_s"] for s in moves]),
+        "overshoot_max_pct": _nanmax([s["all"]["overshoot_pct"] for s in moves]),
+        "steady_state_error_max_rad": _nanmax([s["all"]["steady_state_error_rad"] for s in segs]),
+        "ee_steady_state_error_max_m": _nanmax([s["ee"]["steady_state_error_m"] for s in segs]),
+        "rmse_rad": tracking["all"]["rmse_rad"], "ee_rmse_m": tracking["ee"]["rmse_m"],
+        "iae_rad_s": tracking["all"]["iae_rad_s"],
+        "cycle_time_s": cycle,
+        "tv_rate_Nm_s": jitter["all"]["tv_rate_Nm_s"], "tv_worst_joint": jitter["all"]["tv_worst_joint"],
+        "hf_ratio": jitter["all"]["hf_ratio"], "hf_worst_joint": jitter["all"]["hf_worst_joint"],
+        "dominant_hz": jitter["all"]["dominant_hz"], "rms_rate_Nm_s": jitter["all"]["rms_rate_Nm_s"],
+        "saturation_ratio": jitter["all"]["saturation_ratio"],
+        "effort_energy_N2m2s": energy["all"]["effort_energy_N2m2s"], "work_J": energy["all"]["work_J"],
+        "pushes": len(dist), "pushes_recovered": int(sum(d["all"]["recovered"] for d in dist)),
+        "push_times_s": [d["t_on"] for d in dist],
+        "recovery_time_mean_s": _nanmean(rec), "response_time_mean_s": _nanmean(resp),
+        "response_times_s": resp.tolist(),
+        "peak_deviation_max_rad": _nanmax([d["all"]["peak_deviation_rad"] for d in dist]),
+        "ee_peak_deviation_max_m": _nanmax([d["ee"]["peak_deviation_m"] for d in dist]),
+    }
+
+
+def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | None = None) -> RunAnalysis:
+    """All metrics of one run; ``baseline`` is its undisturbed twin (see :func:`find_baseline`) or None."""
+    warn = list(run.warnings)
+    urdf, note = _urdf_for(run)
+    if note:
+        warn.append(note)
+    kin = _kinematics(urdf)
+    link = params.ee_link
+    ee = kin.positions_many(run.q, link)
+    ee_ref = kin.positions_many(run.q_ref, link)
+    segments = goal_segments(run, params)
+    targets = kin.positions_many(np.array([s.target for s in segments]).reshape(-1, N_JOINTS), link)
+    segs = [_segment_metrics(run, s, ee, ee_ref, targets[k], params) for k, s in enumerate(segments)]
+    jitter = _jitter_metrics(run, params)
+    energy = _energy_metrics(run)
+    tracking = _tracking_metrics(run, ee, ee_ref)
+
+    if baseline is not None:
+        base_q = baseline.q[np.searchsorted(baseline.stamp_ns, run.stamp_ns)]
+        base_ee = kin.positions_many(base_q, link)
+        base_name = baseline.name
+    else:
+        base_q, base_ee, base_name = run.q_ref, ee_ref, "reference"
+    dev = base_q - run.q
+    ee_dev = np.linalg.norm(base_ee - ee, axis=1)
+    windows, dist = [], []
+    for d in run.disturbances:
+        if d.t_on > run.t[-1]:
+            continue
+        w = _push_window(run, d, segments, params, clip_at_segment=baseline is None)
+        windows.append(w)
+        dist.append(_disturbance_metrics(run, d, w, dev, ee_dev, params))
+
+    cfg = run.config
+    controller_cfg = cfg.get("controller") if isinstance(cfg.get("controller"), dict) else {}
+    metrics = {
+        "run": run.name, "bag": str(run.path), "controller": run.controller, "task": run.task, "plant": run.plant,
+        "engine": cfg.get("engine"), "mode": cfg.get("mode"), "seed": cfg.get("seed"),
+        "controller_params": controller_cfg.get("params"),
+        "status": run.run_status, "reason": run.failure_reason if run.run_status != "completed" else "",
+        "truncated": run.truncated, "duration_s": run.duration, "ticks": int(run.t.size),
+        "control_period_s": run.control_period, "reference_interpolation": run.reference.interpolation,
+        "ee_link": link, "urdf": urdf, "push_baseline": base_name, "warnings": warn,
+        "summary": _summary(run, segs, jitter, energy, tracking, dist),
+        "segments": segs, "tracking": tracking, "jitter": jitter, "energy": energy, "disturbances": dist,
+        "parameters": params.as_dict(),
+    }
+    return RunAnalysis(run, metrics, segments, ee, ee_ref, base_q, base_ee, base_name, windows)
+
+
+# ---------------------------------------------------------------------------------- suite
+def _same_reference(a: RunData, b: RunData) -> bool:
+    ra, rb = a.reference, b.reference
+    if ra.times.shape != rb.times.shape or ra.positions.shape != rb.positions.shape:
+        return False
+    if not (np.array_equal(ra.times, rb.times) and np.array_equal(ra.positions, rb.positions)):
+        return False
+    return ra.interpolation == rb.interpolation
+
+
+def find_baseline(run: RunData, candidates: list[RunData]) -> RunData | None:
+    """The undisturbed twin of a run with pushes: same controller, parameters, plant and reference, no pushes,
+    covering every stamp of ``run`` (lockstep runs on one schedule share their stamps)."""
+    if not run.disturbances:
+        return None
+    ctrl = run.config.get("controller")
+    for c in candidates:
+        if c is run or c.disturbances or c.controller != run.controller or c.plant != run.plant:
+            continue
+        if c.config.get("controller") != ctrl or c.config.get("initial_pose") != run.config.get("initial_pose"):
+            continue
+        if not _same_reference(run, c):
+            continue
+        idx = np.searchsorted(c.stamp_ns, run.stamp_ns)
+        if idx.size and idx[-1] < c.stamp_ns.size and np.array_equal(c.stamp_ns[idx], run.stamp_ns):
+            return c
+    return None
+
+
+@dataclass
+class SuiteAnalysis:
+    """Every run's analysis plus what could not be analysed."""
+
+    results: Results
+    params: AnalysisParameters
+    runs: list[RunAnalysis]
+    errors: list[tuple[str, str]]   # (bag, problem) for runs whose metrics could not be computed
+    failed: list[dict]
+
+    def by_controller(self) -> dict[str, list[RunAnalysis]]:
+        out: dict[str, list[RunAnalysis]] = {}
+        for ra in self.runs:
+            out.setdefault(ra.run.controller, []).append(ra)
+        return dict(sorted(out.items(), key=lambda kv: _controller_order(kv[0])))
+
+    def controller_summary(self) -> dict[str, dict]:
+        """Per controller, aggregated over its runs (mean of the runs' summary values; worst for maxima)."""
+        out = {}
+        for ctrl, ras in self.by_controller().items():
+            s = [ra.metrics["summary"] for ra in ras]
+
+            def mean(key):
+                return _nanmean([x[key] for x in s])
+
+            def worst(key):
+                return _nanmax([x[key] for x in s])
+
+            out[ctrl] = {
+                "runs": len(ras), "tasks": sorted({ra.run.task for ra in ras}),
+                "moves": sum(x["moves"] for x in s), "moves_reached": sum(x["moves_reached"] for x in s),
+                "time_to_reach_mean_s": mean("time_to_reach_mean_s"), "rmse_rad": mean("rmse_rad"),
+                "ee_rmse_m": mean("ee_rmse_m"), "steady_state_error_max_rad": worst("steady_state_error_max_rad"),
+                "overshoot_max_pct": worst("overshoot_max_pct"), "tv_rate_Nm_s": mean("tv_rate_Nm_s"),
+                "hf_ratio": mean("hf_ratio"), "saturation_ratio": worst("saturation_ratio"),
+                "effort_energy_N2m2s": mean("effort_energy_N2m2s"),
+                "pushes": sum(x["pushes"] for x in s), "pushes_recovered": sum(x["pushes_recovered"] for x in s),
+                "recovery_time_mean_s": _nanmean([v for x in s if x["pushes"] for v in
+                                                  [x["recovery_time_mean_s"]]]),
+                "response_time_mean_s": _nanmean([v for x in s for v in x["response_times_s"]]),
+                "peak_deviation_max_rad": worst("peak_deviation_max_rad"),
+            }
+        return out
+
+    def as_dict(self) -> dict:
+        return {
+            "parameters": self.params.as_dict(), "parameter_source": self.params.source,
+            "runs": [ra.metrics for ra in self.runs],
+            "controllers": self.controller_summary(),
+            "skipped": [{"bag": s.path, "reason": s.reason} for s in self.results.skipped]
+            + [{"bag": b, "reason": r} for b, r in self.errors],
+            "failed": self.failed,
+        }
+
+
+def _controller_order(name: str) -> tuple[int, str]:
+    order = list(PAPER_LABELS)
+    return (order.index(name) if name in order else len(order), name)
+
+
+def analyze_results(results: Results, params: AnalysisParameters) -> SuiteAnalysis:
+    """Analyse every loaded run; a run whose metrics fail is reported, never fatal."""
+    runs, errors = [], []
+    for run in sorted(results.runs, key=lambda r: (_controller_order(r.controller), r.task, r.name)):
+        try:
+            runs.append(analyze_run(run, params, find_baseline(run, results.runs)))
+        except Exception as exc:  # one bad run must not hide the others
+            errors.append((str(run.path), f"metrics failed: {type(exc).__name__}: {exc}"))
+    return SuiteAnalysis(results, params, runs, errors, results.failed_runs())

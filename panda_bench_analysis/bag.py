@@ -1,0 +1,986 @@
+"""Run bags → numpy arrays: one rosbag2 (MCAP) run directory, or a results folder of them.
+
+A run bag (DESIGN.md, "Recording") holds ``/joint_states`` every control tick,
+``/effort_command``, the latched ``/reference_trajectory``, ``/disturbance``,
+``/events`` (JSON) and optional ``/<controller>/state``; its rosbag2
+``custom_data`` carries the run configuration (key ``panda_bench``) and the
+final status (``panda_bench_status``). :func:`load_bag` turns one into a
+:class:`RunData`; :func:`load_results` loads every bag of a folder, keeping a
+clear one-line reason for each bag it has to skip.
+
+Reading strategy. With ``metadata.yaml`` present, rosbags' reader is used. A
+bag the recorder could not close lacks ``metadata.yaml`` and the MCAP summary
+(and usually its last, unflushed chunk): then the ``.mcap`` is streamed record
+by record with the ``mcap`` library up to the first damaged byte, and what was
+read is used (``RunData.truncated``). Only the topics the analysis needs are
+read (``/clock`` is skipped). ``JointState`` and ``Float64MultiArray`` messages
+have a fixed CDR layout once the names/labels are known, so they are decoded
+with one structured numpy view over all messages, checked byte for byte
+against the first message's layout; anything else goes through rosbags'
+``deserialize_cdr``.
+"""
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from panda_bench_controllers.trajectory import Trajectory, trajectory_from_msg
+from panda_bench_sim import events as ev
+from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
+
+__all__ = ["BagError", "Disturbance", "ControllerState", "RunData", "Results", "SkippedBag", "load_bag",
+           "load_results", "find_bags", "read_summary"]
+
+NS_PER_S = 1_000_000_000
+JOINT_STATES = "/joint_states"
+EFFORT_COMMAND = "/effort_command"
+REFERENCE = "/reference_trajectory"
+DISTURBANCE = "/disturbance"
+EVENTS = "/events"
+REQUIRED_TOPICS = (JOINT_STATES, REFERENCE)
+OPTIONAL_TOPICS = (EFFORT_COMMAND, EVENTS, DISTURBANCE)
+
+_JOINT_STATE = "sensor_msgs/msg/JointState"
+_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+_TYPES = {
+    JOINT_STATES: _JOINT_STATE,
+    EFFORT_COMMAND: _JOINT_STATE,
+    REFERENCE: "trajectory_msgs/msg/JointTrajectory",
+    DISTURBANCE: "geometry_msgs/msg/WrenchStamped",
+    EVENTS: "std_msgs/msg/String",
+}
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+_typestore = None
+
+
+def _store():
+    """rosbags' Jazzy typestore, built once (it is the slow part of a cold import)."""
+    global _typestore
+    if _typestore is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    return _typestore
+
+
+class BagError(ValueError):
+    """A bag that cannot be analysed; ``str`` is ``"<path>: <problem>"``."""
+
+    def __init__(self, path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+# ---------------------------------------------------------------------------------- data classes
+@dataclass(frozen=True)
+class Disturbance:
+    """One push: a non-zero wrench on ``link`` from ``t_on`` until ``t_off`` (s, sim time).
+
+    ``t_off`` is ``None`` when the data end before the wrench was cleared.
+    ``source`` says where it was read: ``"events"`` (the sim's
+    disturbance_start/end, i.e. what was actually applied) or ``"topic"``
+    (the ``/disturbance`` requests, when the bag has no sim events).
+    """
+
+    index: int
+    link: str
+    force: tuple[float, float, float]
+    torque: tuple[float, float, float]
+    t_on: float
+    t_off: float | None
+    source: str
+
+    @property
+    def duration(self) -> float | None:
+        return None if self.t_off is None else self.t_off - self.t_on
+
+    @property
+    def force_norm(self) -> float:
+        return float(np.linalg.norm(self.force))
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """A decimated ``/<controller>/state`` stream: ``values[:, k]`` is ``labels[k]`` at times ``t`` (s)."""
+
+    topic: str
+    t: np.ndarray
+    labels: tuple[str, ...]
+    values: np.ndarray
+
+    def column(self, label: str) -> np.ndarray:
+        try:
+            return self.values[:, self.labels.index(label)]
+        except ValueError:
+            raise KeyError(f"{self.topic}: no label '{label}'; known: {', '.join(self.labels)}") from None
+
+
+@dataclass(eq=False)
+class RunData:
+    """Everything the analysis needs from one run bag, as numpy arrays in ``JOINT_NAMES`` column order.
+
+    ``t`` (s) and ``stamp_ns`` are the ``/joint_states`` stamps (one per
+    control tick); ``q`` (rad), ``qd`` (rad/s), ``tau`` (N·m, the torque
+    actually applied) are (N, 7). ``command_t``/``command`` are the
+    controller's ``/effort_command`` (empty when the topic is missing).
+    ``config`` is the ``panda_bench`` metadata (``{}`` when the bag has
+    none) and ``status`` the final ``run_finished`` event (``None`` when
+    neither the metadata nor ``/events`` has one).
+    """
+
+    path: Path
+    name: str
+    config: dict
+    status: dict | None
+    stamp_ns: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    command_t: np.ndarray
+    command: np.ndarray
+    reference: Trajectory
+    events: list[dict]
+    disturbances: list[Disturbance]
+    controller_states: dict[str, ControllerState]
+    topic_counts: dict[str, int]
+    missing_topics: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    truncated: bool = False
+
+    # -- identification -------------------------------------------------------------------
+    @property
+    def controller(self) -> str:
+        ctrl = self.config.get("controller")
+        if isinstance(ctrl, dict) and ctrl.get("name"):
+            return str(ctrl["name"])
+        if isinstance(ctrl, str) and ctrl:
+            return ctrl
+        if len(self.controller_states) == 1:  # "/<controller>/state"
+            return next(iter(self.controller_states)).strip("/").split("/")[-2]
+        return "unknown"
+
+    @property
+    def task(self) -> str:
+        task = self.config.get("task")
+        if isinstance(task, dict) and task.get("name"):
+            return str(task["name"])
+        if isinstance(task, str) and task:
+            return task
+        return "unknown"
+
+    @property
+    def plant(self) -> str:
+        plant = self.config.get("plant")
+        if isinstance(plant, dict) and plant.get("name"):
+            return str(plant["name"])
+        return "unknown"
+
+    @property
+    def run_status(self) -> str:
+        """``"completed"``, ``"failed"`` or ``"unknown"`` (no run_finished recorded: crashed or cut off)."""
+        if not self.status:
+            return "unknown"
+        return str(self.status.get("status", "unknown"))
+
+    @property
+    def failure_reason(self) -> str:
+        if not self.status:
+            return "no run_finished event in the bag (the run or the recorder stopped early)"
+        return str(self.status.get("reason", ""))
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
+
+    @property
+    def control_period(self) -> float:
+        ns = self.config.get("control_period_ns")
+        if isinstance(ns, (int, float)) and ns > 0:
+            return ns / NS_PER_S
+        return float(np.median(np.diff(self.t))) if self.t.size > 1 else 0.001
+
+    # -- reference --------------------------------------------------------------------------
+    @cached_property
+    def _reference_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.reference.sample_many(self.t)
+
+    @property
+    def q_ref(self) -> np.ndarray:
+        """q_d at every joint_states stamp, through the shared sampler."""
+        return self._reference_samples[0]
+
+    @property
+    def qd_ref(self) -> np.ndarray:
+        return self._reference_samples[1]
+
+    def events_named(self, name: str, source: str | None = None) -> list[dict]:
+        return [e for e in self.events if e.get("event") == name and (source is None or e.get("source") == source)]
+
+
+@dataclass(frozen=True)
+class SkippedBag:
+    path: str
+    reason: str
+
+
+@dataclass
+class Results:
+    """A results folder: the runs that loaded, the bags that did not, and the launcher's summary."""
+
+    root: Path
+    runs: list[RunData]
+    skipped: list[SkippedBag]
+    summary: list[dict]
+    summary_problem: str | None = None
+
+    def failed_runs(self) -> list[dict]:
+        """Runs that did not complete: from the bags' status and from summary.json (no duplicates).
+
+        Each entry: ``run``, ``controller``, ``task``, ``status``, ``reason``,
+        ``bag`` and ``analysed`` (whether its bag is among :attr:`runs`).
+        """
+        out: list[dict] = []
+        seen: set[str] = set()
+        for r in self.runs:
+            if r.run_status != "completed":
+                out.append({"run": r.name, "controller": r.controller, "task": r.task, "status": r.run_status,
+                            "reason": r.failure_reason, "bag": str(r.path), "analysed": True})
+                seen.add(r.name)
+                seen.add(str(r.path.resolve()))
+        for s in self.summary:
+            if s.get("status") == "completed":
+                continue
+            name = str(s.get("run", ""))
+            bag = s.get("bag")
+            key_bag = str((self.root / bag).resolve()) if bag else None
+            if name in seen or (key_bag and key_bag in seen):
+                continue
+            out.append({"run": name, "controller": s.get("controller", "?"), "task": s.get("task", "?"),
+                        "status": s.get("status", "?"), "reason": s.get("reason", ""), "bag": bag or "",
+                        "analysed": False})
+        return out
+
+
+# ---------------------------------------------------------------------------------- CDR layouts
+class _Cursor:
+    """Minimal little-endian CDR walker over one message (alignment relative to byte 4)."""
+
+    def __init__(self, raw: bytes):
+        self.raw = raw
+        self.pos = 4
+
+    def align(self, n: int) -> None:
+        self.pos += (-(self.pos - 4)) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        (v,) = struct.unpack_from("<I", self.raw, self.pos)
+        self.pos += 4
+        return v
+
+    def string(self) -> str:
+        n = self.u32()
+        s = self.raw[self.pos:self.pos + n - 1].decode() if n else ""
+        self.pos += n
+        return s
+
+    def doubles(self) -> tuple[int, int]:
+        """(offset, count) of a float64 sequence; empty sequences are not 8-aligned (rosbags / rmw CDR)."""
+        n = self.u32()
+        if n:
+            self.align(8)
+        off = self.pos
+        self.pos += 8 * n
+        return off, n
+
+
+def _joint_state_layout(raw: bytes):
+    """Names and (offset, count) of position/velocity/effort in one JointState's CDR bytes."""
+    c = _Cursor(raw)
+    c.pos = 12  # header.stamp: int32 sec, uint32 nanosec
+    c.string()  # header.frame_id
+    names = [c.string() for _ in range(c.u32())]
+    arrays = [c.doubles() for _ in range(3)]
+    return names, arrays, c.pos
+
+
+def _multi_array_layout(raw: bytes):
+    """Labels and (offset, count) of the data of one Float64MultiArray."""
+    c = _Cursor(raw)
+    labels = []
+    for _ in range(c.u32()):
+        labels.append(c.string())
+        c.u32()  # size
+        c.u32()  # stride
+    c.u32()  # data_offset
+    off, n = c.doubles()
+    return labels, (off, n), c.pos
+
+
+def _same_structure(block: np.ndarray, keep: np.ndarray) -> bool:
+    """All rows equal the first row on the ``keep`` byte columns (names, counts, padding)."""
+    if block.shape[0] < 2:
+        return True
+    sub = block[:, keep]
+    return bool((sub == sub[0]).all())
+
+
+class _Payloads:
+    """The CDR payloads of one topic in log order: slices of one shared byte buffer, gathered with numpy."""
+
+    def __init__(self, log_ns: np.ndarray, buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
+        order = np.argsort(log_ns, kind="stable")
+        self.log_ns = log_ns[order]
+        self.buf = buf
+        self.starts = starts[order]
+        self.lengths = lengths[order]
+
+    @classmethod
+    def from_list(cls, items: list[tuple[int, bytes]]) -> "_Payloads":
+        lengths = np.fromiter((len(d) for _, d in items), dtype=np.int64, count=len(items))
+        starts = np.concatenate(([0], np.cumsum(lengths)[:-1])) if items else np.zeros(0, dtype=np.int64)
+        buf = np.frombuffer(b"".join(bytes(d) for _, d in items), dtype=np.uint8)
+        return cls(np.array([t for t, _ in items], dtype=np.int64), buf, starts.astype(np.int64), lengths)
+
+    def __len__(self) -> int:
+        return int(self.log_ns.size)
+
+    def get(self, i: int) -> bytes:
+        s = int(self.starts[i])
+        return self.buf[s:s + int(self.lengths[i])].tobytes()
+
+    def groups(self):
+        """(length, indices, (n, length) uint8 block) per distinct message length."""
+        mv = memoryview(self.buf)
+        for length in np.unique(self.lengths):
+            idx = np.flatnonzero(self.lengths == length)
+            n = int(length)
+            # Joining memoryview slices is far cheaper than an (n, length) fancy-index gather.
+            joined = b"".join([mv[s:s + n] for s in self.starts[idx].tolist()])
+            yield n, idx, np.frombuffer(joined, dtype=np.uint8).reshape(idx.size, n)
+
+
+def _decode_joint_states(raws: _Payloads, where: str):
+    """JointState messages → (stamp_ns, names, position, velocity, effort); arrays are (N, width) or (N, 0).
+
+    Fast path per group of equal-length messages; a group whose non-numeric
+    bytes differ from its first message (other names, frame ids) is decoded
+    message by message.
+    """
+    n = len(raws)
+    stamps = np.empty(n, dtype=np.int64)
+    names: list[str] | None = None
+    out: list[np.ndarray | None] = [None, None, None]
+    for length, idx, block in raws.groups():
+        first = block[0].tobytes()
+        fast = first[:2] == b"\x00\x01"  # CDR little endian
+        if fast:
+            try:
+                g_names, arrays, end = _joint_state_layout(first)
+                fast = end == length
+            except (struct.error, UnicodeDecodeError):
+                fast = False
+        if fast:
+            keep = np.ones(length, dtype=bool)
+            keep[4:12] = False
+            for off, cnt in arrays:
+                keep[off:off + 8 * cnt] = False
+            fast = _same_structure(block, keep)
+        if fast:
+            dtype = np.dtype({"names": ["sec", "nsec", "a0", "a1", "a2"],
+                              "formats": ["<i4", "<u4"] + [("<f8", (cnt,)) for _, cnt in arrays],
+                              "offsets": [4, 8] + [off for off, _ in arrays], "itemsize": length})
+            rec = np.ascontiguousarray(block).view(dtype).reshape(-1)
+            stamps[idx] = rec["sec"].astype(np.int64) * NS_PER_S + rec["nsec"]
+            cols = [np.asarray(rec[f"a{k}"], dtype=float).reshape(idx.size, arrays[k][1]) for k in range(3)]
+        else:
+            store = _store()
+            try:
+                msgs = [store.deserialize_cdr(raws.get(i), _JOINT_STATE) for i in idx]
+            except Exception as exc:
+                raise BagError(where, f"cannot decode as {_JOINT_STATE}: {exc}") from None
+            g_names = list(msgs[0].name)
+            if any(list(m.name) != g_names for m in msgs):
+                raise BagError(where, "joint names change between messages")
+            stamps[idx] = [m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec for m in msgs]
+            cols = []
+            for attr in ("position", "velocity", "effort"):
+                widths = {len(getattr(m, attr)) for m in msgs}
+                if len(widths) != 1:
+                    raise BagError(where, f"{attr} arrays change length between messages")
+                cols.append(np.array([np.asarray(getattr(m, attr), dtype=float) for m in msgs]).reshape(idx.size, -1))
+        if names is None:
+            names = g_names
+        elif g_names != names:
+            raise BagError(where, f"joint names change between messages ({names} then {g_names})")
+        for k in range(3):
+            if out[k] is None:
+                out[k] = np.empty((n, cols[k].shape[1]))
+            elif out[k].shape[1] != cols[k].shape[1]:
+                raise BagError(where, "array lengths change between messages")
+            out[k][idx] = cols[k]
+    empty = np.empty((n, 0))
+    return stamps, names or [], *(o if o is not None else empty for o in out)
+
+
+def _decode_multi_arrays(raws: _Payloads, where: str):
+    """Float64MultiArray messages with one label set → (labels, (N, K) data)."""
+    labels: list[str] | None = None
+    data: np.ndarray | None = None
+    for length, idx, block in raws.groups():
+        first = block[0].tobytes()
+        fast = first[:2] == b"\x00\x01"
+        if fast:
+            try:
+                g_labels, (off, cnt), end = _multi_array_layout(first)
+                fast = end == length
+            except (struct.error, UnicodeDecodeError):
+                fast = False
+        if fast:
+            keep = np.ones(length, dtype=bool)
+            keep[off:off + 8 * cnt] = False
+            fast = _same_structure(block, keep)
+        if fast:
+            dtype = np.dtype({"names": ["d"], "formats": [("<f8", (cnt,))], "offsets": [off], "itemsize": length})
+            vals = np.asarray(np.ascontiguousarray(block).view(dtype).reshape(-1)["d"], dtype=float)
+            vals = vals.reshape(idx.size, cnt)
+        else:
+            store = _store()
+            try:
+                msgs = [store.deserialize_cdr(raws.get(i), _MULTI_ARRAY) for i in idx]
+            except Exception as exc:
+                raise BagError(where, f"cannot decode as {_MULTI_ARRAY}: {exc}") from None
+            g_labels = [d.label for d in msgs[0].layout.dim]
+            if any([d.label for d in m.layout.dim] != g_labels for m in msgs):
+                raise BagError(where, "labels change between messages")
+            vals = np.array([np.asarray(m.data, dtype=float) for m in msgs]).reshape(idx.size, -1)
+        if labels is None:
+            labels = g_labels
+            data = np.empty((len(raws), vals.shape[1]))
+        elif g_labels != labels or vals.shape[1] != data.shape[1]:
+            raise BagError(where, "labels change between messages")
+        data[idx] = vals
+    return labels or [], data if data is not None else np.empty((0, 0))
+
+
+# ---------------------------------------------------------------------------------- raw reading
+@dataclass
+class _Raw:
+    """Raw messages per topic, the bag's custom_data and how it was read."""
+
+    topics: dict[str, str]                  # topic -> msgtype (every topic in the bag)
+    counts: dict[str, int]
+    messages: dict[str, _Payloads]          # wanted topics only
+    custom: dict[str, str]
+    truncated: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def _wanted(topic: str, msgtype: str) -> bool:
+    if topic in _TYPES or any(topic.endswith(t) for t in _TYPES):
+        return True
+    return msgtype == _MULTI_ARRAY and topic.endswith("/state")
+
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+
+
+def _mcap_string(data, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(data, pos)
+    end = pos + 4 + n
+    if end > len(data):
+        raise struct.error("string past the end of its record")
+    return bytes(data[pos + 4:end]).decode(), end
+
+
+def _decompress(payload, compression: str, size: int) -> bytes:
+    if compression == "":
+        return payload
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(bytes(payload), max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(bytes(payload))
+    raise ValueError(f"unsupported MCAP chunk compression '{compression}'")
+
+
+def _scan_mcap(mcap_path: Path) -> _Raw:
+    """Walk an MCAP file's records (chunks included) and collect the wanted topics' payloads.
+
+    The walk stops quietly at the first record that runs past the end of the
+    file or cannot be parsed: everything before it is used, and the result is
+    marked truncated. A file without its footer (an unclosed recorder) is
+    truncated too. Only record headers are touched in Python; payloads are
+    gathered later with numpy (:class:`_Payloads`).
+    """
+    try:
+        data = mcap_path.read_bytes()
+    except OSError as exc:
+        raise BagError(mcap_path, f"cannot read: {exc.strerror}") from None
+    if not data:
+        raise BagError(mcap_path, "empty file")
+    if data[:8] != _MCAP_MAGIC:
+        raise BagError(mcap_path, "not an MCAP file (bad magic bytes)")
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    buffers: list = [data]
+    found: list[tuple[int, list[int]]] = []  # (buffer index, message record body offsets)
+    custom: dict[str, str] = {}
+    complete = False
+    problem = ""
+
+    def walk(buf, start: int, stop: int, bi: int, top: bool) -> None:
+        nonlocal complete, custom
+        offs: list[int] = []  # body offsets of message records; their lengths are gathered with numpy later
+        found.append((bi, offs))
+        add = offs.append
+        unpack = _U64.unpack_from
+        pos = start
+        limit = stop - 9
+        # The hot loop (one pass per record, ~3 per control tick) does as little as possible.
+        while pos <= limit:
+            op = buf[pos]
+            body = pos + 9
+            end = body + unpack(buf, pos + 1)[0]
+            if end > stop:
+                raise struct.error(f"record (opcode 0x{op:02x}) runs past the end")
+            if op == 0x05:
+                add(body)
+            elif op == 0x06 and top:
+                (usize,) = _U64.unpack_from(buf, body + 16)
+                comp, p = _mcap_string(buf, body + 28)
+                (csize,) = _U64.unpack_from(buf, p)
+                if p + 8 + csize > end:
+                    raise struct.error("chunk records run past the chunk")
+                if comp == "":
+                    walk(buf, p + 8, p + 8 + csize, bi, False)
+                else:
+                    buffers.append(_decompress(memoryview(buf)[p + 8:p + 8 + csize], comp, usize))
+                    walk(buffers[-1], 0, len(buffers[-1]), len(buffers) - 1, False)
+            elif op == 0x03:
+                (sid,) = _U16.unpack_from(buf, body)
+                schemas[sid], _ = _mcap_string(buf, body + 2)
+            elif op == 0x04:
+                (cid,) = _U16.unpack_from(buf, body)
+                (sid,) = _U16.unpack_from(buf, body + 2)
+                topic, _ = _mcap_string(buf, body + 4)
+                channels[cid] = (topic, schemas.get(sid, ""))
+            elif op == 0x0C and top:
+                name, p = _mcap_string(buf, body)
+                if name == "rosbag2":
+                    p += 4  # byte length of the map
+                    while p < end:
+                        k, p = _mcap_string(buf, p)
+                        v, p = _mcap_string(buf, p)
+                        if k == "serialized_metadata":
+                            custom = _custom_from_serialized(v)
+            elif op == 0x02 and top:
+                complete = True
+                return
+            pos = end
+        if pos != stop:
+            raise struct.error("record header past the end")
+
+    try:
+        walk(data, 8, len(data), 0, True)
+    except Exception as exc:  # any damage: keep what came before it
+        problem = str(exc) or type(exc).__name__
+    truncated = not complete
+
+    # Vectorised: length, channel id and log time of every message record, then payload slices per topic.
+    if len(buffers) > 1:
+        base = np.concatenate(([0], np.cumsum([len(b) for b in buffers])[:-1]))
+        flat = np.frombuffer(b"".join(bytes(b) for b in buffers), dtype=np.uint8)
+    else:
+        base = np.zeros(1, dtype=np.int64)
+        flat = np.frombuffer(data, dtype=np.uint8)
+    offs = np.concatenate([base[bi] + np.asarray(o, dtype=np.int64) for bi, o in found] or [np.zeros(0, np.int64)])
+
+    def field_at(rel: int, width: int, dtype: str) -> np.ndarray:
+        raw = flat[offs[:, None] + rel + np.arange(width)] if offs.size else np.zeros((0, width), np.uint8)
+        return np.ascontiguousarray(raw).view(dtype).reshape(-1).astype(np.int64)
+
+    lens = field_at(-8, 8, "<u8")
+    chan = field_at(0, 2, "<u2")
+    logt = field_at(6, 8, "<u8")
+    good = lens >= 22
+    if not good.all():
+        problem = problem or "message record shorter than its header"
+        truncated = True
+        offs, lens, chan, logt = offs[good], lens[good], chan[good], logt[good]
+    counts: dict[str, int] = {t: 0 for t, _ in channels.values()}
+    messages: dict[str, _Payloads] = {}
+    for cid, (topic, msgtype) in channels.items():
+        sel = np.flatnonzero(chan == cid)
+        counts[topic] = counts.get(topic, 0) + int(sel.size)
+        if _wanted(topic, msgtype):
+            messages[topic] = _Payloads(logt[sel], flat, offs[sel] + 22, lens[sel] - 22)
+    notes = []
+    if truncated:
+        n = sum(len(v) for v in messages.values())
+        notes.append(f"{mcap_path.name}: file is truncated or damaged ({problem or 'no MCAP footer'}); "
+                     f"analysed the {n} needed messages before the damage")
+    return _Raw({t: m for t, m in channels.values()}, counts, messages, custom, truncated, notes)
+
+
+def _read_rosbags(bag_dir: Path) -> _Raw:
+    """A closed bag: rosbags reads metadata.yaml (topics, counts, custom_data) and checks the storage; the
+    payloads of a single uncompressed-or-zstd MCAP come from :func:`_scan_mcap` (rosbags' per-message reader
+    is the slow part of a 60 s bag), anything else through rosbags' messages()."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag_dir) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        counts: dict[str, int] = {}
+        for c in reader.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+        custom = dict(reader.storage.metadata.custom or {})
+        files = [Path(st.path) for st in getattr(reader.storage, "storages", [])]
+        # 'file' compression: the storage path is rosbags' decompressed copy; 'message' needs rosbags.
+        plain = (reader.compression_mode or "") in ("", "none", "file")
+        if plain and len(files) == 1 and files[0].suffix == ".mcap":
+            scanned = _scan_mcap(files[0])
+            if not scanned.truncated:
+                return _Raw(topics, counts, scanned.messages, custom)
+        conns = [c for c in reader.connections if _wanted(c.topic, c.msgtype)]
+        items: dict[str, list] = {c.topic: [] for c in conns}
+        if conns:
+            for conn, ts, data in reader.messages(connections=conns):
+                items[conn.topic].append((ts, data))
+    return _Raw(topics, counts, {t: _Payloads.from_list(v) for t, v in items.items()}, custom)
+
+
+def _custom_from_serialized(text: str) -> dict[str, str]:
+    try:
+        info = yaml.safe_load(text) or {}
+        return dict(info.get("rosbag2_bagfile_information", {}).get("custom_data") or {})
+    except (yaml.YAMLError, AttributeError, TypeError):
+        return {}
+
+
+def _bag_files(path: Path) -> tuple[Path | None, Path | None]:
+    """(bag directory with metadata.yaml or None, the .mcap file or None) for a run path."""
+    if path.is_file():
+        if path.suffix != ".mcap":
+            raise BagError(path, "not a bag: expected a rosbag2 directory or an .mcap file")
+        return None, path
+    if not path.is_dir():
+        raise BagError(path, "no such bag (file or directory not found)")
+    mcaps = sorted(path.glob("*.mcap"))
+    if len(mcaps) > 1:
+        raise BagError(path, f"{len(mcaps)} .mcap files in one run directory; expected one")
+    meta = path / "metadata.yaml"
+    return (path if meta.is_file() else None), (mcaps[0] if mcaps else None)
+
+
+def _read_raw(path: Path) -> _Raw:
+    bag_dir, mcap_path = _bag_files(path)
+    if bag_dir is None and mcap_path is None:
+        raise BagError(path, "no metadata.yaml and no .mcap file: not a rosbag2 run directory")
+    if bag_dir is not None:
+        try:
+            return _read_rosbags(bag_dir)
+        except BagError:
+            raise
+        except Exception as exc:
+            if mcap_path is None:
+                raise BagError(path, f"cannot read the bag: {exc}") from None
+            raw = _scan_mcap(mcap_path)
+            raw.notes.insert(0, f"rosbags could not read the bag ({exc}); read the .mcap directly")
+            return raw
+    raw = _scan_mcap(mcap_path)
+    if path.is_dir():
+        raw.notes.insert(0, "no metadata.yaml (the recorder did not close the bag); read the .mcap directly")
+    return raw
+
+
+# ---------------------------------------------------------------------------------- loading
+def _find_topic(raw: _Raw, name: str) -> str | None:
+    """The bag topic for ``name``: exact, or the one topic ending in it (a launch namespace)."""
+    if name in raw.topics:
+        return name
+    hits = [t for t in raw.topics if t.endswith(name)]
+    return hits[0] if len(hits) == 1 else None
+
+
+def _json_custom(custom: dict, key: str, where: Path, warnings: list[str]) -> dict | None:
+    text = custom.get(key)
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        warnings.append(f"metadata custom_data '{key}' is not valid JSON ({exc}); ignored")
+        return None
+    if not isinstance(value, dict):
+        warnings.append(f"metadata custom_data '{key}' is not a JSON object; ignored")
+        return None
+    return value
+
+
+def load_bag(path) -> RunData:
+    """Load one run (a rosbag2 directory or a bare ``.mcap``) into a :class:`RunData`.
+
+    Raises :class:`BagError` (``"<path>: <problem>"``) when the bag cannot be
+    analysed: unreadable or not a bag, no ``/joint_states`` or
+    ``/reference_trajectory`` data, or a robot other than the Panda. Lesser
+    problems (a missing optional topic, a truncated file, bad metadata) are
+    listed in ``RunData.warnings``.
+    """
+    path = Path(path)
+    raw = _read_raw(path)
+    warnings = list(raw.notes)
+    config = _json_custom(raw.custom, "panda_bench", path, warnings) or {}
+    status = _json_custom(raw.custom, "panda_bench_status", path, warnings)
+
+    # Events first: a bag that could not be closed carries its configuration only there.
+    events: list[dict] = []
+    ev_topic = _find_topic(raw, EVENTS)
+    if ev_topic and raw.messages.get(ev_topic):
+        store = _store()
+        msgs = raw.messages[ev_topic]
+        for i in range(len(msgs)):
+            e = ev.parse_event(store.deserialize_cdr(msgs.get(i), _TYPES[EVENTS]).data)
+            e.setdefault("stamp_ns", int(msgs.log_ns[i]))
+            events.append(e)
+        events.sort(key=lambda e: int(e.get("stamp_ns", 0)))
+    if not config:
+        cfg_events = [e for e in events if e.get("event") == "run_config" and isinstance(e.get("config"), dict)]
+        if cfg_events:
+            config = cfg_events[0]["config"]
+            warnings.append("configuration taken from the run_config event (no bag metadata)")
+        else:
+            warnings.append("no run configuration in the bag metadata (custom_data 'panda_bench')")
+    robot = config.get("robot")
+    if robot is not None and robot != "panda":
+        raise BagError(path, f"recorded robot is '{robot}', not 'panda'")
+    if status is None:
+        finished = [e for e in events if e.get("event") == ev.RUN_FINISHED]
+        if finished:
+            status = finished[-1]
+
+    missing = []
+    for name in REQUIRED_TOPICS:
+        topic = _find_topic(raw, name)
+        if topic is None:
+            missing.append(name)
+        elif not raw.messages.get(topic):
+            missing.append(f"{name} (topic present, 0 messages{' before the damage' if raw.truncated else ''})")
+    if missing:
+        have = ", ".join(sorted(raw.topics)) or "none"
+        raise BagError(path, f"missing {' and '.join(missing)}; topics in the bag: {have}")
+    optional_missing = [n for n in OPTIONAL_TOPICS if _find_topic(raw, n) is None]
+    for n in optional_missing:
+        warnings.append(f"topic {n} missing")
+
+    # Joint states.
+    js_topic = _find_topic(raw, JOINT_STATES)
+    stamps, names, pos, vel, eff = _decode_joint_states(raw.messages[js_topic], f"{path}: {js_topic}")
+    try:
+        order = joint_index(names, where=f"{js_topic}")
+    except JointNameError as exc:
+        raise BagError(path, f"not a Panda run: {exc}") from None
+    for label, arr in (("position", pos), ("velocity", vel), ("effort", eff)):
+        if arr.shape[1] != len(names):
+            raise BagError(path, f"{js_topic}: {arr.shape[1]} {label} values for {len(names)} joints")
+    if order is not None:
+        pos, vel, eff = pos[:, order], vel[:, order], eff[:, order]
+    stamps, pos, vel, eff, dropped = _monotonic(stamps, pos, vel, eff)
+    if dropped:
+        warnings.append(f"{js_topic}: dropped {dropped} messages with repeated or out-of-order stamps")
+
+    # Effort commands (optional).
+    cmd_topic = _find_topic(raw, EFFORT_COMMAND)
+    cmd_t, cmd = _commands(raw, cmd_topic, path, warnings)
+
+    # Reference: the last (latched) message.
+    ref_topic = _find_topic(raw, REFERENCE)
+    ref_msgs = raw.messages[ref_topic]
+    if len(ref_msgs) > 1:
+        warnings.append(f"{ref_topic}: {len(ref_msgs)} messages; using the last one (the reference in force)")
+    try:
+        reference = trajectory_from_msg(_store().deserialize_cdr(ref_msgs.get(len(ref_msgs) - 1), _TYPES[REFERENCE]))
+    except JointNameError as exc:
+        raise BagError(path, f"not a Panda run: {exc}") from None
+    except ValueError as exc:
+        raise BagError(path, f"{ref_topic}: {exc}") from None
+
+    disturbances = _disturbances(events, raw, stamps)
+    states = _controller_states(raw, path, warnings)
+    run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
+                  t=stamps / NS_PER_S, q=pos, qd=vel, tau=eff, command_t=cmd_t, command=cmd, reference=reference,
+                  events=events, disturbances=disturbances, controller_states=states, topic_counts=dict(raw.counts),
+                  missing_topics=optional_missing, warnings=warnings, truncated=raw.truncated)
+    if run.t.size < 2:
+        raise BagError(path, f"{js_topic}: only {run.t.size} message(s); nothing to analyse")
+    return run
+
+
+def _run_name(path: Path) -> str:
+    return path.stem if path.is_file() else path.name
+
+
+def _monotonic(stamps: np.ndarray, *arrays):
+    """Sort by stamp and keep the last message of each repeated stamp; returns (stamps, *arrays, dropped)."""
+    if stamps.size < 2 or np.all(np.diff(stamps) > 0):
+        return (stamps, *arrays, 0)
+    order = np.argsort(stamps, kind="stable")
+    s = stamps[order]
+    keep = np.ones(s.size, dtype=bool)
+    keep[:-1] = s[1:] != s[:-1]
+    sel = order[keep]
+    return (stamps[sel], *(a[sel] for a in arrays), int(stamps.size - sel.size))
+
+
+def _commands(raw: _Raw, topic: str | None, path: Path, warnings: list[str]):
+    empty = (np.empty(0), np.empty((0, N_JOINTS)))
+    if not topic or not raw.messages.get(topic):
+        return empty
+    stamps, names, _, _, eff = _decode_joint_states(raw.messages[topic], f"{path}: {topic}")
+    if eff.shape[1] != N_JOINTS:
+        warnings.append(f"{topic}: {eff.shape[1]} effort values per message, expected {N_JOINTS}; ignored")
+        return empty
+    if names:
+        try:
+            order = joint_index(names, where=topic)
+        except JointNameError as exc:
+            warnings.append(f"{exc}; ignored")
+            return empty
+        if order is not None:
+            eff = eff[:, order]
+    stamps, eff, _ = _monotonic(stamps, eff)
+    return stamps / NS_PER_S, eff
+
+
+def _disturbances(events: list[dict], raw: _Raw, js_stamps: np.ndarray) -> list[Disturbance]:
+    """Pushes from the sim's disturbance events (what was applied), else from the /disturbance requests."""
+    changes = []  # (t, link, force, torque)
+    source = "events"
+    sim = [e for e in events if e.get("event") in (ev.DISTURBANCE_START, ev.DISTURBANCE_END)
+           and e.get("source", "sim") == "sim"]
+    for e in sim:
+        force = tuple(float(v) for v in (e.get("force") or (0.0, 0.0, 0.0)))
+        torque = tuple(float(v) for v in (e.get("torque") or (0.0, 0.0, 0.0)))
+        if e["event"] == ev.DISTURBANCE_END:
+            force, torque = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        changes.append((int(e.get("stamp_ns", 0)) / NS_PER_S, str(e.get("link", "")), force, torque))
+    topic = _find_topic(raw, DISTURBANCE)
+    if not sim and topic and raw.messages.get(topic):
+        source = "topic"
+        store = _store()
+        now_ns = int(js_stamps[0]) if js_stamps.size else 0
+        msgs = raw.messages[topic]
+        for i in range(len(msgs)):
+            m = store.deserialize_cdr(msgs.get(i), _TYPES[DISTURBANCE])
+            stamp = m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec
+            f, tq = m.wrench.force, m.wrench.torque
+            # "A stamp in the past means now": it takes effect when it was logged at the latest.
+            changes.append((max(stamp, now_ns) / NS_PER_S, m.header.frame_id, (f.x, f.y, f.z), (tq.x, tq.y, tq.z)))
+        changes.sort(key=lambda c: c[0])
+    out: list[Disturbance] = []
+    active = None
+    for t, link, force, torque in changes:
+        nonzero = any(force) or any(torque)
+        if active is not None:
+            out.append(Disturbance(len(out), active[1], active[2], active[3], active[0], t, source))
+            active = None
+        if nonzero:
+            active = (t, link, force, torque)
+    if active is not None:
+        out.append(Disturbance(len(out), active[1], active[2], active[3], active[0], None, source))
+    return out
+
+
+def _controller_states(raw: _Raw, path: Path, warnings: list[str]) -> dict[str, ControllerState]:
+    out = {}
+    for topic, msgtype in raw.topics.items():
+        if msgtype != _MULTI_ARRAY or not topic.endswith("/state") or not raw.messages.get(topic):
+            continue
+        try:
+            labels, data = _decode_multi_arrays(raw.messages[topic], f"{path}: {topic}")
+        except BagError as exc:
+            warnings.append(f"{exc.problem} on {topic}; ignored")
+            continue
+        log_t = raw.messages[topic].log_ns / NS_PER_S
+        if labels and labels[0] == "stamp":
+            t, labels, data = data[:, 0], labels[1:], data[:, 1:]
+        else:
+            t = log_t
+        out[topic] = ControllerState(topic, np.asarray(t, dtype=float), tuple(labels), data)
+    return out
+
+
+# ---------------------------------------------------------------------------------- results folders
+def find_bags(root) -> list[Path]:
+    """Run bags under ``root``: directories holding ``metadata.yaml`` or a ``.mcap``, and loose ``.mcap`` files.
+
+    ``root`` itself may be a single bag. Sorted by path.
+    """
+    root = Path(root)
+    if root.is_file():
+        return [root]
+    if (root / "metadata.yaml").is_file() or any(root.glob("*.mcap")):
+        return [root]
+    found: set[Path] = set()
+    for p in root.rglob("*"):
+        if p.name == "metadata.yaml" and p.is_file():
+            found.add(p.parent)
+        elif p.suffix == ".mcap" and p.is_file():
+            found.add(p.parent if p.parent != root else p)
+    # A directory bag found through its .mcap and its metadata.yaml is one bag.
+    return sorted(found)
+
+
+def read_summary(root: Path) -> tuple[list[dict], str | None]:
+    """The launcher's ``summary.json`` (list of run records) and a problem description, if any."""
+    path = Path(root) / "summary.json"
+    if not path.is_file():
+        return [], None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return [], f"{path}: unreadable ({exc}); ignored"
+    if isinstance(data, dict) and isinstance(data.get("runs"), list):
+        data = data["runs"]
+    if not isinstance(data, list) or not all(isinstance(d, dict) for d in data):
+        return [], f"{path}: expected a list of run objects; ignored"
+    return data, None
+
+
+def load_results(root) -> Results:
+    """Load every bag under ``root``; bags that cannot be analysed are listed in ``Results.skipped``.
+
+    Raises :class:`BagError` when ``root`` does not exist or holds no bag at all.
+    """
+    root = Path(root)
+    if not root.exists():
+        raise BagError(root, "no such results directory")
+    bags = find_bags(root)
+    summary, problem = read_summary(root if root.is_dir() else root.parent)
+    if not bags:
+        if not summary:
+            raise BagError(root, "no run bags found (expected run directories with metadata.yaml and an "
+                                 ".mcap file, or .mcap files)")
+    runs, skipped = [], []
+    for bag in bags:
+        try:
+            runs.append(load_bag(bag))
+        except BagError as exc:
+            skipped.append(SkippedBag(str(bag), exc.problem))
+        except Exception as exc:  # a bag must never abort the analysis of the others
+            skipped.append(SkippedBag(str(bag), f"unexpected error while reading: {type(exc).__name__}: {exc}"))
+    return Results(root, runs, skipped, summary, problem)

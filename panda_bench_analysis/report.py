@@ -1,0 +1,974 @@
+"""Tables, figures and the report of a results folder: ``panda-bench analyze RESULTS_DIR [--out DIR]``.
+
+Writes into the output directory (default ``RESULTS_DIR/report``):
+
+* ``report.md`` (figures linked from ``figures/``) and ``report.html`` (one
+  self-contained file, figures embedded) with the same content: runs,
+  skipped bags and failed runs, a summary per controller across tasks, the
+  comparison across controllers, the paper's Table 1/2 filled from our bags,
+  figures (joint positions against the reference, efforts, push responses,
+  comparison charts), our results beside the paper's findings point by point,
+  and the metric definitions with every parameter value;
+* ``metrics.json`` (everything), ``metrics_long.csv`` (every number, one per
+  row: run, scope, index, joint, metric, value, unit), ``runs.csv``,
+  ``controllers.csv`` and ``paper_tables.csv``.
+"""
+from __future__ import annotations
+
+import argparse
+import base64
+import csv
+import html
+import io
+import json
+import math
+import sys
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from panda_bench_sim.config import ConfigError
+from panda_bench_sim.panda import JOINT_NAMES, TAU_MAX
+
+from .analysis import (DEFINITIONS, PAPER_LABELS, UNITS, RunAnalysis, SuiteAnalysis, analyze_results,
+                       load_parameters)
+from .bag import BagError, load_results
+
+__all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures"]
+
+# REFERENCE.md §1, Tables 1 and 2 of Zhang & Liu 2021.
+PAPER_TABLE = {
+    "joint_effort_controller": ("3 and 5", 0.3),
+    "joint_position_controller": ("3.7 and 5.7", 0.1),
+    "joint_velocity_controller": ("3.1 and 4.5", 0.2),
+    "aic": ("3 and 5", 0.3),
+    "mrac": ("6.4", 0.1),
+}
+BASIC = ("joint_effort_controller", "joint_position_controller", "joint_velocity_controller")
+ADVANCED = ("aic", "mrac")
+SHORT_JOINTS = [f"j{i}" for i in range(1, 8)]
+
+
+# ---------------------------------------------------------------------------------- formatting
+def fmt(v, digits: int = 3, scale: float = 1.0) -> str:
+    """A number for a table: ``—`` for missing/NaN, yes/no for booleans, ``digits`` significant digits."""
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, str):
+        return v
+    try:
+        x = float(v) * scale
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(x):
+        return "—"
+    if x == 0:
+        return "0"
+    if abs(x) >= 10 ** digits or abs(x) < 10 ** -(digits + 1):
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}"
+
+
+def _label(ctrl: str) -> str:
+    return PAPER_LABELS.get(ctrl, ctrl)
+
+
+def _jsonable(x):
+    """NaN/inf → None, numpy → Python, recursively (strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+# ---------------------------------------------------------------------------------- document model
+@dataclass
+class Table:
+    headers: list[str]
+    rows: list[list[str]]
+    caption: str = ""
+
+
+@dataclass
+class Figure:
+    path: Path
+    caption: str
+
+
+class Doc:
+    """A tiny block document rendered to both Markdown and self-contained HTML, so they never diverge."""
+
+    def __init__(self):
+        self.blocks: list[tuple] = []
+
+    def h(self, level: int, text: str):
+        self.blocks.append(("h", level, text))
+
+    def p(self, text: str):
+        self.blocks.append(("p", text))
+
+    def ul(self, items: list[str]):
+        if items:
+            self.blocks.append(("ul", items))
+
+    def table(self, t: Table):
+        self.blocks.append(("table", t))
+
+    def fig(self, f: Figure):
+        self.blocks.append(("fig", f))
+
+    def to_markdown(self, base: Path) -> str:
+        out = []
+        for b in self.blocks:
+            kind = b[0]
+            if kind == "h":
+                out.append("#" * b[1] + " " + b[2])
+            elif kind == "p":
+                out.append(b[1])
+            elif kind == "ul":
+                out.append("\n".join(f"- {i}" for i in b[1]))
+            elif kind == "table":
+                t: Table = b[1]
+                lines = []
+                if t.caption:
+                    lines.append(f"*{t.caption}*\n")
+                esc = [[c.replace("|", "\\|") for c in r] for r in [t.headers] + t.rows]
+                lines.append("| " + " | ".join(esc[0]) + " |")
+                lines.append("|" + "|".join("---" for _ in t.headers) + "|")
+                lines += ["| " + " | ".join(r) + " |" for r in esc[1:]]
+                out.append("\n".join(lines))
+            elif kind == "fig":
+                f: Figure = b[1]
+                out.append(f"![{f.caption}]({f.path.relative_to(base).as_posix()})\n\n*{f.caption}*")
+        return "\n\n".join(out) + "\n"
+
+    def to_html(self, title: str) -> str:
+        e = html.escape
+        out = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{e(title)}</title>",
+               "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;line-height:1.4}"
+               "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em}"
+               "th,td{border:1px solid #bbb;padding:3px 6px;text-align:left;vertical-align:top}"
+               "th{background:#eee}caption{caption-side:top;text-align:left;font-style:italic;padding:3px 0}"
+               "figure{margin:1em 0}img{max-width:100%}figcaption{font-style:italic;font-size:0.9em}"
+               "</style></head><body>"]
+        for b in self.blocks:
+            kind = b[0]
+            if kind == "h":
+                lvl = min(b[1], 6)
+                anchor = "".join(c if c.isalnum() else "-" for c in b[2].lower()).strip("-")
+                out.append(f"<h{lvl} id=\"{e(anchor)}\">{e(b[2])}</h{lvl}>")
+            elif kind == "p":
+                out.append(f"<p>{e(b[1])}</p>")
+            elif kind == "ul":
+                out.append("<ul>" + "".join(f"<li>{e(i)}</li>" for i in b[1]) + "</ul>")
+            elif kind == "table":
+                t = b[1]
+                cap = f"<caption>{e(t.caption)}</caption>" if t.caption else ""
+                head = "".join(f"<th>{e(h)}</th>" for h in t.headers)
+                body = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in t.rows)
+                out.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+            elif kind == "fig":
+                f = b[1]
+                data = base64.b64encode(f.path.read_bytes()).decode()
+                out.append(f"<figure><img alt=\"{e(f.caption)}\" src=\"data:image/png;base64,{data}\">"
+                           f"<figcaption>{e(f.caption)}</figcaption></figure>")
+        out.append("</body></html>\n")
+        return "\n".join(out)
+
+
+# ---------------------------------------------------------------------------------- figures
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 3000):
+    """Min/max per bin so a long signal plots fast without hiding its chattering (jitter stays visible)."""
+    n = t.size
+    if n <= max_points:
+        return t, y
+    bins = max_points // 2
+    size = n // bins
+    m = bins * size
+    yb = y[:m].reshape(bins, size, *y.shape[1:])
+    tb = t[:m].reshape(bins, size)
+    lo, hi = yb.min(axis=1), yb.max(axis=1)
+    tt = np.repeat(tb[:, size // 2], 2)
+    yy = np.empty((2 * bins, *y.shape[1:]))
+    yy[0::2], yy[1::2] = lo, hi
+    return tt, yy
+
+
+def _shade(ax, ra: RunAnalysis):
+    for d in ra.run.disturbances:
+        t_off = d.t_off if d.t_off is not None else ra.run.t[-1]
+        ax.axvspan(d.t_on, max(t_off, d.t_on + 0.01), color="tab:red", alpha=0.2, lw=0)
+
+
+def _title(ra: RunAnalysis) -> str:
+    r = ra.run
+    return f"{_label(r.controller)} ({r.controller}) — task {r.task} — plant {r.plant} — run {r.name}"
+
+
+def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
+    plt = _pyplot()
+    r = ra.run
+    fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
+    tq, q = _envelope(r.t, r.q)
+    tr, qr = _envelope(r.t, r.q_ref)
+    for j, ax in enumerate(axes.flat[:7]):
+        ax.plot(tr, qr[:, j], "k--", lw=1.0, label="reference q_d")
+        ax.plot(tq, q[:, j], color="tab:blue", lw=1.2, label="measured q")
+        for s in ra.segments:
+            ax.axvline(s.t_start, color="0.8", lw=0.6, zorder=0)
+        _shade(ax, ra)
+        ax.set_ylabel(f"{JOINT_NAMES[j]} (rad)")
+        ax.grid(alpha=0.3)
+    ax = axes.flat[7]
+    err = np.linalg.norm(ra.ee_ref - ra.ee, axis=1) * 1e3
+    te, ee = _envelope(r.t, err)
+    ax.plot(te, ee, color="tab:purple", lw=1.0)
+    _shade(ax, ra)
+    ax.set_ylabel("end-effector error |p_d − p| (mm)")
+    ax.grid(alpha=0.3)
+    axes.flat[0].legend(loc="best", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(f"Joint positions against the reference (cf. paper Fig. 4/7)\n{_title(ra)}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def fig_efforts(ra: RunAnalysis, path: Path, dpi: float) -> Path:
+    plt = _pyplot()
+    r = ra.run
+    fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
+    ta, tau = _envelope(r.t, r.tau)
+    has_cmd = r.command_t.size > 1
+    if has_cmd:
+        tc, cmd = _envelope(r.command_t, r.command)
+    for j, ax in enumerate(axes.flat[:7]):
+        if has_cmd:
+            ax.plot(tc, cmd[:, j], color="0.65", lw=0.8, label="commanded")
+        ax.plot(ta, tau[:, j], color="tab:orange", lw=0.9, label="applied τ")
+        lim = TAU_MAX[j]
+        if np.max(np.abs(r.tau[:, j])) > 0.8 * lim:
+            for s in (-1, 1):
+                ax.axhline(s * lim, color="tab:red", ls=":", lw=0.8)
+        _shade(ax, ra)
+        ax.set_ylabel(f"{JOINT_NAMES[j]} (N·m)")
+        ax.grid(alpha=0.3)
+    axes.flat[0].legend(loc="best", fontsize=8)
+    ax = axes.flat[7]
+    tv = ra.metrics["jitter"]["joint"]["tv_rate_Nm_s"]
+    ax.bar(SHORT_JOINTS, [tv[n] for n in JOINT_NAMES], color="tab:orange")
+    ax.set_ylabel("torque total variation (N·m/s)")
+    ax.set_xlabel("joint")
+    ax.tick_params(labelbottom=True)
+    ax.grid(alpha=0.3, axis="y")
+    for a in axes[-1][:1]:
+        a.set_xlabel("time (s)")
+    fig.suptitle(f"Applied joint efforts at the full control rate (cf. paper Fig. 5/8)\n{_title(ra)}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def fig_disturbances(ra: RunAnalysis, path: Path, dpi: float, band_rad: float, band_m: float) -> Path | None:
+    dist = ra.metrics["disturbances"]
+    if not dist:
+        return None
+    plt = _pyplot()
+    r = ra.run
+    n = min(len(dist), 4)
+    fig, axes = plt.subplots(2, n, figsize=(5.5 * n, 7), squeeze=False)
+    dev = ra.baseline_q - r.q
+    ee_dev = np.linalg.norm(ra.baseline_ee - ra.ee, axis=1) * 1e3
+    colors = plt.get_cmap("tab10").colors
+    for k, d in enumerate(dist[:n]):
+        t0 = d["t_on"] - 0.2
+        t1 = d["window_end"]
+        mask = (r.t >= t0) & (r.t <= t1)
+        ax = axes[0][k]
+        tt, dd = _envelope(r.t[mask], dev[mask])
+        for j in range(7):
+            ax.plot(tt, dd[:, j], color=colors[j], lw=1.0, label=JOINT_NAMES[j])
+        for s in (-1, 1):
+            ax.axhline(s * band_rad, color="k", ls=":", lw=0.8)
+        t_off = d["t_off"] if d["t_off"] is not None else r.t[-1]
+        for a in axes[:, k]:
+            a.axvspan(d["t_on"], max(t_off, d["t_on"] + 0.005), color="tab:red", alpha=0.2, lw=0)
+            rec = d["all"]["recovery_time_s"] if a is ax else d["ee"]["recovery_time_s"]
+            if rec is not None and math.isfinite(rec):
+                a.axvline(t_off + rec, color="tab:green", ls="--", lw=1.0)
+            a.grid(alpha=0.3)
+        ax.set_title(f"push {d['index'] + 1}: {d['force_norm_N']:.0f} N on {d['link']} at {d['t_on']:.3f} s\n"
+                     f"response {fmt(d['all']['response_time_s'])} s, peak {fmt(d['all']['peak_deviation_rad'])} rad",
+                     fontsize=9)
+        ax.set_ylabel(f"joint deviation q_base − q (rad)\nbaseline: {ra.baseline_name}", fontsize=8)
+        ax2 = axes[1][k]
+        te, ed = _envelope(r.t[mask], ee_dev[mask])
+        ax2.plot(te, ed, color="tab:purple", lw=1.0)
+        ax2.axhline(band_m * 1e3, color="k", ls=":", lw=0.8)
+        ax2.set_ylabel("end-effector deviation (mm)")
+        ax2.set_xlabel("time (s)")
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Responses to the pushes (cf. paper Fig. 6/9); dotted: recovery band, dashed green: recovered\n"
+                 f"{_title(ra)}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
+    if not suite.runs:
+        return None
+    plt = _pyplot()
+    ctrls = list(suite.by_controller())
+    tasks = sorted({ra.run.task for ra in suite.runs})
+    panels = [("time_to_reach_mean_s", "mean time to reach (s)", 1.0),
+              ("steady_state_error_max_rad", "worst steady-state error (rad)", 1.0),
+              ("rmse_rad", "tracking RMSE (rad)", 1.0),
+              ("tv_rate_Nm_s", "torque total variation, all joints (N·m/s)", 1.0),
+              ("hf_ratio", "torque power above cut-off, worst joint", 1.0),
+              ("response_time_mean_s", "mean push response time (s)", 1.0)]
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+    width = 0.8 / max(len(tasks), 1)
+    x = np.arange(len(ctrls))
+    colors = plt.get_cmap("tab10").colors
+    for ax, (key, label, scale) in zip(axes.flat, panels):
+        for i, task in enumerate(tasks):
+            vals = []
+            for c in ctrls:
+                v = [ra.metrics["summary"][key] for ra in suite.by_controller()[c] if ra.run.task == task]
+                v = [float(a) for a in v if a is not None and math.isfinite(a)]
+                vals.append(np.mean(v) * scale if v else np.nan)
+            ax.bar(x + (i - (len(tasks) - 1) / 2) * width, vals, width, label=task, color=colors[i % 10])
+        ax.set_xticks(x, [_label(c) for c in ctrls])
+        ax.set_ylabel(label, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+        if key == "tv_rate_Nm_s":
+            vals_all = [ra.metrics["summary"][key] for ra in suite.runs]
+            vals_all = [v for v in vals_all if v is not None and math.isfinite(v) and v > 0]
+            if vals_all and max(vals_all) / max(min(vals_all), 1e-12) > 50:
+                ax.set_yscale("log")
+    axes.flat[0].legend(title="task", fontsize=8)
+    fig.suptitle("Comparison across controllers (missing bars: not reached / no pushes / not recovered)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
+    """All figures; returns {"comparison": Path|None, run name: {"positions", "efforts", "disturbances"}}."""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    dpi = suite.params.figure_dpi
+    mp = suite.params.metrics
+    out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison.png", dpi)}
+    used: set[str] = set()
+    for ra in suite.runs:
+        stem = _safe(ra.name)
+        k = 2
+        while stem in used:
+            stem = f"{_safe(ra.name)}_{k}"
+            k += 1
+        used.add(stem)
+        out[id(ra)] = {
+            "positions": fig_positions(ra, fig_dir / f"{stem}_positions.png", dpi),
+            "efforts": fig_efforts(ra, fig_dir / f"{stem}_efforts.png", dpi),
+            "disturbances": fig_disturbances(ra, fig_dir / f"{stem}_disturbances.png", dpi,
+                                             mp.recovery_band_rad, mp.ee_band_m),
+        }
+    return out
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "run"
+
+
+# ---------------------------------------------------------------------------------- tables
+def runs_table(suite: SuiteAnalysis) -> Table:
+    rows = []
+    for ra in suite.runs:
+        mt = ra.metrics
+        notes = "; ".join(mt["warnings"]) if mt["warnings"] else ""
+        rows.append([ra.name, f"{_label(mt['controller'])} ({mt['controller']})", mt["task"], mt["plant"],
+                     str(mt["engine"] or "—"), mt["status"] + (" (truncated)" if mt["truncated"] else ""),
+                     fmt(mt["duration_s"], 4), str(mt["ticks"]), mt["reference_interpolation"], mt["push_baseline"],
+                     notes])
+    return Table(["run", "controller", "task", "plant", "engine", "status", "duration (s)", "ticks",
+                  "reference", "push baseline", "notes"], rows)
+
+
+_SUMMARY_COLUMNS = [
+    ("moves reached", lambda s: f"{s['moves_reached']}/{s['moves']}"),
+    ("time to reach mean (s)", lambda s: fmt(s["time_to_reach_mean_s"])),
+    ("time to reach max (s)", lambda s: fmt(s["time_to_reach_max_s"])),
+    ("EE time to reach (s)", lambda s: fmt(s["ee_time_to_reach_mean_s"])),
+    ("rise (s)", lambda s: fmt(s["rise_time_mean_s"])),
+    ("settling rel (s)", lambda s: fmt(s["settling_time_rel_mean_s"])),
+    ("overshoot max (%)", lambda s: fmt(s["overshoot_max_pct"])),
+    ("SSE max (rad)", lambda s: fmt(s["steady_state_error_max_rad"])),
+    ("RMSE (rad)", lambda s: fmt(s["rmse_rad"])),
+    ("EE RMSE (mm)", lambda s: fmt(s["ee_rmse_m"], scale=1e3)),
+    ("TV (N·m/s)", lambda s: fmt(s["tv_rate_Nm_s"])),
+    ("HF ratio (joint)", lambda s: f"{fmt(s['hf_ratio'])} ({_short(s['hf_worst_joint'])})"),
+    ("dominant (Hz)", lambda s: fmt(s["dominant_hz"])),
+    ("saturation", lambda s: fmt(s["saturation_ratio"])),
+    ("∫τ² (N²m²s)", lambda s: fmt(s["effort_energy_N2m2s"])),
+    ("pushes recovered", lambda s: f"{s['pushes_recovered']}/{s['pushes']}" if s["pushes"] else "—"),
+    ("response (s)", lambda s: fmt(s["response_time_mean_s"])),
+]
+
+
+def _short(joint) -> str:
+    return "—" if not joint else joint.replace("panda_joint", "j")
+
+
+def controller_tables(suite: SuiteAnalysis) -> list[tuple[str, Table]]:
+    out = []
+    for ctrl, ras in suite.by_controller().items():
+        rows = [[ra.run.task, ra.name, ra.metrics["status"]] + [f(ra.metrics["summary"]) for _, f in _SUMMARY_COLUMNS]
+                for ra in ras]
+        out.append((ctrl, Table(["task", "run", "status"] + [h for h, _ in _SUMMARY_COLUMNS], rows,
+                                f"{_label(ctrl)} ({ctrl}): one row per run")))
+    return out
+
+
+def comparison_table(suite: SuiteAnalysis) -> Table:
+    rows = []
+    for ctrl, s in suite.controller_summary().items():
+        rows.append([f"{_label(ctrl)} ({ctrl})", str(s["runs"]), ", ".join(s["tasks"]),
+                     f"{s['moves_reached']}/{s['moves']}", fmt(s["time_to_reach_mean_s"]), fmt(s["rmse_rad"]),
+                     fmt(s["ee_rmse_m"], scale=1e3), fmt(s["steady_state_error_max_rad"]),
+                     fmt(s["overshoot_max_pct"]), fmt(s["tv_rate_Nm_s"]), fmt(s["hf_ratio"]),
+                     fmt(s["saturation_ratio"]), fmt(s["effort_energy_N2m2s"]),
+                     f"{s['pushes_recovered']}/{s['pushes']}" if s["pushes"] else "—",
+                     fmt(s["response_time_mean_s"]), fmt(s["peak_deviation_max_rad"])])
+    return Table(["controller", "runs", "tasks", "moves reached", "time to reach (s)", "RMSE (rad)", "EE RMSE (mm)",
+                  "SSE max (rad)", "overshoot max (%)", "TV (N·m/s)", "HF ratio", "saturation", "∫τ² (N²m²s)",
+                  "pushes recovered", "response (s)", "peak deviation (rad)"], rows,
+                 "means over each controller's runs (worst value for maxima)")
+
+
+def paper_rows(suite: SuiteAnalysis, group) -> list[list[str]]:
+    rows = []
+    for ctrl, ras in suite.by_controller().items():
+        if ctrl not in group:
+            continue
+        paper_at, paper_resp = PAPER_TABLE[ctrl]
+        pushed = [ra for ra in ras if ra.metrics["disturbances"]]
+        if not pushed:
+            rows.append([_label(ctrl), "no pushes in these runs", "—", paper_at, fmt(paper_resp), "—"])
+        for ra in pushed:
+            ds = ra.metrics["disturbances"]
+            at = " and ".join(fmt(d["t_on"], 3) for d in ds)
+            resp = [d["all"]["response_time_s"] for d in ds]
+            resp_s = " and ".join(fmt(v, 2) for v in resp)
+            rows.append([_label(ctrl), at, resp_s, paper_at, fmt(paper_resp), f"{ra.run.task} / {ra.name}"])
+    return rows
+
+
+def paper_tables(suite: SuiteAnalysis) -> list[Table]:
+    headers = ["controller", "force applied at (s)", "response time (s)", "paper: force applied at (s)",
+               "paper: response time (s)", "task / run"]
+    return [Table(headers, paper_rows(suite, BASIC), "Table 1 (basic controllers), ours beside the paper's"),
+            Table(headers, paper_rows(suite, ADVANCED), "Table 2 (advanced controllers), ours beside the paper's")]
+
+
+def push_table(suite: SuiteAnalysis) -> Table:
+    rows = []
+    for ra in suite.runs:
+        for d in ra.metrics["disturbances"]:
+            a, e = d["all"], d["ee"]
+            rows.append([f"{_label(ra.run.controller)} / {ra.name}", str(d["index"] + 1), d["link"],
+                         fmt(d["force_norm_N"]), fmt(d["t_on"], 4), fmt(d["duration_s"]),
+                         f"{fmt(a['peak_deviation_rad'])} ({_short(a['peak_joint'])})",
+                         fmt(e["peak_deviation_m"], scale=1e3), fmt(a["recovery_time_s"]),
+                         fmt(a["response_time_s"]), fmt(a["recovered"]), fmt(e["recovery_time_s"]),
+                         fmt(a["iae_rad_s"]), fmt(a["saturation_ratio"]), fmt(a["tv_rate_Nm_s"]),
+                         ra.metrics["push_baseline"]])
+    return Table(["controller / run", "push", "link", "force (N)", "onset (s)", "duration (s)",
+                  "peak deviation (rad, joint)", "EE peak (mm)", "recovery (s)", "response (s)", "recovered",
+                  "EE recovery (s)", "IAE (rad·s)", "saturation", "TV in window (N·m/s)", "baseline"], rows)
+
+
+def segment_table(ra: RunAnalysis) -> Table:
+    rows = []
+    for s in ra.metrics["segments"]:
+        a, e = s["all"], s["ee"]
+        rows.append([str(s["index"]), s["kind"], s["pose"] or "—", fmt(s["t_start"], 4), fmt(s["t_end"], 4),
+                     fmt(a["step_rad"]), fmt(a["time_to_reach_s"]), fmt(e["time_to_reach_s"]), fmt(a["rise_time_s"]),
+                     fmt(a["settling_time_rel_s"]), fmt(a["overshoot_pct"]), fmt(a["steady_state_error_rad"]),
+                     fmt(e["steady_state_error_m"], scale=1e3), fmt(a["iae_rad_s"]), fmt(a["ise_rad2_s"]),
+                     fmt(a["itae_rad_s2"]), fmt(a["rmse_rad"]), fmt(e["rmse_m"], scale=1e3)])
+    return Table(["#", "kind", "pose", "start (s)", "end (s)", "step (rad)", "time to reach (s)",
+                  "EE time to reach (s)", "rise (s)", "settling rel (s)", "overshoot (%)", "SSE (rad)", "EE SSE (mm)",
+                  "IAE (rad·s)", "ISE (rad²·s)", "ITAE (rad·s²)", "RMSE (rad)", "EE RMSE (mm)"], rows,
+                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: goal segments (all joints)")
+
+
+def jitter_table(ra: RunAnalysis) -> Table:
+    j = ra.metrics["jitter"]["joint"]
+    rows = [[name, fmt(j["tv_rate_Nm_s"][name]), fmt(j["rms_rate_Nm_s"][name]), fmt(j["hf_ratio"][name]),
+             fmt(j["dominant_hz"][name]), fmt(j["saturation_ratio"][name]),
+             fmt(ra.metrics["energy"]["joint"]["effort_energy_N2m2s"][name]),
+             fmt(ra.metrics["energy"]["joint"]["work_J"][name])] for name in JOINT_NAMES]
+    return Table(["joint", "TV (N·m/s)", "RMS τ̇ (N·m/s)", "HF ratio", "dominant (Hz)", "saturation",
+                  "∫τ² (N²m²s)", "work (J)"], rows,
+                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: applied-torque jitter and energy per joint")
+
+
+# ---------------------------------------------------------------------------------- paper comparison
+def _vals(suite: SuiteAnalysis, ctrl: str, key: str) -> list[float]:
+    out = []
+    for ra in suite.by_controller().get(ctrl, []):
+        v = ra.metrics["summary"][key]
+        if v is not None and isinstance(v, (int, float)) and math.isfinite(v):
+            out.append(float(v))
+    return out
+
+
+def _mean(suite, ctrl, key) -> float:
+    v = _vals(suite, ctrl, key)
+    return float(np.mean(v)) if v else math.nan
+
+
+def paper_comparison(suite: SuiteAnalysis) -> Table:
+    """The paper's findings (REFERENCE §1), each confronted with our numbers: verdict and why."""
+    present = set(suite.by_controller())
+    plants = sorted({ra.run.plant for ra in suite.runs})
+    profiles = sorted({ra.run.reference.interpolation for ra in suite.runs})
+    plant_note = (f"plant preset {', '.join(plants)}"
+                  + (" (Gaz et al. 2019 identified dynamics with friction, not the paper's Gazebo model)"
+                     if "gaz2019" in plants else "")
+                  + (" (the Gazebo reference model; its link 3/5 inertias are not physical)"
+                     if "gazebo_reference" in plants else ""))
+    effort_note = ("effort here is the applied torque at the full 1 kHz rate; the paper's ROS 1 Gazebo "
+                   "joint_states effort was the commanded torque, often at 50 Hz, which hides chattering")
+    rows = []
+
+    def missing(ctrls):
+        gone = [c for c in ctrls if c not in present]
+        return f"not in these results: {', '.join(_label(c) for c in gone)}" if gone else ""
+
+    # 1. accuracy
+    reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in ras),
+                   sum(int(ra.metrics["summary"]["moves"]) for ra in ras)) for c, ras in suite.by_controller().items()}
+    ours = "; ".join(f"{_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
+    ok = bool(reached) and all(a == b for a, b in reached.values())
+    rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band: {ours}",
+                 "agrees" if ok else "partly: " + ", ".join(_label(c) for c, (a, b) in reached.items() if a < b)
+                 + " miss some poses",
+                 f"'reached' = every joint within {suite.params.metrics.abs_band_rad} rad of the target until the "
+                 "segment ends — a stricter, measured criterion than the paper's visual check; " + plant_note])
+
+    # 2. basic controllers take the same time to reach
+    ttr = {c: _mean(suite, c, "time_to_reach_mean_s") for c in BASIC if c in present}
+    miss = missing(BASIC)
+    if len([v for v in ttr.values() if math.isfinite(v)]) >= 2:
+        vals = [v for v in ttr.values() if math.isfinite(v)]
+        spread = max(vals) - min(vals)
+        same = spread <= max(0.2 * float(np.mean(vals)), 0.1)
+        verdict = "agrees" if same else "disagrees"
+        ours = ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
+    else:
+        verdict, ours = "cannot compare", ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
+    if miss:
+        ours += f"; {miss}"
+    rows.append(["The three basic controllers take the same time to reach the poses", f"mean time to reach: {ours}",
+                 verdict, f"reference profile(s): {', '.join(profiles)} — with a smooth (quintic) reference the time "
+                 "to reach is set by the move time for any controller that tracks it, with steps it is each loop's "
+                 "bandwidth; same = spread ≤ 20 % of the mean (or 0.1 s)"])
+
+    # 3. jitter of the basic controllers
+    tv = {c: _mean(suite, c, "tv_rate_Nm_s") for c in BASIC if c in present}
+    if len(tv) >= 2 and all(math.isfinite(v) for v in tv.values()):
+        order = sorted(tv, key=tv.get, reverse=True)
+        parts = []
+        if "joint_position_controller" in tv:
+            parts.append("position worst" + (" ✓" if order[0] == "joint_position_controller" else " ✗"))
+        if "joint_effort_controller" in tv:
+            parts.append("effort smoothest" + (" ✓" if order[-1] == "joint_effort_controller" else " ✗"))
+        all_joints = _all_joints_higher(suite, "joint_position_controller", "joint_effort_controller")
+        if all_joints is not None:
+            parts.append("position above effort on every joint" + (" ✓" if all_joints else " ✗"))
+        good = all("✓" in p for p in parts)
+        verdict = "agrees" if good else ("partly" if any("✓" in p for p in parts) else "disagrees")
+        ours = ("torque total variation: " + ", ".join(f"{_label(c)} {fmt(tv[c])} N·m/s" for c in order)
+                + "; HF ratio: " + ", ".join(f"{_label(c)} {fmt(_mean(suite, c, 'hf_ratio'))}" for c in order)
+                + " — " + "; ".join(parts))
+    else:
+        verdict, ours = "cannot compare", missing(BASIC) or "—"
+    rows.append(["Position and velocity PID jitter visibly in effort (position worst, all joints, whole task); "
+                 "the effort controller shows none", ours, verdict,
+                 effort_note + "; the effort controller is the open-loop inverse dynamics of a smooth reference, so "
+                 "its torque is smooth by construction; our plant has no sensor noise, so PID chatter can only come "
+                 "from the loop itself (derivative kicks, saturation), gains from config/controllers"])
+
+    # 4. MRAC faster than AIC
+    a_t, m_t = _mean(suite, "aic", "time_to_reach_mean_s"), _mean(suite, "mrac", "time_to_reach_mean_s")
+    a_c, m_c = _mean(suite, "aic", "cycle_time_s"), _mean(suite, "mrac", "cycle_time_s")
+    if math.isfinite(a_t) and math.isfinite(m_t):
+        verdict = "agrees" if m_t < a_t else "disagrees"
+        ours = f"mean time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s; cycle time MRAC {fmt(m_c)} s, AIC {fmt(a_c)} s"
+    else:
+        verdict = "cannot compare"
+        ours = missing(ADVANCED) or f"time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s (not reached)"
+    rows.append(["MRAC completes the cycle faster than AIC (about 20 s vs 30 s)", ours, verdict,
+                 "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, REFERENCE §8), which "
+                 "alone gives 30 s vs 20 s; here every controller gets the same schedule, so the cycle time is fixed "
+                 "by the task and the time to reach each pose is the fair comparison"])
+
+    # 5. MRAC jitters more than AIC, joint 2 worst
+    a_tv, m_tv = _mean(suite, "aic", "tv_rate_Nm_s"), _mean(suite, "mrac", "tv_rate_Nm_s")
+    worst = sorted({ra.metrics["summary"]["tv_worst_joint"] for ra in suite.by_controller().get("mrac", [])
+                    if ra.metrics["summary"]["tv_worst_joint"]})
+    if math.isfinite(a_tv) and math.isfinite(m_tv):
+        more = m_tv > a_tv
+        j2 = worst == ["panda_joint2"]
+        verdict = "agrees" if more and j2 else ("partly" if more or j2 else "disagrees")
+        ours = (f"torque total variation MRAC {fmt(m_tv)} N·m/s vs AIC {fmt(a_tv)} N·m/s; MRAC's worst joint "
+                f"{', '.join(_short(w) for w in worst) or '—'}")
+    else:
+        verdict, ours = "cannot compare", missing(ADVANCED) or "—"
+    rows.append(["MRAC jitters much more than AIC (joint 2 worst)", ours, verdict,
+                 effort_note + "; MRAC's adaptive gains grow with the running error sums (reference code's quirks "
+                 "kept, REFERENCE §7), gains as in the reference code unless config/controllers says otherwise"])
+
+    # 6. AIC reacts more smoothly to the force
+    def push_mean(ctrl, key, scope="all"):
+        v = [d[scope][key] for ra in suite.by_controller().get(ctrl, []) for d in ra.metrics["disturbances"]]
+        v = [x for x in v if x is not None and isinstance(x, (int, float)) and math.isfinite(x)]
+        return float(np.mean(v)) if v else math.nan
+
+    a_w, m_w = push_mean("aic", "tv_rate_Nm_s"), push_mean("mrac", "tv_rate_Nm_s")
+    a_p, m_p = push_mean("aic", "peak_deviation_m", "ee"), push_mean("mrac", "peak_deviation_m", "ee")
+    if math.isfinite(a_w) and math.isfinite(m_w):
+        verdict = "agrees" if a_w < m_w else "disagrees"
+        ours = (f"torque total variation during the pushes: AIC {fmt(a_w)} N·m/s, MRAC {fmt(m_w)} N·m/s; "
+                f"EE peak deviation AIC {fmt(a_p, scale=1e3)} mm, MRAC {fmt(m_p, scale=1e3)} mm")
+    else:
+        verdict = "cannot compare"
+        ours = missing(ADVANCED) or "no pushes recorded for AIC and MRAC"
+    rows.append(["AIC reacts more smoothly to the force than MRAC", ours, verdict,
+                 "'smoothly' measured as the torque's total variation in the push window; the push is the task's "
+                 "(link, magnitude, duration), the same for every controller"])
+
+    # 7. response times
+    parts, agree, n = [], 0, 0
+    for c, (_, paper) in PAPER_TABLE.items():
+        if c not in present:
+            continue
+        ours_c = _mean(suite, c, "response_time_mean_s")
+        if not math.isfinite(ours_c):
+            parts.append(f"{_label(c)} — (paper {paper})")
+            n += 1
+            continue
+        n += 1
+        ratio = ours_c / paper
+        agree += 0.5 <= ratio <= 2.0
+        parts.append(f"{_label(c)} {fmt(ours_c, 2)} s (paper {paper} s)")
+    verdict = ("cannot compare" if n == 0 else "agrees" if agree == n else "partly" if agree else "disagrees")
+    rows.append(["Response times after the force: effort 0.3, position 0.1, velocity 0.2, AIC 0.3, MRAC 0.1 s",
+                 "; ".join(parts) or "no pushes", verdict + (f" ({agree}/{n} within a factor 2)" if n else ""),
+                 "response = push duration + time until every joint is back within "
+                 f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion and stays; the paper read "
+                 "the time off plots of an instantaneous force of unknown size, so only the order of magnitude and "
+                 "the ranking are comparable; " + plant_note])
+
+    # 8. force timing
+    times = sorted({tuple(round(d["t_on"], 3) for d in ra.metrics["disturbances"]) for ra in suite.runs
+                    if ra.metrics["disturbances"]})
+    rows.append(["Forces at different times per controller (3 and 5 s, 3.7 and 5.7 s, ... 6.4 s)",
+                 "push onsets in our runs: " + ("; ".join(" and ".join(fmt(t, 3) for t in ts) for ts in times)
+                                                or "none"),
+                 "differs by design" if times else "cannot compare",
+                 "the task schedules the pushes (same links, times and forces for every controller), at the middle "
+                 "of a move against its direction, so the response times are comparable across controllers"])
+
+    # 9. tuning
+    gains = sorted({_label(ra.run.controller) for ra in suite.runs if ra.metrics.get("controller_params")})
+    rows.append(["PID tuning was manual and the joints interact; future work: learning-based tuning, gripper and "
+                 "payload, more tasks",
+                 "gains recorded with every run (metrics.json, controller_params)" + (f" for {', '.join(gains)}"
+                                                                                      if gains else ""),
+                 "not a measurement",
+                 "our gains come from config/controllers (Franka's published PD gains for the PIDs, the reference "
+                 "code's AIC/MRAC gains); the payload preset and further tasks can be run with the same analysis"])
+    return Table(["paper (Zhang & Liu 2021)", "ours", "verdict", "why"], rows)
+
+
+def _all_joints_higher(suite: SuiteAnalysis, a: str, b: str) -> bool | None:
+    ra_a = suite.by_controller().get(a, [])
+    ra_b = suite.by_controller().get(b, [])
+    if not ra_a or not ra_b:
+        return None
+    tv_a = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_a], axis=0)
+    tv_b = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_b], axis=0)
+    return bool(np.all(tv_a > tv_b))
+
+
+# ---------------------------------------------------------------------------------- machine-readable outputs
+def _long_rows(suite: SuiteAnalysis):
+    for ra in suite.runs:
+        mt = ra.metrics
+        base = [mt["run"], mt["controller"], mt["task"]]
+
+        def block(scope, index, data):
+            for part in ("joint", "all", "ee"):
+                for metric, value in (data.get(part) or {}).items():
+                    unit = UNITS.get(metric, "")
+                    if part == "joint" and isinstance(value, dict):
+                        for joint, v in value.items():
+                            yield base + [scope, index, joint, metric, v, unit]
+                    elif not isinstance(value, (dict, list)):
+                        yield base + [scope, index, "all" if part == "all" else "ee", metric, value, unit]
+
+        for key, value in mt["summary"].items():
+            if not isinstance(value, list):
+                yield base + ["summary", "", "all", key, value, UNITS.get(key, "")]
+        for s in mt["segments"]:
+            yield from block("segment", s["index"], s)
+        yield from block("tracking", "", mt["tracking"])
+        yield from block("jitter", "", mt["jitter"])
+        yield from block("energy", "", mt["energy"])
+        for d in mt["disturbances"]:
+            yield from block("disturbance", d["index"], d)
+
+
+def _csv_value(v):
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(v)
+    return v
+
+
+def write_machine_readable(suite: SuiteAnalysis, out: Path) -> list[Path]:
+    files = []
+    p = out / "metrics.json"
+    p.write_text(json.dumps(_jsonable(suite.as_dict()), indent=1, allow_nan=False) + "\n")
+    files.append(p)
+    p = out / "metrics_long.csv"
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "controller", "task", "scope", "index", "joint", "metric", "value", "unit"])
+        for row in _long_rows(suite):
+            w.writerow([_csv_value(v) for v in row])
+    files.append(p)
+    p = out / "runs.csv"
+    keys = list(suite.runs[0].metrics["summary"]) if suite.runs else []
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "controller", "task", "plant", "status", "duration_s", "push_baseline"] + keys)
+        for ra in suite.runs:
+            mt = ra.metrics
+            s = mt["summary"]
+            w.writerow([mt["run"], mt["controller"], mt["task"], mt["plant"], mt["status"],
+                        _csv_value(mt["duration_s"]), mt["push_baseline"]]
+                       + [_csv_value(" ".join(map(str, s[k])) if isinstance(s[k], list) else s[k]) for k in keys])
+    files.append(p)
+    p = out / "controllers.csv"
+    cs = suite.controller_summary()
+    ckeys = list(next(iter(cs.values()))) if cs else []
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["controller"] + ckeys)
+        for c, s in cs.items():
+            w.writerow([c] + [_csv_value(" ".join(s[k]) if isinstance(s[k], list) else s[k]) for k in ckeys])
+    files.append(p)
+    p = out / "paper_tables.csv"
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        tables = paper_tables(suite)
+        w.writerow(["table"] + tables[0].headers)
+        for k, t in enumerate(tables, start=1):
+            for r in t.rows:
+                w.writerow([k] + r)
+    files.append(p)
+    return files
+
+
+# ---------------------------------------------------------------------------------- the report
+def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
+    """Write figures, machine-readable files, report.md and report.html into ``out``; returns (md, html)."""
+    out.mkdir(parents=True, exist_ok=True)
+    figs = write_figures(suite, out / "figures")
+    files = write_machine_readable(suite, out)
+    res = suite.results
+    doc = Doc()
+    title = "panda bench — controller benchmark report"
+    doc.h(1, title)
+    doc.p(f"Results: {res.root.resolve()} — generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} "
+          f"— {len(suite.runs)} run(s) analysed, {len(res.skipped) + len(suite.errors)} bag(s) skipped, "
+          f"{len(suite.failed)} run(s) not completed. Parameters: {suite.params.source}.")
+
+    doc.h(2, "Contents")
+    doc.ul(["1. Runs", "2. Skipped bags and failed runs", "3. Summary per controller", "4. Comparison across "
+            "controllers", "5. Robustness: the paper's Table 1 and Table 2", "6. Figures per run",
+            "7. Our results beside the paper", "8. Metric definitions and parameters", "9. Per-run details",
+            "10. Files"])
+
+    doc.h(2, "1. Runs")
+    if suite.runs:
+        doc.table(runs_table(suite))
+    else:
+        doc.p("No run could be analysed (see the skipped bags below).")
+
+    doc.h(2, "2. Skipped bags and failed runs")
+    skipped = [(s.path, s.reason) for s in res.skipped] + suite.errors
+    if skipped:
+        doc.table(Table(["bag", "why it was skipped"], [[b, r] for b, r in skipped], "bags not analysed"))
+    else:
+        doc.p("No bag was skipped.")
+    if res.summary_problem:
+        doc.p(res.summary_problem)
+    if suite.failed:
+        doc.table(Table(["run", "controller", "task", "status", "reason", "bag", "analysed"],
+                        [[f["run"], f["controller"], f["task"], f["status"], f["reason"] or "—", f["bag"] or "—",
+                          fmt(f["analysed"])] for f in suite.failed],
+                        "runs that did not complete (from the bags' run_finished and summary.json); analysed runs "
+                        "are evaluated on the data they recorded"))
+    else:
+        doc.p("Every run completed.")
+
+    doc.h(2, "3. Summary per controller")
+    doc.p("One table per controller, one row per run (task). Times to reach are means over the move segments that "
+          "reached their target; '—' means not reached, not applicable or no data.")
+    for ctrl, t in controller_tables(suite):
+        doc.h(3, f"{_label(ctrl)} ({ctrl})")
+        doc.table(t)
+
+    doc.h(2, "4. Comparison across controllers")
+    if suite.runs:
+        doc.table(comparison_table(suite))
+        if figs.get("comparison"):
+            doc.fig(Figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
+                                               "push response, one bar per task"))
+
+    doc.h(2, "5. Robustness: the paper's Table 1 and Table 2")
+    doc.p("'force applied at' = onset of each push (sim time, s); 'response time' = push duration + recovery time "
+          "(until every joint is back within the recovery band of the undisturbed motion and stays), per push.")
+    for t in paper_tables(suite):
+        doc.table(t)
+    pt = push_table(suite)
+    if pt.rows:
+        doc.table(Table(pt.headers, pt.rows, "every push in detail"))
+
+    doc.h(2, "6. Figures per run")
+    for ra in suite.runs:
+        f = figs[id(ra)]
+        doc.h(3, f"{_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
+        doc.fig(Figure(f["positions"], f"{ra.name}: joint positions (blue) against the reference (dashed); grey "
+                                       "lines: goal segment starts; red: pushes; last panel: end-effector error"))
+        doc.fig(Figure(f["efforts"], f"{ra.name}: applied joint torque (orange) and commanded (grey) at the full "
+                                     "control rate; last panel: total variation per joint"))
+        if f["disturbances"]:
+            doc.fig(Figure(f["disturbances"], f"{ra.name}: deviation from the undisturbed motion "
+                                              f"({ra.baseline_name}) around each push"))
+
+    doc.h(2, "7. Our results beside the paper")
+    doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Verdicts are computed from the numbers above; "
+          "'why' names what differs between their setup and ours.")
+    doc.table(paper_comparison(suite))
+
+    doc.h(2, "8. Metric definitions and parameters")
+    doc.table(Table(["metric", "definition"], [[k, v] for k, v in DEFINITIONS]))
+    doc.table(Table(["parameter", "value"], [[k, str(v)] for k, v in suite.params.as_dict().items()],
+                    f"parameters used ({suite.params.source})"))
+
+    doc.h(2, "9. Per-run details")
+    for ra in suite.runs:
+        doc.h(3, f"{_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
+        doc.table(segment_table(ra))
+        doc.table(jitter_table(ra))
+
+    doc.h(2, "10. Files")
+    doc.ul([f"{p.name}" for p in files] + ["figures/ (PNG)", "report.md (this report, figures linked)",
+                                            "report.html (self-contained)"])
+
+    md = out / "report.md"
+    md.write_text(doc.to_markdown(out))
+    page = out / "report.html"
+    page.write_text(doc.to_html(title))
+    return md, page
+
+
+def analyze(results_dir, out_dir=None, params_path=None) -> Path:
+    """Analyse every bag under ``results_dir`` and write the report; returns the path of report.html.
+
+    Raises :class:`~panda_bench_analysis.bag.BagError` when the folder holds no bag at all and
+    :class:`ConfigError` for a bad parameter file. Bad bags are skipped and listed in the report.
+    """
+    results_dir = Path(results_dir)
+    params = load_parameters(params_path)
+    results = load_results(results_dir)
+    suite = analyze_results(results, params)
+    if out_dir is None:
+        base = results_dir if results_dir.is_dir() else results_dir.parent
+        out_dir = base / "report"
+    _, page = build_report(suite, Path(out_dir))
+    return page
+
+
+def main(argv=None) -> int:
+    """``panda-bench analyze RESULTS_DIR [--out DIR] [--params FILE]``; exit 0 ok, 1 nothing analysable, 2 error."""
+    parser = argparse.ArgumentParser(
+        prog="panda-bench analyze",
+        description="Analyse the run bags in RESULTS_DIR (rosbag2 MCAP directories or .mcap files): metrics per "
+                    "goal segment, jitter, pushes and energy; writes report.md, a self-contained report.html, "
+                    "metrics.json and CSV tables.")
+    parser.add_argument("results_dir", metavar="RESULTS_DIR", help="folder of run bags (or one bag)")
+    parser.add_argument("--out", metavar="DIR", help="output folder (default: RESULTS_DIR/report)")
+    parser.add_argument("--params", metavar="FILE",
+                        help="YAML overriding config/analysis.yaml (sections 'metrics' and 'analysis')")
+    args = parser.parse_args(argv)
+    try:
+        params = load_parameters(args.params)
+        results = load_results(args.results_dir)
+    except (BagError, ConfigError) as exc:
+        print(f"panda-bench analyze: {exc}", file=sys.stderr)
+        return 2
+    for s in results.skipped:
+        print(f"skipped {s.path}: {s.reason}", file=sys.stderr)
+    suite = analyze_results(results, params)
+    for bag, problem in suite.errors:
+        print(f"skipped {bag}: {problem}", file=sys.stderr)
+    out = Path(args.out) if args.out else (Path(args.results_dir) if Path(args.results_dir).is_dir()
+                                           else Path(args.results_dir).parent) / "report"
+    _, page = build_report(suite, out)
+    print(f"{len(suite.runs)} run(s) analysed; report: {page}")
+    if not suite.runs:
+        print("panda-bench analyze: no bag could be analysed", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

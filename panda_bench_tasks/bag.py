@@ -1,0 +1,229 @@
+"""Writing a run's rosbag2 MCAP bag (no ROS import): shared by the recorder node and the in-process engine.
+
+One bag per run: a directory with ``metadata.yaml`` and one ``.mcap`` (storage
+mcap, profile ros2, ros2msg schemas, CDR payloads). Log time = the message's
+own sim-time stamp, so a bag's timeline is the run's, independent of when DDS
+delivered each message. The run's configuration goes into the metadata's
+``custom_data`` under ``panda_bench`` (a JSON string), the final status under
+``panda_bench_status``.
+"""
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from panda_bench_sim import events as ev
+
+# Topic (relative name) → message type, as DESIGN.md's table.
+RUN_TOPICS: dict[str, str] = {
+    "clock": "rosgraph_msgs/msg/Clock",
+    "joint_states": "sensor_msgs/msg/JointState",
+    "effort_command": "sensor_msgs/msg/JointState",
+    "reference_trajectory": "trajectory_msgs/msg/JointTrajectory",
+    "disturbance": "geometry_msgs/msg/WrenchStamped",
+    "events": "std_msgs/msg/String",
+}
+STATE_TYPE = "std_msgs/msg/Float64MultiArray"
+# Which topics are latched (transient local) in the graph; recorded so `ros2 bag play` can offer them so.
+LATCHED = {"reference_trajectory", "disturbance", "events"}
+# Types whose CDR payload starts with a builtin_interfaces/Time (header.stamp or clock) right after
+# the 4-byte encapsulation header: the log time is read from bytes 4..12 without deserialising.
+_STAMP_FIRST = {"rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
+                "geometry_msgs/msg/WrenchStamped"}
+_STAMP = struct.Struct("<iI")
+_STRING_LEN = struct.Struct("<I")
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+class BagExistsError(FileExistsError):
+    """The bag path exists already: a run never overwrites a bag."""
+
+
+def _qos(latched: bool) -> Qos:
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST if latched else QosHistory.KEEP_ALL, 1 if latched else 0,
+               QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+
+
+def state_topic(controller: str) -> str:
+    return f"{controller}/state"
+
+
+def stamp_from_cdr(data: bytes | memoryview) -> int:
+    """Sim-time stamp (ns) of a CDR payload whose first field is a Time."""
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def string_from_cdr(data: bytes | memoryview) -> str:
+    """The text of a std_msgs/String CDR payload."""
+    (n,) = _STRING_LEN.unpack_from(data, 4)
+    return bytes(data[8:8 + n - 1]).decode("utf-8", errors="replace")
+
+
+class RunBag:
+    """An open run bag: ``write(topic, payload)`` takes CDR bytes and finds the log time itself.
+
+    ``namespace`` prefixes topic names ("/" by default) so the recorded names are the absolute
+    ones a graph in that namespace used.
+    """
+
+    def __init__(self, path: str | Path, controller: str, config: dict, namespace: str = "/"):
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagExistsError(f"{self.path}: bag path exists; a run never overwrites a bag (choose another --out)")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.set_custom_data("panda_bench", json.dumps(config, sort_keys=True, default=_jsonable))
+        self._writer.open()
+        prefix = namespace.rstrip("/") + "/"
+        topics = dict(RUN_TOPICS)
+        topics[state_topic(controller)] = STATE_TYPE
+        self.connections = {}
+        self._stamp_first = {}
+        for topic, msgtype in topics.items():
+            conn = self._writer.add_connection(prefix + topic, msgtype, typestore=TYPESTORE,
+                                               offered_qos_profiles=[_qos(topic in LATCHED)])
+            self.connections[topic] = conn
+            self._stamp_first[topic] = msgtype in _STAMP_FIRST
+        self.counts = dict.fromkeys(topics, 0)
+        self.status: dict | None = None
+        self.closed = False
+
+    def log_time(self, topic: str, data: bytes | memoryview) -> int:
+        if self._stamp_first[topic]:
+            return stamp_from_cdr(data)
+        if topic == "events":
+            event = ev.parse_event(string_from_cdr(data))
+            return int(event.get("stamp_ns", 0))
+        # <controller>/state: data[0] is the stamp in seconds (decimated topic, deserialising is cheap)
+        msg = TYPESTORE.deserialize_cdr(bytes(data), STATE_TYPE)
+        return int(round(msg.data[0] * 1e9)) if len(msg.data) else 0
+
+    def write(self, topic: str, data: bytes | memoryview, log_time: int | None = None) -> int:
+        """Write one CDR payload; returns the log time used (ns)."""
+        if log_time is None:
+            log_time = self.log_time(topic, data)
+        self._writer.write(self.connections[topic], log_time, data)
+        self.counts[topic] += 1
+        return log_time
+
+    def set_status(self, status: dict) -> None:
+        self.status = status
+        self._writer.set_custom_data("panda_bench_status", json.dumps(status, sort_keys=True, default=_jsonable))
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
+
+
+def _jsonable(value):
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# -- CDR encoding of the 1 kHz messages (the in-process engine's hot path) -------------------------
+# Byte-identical to what rclpy/Fast DDS put on the wire for the same message (little-endian CDR,
+# zero padding), which test_engine checks against rclpy's serializer and against graph bags.
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    _align(buf, 4)
+    raw = text.encode() + b"\x00"
+    buf += _STRING_LEN.pack(len(raw)) + raw
+
+
+def _align(buf: bytearray, n: int) -> None:
+    # Alignment counts from the end of the 4-byte encapsulation header.
+    pad = (-(len(buf) - 4)) % n
+    buf += b"\x00" * pad
+
+
+class JointStateEncoder:
+    """sensor_msgs/JointState CDR for fixed names and fixed array lengths, filled in place per tick.
+
+    ``fields`` says which of position/velocity/effort carry ``len(names)`` values (the others are
+    empty), e.g. ``("effort",)`` for ``effort_command``.
+    """
+
+    def __init__(self, names, fields=("position", "velocity", "effort"), frame_id: str = ""):
+        n = len(names)
+        buf = bytearray(b"\x00\x01\x00\x00")
+        buf += b"\x00" * 8  # stamp, filled per message
+        _cdr_string(buf, frame_id)
+        _align(buf, 4)
+        buf += _STRING_LEN.pack(n)
+        for name in names:
+            _cdr_string(buf, name)
+        self._offsets = []
+        for f in ("position", "velocity", "effort"):
+            _align(buf, 4)
+            count = n if f in fields else 0
+            buf += _STRING_LEN.pack(count)
+            if count:
+                _align(buf, 8)
+                self._offsets.append(len(buf))
+                buf += b"\x00" * (8 * n)
+        self._template = buf
+        self._n = n
+        self._pack = struct.Struct(f"<{n}d").pack_into
+
+    def encode(self, stamp: int, *arrays) -> bytes:
+        """CDR bytes for ``stamp`` (ns) and one float64 array per configured field, in field order."""
+        buf = self._template
+        _STAMP.pack_into(buf, 4, *divmod(int(stamp), 1_000_000_000))
+        for offset, values in zip(self._offsets, arrays):
+            buf[offset:offset + 8 * self._n] = values.tobytes()
+        return bytes(buf)
+
+
+def encode_clock(stamp: int) -> bytes:
+    """rosgraph_msgs/Clock CDR."""
+    return b"\x00\x01\x00\x00" + _STAMP.pack(*divmod(int(stamp), 1_000_000_000))
+
+
+def encode_string(text: str) -> bytes:
+    """std_msgs/String CDR."""
+    buf = bytearray(b"\x00\x01\x00\x00")
+    _cdr_string(buf, text)
+    return bytes(buf)
+
+
+class Float64MultiArrayEncoder:
+    """std_msgs/Float64MultiArray CDR with a fixed labelled layout (one dimension per value, size 1)."""
+
+    def __init__(self, labels):
+        buf = bytearray(b"\x00\x01\x00\x00")
+        buf += _STRING_LEN.pack(len(labels))
+        for label in labels:
+            _cdr_string(buf, label)
+            _align(buf, 4)
+            buf += _STRING_LEN.pack(1) + _STRING_LEN.pack(1)  # size, stride
+        _align(buf, 4)
+        buf += _STRING_LEN.pack(0)  # data_offset
+        buf += _STRING_LEN.pack(len(labels))
+        _align(buf, 8)
+        self._offset = len(buf)
+        self._n = len(labels)
+        buf += b"\x00" * (8 * len(labels))
+        self._template = buf
+
+    def encode(self, values) -> bytes:
+        buf = self._template
+        buf[self._offset:] = values.tobytes()
+        return bytes(buf)
+
+
+def canonical_cdr(data: bytes, msgtype: str) -> bytes:
+    """Re-serialise a CDR payload with zeroed padding (rclpy's serializer leaves padding uninitialised)."""
+    return bytes(TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(bytes(data), msgtype), msgtype))

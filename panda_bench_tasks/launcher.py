@@ -1,0 +1,505 @@
+"""``panda-bench``: run one benchmark (the real node graph), a whole suite, analyse, replay.
+
+``panda-bench run`` validates the whole configuration before any process
+starts (exit 2 with one line on bad input), then starts recorder, sim,
+controller and task node as separate processes on a private ROS_DOMAIN_ID with
+localhost-only discovery, waits until the graph is wired, starts the sim,
+shows progress, and exits 0 only if the run completed and the bag was closed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from panda_bench_sim.config import ConfigError
+
+DEFAULT_TASKS = ("pick_and_place", "robustness")
+EXIT_CONFIG = 2
+VERSION = "0.1.0"
+
+
+@dataclass
+class RunSpec:
+    """Everything that defines one run; validated before any process starts."""
+
+    controller: str
+    task: str
+    plant: str = "gaz2019"
+    out: Path = Path("results")
+    name: str | None = None
+    duration: float | None = None
+    mode: str = "lockstep"
+    lockstep_timeout: float = 5.0
+    gains_file: str | None = None
+    seed: int = 0
+    engine: str = "graph"
+    record: bool = True
+    quiet: bool = False
+    config: dict = field(default_factory=dict)
+
+    @property
+    def run_name(self) -> str:
+        if self.name:
+            return self.name
+        suffix = "" if self.plant == "gaz2019" else f"-{Path(self.plant).stem}"
+        return f"{self.controller}-{Path(self.task).stem}{suffix}"
+
+    @property
+    def bag_path(self) -> Path:
+        return self.out / self.run_name
+
+
+@dataclass
+class RunResult:
+    run: str
+    controller: str
+    task: str
+    plant: str
+    status: str
+    reason: str = ""
+    bag: str = ""
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    engine: str = "graph"
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else 0.0
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["real_time_factor"] = round(self.rtf, 3)
+        return d
+
+
+def prepare(spec: RunSpec) -> dict:
+    """Validate controller, gains, plant and task; returns the run configuration (bag metadata).
+
+    Raises ConfigError (one line naming file, key and problem) for any bad input.
+    """
+    from panda_bench_controllers.core import CONTROLLERS
+    from panda_bench_controllers.gains import default_gains_file, load_gains
+    from panda_bench_sim.core import load_preset, urdf_for_preset
+    from panda_bench_tasks.task import load_task, task_summary
+
+    if spec.controller not in CONTROLLERS:
+        raise ConfigError("--controller", spec.controller, f"unknown controller; known: {', '.join(CONTROLLERS)}")
+    if spec.mode not in ("lockstep", "free_run"):
+        raise ConfigError("--mode", spec.mode, "expected lockstep or free_run")
+    preset = load_preset(spec.plant)
+    urdf_for_preset(preset)  # a malformed URDF fails here, before any process starts
+    task = load_task(spec.task)
+    gains_path = Path(spec.gains_file) if spec.gains_file else default_gains_file(spec.controller, spec.plant)
+    gains = load_gains(gains_path, spec.controller)
+    stop_time = task.duration_s if spec.duration is None else spec.duration
+    if not stop_time > 0:
+        raise ConfigError("--duration", str(spec.duration), "must be a positive number of seconds")
+    if spec.record and spec.bag_path.exists():
+        raise ConfigError(str(spec.bag_path), "--out", "bag path exists; a run never overwrites a bag")
+    return {
+        "version": VERSION,
+        "robot": "panda",
+        "engine": spec.engine,
+        "mode": spec.mode,
+        "seed": spec.seed,
+        "plant": preset.as_dict(),
+        "controller": {"name": spec.controller, "gains_file": str(gains_path), "params": gains},
+        "task": {"name": task.name, "source": str(task.source), "text": task.text, "summary": task_summary(task)},
+        "initial_pose": [float(v) for v in task.initial_pose],
+        "stop_time": stop_time,
+        "control_period_ns": 1_000_000,
+        "physics_step_ns": 1_000_000,
+        "disturbance_messages": len(task.disturbances),
+    }
+
+
+class _Progress:
+    """One status line: sim time, real-time factor (a bar on a terminal, a line every few seconds otherwise)."""
+
+    def __init__(self, name: str, total: float, quiet: bool):
+        self.name, self.total, self.quiet = name, total, quiet
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.monotonic()
+        self.last = 0.0
+
+    def update(self, sim_t: float, force: bool = False) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if not force and now - self.last < (0.25 if self.tty else 5.0):
+            return
+        self.last = now
+        wall = now - self.t0
+        rtf = sim_t / wall if wall > 0 else 0.0
+        frac = min(1.0, sim_t / self.total) if self.total else 0.0
+        if self.tty:
+            bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+            sys.stderr.write(f"\r{self.name}: [{bar}] {sim_t:6.2f}/{self.total:.2f} s sim  {rtf:5.2f}x real time")
+        else:
+            sys.stderr.write(f"{self.name}: {sim_t:.2f}/{self.total:.2f} s sim, {rtf:.2f}x real time\n")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.tty and not self.quiet:
+            sys.stderr.write("\n")
+
+
+class GraphRun:
+    """The real node graph of one run: four processes and a small supervising node."""
+
+    NODES = ("recorder_node", "sim_node", "controller_node", "task_node")
+
+    def __init__(self, spec: RunSpec, config: dict):
+        self.spec, self.config = spec, config
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.events: list[dict] = []
+        self.finished: dict | None = None
+        self.sim_ns = 0
+        self._stop_requested: str | None = None
+        self._unmet: list[str] = []
+
+    # -- processes -----------------------------------------------------------------------
+    def _commands(self, config_file: str) -> dict[str, list[str]]:
+        s, py = self.spec, sys.executable
+        pose = "[" + ", ".join(repr(v) for v in self.config["initial_pose"]) + "]"
+        sim = [py, "-m", "panda_bench_sim.node", "--ros-args", "-p", f"plant:={s.plant}", "-p",
+               f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
+               "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}",
+               # controller + recorder on joint_states; task, recorder and this launcher on clock
+               "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3"]
+        ctl = [py, "-m", "panda_bench_controllers.node", "--ros-args", "-p", f"controller:={s.controller}",
+               "-p", f"plant:={s.plant}", "-p", f"gains_file:={self.config['controller']['gains_file']}",
+               "-p", "required_command_subscribers:=2"]
+        task = [py, "-m", "panda_bench_tasks.task_node", "--ros-args", "-p", f"task:={s.task}"]
+        rec = [py, "-m", "panda_bench_tasks.recorder", "--ros-args", "-p", f"output:={s.bag_path.resolve()}",
+               "-p", f"controller:={s.controller}", "-p", f"config_file:={config_file}",
+               # a run cut short (--duration) ends before the task's own task_finished event
+               "-p", f"wait_for_task:={'true' if self.config['stop_time'] >= self.config['task']['summary']['duration_s'] else 'false'}"]
+        return {"recorder_node": rec, "sim_node": sim, "controller_node": ctl, "task_node": task}
+
+    def run(self) -> RunResult:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import String
+        from std_srvs.srv import Trigger
+
+        from panda_bench_sim import events as ev
+        from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS, isolated_env, reserve_domain_id
+
+        spec = self.spec
+        domain, lock = reserve_domain_id()
+        env = isolated_env(domain)
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parent.parent),
+                                             env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        log_dir = spec.out / "logs" / spec.run_name
+        log_dir.mkdir(parents=True, exist_ok=True)
+        config_file = log_dir / "config.json"
+        config_file.write_text(json.dumps(self.config, indent=1, sort_keys=True))
+        t_start = time.monotonic()
+        status, reason = "failed", ""
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+        node = rclpy.create_node("panda_bench_launcher", context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        progress = _Progress(spec.run_name, self.config["stop_time"], spec.quiet)
+        try:
+            node.create_subscription(String, "events", self._on_event, LATCHED_ALL_QOS)
+            clock_stamp = struct.Struct("<iI")
+
+            def on_clock(data: bytes) -> None:
+                sec, nsec = clock_stamp.unpack_from(data, 4)
+                self.sim_ns = sec * 1_000_000_000 + nsec
+
+            node.create_subscription(Clock, "clock", on_clock, STREAM_QOS, raw=True)
+            for name, cmd in self._commands(str(config_file)).items():
+                log = open(log_dir / f"{name}.log", "w")
+                self.procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                                    stdin=subprocess.DEVNULL, start_new_session=True)
+                log.close()
+            start = node.create_client(Trigger, "sim_node/start")
+
+            def spin_until(predicate, timeout: float, what: str) -> None:
+                deadline = time.monotonic() + timeout
+                while not predicate():
+                    self._check_children(what)
+                    if self._stop_requested:
+                        raise _Abort(self._stop_requested)
+                    if time.monotonic() > deadline:
+                        unmet = f" (not yet: {', '.join(self._unmet)})" if self._unmet else ""
+                        raise _Abort(f"timed out after {timeout:g} s waiting for {what}{unmet}")
+                    executor.spin_once(timeout_sec=0.02)
+
+            checks = {
+                "sim_node/start service": lambda: start.service_is_ready(),
+                "joint_states subscribers (controller, recorder)": lambda: node.count_subscribers("joint_states") >= 2,
+                "effort_command subscribers (sim, recorder)": lambda: node.count_subscribers("effort_command") >= 2,
+                "effort_command publisher (controller)": lambda: node.count_publishers("effort_command") >= 1,
+                "reference_trajectory subscribers (controller, recorder)":
+                    lambda: node.count_subscribers("reference_trajectory") >= 2,
+                "reference_trajectory publisher (task)": lambda: node.count_publishers("reference_trajectory") >= 1,
+                "clock subscribers (task, recorder, launcher)": lambda: node.count_subscribers("clock") >= 3,
+                "controller ready (reference received, commands matched by sim and recorder)":
+                    lambda: self._seen("controller_node", "controller_ready"),
+                "disturbances scheduled by the sim":
+                    lambda: self._count("sim", "disturbance_scheduled") >= self.config["disturbance_messages"],
+            }
+            self._unmet = list(checks)
+
+            def wired() -> bool:
+                self._unmet = [name for name, check in checks.items() if not check()]
+                return not self._unmet
+
+            spin_until(wired, 60.0, "the node graph to be wired (sim, controller, task, recorder)")
+            self._unmet = []
+            # The sim refuses to start until its own publishers are matched; ask until it agrees.
+            deadline = time.monotonic() + 30.0
+            while True:
+                future = start.call_async(Trigger.Request())
+                spin_until(future.done, 10.0, "the sim to answer ~/start")
+                answer = future.result()
+                if answer.success:
+                    break
+                if time.monotonic() > deadline:
+                    raise _Abort(f"sim_node refused to start: {answer.message}")
+                settle = time.monotonic() + 0.1
+                spin_until(lambda: time.monotonic() > settle, 5.0, "the sim to be wired")
+            progress.t0 = time.monotonic()
+            total_s = self.config["stop_time"]
+
+            def finished() -> bool:
+                progress.update(self.sim_ns * 1e-9)
+                return self.finished is not None
+
+            # The run's own length at the slowest plausible rate, plus the lockstep timeout.
+            spin_until(finished, total_s * 50 + spec.lockstep_timeout + 60, "the run to finish")
+            progress.update(self.sim_ns * 1e-9, force=True)
+            progress.done()
+            rec = self.procs["recorder_node"]
+            deadline = time.monotonic() + 30.0
+            while rec.poll() is None and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            if rec.poll() is None:
+                raise _Abort("recorder_node did not close the bag within 30 s of the end of the run")
+            if rec.returncode != 0:
+                raise _Abort(f"recorder_node exited with code {rec.returncode} (see {log_dir / 'recorder_node.log'})")
+            status = self.finished.get("status", "failed")
+            reason = self.finished.get("reason", "")
+        except _Abort as exc:
+            progress.done()
+            status, reason = "failed", str(exc)
+        finally:
+            self._stop_all()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+            lock.close()
+        wall = time.monotonic() - t_start
+        sim_time = self.sim_ns * 1e-9
+        if status != "completed" and not reason:
+            reason = "run did not complete"
+        return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
+                         str(spec.bag_path), sim_time, wall, "graph")
+
+    def _on_signal(self, signum, frame) -> None:
+        self._stop_requested = f"interrupted by {signal.Signals(signum).name}"
+
+    def _on_event(self, msg) -> None:
+        from panda_bench_sim import events as ev
+
+        event = ev.parse_event(msg.data)
+        self.events.append(event)
+        if event.get("event") == ev.RUN_FINISHED and event.get("source") == "sim":
+            self.finished = event
+
+    def _seen(self, source: str, kind: str) -> bool:
+        return any(e.get("source") == source and e.get("event") == kind for e in self.events)
+
+    def _count(self, source: str, kind: str) -> int:
+        return sum(1 for e in self.events if e.get("source") == source and e.get("event") == kind)
+
+    def _check_children(self, waiting_for: str) -> None:
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is None:
+                continue
+            if name == "recorder_node" and self.finished is not None and code == 0:
+                continue  # the recorder ends by itself once the run is over and the bag is closed
+            log = self.spec.out / "logs" / self.spec.run_name / f"{name}.log"
+            tail = ""
+            try:
+                lines = [ln for ln in log.read_text().splitlines() if ln.strip() and "b3Warning" not in ln]
+                tail = lines[-1] if lines else ""
+            except OSError:
+                pass
+            raise _Abort(f"{name} exited with code {code} while waiting for {waiting_for}"
+                         + (f": {tail}" if tail else "") + f" (log: {log})")
+
+    def _stop_all(self) -> None:
+        # The recorder gets SIGINT first and time to close its bag; the others after it.
+        order = ["controller_node", "task_node", "sim_node", "recorder_node"]
+        for name in order:
+            proc = self.procs.get(name)
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for name in order:
+            proc = self.procs.get(name)
+            if proc is None:
+                continue
+            try:
+                proc.wait(timeout=20 if name == "recorder_node" else 10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+class _Abort(Exception):
+    """The run cannot go on; the message says why."""
+
+
+def run_one(spec: RunSpec) -> RunResult:
+    """Validate (ConfigError on bad input), then run with the chosen engine."""
+    config = prepare(spec)
+    if spec.engine == "inprocess":
+        from panda_bench_tasks.engine import run_inprocess
+
+        return run_inprocess(spec, config)
+    return GraphRun(spec, config).run()
+
+
+# -- command line ------------------------------------------------------------------------------
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", default="gaz2019", help="plant preset name or YAML path (default: gaz2019)")
+    p.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds of sim time "
+                   "(default: the task's own length)")
+    p.add_argument("--mode", choices=("lockstep", "free_run"), default="lockstep",
+                   help="lockstep (deterministic, default) or free_run (wall clock, for latency studies)")
+    p.add_argument("--lockstep-timeout", type=float, default=5.0,
+                   help="wall-clock seconds the sim waits for a command before failing the run")
+    p.add_argument("--engine", choices=("graph", "inprocess"), default="graph",
+                   help="graph: the real node graph (default); inprocess: the same cores in one loop, no DDS")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def cmd_run(args) -> int:
+    spec = RunSpec(args.controller, args.task, args.plant, args.out, args.name, args.duration, args.mode,
+                   args.lockstep_timeout, args.gains_file, engine=args.engine, quiet=args.quiet)
+    result = run_one(spec)
+    _print_results([result])
+    return 0 if result.status == "completed" else 1
+
+
+def cmd_suite(args) -> int:
+    from panda_bench_controllers.core import CONTROLLERS
+
+    controllers = args.controllers or list(CONTROLLERS)
+    tasks = args.tasks or list(DEFAULT_TASKS)
+    specs = [RunSpec(c, t, args.plant, args.out, None, args.duration, args.mode, args.lockstep_timeout,
+                     engine=args.engine, quiet=args.quiet) for t in tasks for c in controllers]
+    for spec in specs:  # every configuration is checked before the first run starts
+        prepare(spec)
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    results = []
+    for spec in specs:
+        try:
+            results.append(run_one(spec))
+        except ConfigError as exc:  # e.g. a bag that appeared meanwhile: reported, the study goes on
+            results.append(RunResult(spec.run_name, spec.controller, spec.task, spec.plant, "failed", str(exc)))
+        _write_summary(args.out, results, time.monotonic() - t0)
+    _print_results(results)
+    print(f"suite wall time: {time.monotonic() - t0:.1f} s; summary: {args.out / 'summary.json'}")
+    if not args.no_report:
+        from panda_bench_analysis.report import analyze
+
+        report = analyze(args.out)
+        print(f"report: {report}")
+    return 0 if all(r.status == "completed" for r in results) else 1
+
+
+def _write_summary(out: Path, results: list[RunResult], wall: float) -> None:
+    data = {"version": VERSION, "wall_time_s": round(wall, 3), "runs": [r.as_dict() for r in results]}
+    (out / "summary.json").write_text(json.dumps(data, indent=1))
+    lines = ["| run | status | sim time (s) | wall time (s) | real-time factor | reason |", "|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r.run} | {r.status} | {r.sim_time_s:.2f} | {r.wall_time_s:.2f} | {r.rtf:.2f} | {r.reason} |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def _print_results(results: list[RunResult]) -> None:
+    for r in results:
+        line = (f"{r.run}: {r.status}  sim {r.sim_time_s:.2f} s  wall {r.wall_time_s:.2f} s  "
+                f"{r.rtf:.2f}x real time  bag {r.bag}")
+        print(line + (f"  ({r.reason})" if r.reason else ""))
+
+
+def cmd_analyze(args) -> int:
+    from panda_bench_analysis.report import main as analyze_main
+
+    return analyze_main([str(args.results)] + (["--out", str(args.out)] if args.out else []))
+
+
+def cmd_replay(args) -> int:
+    from panda_bench_analysis.replay import replay
+
+    return replay(args.bag, rate=args.rate, loop=args.loop, domain_id=args.domain_id)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="panda-bench", description="Panda controller benchmark on ROS 2 Jazzy + PyBullet")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run", help="one run: controller × task on a plant, recorded to a bag")
+    p.add_argument("--controller", required=True, help="joint_position_controller, joint_velocity_controller, "
+                   "joint_effort_controller, aic or mrac")
+    p.add_argument("--task", required=True, help="task name (config/tasks/<name>.yaml) or YAML path")
+    p.add_argument("--name", default=None, help="run (bag) name; default <controller>-<task>[-<plant>]")
+    p.add_argument("--gains-file", default=None, help="ROS 2 parameter file with the controller's gains")
+    _add_run_options(p)
+    p.set_defaults(func=cmd_run)
+    p = sub.add_parser("suite", help="every controller on every task, one results folder, then the report")
+    p.add_argument("--controllers", nargs="*", default=None, help="subset of controllers (default: all five)")
+    p.add_argument("--tasks", nargs="*", default=None, help=f"tasks (default: {' '.join(DEFAULT_TASKS)})")
+    p.add_argument("--no-report", action="store_true", help="skip the analysis report at the end")
+    _add_run_options(p)
+    p.set_defaults(func=cmd_suite)
+    p = sub.add_parser("analyze", help="metrics, tables, figures and report of a results folder (or one bag)")
+    p.add_argument("results", type=Path, help="results folder or bag directory")
+    p.add_argument("--out", type=Path, default=None, help="where to write the report (default: the results folder)")
+    p.set_defaults(func=cmd_analyze)
+    p = sub.add_parser("replay", help="republish a bag's messages on their topics with /clock, like ros2 bag play")
+    p.add_argument("bag", type=Path, help="bag directory (or .mcap file)")
+    p.add_argument("--rate", type=float, default=1.0, help="playback rate (default 1.0)")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID to publish on (default: the environment's)")
+    p.set_defaults(func=cmd_replay)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"panda-bench: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except KeyboardInterrupt:
+        print("panda-bench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""``task_node``: a task file on topics (a thin adapter around :func:`panda_bench_tasks.task.load_task`).
+
+On start-up it publishes the whole reference on ``reference_trajectory``
+(latched) and every disturbance message on ``disturbance`` (latched, keep-all)
+with sim-time stamps, so the schedule exists before the sim takes its first
+step and a lockstep run stays deterministic. It then follows ``clock`` and
+publishes each ``events`` entry (segment starts, disturbance start/end, task
+finished) once sim time reaches it, stamped with the *scheduled* time, not the
+arrival time, so bags do not depend on the machine.
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from panda_bench_sim import events as ev
+from panda_bench_sim.config import ConfigError
+from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, trajectory_to_msg, wrench_msg
+
+from .task import check_task, load_task, task_events  # noqa: F401  (check_task: re-exported for the launcher)
+
+__all__ = ["TaskNode", "check_task", "main"]
+
+
+class TaskNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("task_node", **kwargs)
+        self.declare_parameter("task", "pick_and_place", ParameterDescriptor(
+            description="task name (config/tasks/<name>.yaml) or path to a task YAML file"))
+        self.task = load_task(self.get_parameter("task").value)
+        self.traj_pub = self.create_publisher(JointTrajectory, "reference_trajectory", LATCHED_QOS)
+        self.dist_pub = self.create_publisher(WrenchStamped, "disturbance", LATCHED_ALL_QOS)
+        self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
+        self.traj_pub.publish(trajectory_to_msg(self.task.trajectory, 0))
+        for w in self.task.disturbances:
+            self.dist_pub.publish(wrench_msg(w.stamp_ns, w.link, w.force, w.torque))
+        # Pre-serialised, in stamp order: the 1 kHz clock callback only compares one integer.
+        self._events = [(e.stamp_ns, ev.make_event("task", e.event, e.stamp_ns, **e.fields))
+                        for e in task_events(self.task)]
+        self._next = 0
+        self._next_ns = self._events[0][0]
+        self._last_ns = -1
+        self._msg = String()
+        self.create_subscription(Clock, "clock", self._on_clock, STREAM_QOS)
+        self.get_logger().info(f"task '{self.task.name}' ({self.task.profile}, {self.task.duration_s:g} s, "
+                               f"{len(self.task.segments)} segments, {len(self.task.pushes)} disturbances) published")
+
+    def _on_clock(self, msg: Clock) -> None:
+        now = msg.clock.sec * NS_PER_S + msg.clock.nanosec
+        if now < self._last_ns:
+            self._rewind()  # the sim was reset (~/reset): replay the schedule, as the sim replays its own
+        self._last_ns = now
+        if now < self._next_ns:
+            return
+        events, k, msg_out = self._events, self._next, self._msg
+        while k < len(events) and events[k][0] <= now:
+            msg_out.data = events[k][1]
+            self.events_pub.publish(msg_out)
+            k += 1
+        self._next = k
+        self._next_ns = events[k][0] if k < len(events) else sys.maxsize
+
+    def _rewind(self) -> None:
+        self._next = 0
+        self._next_ns = self._events[0][0]
+
+
+def run_node(factory, name: str, args=None) -> int:
+    """``panda_bench_sim.node.run_node``'s contract (one line and exit 2 on ConfigError, clean SIGINT/SIGTERM).
+
+    Kept here because importing ``panda_bench_sim.node`` imports PyBullet, whose import prints a
+    build banner on stderr: the task node's error would no longer be one line.
+    """
+    import signal
+
+    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+        return 0
+    except ConfigError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - the context may already be shut down by a signal
+                pass
+        rclpy.try_shutdown()
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(TaskNode, "task_node", args))
+
+
+if __name__ == "__main__":
+    main()
