@@ -665,9 +665,12 @@ def _read_rosbags(bag_dir: Path) -> _Raw:
 
 
 def _custom_from_serialized(text: str) -> dict[str, str]:
+    """custom_data of rosbag2 metadata YAML (metadata.yaml wraps it in rosbag2_bagfile_information, the MCAP
+    metadata record does not)."""
     try:
         info = yaml.safe_load(text) or {}
-        return dict(info.get("rosbag2_bagfile_information", {}).get("custom_data") or {})
+        info = info.get("rosbag2_bagfile_information", info)
+        return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
     except (yaml.YAMLError, AttributeError, TypeError):
         return {}
 
@@ -700,6 +703,11 @@ def _read_raw(path: Path) -> _Raw:
             if mcap_path is None:
                 raise BagError(path, f"cannot read the bag: {exc}") from None
             raw = _scan_mcap(mcap_path)
+            if not raw.custom:  # the MCAP lost its metadata record with its end: take metadata.yaml's
+                try:
+                    raw.custom = _custom_from_serialized((bag_dir / "metadata.yaml").read_text())
+                except OSError:
+                    pass
             raw.notes.insert(0, f"rosbags could not read the bag ({exc}); read the .mcap directly")
             return raw
     raw = _scan_mcap(mcap_path)

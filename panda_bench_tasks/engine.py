@@ -27,7 +27,7 @@ from panda_bench_sim import events as ev
 from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset
 from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
 
-from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, canonical_cdr, encode_clock, encode_string,
+from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_clock, encode_string,
                   state_topic)
 from .task import load_task, task_events
 
@@ -36,8 +36,6 @@ STATE_DECIMATION = 10  # as controller_node's default state_decimation
 
 def run_inprocess(spec, config: dict):
     """Run ``spec`` (a launcher RunSpec, already validated into ``config``) in one process."""
-    from rclpy.serialization import serialize_message
-
     from panda_bench_sim.ros_io import trajectory_to_msg, wrench_msg
 
     from .launcher import RunResult
@@ -63,16 +61,17 @@ def run_inprocess(spec, config: dict):
     cmd_enc = JointStateEncoder(JOINT_NAMES, ("effort",))
     state_enc = Float64MultiArrayEncoder(("stamp",) + tuple(core.state_labels()))
 
-    def event(source: str, kind: str, stamp: int, **fields) -> None:
-        write("events", encode_string(ev.make_event(source, kind, stamp, **fields)), stamp)
+    def event(_source: str, _event: str, _stamp: int, **fields) -> None:
+        write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
 
     # Before the start, as in the graph: the latched reference and disturbances, their receipts.
-    write("reference_trajectory", canonical_cdr(serialize_message(traj_msg), "trajectory_msgs/msg/JointTrajectory"), 0)
+    write("reference_trajectory", ros_to_cdr(traj_msg, "trajectory_msgs/msg/JointTrajectory"), 0)
     event("controller_node", "reference_received", 0, controller=spec.controller, points=len(traj_msg.points))
+    event("controller_node", "controller_ready", 0, controller=spec.controller)
     schedule = []
     for w in task.disturbances:
-        write("disturbance", canonical_cdr(serialize_message(wrench_msg(w.stamp_ns, w.link, w.force, w.torque)),
-                                           "geometry_msgs/msg/WrenchStamped"), w.stamp_ns)
+        write("disturbance", ros_to_cdr(wrench_msg(w.stamp_ns, w.link, w.force, w.torque),
+                                        "geometry_msgs/msg/WrenchStamped"), w.stamp_ns)
         event("sim", "disturbance_scheduled", 0, link=w.link, scheduled_ns=w.stamp_ns, force=list(w.force),
               torque=list(w.torque))
         schedule.append(w)
@@ -126,11 +125,21 @@ def run_inprocess(spec, config: dict):
             te = task_schedule[next_task_event]
             event("task", te.event, te.stamp_ns, **te.fields)
             next_task_event += 1
-    except SimulationDiverged as exc:
+    except (SimulationDiverged, _Failed) as exc:
         status, reason = "failed", str(exc)
-    except _Failed as exc:
-        status, reason = "failed", str(exc)
+    except BaseException as exc:  # KeyboardInterrupt or a bug: the bag still closes, readable, marked failed
+        status, reason = "failed", f"{type(exc).__name__}: {exc}"
+        _finish(bag, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps)
+        raise
     end_ns = physics_steps * physics_ns
+    _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps)
+    wall = time.monotonic() - t_wall0
+    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
+                     str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess")
+
+
+def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int) -> None:
+    """The sim's closing events, the bag's status, closed bag and plant."""
     if status == "failed":
         event("sim", ev.ERROR, end_ns, message=reason)
     finished = {"status": status, "ticks": tick, "physics_steps": physics_steps}
@@ -141,10 +150,7 @@ def run_inprocess(spec, config: dict):
         bag.set_status(ev.parse_event(ev.make_event("sim", ev.RUN_FINISHED, end_ns, **finished)))
         bag.close()
     plant.close()
-    wall = time.monotonic() - t_wall0
-    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
-                     str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess")
 
 
 class _Failed(Exception):
-    pass
+    """The run ends as failed (a bad command), as sim_node would end it."""

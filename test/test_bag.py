@@ -54,10 +54,10 @@ def trajectory_msg(traj):
 
 
 def joint_state(ns, names, q=None, qd=None, tau=None, frame=""):
-    e = np.empty(0)
-    return T[JS](header=_header(ns, frame), name=list(names), position=e if q is None else np.asarray(q, float),
-                 velocity=e if qd is None else np.asarray(qd, float),
-                 effort=e if tau is None else np.asarray(tau, float))
+    def arr(x):
+        return np.empty(0) if x is None else np.array(x, dtype=float)  # a contiguous copy for the serializer
+
+    return T[JS](header=_header(ns, frame), name=list(names), position=arr(q), velocity=arr(qd), effort=arr(tau))
 
 
 def write_run_bag(path, stamps_ns, q, qd, tau, trajectory, *, command=None, events=(), wrenches=(), config=None,
