@@ -19,7 +19,6 @@ import argparse
 import base64
 import csv
 import html
-import io
 import json
 import math
 import sys
@@ -216,6 +215,9 @@ def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 3000):
     return tt, yy
 
 
+_GRID_MARGINS = dict(left=0.07, right=0.99, bottom=0.06, top=0.92, hspace=0.12, wspace=0.18)
+
+
 def _shade(ax, ra: RunAnalysis):
     for d in ra.run.disturbances:
         t_off = d.t_off if d.t_off is not None else ra.run.t[-1]
@@ -231,6 +233,7 @@ def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     plt = _pyplot()
     r = ra.run
     fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
+    fig.subplots_adjust(**_GRID_MARGINS)
     tq, q = _envelope(r.t, r.q)
     tr, qr = _envelope(r.t, r.q_ref)
     for j, ax in enumerate(axes.flat[:7]):
@@ -252,7 +255,6 @@ def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.suptitle(f"Joint positions against the reference (cf. paper Fig. 4/7)\n{_title(ra)}", fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
@@ -261,7 +263,10 @@ def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
 def fig_efforts(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     plt = _pyplot()
     r = ra.run
-    fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
+    fig, axes = plt.subplots(4, 2, figsize=(12, 10))
+    fig.subplots_adjust(**_GRID_MARGINS)
+    for ax in axes.flat[1:7]:
+        ax.sharex(axes.flat[0])
     ta, tau = _envelope(r.t, r.tau)
     has_cmd = r.command_t.size > 1
     if has_cmd:
@@ -283,12 +288,12 @@ def fig_efforts(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     ax.bar(SHORT_JOINTS, [tv[n] for n in JOINT_NAMES], color="tab:orange")
     ax.set_ylabel("torque total variation (N·m/s)")
     ax.set_xlabel("joint")
-    ax.tick_params(labelbottom=True)
     ax.grid(alpha=0.3, axis="y")
-    for a in axes[-1][:1]:
-        a.set_xlabel("time (s)")
+    for a in axes.flat[:5]:
+        a.tick_params(labelbottom=False)
+    axes.flat[6].set_xlabel("time (s)")
+    axes.flat[5].set_xlabel("time (s)")
     fig.suptitle(f"Applied joint efforts at the full control rate (cf. paper Fig. 5/8)\n{_title(ra)}", fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
@@ -301,7 +306,8 @@ def fig_disturbances(ra: RunAnalysis, path: Path, dpi: float, band_rad: float, b
     plt = _pyplot()
     r = ra.run
     n = min(len(dist), 4)
-    fig, axes = plt.subplots(2, n, figsize=(5.5 * n, 7), squeeze=False)
+    fig, axes = plt.subplots(2, n, figsize=(max(5.5 * n, 10), 8), squeeze=False)
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.07, top=0.84, hspace=0.25, wspace=0.3)
     dev = ra.baseline_q - r.q
     ee_dev = np.linalg.norm(ra.baseline_ee - ra.ee, axis=1) * 1e3
     colors = plt.get_cmap("tab10").colors
@@ -333,9 +339,9 @@ def fig_disturbances(ra: RunAnalysis, path: Path, dpi: float, band_rad: float, b
         ax2.set_ylabel("end-effector deviation (mm)")
         ax2.set_xlabel("time (s)")
     axes[0][0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"Responses to the pushes (cf. paper Fig. 6/9); dotted: recovery band, dashed green: recovered\n"
-                 f"{_title(ra)}", fontsize=10)
-    fig.tight_layout()
+    fig.suptitle(f"Responses to the pushes (cf. paper Fig. 6/9)\n{_title(ra)}\n"
+                 "red: force applied; dotted: recovery band; dashed green: recovered (band held from there on)",
+                 fontsize=10)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
@@ -354,6 +360,7 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
               ("hf_ratio", "torque power above cut-off, worst joint", 1.0),
               ("response_time_mean_s", "mean push response time (s)", 1.0)]
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.07, top=0.93, hspace=0.25, wspace=0.28)
     width = 0.8 / max(len(tasks), 1)
     x = np.arange(len(ctrls))
     colors = plt.get_cmap("tab10").colors
@@ -366,6 +373,7 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
                 vals.append(np.mean(v) * scale if v else np.nan)
             ax.bar(x + (i - (len(tasks) - 1) / 2) * width, vals, width, label=task, color=colors[i % 10])
         ax.set_xticks(x, [_label(c) for c in ctrls])
+        ax.set_xlim(-0.5, len(ctrls) - 0.5)
         ax.set_ylabel(label, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
         if key == "tv_rate_Nm_s":
@@ -376,7 +384,6 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
     axes.flat[0].legend(title="task", fontsize=8)
     fig.suptitle("Comparison across controllers (missing bars: not reached / no pushes / not recovered)",
                  fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

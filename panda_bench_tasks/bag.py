@@ -193,9 +193,10 @@ def encode_clock(stamp: int) -> bytes:
 
 
 def encode_string(text: str) -> bytes:
-    """std_msgs/String CDR."""
+    """std_msgs/String CDR, padded to a multiple of 4 bytes as Fast DDS sends it."""
     buf = bytearray(b"\x00\x01\x00\x00")
     _cdr_string(buf, text)
+    _align(buf, 4)
     return bytes(buf)
 
 

@@ -1,0 +1,329 @@
+"""Metrics of recorded runs (panda_bench_analysis.analysis) and the report (panda_bench_analysis.report).
+
+The report is built from short real runs: the PyBullet plant core and controller cores stepped in-process,
+written to bags by ``test_bag.write_run_bag`` in the recorder's format.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from panda_bench_analysis.analysis import analyze_results, analyze_run, goal_segments, load_parameters
+from panda_bench_analysis.bag import load_bag, load_results
+from panda_bench_analysis.report import analyze, main
+from panda_bench_controllers.core import make_controller
+from panda_bench_controllers.trajectory import quintic_schedule, step_schedule
+from panda_bench_sim import events as ev
+from panda_bench_sim.config import load_yaml, resolve_named, ros_parameters
+from panda_bench_sim.core import PandaModel, PandaPlant, load_preset
+from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
+from test_bag import GOAL, MS, NS, config_for, synthetic_run, write_run_bag, write_synthetic
+
+PARAMS = load_parameters()
+
+
+# ---------------------------------------------------------------------------------- metrics on known answers
+def test_step_response_metrics_match_the_analytic_first_order_answer(tmp_path):
+    """A step reference followed by an exact first-order response: time to reach, rise and settling times
+    are τ·ln(...) of the largest step, overshoot 0, steady-state error the analytic mean."""
+    tau_c = 0.05
+    t_step, n = 0.1, 1000
+    traj = step_schedule([0.0, t_step], [READY_POSE, GOAL])
+    stamps = np.arange(n, dtype=np.int64) * MS
+    t = stamps / NS
+    step = GOAL - READY_POSE
+    s = np.clip(t - t_step, 0.0, None)[:, None]
+    q = READY_POSE + step * (1.0 - np.exp(-s / tau_c))
+    z = np.zeros_like(q)
+    bag = write_run_bag(tmp_path / "first_order", stamps, q, z, z, traj, config=config_for())
+    ra = analyze_run(load_bag(bag), PARAMS)
+    segs = ra.metrics["segments"]
+    assert [(sg["kind"], sg["t_start"]) for sg in segs] == [("hold", 0.0), ("move", t_step)]
+    move = segs[1]
+    big = float(np.max(np.abs(step)))
+    band = PARAMS.metrics.abs_band_rad
+    dt = 1e-3
+    # "Band held" time = first sample after the last violation: within one sample of the exact crossing.
+    assert move["all"]["time_to_reach_s"] == pytest.approx(tau_c * math.log(big / band), abs=dt)
+    for j, name in enumerate(JOINT_NAMES):
+        assert move["joint"]["time_to_reach_s"][name] == pytest.approx(
+            tau_c * math.log(abs(step[j]) / band), abs=dt)
+    assert move["joint"]["rise_time_s"]["panda_joint1"] == pytest.approx(tau_c * math.log(9.0), abs=1e-4)
+    assert move["all"]["settling_time_rel_s"] == pytest.approx(tau_c * math.log(50.0), abs=dt)
+    assert move["all"]["overshoot_pct"] == 0.0
+    # Joints moving less than min_step_rad (none here: all move ≥ 0.2 rad) would be excluded.
+    assert all(abs(v) >= PARAMS.min_step_rad for v in move["joint"]["step_rad"].values())
+    # Steady-state error: mean |e| over the last 0.5 s, e = step·exp(-s/τ), a sample mean.
+    last = t >= t[-1] - PARAMS.metrics.steady_window_s
+    expected = np.mean(np.abs(step[6]) * np.exp(-s[last, 0] / tau_c))
+    assert move["joint"]["steady_state_error_rad"]["panda_joint7"] == pytest.approx(expected, rel=1e-9)
+    # The end effector reaches its 1 mm band; FK agrees with PyBullet's at the goal.
+    assert 0 < move["ee"]["time_to_reach_s"] < 0.4
+    with PandaPlant(load_preset("gaz2019")) as plant:
+        plant.reset(GOAL)
+        np.testing.assert_allclose(ra.ee[-1], plant.link_position("panda_link8"), atol=1e-4)
+
+
+def test_push_metrics_and_undisturbed_baseline(tmp_path):
+    """A half-sine deviation of 0.05 rad on joint 4 lasting 0.2 s after a 50 ms push: recovery into the
+    0.01 rad band is analytic; with the undisturbed twin in the results the tracking lag drops out."""
+    root = tmp_path / "results"
+    write_synthetic(root / "pushed")
+    write_synthetic(root / "undisturbed", push=False)
+    suite = analyze_results(load_results(root), PARAMS)
+    by_name = {ra.name: ra for ra in suite.runs}
+    pushed = by_name["pushed"]
+    assert pushed.baseline_name == "undisturbed"
+    (d,) = pushed.metrics["disturbances"]
+    t_on, t_off, width, amp, band = 0.5, 0.55, 0.2, 0.05, PARAMS.metrics.recovery_band_rad
+    back = t_on + width - width / math.pi * math.asin(band / amp)  # |d| falls below the band for good
+    assert d["all"]["recovery_time_s"] == pytest.approx(back - t_off, abs=1e-3)
+    assert d["all"]["response_time_s"] == pytest.approx(back - t_on, abs=1e-3)
+    assert d["all"]["recovered"] is True
+    assert d["all"]["peak_deviation_rad"] == pytest.approx(amp, abs=1e-6)
+    assert d["all"]["peak_joint"] == "panda_joint4"
+    assert d["joint"]["peak_deviation_rad"]["panda_joint1"] == 0.0  # exact: only joint 4 was pushed
+    assert d["all"]["iae_rad_s"] == pytest.approx(amp * width * 2 / math.pi, rel=1e-3)
+    assert d["ee"]["peak_deviation_m"] > 0.005
+    assert pushed.metrics["summary"]["pushes_recovered"] == 1
+    assert by_name["undisturbed"].metrics["disturbances"] == []
+
+
+def test_segments_are_labelled_from_the_task_events(tmp_path):
+    bag, _ = write_synthetic(tmp_path / "run")
+    segs = goal_segments(load_bag(bag), PARAMS)
+    assert [(s.kind, s.pose, s.t_start) for s in segs] == [("hold", "initial", 0.0), ("move", "goal", 0.1)]
+    np.testing.assert_array_equal(segs[1].target, GOAL)
+
+
+def test_jitter_metrics_see_the_torque_chatter(tmp_path):
+    """The synthetic torque is a 3 Hz sine plus a 500 Hz ±0.05 N·m square wave (alternating 0 / 0.1)."""
+    bag, src = write_synthetic(tmp_path / "run", n=2000, push=False)
+    ra = analyze_run(load_bag(bag), PARAMS)
+    j = ra.metrics["jitter"]["joint"]
+    assert j["dominant_hz"]["panda_joint3"] == pytest.approx(3.0, rel=0.02)
+    # Total variation: the square wave alone gives 0.1 per tick on top of the sine's 4·amplitude·f.
+    t = src["stamps_ns"] / NS
+    tv_expected = np.sum(np.abs(np.diff(src["tau"][:, 0]))) / (t[-1] - t[0])
+    assert j["tv_rate_Nm_s"]["panda_joint1"] == pytest.approx(tv_expected, rel=1e-12)
+    assert 0 < j["hf_ratio"]["panda_joint1"] < 1
+    assert j["hf_ratio"]["panda_joint1"] > j["hf_ratio"]["panda_joint7"]  # same chatter, bigger sine
+
+
+# ---------------------------------------------------------------------------------- a short real run
+RUN_TICKS = 2500
+MOVE = (0.3, 1.0)  # start, duration of the quintic move, s
+PUSH = (0.8, 0.9, "panda_link7", (0.0, 0.0, -40.0))  # t_on, t_off, link, force (N): mid-move
+
+
+def _controller(name: str, model):
+    path = resolve_named("controllers", name)
+    params = dict(ros_parameters(load_yaml(path), path, "controller_node"))
+    params.pop("controller", None)
+    c = make_controller(name, model=model)
+    c.configure(params, str(path))
+    return c, params
+
+
+def real_run(root, name: str, run: str, push: bool = True, fail_at: float | None = None):
+    """Plant core + controller core in lockstep for RUN_TICKS ticks, recorded like the recorder does."""
+    preset = load_preset("gaz2019")
+    traj = quintic_schedule([MOVE[0]], [GOAL], MOVE[1], q_start=READY_POSE)
+    model = PandaModel(preset) if name == "joint_effort_controller" else None
+    plant = PandaPlant(preset)
+    try:
+        ctrl, params = _controller(name, model)
+        ctrl.set_reference(traj)
+        plant.reset(READY_POSE)
+        q, qd, _ = plant.state()
+        ctrl.activate(0.0, q, qd)
+        stamps, Q, QD, TAU, CMD = [], [], [], [], []
+        events = [(0, "sim", ev.RUN_STARTED, {"mode": "lockstep"}),
+                  (0, "task", ev.SEGMENT_START, {"pose": "initial", "kind": "hold", "index": 0}),
+                  (int(MOVE[0] * NS), "task", ev.SEGMENT_START, {"pose": "goal", "kind": "move", "index": 1}),
+                  (int((MOVE[0] + MOVE[1]) * NS), "task", ev.SEGMENT_START,
+                   {"pose": "goal", "kind": "hold", "index": 2})]
+        status = {"status": "completed", "ticks": RUN_TICKS}
+        labels = ["stamp"] + list(ctrl.state_labels())
+        state_rows = []
+        t_on, t_off, link, force = PUSH
+        for k in range(RUN_TICKS):
+            ns = k * MS
+            t = ns / NS
+            q, qd, tau = plant.state()
+            stamps.append(ns)
+            Q.append(q)
+            QD.append(qd)
+            TAU.append(tau)
+            if fail_at is not None and t >= fail_at:
+                status = {"status": "failed", "ticks": k, "reason": f"simulation diverged at t = {t:.3f} s"}
+                events.append((ns, "sim", ev.ERROR, {"message": status["reason"]}))
+                break
+            cmd = ctrl.update(t, q, qd)
+            CMD.append(cmd)
+            if k % 10 == 0:
+                state_rows.append(np.concatenate(([t], ctrl.state_values())))
+            plant.set_effort(cmd)
+            if push and ns == int(t_on * NS):
+                plant.set_wrench(link, force)
+                events.append((ns, "sim", ev.DISTURBANCE_START, {"link": link, "force": list(force)}))
+            if push and ns == int(t_off * NS):
+                plant.clear_wrench()
+                events.append((ns, "sim", ev.DISTURBANCE_END, {"link": link, "force": [0.0, 0.0, 0.0]}))
+            plant.step()
+        n = len(CMD)
+        events.append((stamps[-1], "sim", ev.RUN_FINISHED, status))
+        cfg = config_for(controller=name, task="robustness_short" if push else "pick_place_short",
+                         engine="inprocess", plant=preset.as_dict())
+        cfg["controller"]["params"] = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in params.items()}
+        status_md = dict(status, event=ev.RUN_FINISHED, source="sim")
+        m = len(stamps)
+        return write_run_bag(root / run, np.array(stamps), np.array(Q), np.array(QD), np.array(TAU), traj,
+                             command=np.vstack([CMD, np.zeros((m - n, 7))]) if m > n else np.array(CMD),
+                             events=events, config=cfg, status=status_md,
+                             state=(f"/{name}/state", labels, np.array(state_rows)))
+    finally:
+        plant.close()
+        if model is not None:
+            model.close()
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    real_run(root, "joint_position_controller", "position_push")
+    real_run(root, "joint_position_controller", "position_nopush", push=False)
+    real_run(root, "joint_effort_controller", "effort_push")
+    real_run(root, "joint_position_controller", "position_failed", push=False, fail_at=1.0)
+    # A corrupt bag, a bag without its reference and a launch that never produced a bag.
+    (root / "corrupt").mkdir()
+    (root / "corrupt" / "corrupt.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\xff" * 100)
+    src = synthetic_run(n=200)
+    write_run_bag(root / "noref", config=config_for(), skip_topics=("/reference_trajectory",), **src)
+    (root / "summary.json").write_text(json.dumps([
+        {"run": "position_push", "controller": "joint_position_controller", "task": "robustness_short",
+         "status": "completed", "reason": "", "bag": "position_push"},
+        {"run": "aic_crash", "controller": "aic", "task": "robustness_short", "status": "failed",
+         "reason": "controller node exited with code 1", "bag": None}]))
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(results, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    page = analyze(results, out)
+    return out, page
+
+
+def test_real_run_metrics_are_plausible(results):
+    suite = analyze_results(load_results(results), PARAMS)
+    by = {ra.name: ra for ra in suite.runs}
+    assert set(by) == {"position_push", "position_nopush", "effort_push", "position_failed"}
+    pos = by["position_push"].metrics
+    assert pos["push_baseline"] == "position_nopush"
+    (d,) = pos["disturbances"]
+    assert (d["t_on"], d["t_off"], d["link"]) == (0.8, 0.9, "panda_link7")
+    assert d["all"]["peak_deviation_rad"] > 1e-3 and d["ee"]["peak_deviation_m"] > 1e-4
+    # Before the push the pushed run and its twin are identical (lockstep determinism).
+    ra = by["position_push"]
+    before = ra.run.t < 0.8
+    np.testing.assert_array_equal(ra.baseline_q[before], ra.run.q[before])
+    # The open-loop effort controller follows the quintic on its nominal plant to round-off until pushed.
+    eff = by["effort_push"]
+    early = eff.run.t < 0.8
+    assert np.max(np.abs(eff.run.q_ref[early] - eff.run.q[early])) < 1e-6
+    assert eff.metrics["push_baseline"] == "reference"
+    # Joint-space PID jitters more than the feed-forward (applied torque total variation).
+    assert pos["summary"]["tv_rate_Nm_s"] > eff.metrics["summary"]["tv_rate_Nm_s"]
+    failed = by["position_failed"].metrics
+    assert failed["status"] == "failed" and "diverged" in failed["reason"]
+    assert {f["run"] for f in suite.failed} == {"position_failed", "aic_crash"}
+
+
+def test_report_contains_every_table_and_figure(report, results):
+    out, page = report
+    assert page == out / "report.html"
+    md = (out / "report.md").read_text()
+    html = page.read_text()
+    for heading in ["1. Runs", "2. Skipped bags and failed runs", "3. Summary per controller",
+                    "4. Comparison across controllers", "5. Robustness: the paper's Table 1 and Table 2",
+                    "6. Figures per run", "7. Our results beside the paper", "8. Metric definitions and parameters",
+                    "9. Per-run details", "10. Files"]:
+        assert f"## {heading}" in md
+        assert heading.replace("'", "&#x27;") in html
+    for caption in ["Table 1 (basic controllers)", "Table 2 (advanced controllers)", "every push in detail",
+                    "force applied at (s)", "response time (s)", "paper: response time (s)"]:
+        assert caption in md
+    # Skipped bags with their reasons, failed runs with theirs.
+    assert "corrupt" in md and "missing /reference_trajectory" in md
+    assert "position_failed" in md and "simulation diverged at t = 1.000 s" in md
+    assert "aic_crash" in md and "controller node exited with code 1" in md
+    # Paper comparison points and the parameters next to the numbers.
+    for point in ["The three basic controllers take the same time to reach the poses",
+                  "Position and velocity PID jitter visibly in effort",
+                  "MRAC completes the cycle faster than AIC", "AIC reacts more smoothly to the force",
+                  "Response times after the force"]:
+        assert point in md
+    assert "| abs_band_rad | 0.01 |" in md and "| recovery_timeout_s | 3.0 |" in md
+    # Figures: positions and efforts for every analysed run, disturbances for the pushed ones, comparison.
+    figs = sorted(p.name for p in (out / "figures").iterdir())
+    expected = {"comparison.png"}
+    for run in ["position_push", "position_nopush", "effort_push", "position_failed"]:
+        expected |= {f"{run}_positions.png", f"{run}_efforts.png"}
+    expected |= {"position_push_disturbances.png", "effort_push_disturbances.png"}
+    assert set(figs) == expected
+    for name in figs:
+        data = (out / "figures" / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        assert f"figures/{name}" in md
+    # Self-contained HTML: every figure embedded, nothing fetched from elsewhere.
+    assert html.count("data:image/png;base64,") == len(figs)
+    assert not re.search(r'src="(?!data:)', html) and "<link" not in html
+
+
+def test_machine_readable_outputs(report):
+    out, _ = report
+    data = json.loads((out / "metrics.json").read_text())
+    assert {r["run"] for r in data["runs"]} == {"position_push", "position_nopush", "effort_push", "position_failed"}
+    assert data["parameters"]["abs_band_rad"] == 0.01
+    assert {s["bag"].rsplit("/", 1)[-1] for s in data["skipped"]} == {"corrupt", "noref"}
+    run = next(r for r in data["runs"] if r["run"] == "position_push")
+    assert set(run["segments"][1]["joint"]["time_to_reach_s"]) == set(JOINT_NAMES)
+    with (out / "metrics_long.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    keys = {(r["run"], r["scope"], r["metric"]) for r in rows}
+    for metric in ["time_to_reach_s", "rise_time_s", "settling_time_rel_s", "overshoot_pct",
+                   "steady_state_error_rad", "iae_rad_s", "ise_rad2_s", "itae_rad_s2", "rmse_rad"]:
+        assert ("position_push", "segment", metric) in keys
+    for metric in ["tv_rate_Nm_s", "rms_rate_Nm_s", "hf_ratio", "dominant_hz", "saturation_ratio"]:
+        assert ("position_push", "jitter", metric) in keys
+    for metric in ["peak_deviation_rad", "recovery_time_s", "response_time_s", "recovered", "iae_rad_s"]:
+        assert ("position_push", "disturbance", metric) in keys
+    assert ("position_push", "energy", "effort_energy_N2m2s") in keys
+    with (out / "paper_tables.csv").open() as f:
+        table = list(csv.reader(f))
+    assert table[0][:4] == ["table", "controller", "force applied at (s)", "response time (s)"]
+    assert {r[1] for r in table[1:]} >= {"effort", "position"}
+    assert any(r[1] == "AIC" and r[2] == "no pushes in these runs" for r in table[1:]) is False  # AIC absent
+    assert (out / "runs.csv").read_text().count("\n") == 5
+    assert "joint_position_controller" in (out / "controllers.csv").read_text()
+
+
+def test_cli(results, tmp_path, capsys):
+    assert main([str(results), "--out", str(tmp_path / "rep")]) == 0
+    captured = capsys.readouterr()
+    assert "4 run(s) analysed" in captured.out and (tmp_path / "rep" / "report.html").is_file()
+    assert "skipped" in captured.err and "corrupt" in captured.err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main([str(empty)]) == 2
+    assert "no run bags found" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "RESULTS_DIR" in capsys.readouterr().out
