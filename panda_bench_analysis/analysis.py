@@ -264,7 +264,8 @@ def goal_segments(run: RunData, params: AnalysisParameters) -> list[Segment]:
     starts = starts[(starts <= t[-1])]
     if starts.size == 0 or starts[0] > t[0]:
         starts = np.concatenate(([t[0]], starts))  # before the reference's first point it holds that point
-    idx = np.searchsorted(t, starts, side="left")
+    # Point times are (stamp + time_from_start) ns · 1e-9: allow the sub-ns rounding when locating them.
+    idx = np.searchsorted(t, starts - 0.5e-9, side="left")
     # Two starts within one sample collapse into one segment.
     keep = np.concatenate(([True], np.diff(idx) > 0))
     starts, idx = starts[keep], idx[keep]
@@ -572,16 +573,19 @@ class SuiteAnalysis:
     errors: list[tuple[str, str]]   # (bag, problem) for runs whose metrics could not be computed
     failed: list[dict]
 
-    def by_controller(self) -> dict[str, list[RunAnalysis]]:
+    def by_controller(self, completed_only: bool = False) -> dict[str, list[RunAnalysis]]:
+        """Runs grouped by controller in the paper's order; ``completed_only`` drops failed/cut-off runs."""
         out: dict[str, list[RunAnalysis]] = {}
         for ra in self.runs:
+            if completed_only and ra.run.run_status != "completed":
+                continue
             out.setdefault(ra.run.controller, []).append(ra)
         return dict(sorted(out.items(), key=lambda kv: _controller_order(kv[0])))
 
     def controller_summary(self) -> dict[str, dict]:
-        """Per controller, aggregated over its runs (mean of the runs' summary values; worst for maxima)."""
+        """Per controller over its completed runs: mean of the runs' summary values, worst for maxima."""
         out = {}
-        for ctrl, ras in self.by_controller().items():
+        for ctrl, ras in self.by_controller(completed_only=True).items():
             s = [ra.metrics["summary"] for ra in ras]
 
             def mean(key):

@@ -8,16 +8,21 @@ final status (``panda_bench_status``). :func:`load_bag` turns one into a
 :class:`RunData`; :func:`load_results` loads every bag of a folder, keeping a
 clear one-line reason for each bag it has to skip.
 
-Reading strategy. With ``metadata.yaml`` present, rosbags' reader is used. A
-bag the recorder could not close lacks ``metadata.yaml`` and the MCAP summary
-(and usually its last, unflushed chunk): then the ``.mcap`` is streamed record
-by record with the ``mcap`` library up to the first damaged byte, and what was
-read is used (``RunData.truncated``). Only the topics the analysis needs are
-read (``/clock`` is skipped). ``JointState`` and ``Float64MultiArray`` messages
-have a fixed CDR layout once the names/labels are known, so they are decoded
-with one structured numpy view over all messages, checked byte for byte
-against the first message's layout; anything else goes through rosbags'
-``deserialize_cdr``.
+Reading strategy. With ``metadata.yaml`` present, rosbags' reader opens the
+bag (topics, counts, ``custom_data``, storage checks). The message payloads
+of the MCAP file are then collected by a small record walker
+(:func:`_scan_mcap`): it touches only record headers in Python and gathers
+payloads with numpy, several times faster than rosbags' per-message reader on
+a 60 s, 180 000-message bag; rosbags' ``messages()`` is the fallback for
+storage it cannot handle (per-message compression). A bag the recorder could
+not close lacks ``metadata.yaml``, the MCAP summary and its last, unflushed
+chunk: the same walker reads it up to the first damaged byte and the run is
+marked ``truncated``. ``/clock`` is never decoded. ``JointState`` and
+``Float64MultiArray`` have a fixed CDR layout once the names/labels are
+known, so they are decoded with one structured numpy view over all messages,
+checked byte for byte against the first message's layout (messages that
+differ take rosbags' ``deserialize_cdr``); the few other messages (events,
+reference, disturbances) always go through ``deserialize_cdr``.
 """
 from __future__ import annotations
 
@@ -761,10 +766,17 @@ def load_bag(path) -> RunData:
     if ev_topic and raw.messages.get(ev_topic):
         store = _store()
         msgs = raw.messages[ev_topic]
+        bad = 0
         for i in range(len(msgs)):
-            e = ev.parse_event(store.deserialize_cdr(msgs.get(i), _TYPES[EVENTS]).data)
+            try:
+                e = ev.parse_event(store.deserialize_cdr(msgs.get(i), _TYPES[EVENTS]).data)
+            except Exception:
+                bad += 1
+                continue
             e.setdefault("stamp_ns", int(msgs.log_ns[i]))
             events.append(e)
+        if bad:
+            warnings.append(f"{ev_topic}: {bad} message(s) could not be decoded; ignored")
         events.sort(key=lambda e: int(e.get("stamp_ns", 0)))
     if not config:
         cfg_events = [e for e in events if e.get("event") == "run_config" and isinstance(e.get("config"), dict)]
@@ -790,7 +802,8 @@ def load_bag(path) -> RunData:
             missing.append(f"{name} (topic present, 0 messages{' before the damage' if raw.truncated else ''})")
     if missing:
         have = ", ".join(sorted(raw.topics)) or "none"
-        raise BagError(path, f"missing {' and '.join(missing)}; topics in the bag: {have}")
+        damage = f" ({'; '.join(raw.notes)})" if raw.truncated else ""
+        raise BagError(path, f"missing {' and '.join(missing)}; topics in the bag: {have}{damage}")
     optional_missing = [n for n in OPTIONAL_TOPICS if _find_topic(raw, n) is None]
     for n in optional_missing:
         warnings.append(f"topic {n} missing")
@@ -799,7 +812,7 @@ def load_bag(path) -> RunData:
     js_topic = _find_topic(raw, JOINT_STATES)
     stamps, names, pos, vel, eff = _decode_joint_states(raw.messages[js_topic], f"{path}: {js_topic}")
     try:
-        order = joint_index(names, where=f"{js_topic}")
+        order = _arm_columns(names, js_topic, warnings)
     except JointNameError as exc:
         raise BagError(path, f"not a Panda run: {exc}") from None
     for label, arr in (("position", pos), ("velocity", vel), ("effort", eff)):
@@ -824,8 +837,8 @@ def load_bag(path) -> RunData:
         reference = trajectory_from_msg(_store().deserialize_cdr(ref_msgs.get(len(ref_msgs) - 1), _TYPES[REFERENCE]))
     except JointNameError as exc:
         raise BagError(path, f"not a Panda run: {exc}") from None
-    except ValueError as exc:
-        raise BagError(path, f"{ref_topic}: {exc}") from None
+    except Exception as exc:  # undecodable message or an invalid trajectory
+        raise BagError(path, f"{ref_topic}: unusable reference: {exc}") from None
 
     disturbances = _disturbances(events, raw, stamps)
     states = _controller_states(raw, path, warnings)
@@ -836,6 +849,15 @@ def load_bag(path) -> RunData:
     if run.t.size < 2:
         raise BagError(path, f"{js_topic}: only {run.t.size} message(s); nothing to analyse")
     return run
+
+
+def _arm_columns(names: list[str], topic: str, warnings: list[str]) -> np.ndarray | None:
+    """Columns of panda_joint1..7 in ``names`` (None: already in order); extra joints (a gripper) are dropped."""
+    if all(n in names for n in JOINT_NAMES) and len(names) > N_JOINTS and len(set(names)) == len(names):
+        extra = [n for n in names if n not in JOINT_NAMES]
+        warnings.append(f"{topic}: ignored joints {extra} (not panda_joint1..7)")
+        return np.array([names.index(n) for n in JOINT_NAMES])
+    return joint_index(names, where=topic)
 
 
 def _run_name(path: Path) -> str:
@@ -858,13 +880,18 @@ def _commands(raw: _Raw, topic: str | None, path: Path, warnings: list[str]):
     empty = (np.empty(0), np.empty((0, N_JOINTS)))
     if not topic or not raw.messages.get(topic):
         return empty
-    stamps, names, _, _, eff = _decode_joint_states(raw.messages[topic], f"{path}: {topic}")
-    if eff.shape[1] != N_JOINTS:
-        warnings.append(f"{topic}: {eff.shape[1]} effort values per message, expected {N_JOINTS}; ignored")
+    try:
+        stamps, names, _, _, eff = _decode_joint_states(raw.messages[topic], f"{path}: {topic}")
+    except BagError as exc:
+        warnings.append(f"{exc.problem}; {topic} ignored")
+        return empty
+    width = len(names) if names else N_JOINTS  # names may be left empty: then panda_joint1..7 order
+    if eff.shape[1] != width:
+        warnings.append(f"{topic}: {eff.shape[1]} effort values per message for {width} joints; ignored")
         return empty
     if names:
         try:
-            order = joint_index(names, where=topic)
+            order = _arm_columns(names, topic, warnings)
         except JointNameError as exc:
             warnings.append(f"{exc}; ignored")
             return empty
@@ -984,6 +1011,13 @@ def load_results(root) -> Results:
             raise BagError(root, "no run bags found (expected run directories with metadata.yaml and an "
                                  ".mcap file, or .mcap files)")
     runs, skipped = [], []
+    base = root if root.is_dir() else root.parent
+    on_disk = {b.resolve() for b in bags}
+    for s in summary:
+        # A run the launcher reports as completed must have its bag here; say so when it does not.
+        bag = s.get("bag")
+        if bag and s.get("status") == "completed" and (base / bag).resolve() not in on_disk:
+            skipped.append(SkippedBag(str(base / bag), "listed in summary.json but no bag found there"))
     for bag in bags:
         try:
             runs.append(load_bag(bag))

@@ -144,7 +144,7 @@ class Doc:
                 lines = []
                 if t.caption:
                     lines.append(f"*{t.caption}*\n")
-                esc = [[c.replace("|", "\\|") for c in r] for r in [t.headers] + t.rows]
+                esc = [[c.replace("|", "\\|").replace("\n", " ") for c in r] for r in [t.headers] + t.rows]
                 lines.append("| " + " | ".join(esc[0]) + " |")
                 lines.append("|" + "|".join("---" for _ in t.headers) + "|")
                 lines += ["| " + " | ".join(r) + " |" for r in esc[1:]]
@@ -198,21 +198,25 @@ def _pyplot():
     return plt
 
 
-def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = 3000):
-    """Min/max per bin so a long signal plots fast without hiding its chattering (jitter stays visible)."""
+def _plot(ax, t: np.ndarray, y: np.ndarray, max_points: int = 2000, **kw):
+    """Plot a long 1-D signal fast without hiding its chattering.
+
+    Up to ``max_points`` samples: a plain line. Longer: per bin of samples, the
+    min–max range as a filled band (so jitter shows as a band of its true
+    amplitude) and the bin mean as a line.
+    """
     n = t.size
     if n <= max_points:
-        return t, y
+        return ax.plot(t, y, **kw)
     bins = max_points // 2
     size = n // bins
     m = bins * size
-    yb = y[:m].reshape(bins, size, *y.shape[1:])
-    tb = t[:m].reshape(bins, size)
+    yb = y[:m].reshape(bins, size)
+    tb = t[:m].reshape(bins, size)[:, size // 2]
     lo, hi = yb.min(axis=1), yb.max(axis=1)
-    tt = np.repeat(tb[:, size // 2], 2)
-    yy = np.empty((2 * bins, *y.shape[1:]))
-    yy[0::2], yy[1::2] = lo, hi
-    return tt, yy
+    color = kw.get("color")
+    ax.fill_between(tb, lo, hi, color=color, alpha=0.35, lw=0)
+    return ax.plot(tb, yb.mean(axis=1), **kw)
 
 
 _GRID_MARGINS = dict(left=0.07, right=0.99, bottom=0.06, top=0.92, hspace=0.12, wspace=0.18)
@@ -234,11 +238,9 @@ def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     r = ra.run
     fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
     fig.subplots_adjust(**_GRID_MARGINS)
-    tq, q = _envelope(r.t, r.q)
-    tr, qr = _envelope(r.t, r.q_ref)
     for j, ax in enumerate(axes.flat[:7]):
-        ax.plot(tr, qr[:, j], "k--", lw=1.0, label="reference q_d")
-        ax.plot(tq, q[:, j], color="tab:blue", lw=1.2, label="measured q")
+        _plot(ax, r.t, r.q_ref[:, j], color="k", ls="--", lw=1.0, label="reference q_d")
+        _plot(ax, r.t, r.q[:, j], color="tab:blue", lw=1.2, label="measured q")
         for s in ra.segments:
             ax.axvline(s.t_start, color="0.8", lw=0.6, zorder=0)
         _shade(ax, ra)
@@ -246,8 +248,7 @@ def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
         ax.grid(alpha=0.3)
     ax = axes.flat[7]
     err = np.linalg.norm(ra.ee_ref - ra.ee, axis=1) * 1e3
-    te, ee = _envelope(r.t, err)
-    ax.plot(te, ee, color="tab:purple", lw=1.0)
+    _plot(ax, r.t, err, color="tab:purple", lw=1.0)
     _shade(ax, ra)
     ax.set_ylabel("end-effector error |p_d − p| (mm)")
     ax.grid(alpha=0.3)
@@ -264,17 +265,14 @@ def fig_efforts(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     plt = _pyplot()
     r = ra.run
     fig, axes = plt.subplots(4, 2, figsize=(12, 10))
-    fig.subplots_adjust(**_GRID_MARGINS)
+    fig.subplots_adjust(**dict(_GRID_MARGINS, hspace=0.32))
     for ax in axes.flat[1:7]:
         ax.sharex(axes.flat[0])
-    ta, tau = _envelope(r.t, r.tau)
     has_cmd = r.command_t.size > 1
-    if has_cmd:
-        tc, cmd = _envelope(r.command_t, r.command)
     for j, ax in enumerate(axes.flat[:7]):
         if has_cmd:
-            ax.plot(tc, cmd[:, j], color="0.65", lw=0.8, label="commanded")
-        ax.plot(ta, tau[:, j], color="tab:orange", lw=0.9, label="applied τ")
+            _plot(ax, r.command_t, r.command[:, j], color="0.6", lw=0.8, label="commanded")
+        _plot(ax, r.t, r.tau[:, j], color="tab:orange", lw=0.9, label="applied τ")
         lim = TAU_MAX[j]
         if np.max(np.abs(r.tau[:, j])) > 0.8 * lim:
             for s in (-1, 1):
@@ -316,9 +314,8 @@ def fig_disturbances(ra: RunAnalysis, path: Path, dpi: float, band_rad: float, b
         t1 = d["window_end"]
         mask = (r.t >= t0) & (r.t <= t1)
         ax = axes[0][k]
-        tt, dd = _envelope(r.t[mask], dev[mask])
         for j in range(7):
-            ax.plot(tt, dd[:, j], color=colors[j], lw=1.0, label=JOINT_NAMES[j])
+            _plot(ax, r.t[mask], dev[mask, j], color=colors[j], lw=1.0, label=JOINT_NAMES[j])
         for s in (-1, 1):
             ax.axhline(s * band_rad, color="k", ls=":", lw=0.8)
         t_off = d["t_off"] if d["t_off"] is not None else r.t[-1]
@@ -333,8 +330,7 @@ def fig_disturbances(ra: RunAnalysis, path: Path, dpi: float, band_rad: float, b
                      fontsize=9)
         ax.set_ylabel(f"joint deviation q_base − q (rad)\nbaseline: {ra.baseline_name}", fontsize=8)
         ax2 = axes[1][k]
-        te, ed = _envelope(r.t[mask], ee_dev[mask])
-        ax2.plot(te, ed, color="tab:purple", lw=1.0)
+        _plot(ax2, r.t[mask], ee_dev[mask], color="tab:purple", lw=1.0)
         ax2.axhline(band_m * 1e3, color="k", ls=":", lw=0.8)
         ax2.set_ylabel("end-effector deviation (mm)")
         ax2.set_xlabel("time (s)")
@@ -351,8 +347,11 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
     if not suite.runs:
         return None
     plt = _pyplot()
-    ctrls = list(suite.by_controller())
-    tasks = sorted({ra.run.task for ra in suite.runs})
+    groups = suite.by_controller(completed_only=True)
+    if not groups:
+        return None
+    ctrls = list(groups)
+    tasks = sorted({ra.run.task for ras in groups.values() for ra in ras})
     panels = [("time_to_reach_mean_s", "mean time to reach (s)", 1.0),
               ("steady_state_error_max_rad", "worst steady-state error (rad)", 1.0),
               ("rmse_rad", "tracking RMSE (rad)", 1.0),
@@ -368,7 +367,7 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
         for i, task in enumerate(tasks):
             vals = []
             for c in ctrls:
-                v = [ra.metrics["summary"][key] for ra in suite.by_controller()[c] if ra.run.task == task]
+                v = [ra.metrics["summary"][key] for ra in groups[c] if ra.run.task == task]
                 v = [float(a) for a in v if a is not None and math.isfinite(a)]
                 vals.append(np.mean(v) * scale if v else np.nan)
             ax.bar(x + (i - (len(tasks) - 1) / 2) * width, vals, width, label=task, color=colors[i % 10])
@@ -377,7 +376,7 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
         ax.set_ylabel(label, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
         if key == "tv_rate_Nm_s":
-            vals_all = [ra.metrics["summary"][key] for ra in suite.runs]
+            vals_all = [ra.metrics["summary"][key] for ras in groups.values() for ra in ras]
             vals_all = [v for v in vals_all if v is not None and math.isfinite(v) and v > 0]
             if vals_all and max(vals_all) / max(min(vals_all), 1e-12) > 50:
                 ax.set_yscale("log")
@@ -478,16 +477,18 @@ def comparison_table(suite: SuiteAnalysis) -> Table:
     return Table(["controller", "runs", "tasks", "moves reached", "time to reach (s)", "RMSE (rad)", "EE RMSE (mm)",
                   "SSE max (rad)", "overshoot max (%)", "TV (N·m/s)", "HF ratio", "saturation", "∫τ² (N²m²s)",
                   "pushes recovered", "response (s)", "peak deviation (rad)"], rows,
-                 "means over each controller's runs (worst value for maxima)")
+                 "means over each controller's completed runs (worst value for maxima)")
 
 
 def paper_rows(suite: SuiteAnalysis, group) -> list[list[str]]:
     rows = []
-    for ctrl, ras in suite.by_controller().items():
-        if ctrl not in group:
-            continue
+    by = suite.by_controller(completed_only=True)
+    for ctrl in group:
         paper_at, paper_resp = PAPER_TABLE[ctrl]
-        pushed = [ra for ra in ras if ra.metrics["disturbances"]]
+        if ctrl not in by:
+            rows.append([_label(ctrl), "not in these results", "—", paper_at, fmt(paper_resp), "—"])
+            continue
+        pushed = [ra for ra in by[ctrl] if ra.metrics["disturbances"]]
         if not pushed:
             rows.append([_label(ctrl), "no pushes in these runs", "—", paper_at, fmt(paper_resp), "—"])
         for ra in pushed:
@@ -552,7 +553,7 @@ def jitter_table(ra: RunAnalysis) -> Table:
 # ---------------------------------------------------------------------------------- paper comparison
 def _vals(suite: SuiteAnalysis, ctrl: str, key: str) -> list[float]:
     out = []
-    for ra in suite.by_controller().get(ctrl, []):
+    for ra in suite.by_controller(completed_only=True).get(ctrl, []):
         v = ra.metrics["summary"][key]
         if v is not None and isinstance(v, (int, float)) and math.isfinite(v):
             out.append(float(v))
@@ -565,8 +566,9 @@ def _mean(suite, ctrl, key) -> float:
 
 
 def paper_comparison(suite: SuiteAnalysis) -> Table:
-    """The paper's findings (REFERENCE §1), each confronted with our numbers: verdict and why."""
-    present = set(suite.by_controller())
+    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs): verdict and why."""
+    groups = suite.by_controller(completed_only=True)
+    present = set(groups)
     plants = sorted({ra.run.plant for ra in suite.runs})
     profiles = sorted({ra.run.reference.interpolation for ra in suite.runs})
     plant_note = (f"plant preset {', '.join(plants)}"
@@ -584,7 +586,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
 
     # 1. accuracy
     reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in ras),
-                   sum(int(ra.metrics["summary"]["moves"]) for ra in ras)) for c, ras in suite.by_controller().items()}
+                   sum(int(ra.metrics["summary"]["moves"]) for ra in ras)) for c, ras in groups.items()}
     ours = "; ".join(f"{_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
     ok = bool(reached) and all(a == b for a, b in reached.values())
     rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band: {ours}",
@@ -652,7 +654,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
 
     # 5. MRAC jitters more than AIC, joint 2 worst
     a_tv, m_tv = _mean(suite, "aic", "tv_rate_Nm_s"), _mean(suite, "mrac", "tv_rate_Nm_s")
-    worst = sorted({ra.metrics["summary"]["tv_worst_joint"] for ra in suite.by_controller().get("mrac", [])
+    worst = sorted({ra.metrics["summary"]["tv_worst_joint"] for ra in groups.get("mrac", [])
                     if ra.metrics["summary"]["tv_worst_joint"]})
     if math.isfinite(a_tv) and math.isfinite(m_tv):
         more = m_tv > a_tv
@@ -668,7 +670,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
 
     # 6. AIC reacts more smoothly to the force
     def push_mean(ctrl, key, scope="all"):
-        v = [d[scope][key] for ra in suite.by_controller().get(ctrl, []) for d in ra.metrics["disturbances"]]
+        v = [d[scope][key] for ra in groups.get(ctrl, []) for d in ra.metrics["disturbances"]]
         v = [x for x in v if x is not None and isinstance(x, (int, float)) and math.isfinite(x)]
         return float(np.mean(v)) if v else math.nan
 
@@ -708,8 +710,8 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  "the ranking are comparable; " + plant_note])
 
     # 8. force timing
-    times = sorted({tuple(round(d["t_on"], 3) for d in ra.metrics["disturbances"]) for ra in suite.runs
-                    if ra.metrics["disturbances"]})
+    times = sorted({tuple(round(d["t_on"], 3) for d in ra.metrics["disturbances"]) for ras in groups.values()
+                    for ra in ras if ra.metrics["disturbances"]})
     rows.append(["Forces at different times per controller (3 and 5 s, 3.7 and 5.7 s, ... 6.4 s)",
                  "push onsets in our runs: " + ("; ".join(" and ".join(fmt(t, 3) for t in ts) for ts in times)
                                                 or "none"),
@@ -718,7 +720,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  "of a move against its direction, so the response times are comparable across controllers"])
 
     # 9. tuning
-    gains = sorted({_label(ra.run.controller) for ra in suite.runs if ra.metrics.get("controller_params")})
+    gains = sorted({_label(c) for c, ras in groups.items() for ra in ras if ra.metrics.get("controller_params")})
     rows.append(["PID tuning was manual and the joints interact; future work: learning-based tuning, gripper and "
                  "payload, more tasks",
                  "gains recorded with every run (metrics.json, controller_params)" + (f" for {', '.join(gains)}"
@@ -730,8 +732,9 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
 
 
 def _all_joints_higher(suite: SuiteAnalysis, a: str, b: str) -> bool | None:
-    ra_a = suite.by_controller().get(a, [])
-    ra_b = suite.by_controller().get(b, [])
+    groups = suite.by_controller(completed_only=True)
+    ra_a = groups.get(a, [])
+    ra_b = groups.get(b, [])
     if not ra_a or not ra_b:
         return None
     tv_a = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_a], axis=0)
@@ -741,6 +744,9 @@ def _all_joints_higher(suite: SuiteAnalysis, a: str, b: str) -> bool | None:
 
 # ---------------------------------------------------------------------------------- machine-readable outputs
 def _long_rows(suite: SuiteAnalysis):
+    # The parameters first, so the file states what its numbers were computed with.
+    for key, value in suite.params.as_dict().items():
+        yield ["*", "*", "*", "parameter", "", "", key, value, ""]
     for ra in suite.runs:
         mt = ra.metrics
         base = [mt["run"], mt["controller"], mt["task"]]
@@ -901,8 +907,8 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
                                               f"({ra.baseline_name}) around each push"))
 
     doc.h(2, "7. Our results beside the paper")
-    doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Verdicts are computed from the numbers above; "
-          "'why' names what differs between their setup and ours.")
+    doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Verdicts are computed from the numbers above "
+          "(completed runs only); 'why' names what differs between their setup and ours.")
     doc.table(paper_comparison(suite))
 
     doc.h(2, "8. Metric definitions and parameters")

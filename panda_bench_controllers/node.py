@@ -20,9 +20,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
 from panda_bench_sim.config import ConfigError
-from panda_bench_sim.node import run_node
 from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, float_array, stamp_ns, trajectory_from_msg
+from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, float_array, run_node, stamp_ns,
+                                    trajectory_from_msg)
 
 from .core import CONTROLLERS
 from .gains import build_controller, default_gains_file, load_gains
@@ -34,9 +34,8 @@ def _declare(node: Node, name: str, default, description: str):
 
 
 def _param_default(value):
-    if isinstance(value, np.ndarray):
-        return [float(v) for v in value]
-    if isinstance(value, tuple):
+    """A parameter value in a comparable, declarable form: sequences become lists of floats."""
+    if isinstance(value, (np.ndarray, tuple, list)) or hasattr(value, "tolist"):
         return [float(v) for v in value]
     return value
 
@@ -65,9 +64,8 @@ class ControllerNode(Node):
         for key, spec in CONTROLLERS[name].PARAMETERS.items():
             default = _param_default(file_params.get(key, spec.default))
             value = _declare(self, key, default, spec.description).value
-            if key not in file_params or _param_default(list(value) if hasattr(value, "tolist") or
-                                                        isinstance(value, (list, tuple)) else value) != default:
-                overrides[key] = value
+            if key not in file_params or _param_default(value) != default:
+                overrides[key] = _param_default(value)
         self.core, self.params, source = build_controller(name, plant, path, overrides)
         self.controller_name = name
         self.get_logger().info(f"{name} on plant '{plant}', gains from {source}")

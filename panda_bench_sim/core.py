@@ -16,7 +16,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pybullet
+
+
+def _import_pybullet():
+    # PyBullet's C extension prints a build banner on stderr at import; silence that one line so a
+    # node's start-up error stays the single line the user sees.
+    fd = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            import pybullet as module
+    finally:
+        os.dup2(fd, 2)
+        os.close(fd)
+    return module
+
+
+pybullet = _import_pybullet()
 
 from .config import (ConfigError, as_bool, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
                      resolve_named)

@@ -17,10 +17,8 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -31,7 +29,8 @@ from . import events as ev
 from .config import ConfigError
 from .core import PandaPlant, SimulationDiverged, load_preset
 from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
-from .ros_io import LATCHED_ALL_QOS, NS_PER_S, STREAM_QOS, float_array, set_stamp, stamp_ns
+from .ros_io import (LATCHED_ALL_QOS, NS_PER_S, STREAM_QOS, float_array, make_executor, run_node, set_stamp,
+                     spin_until_stopped, stamp_ns)
 
 MODES = ("lockstep", "free_run")
 
@@ -310,61 +309,14 @@ class SimNode(Node):
         return max(0.0, self._next_deadline - time.monotonic())
 
 
-def make_executor():
-    """The fastest executor rclpy offers here: the events executor where available (Jazzy)."""
-    import os
-
-    if os.environ.get("PANDA_BENCH_EXECUTOR") == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    from rclpy.executors import SingleThreadedExecutor
-    return SingleThreadedExecutor()
-
-
-def run_node(factory, name: str, args=None) -> int:
-    """Shared ``main`` of every node: one clear line and exit 2 on bad configuration, clean SIGINT/SIGTERM."""
-    import signal
-
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    node = None
-    try:
-        node = factory()
-        spin = getattr(node, "spin", None)
-        if spin is not None:
-            spin()
-        else:
-            executor = make_executor()
-            executor.add_node(node)
-            executor.spin()
-        return 0
-    except ConfigError as exc:
-        print(f"{name}: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 - the context may already be shut down by a signal
-                pass
-        rclpy.try_shutdown()
-
-
 class _SimRunner(SimNode):
     def spin(self) -> None:
-        executor = make_executor()
+        executor = make_executor(services=True)
         executor.add_node(self)
         if self.mode == "lockstep":
-            executor.spin()
+            spin_until_stopped(executor)
             return
-        while rclpy.ok():
-            wait = self.free_run_step_if_due()
-            executor.spin_once(timeout_sec=min(wait, 0.01))
+        spin_until_stopped(executor, lambda: min(self.free_run_step_if_due(), 0.01))
 
     def close(self) -> None:
         self.plant.close()

@@ -5,10 +5,15 @@ the nodes stay thin and the in-process engine can build identical payloads.
 """
 from __future__ import annotations
 
+import sys
 from array import array
 
 import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .config import ConfigError
 
 NS_PER_S = 1_000_000_000
 
@@ -133,3 +138,84 @@ def joint_state_msg(msg, stamp: int, q=None, qd=None, tau=None):
     if tau is not None:
         msg.effort = float_array(tau)
     return msg
+
+
+# -- running a node -------------------------------------------------------------------------------
+
+def make_executor(services: bool = False):
+    """The fastest executor that works for a node.
+
+    rclpy's EventsExecutor (Jazzy, experimental) runs callbacks several times faster than the
+    SingleThreadedExecutor, but in rclpy 7.1.6 it never answers service requests; nodes that
+    serve services use the SingleThreadedExecutor. ``PANDA_BENCH_EXECUTOR=single`` forces it.
+    """
+    import os
+
+    if not services and os.environ.get("PANDA_BENCH_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:  # pragma: no cover - rclpy without it
+            pass
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
+class Stop:
+    """Set by SIGINT/SIGTERM; spin loops poll it. Our own Python handlers, because a blocking
+    executor.spin() inside rclpy's C++ never returns to let rclpy's handlers act on some executors."""
+
+    requested = False
+
+    @classmethod
+    def install(cls) -> None:
+        import signal
+
+        def handler(signum, frame):
+            cls.requested = True
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+def spin_until_stopped(executor, step=None, period: float = 0.05) -> None:
+    """Spin in short slices until a signal arrives (or ``step`` returns False); ``step`` runs between slices."""
+    while not Stop.requested and rclpy.ok():
+        timeout = period if step is None else step()
+        if timeout is False:
+            return
+        executor.spin_once(timeout_sec=period if timeout is None else timeout)
+
+
+def run_node(factory, name: str, args=None) -> int:
+    """Shared ``main`` of every node: one clear line and exit 2 on bad configuration, clean SIGINT/SIGTERM."""
+    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    Stop.install()
+    node = None
+    try:
+        node = factory()
+        spin = getattr(node, "spin", None)
+        if spin is not None:
+            spin()
+        else:
+            executor = make_executor()
+            executor.add_node(node)
+            spin_until_stopped(executor)
+        return 0
+    except ConfigError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - the context may already be shut down
+                pass
+        rclpy.try_shutdown()
+
+

@@ -84,6 +84,7 @@ def run_inprocess(spec, config: dict):
     write("clock", encode_clock(0), 0)
 
     status, reason = "completed", ""
+    t_loop0 = time.monotonic()
     physics_steps = 0
     tick = 0
     try:
@@ -132,10 +133,11 @@ def run_inprocess(spec, config: dict):
         _finish(bag, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps)
         raise
     end_ns = physics_steps * physics_ns
+    loop_wall = time.monotonic() - t_loop0
     _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps)
     wall = time.monotonic() - t_wall0
     return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
-                     str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess")
+                     str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
 
 
 def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int) -> None:

@@ -70,14 +70,22 @@ class RunResult:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     engine: str = "graph"
+    run_wall_s: float = 0.0  # wall time from the sim's start to the end of the run (no process start-up)
 
     @property
     def rtf(self) -> float:
+        """Sim time over the whole wall time, process start-up included."""
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else 0.0
+
+    @property
+    def rtf_running(self) -> float:
+        """Sim time over the wall time of the stepping itself: the real-time factor of the run."""
+        return self.sim_time_s / self.run_wall_s if self.run_wall_s > 0 else 0.0
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
-        d["real_time_factor"] = round(self.rtf, 3)
+        d["real_time_factor"] = round(self.rtf_running, 3)
+        d["real_time_factor_with_startup"] = round(self.rtf, 3)
         return d
 
 
@@ -207,6 +215,7 @@ class GraphRun:
         config_file.write_text(json.dumps(self.config, indent=1, sort_keys=True))
         t_start = time.monotonic()
         status, reason = "failed", ""
+        run_wall = 0.0
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain, signal_handler_options=rclpy.SignalHandlerOptions.NO)
         node = rclpy.create_node("panda_bench_launcher", context=context)
@@ -284,6 +293,7 @@ class GraphRun:
 
             # The run's own length at the slowest plausible rate, plus the lockstep timeout.
             spin_until(finished, total_s * 50 + spec.lockstep_timeout + 60, "the run to finish")
+            run_wall = time.monotonic() - progress.t0
             progress.update(self.sim_ns * 1e-9, force=True)
             progress.done()
             rec = self.procs["recorder_node"]
@@ -312,7 +322,7 @@ class GraphRun:
         if status != "completed" and not reason:
             reason = "run did not complete"
         return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
-                         str(spec.bag_path), sim_time, wall, "graph")
+                         str(spec.bag_path), sim_time, wall, "graph", run_wall)
 
     def _on_signal(self, signum, frame) -> None:
         self._stop_requested = f"interrupted by {signal.Signals(signum).name}"
@@ -434,16 +444,18 @@ def cmd_suite(args) -> int:
 def _write_summary(out: Path, results: list[RunResult], wall: float) -> None:
     data = {"version": VERSION, "wall_time_s": round(wall, 3), "runs": [r.as_dict() for r in results]}
     (out / "summary.json").write_text(json.dumps(data, indent=1))
-    lines = ["| run | status | sim time (s) | wall time (s) | real-time factor | reason |", "|---|---|---|---|---|---|"]
+    lines = ["| run | engine | status | sim time (s) | wall time (s) | real-time factor | reason |",
+             "|---|---|---|---|---|---|---|"]
     for r in results:
-        lines.append(f"| {r.run} | {r.status} | {r.sim_time_s:.2f} | {r.wall_time_s:.2f} | {r.rtf:.2f} | {r.reason} |")
+        lines.append(f"| {r.run} | {r.engine} | {r.status} | {r.sim_time_s:.2f} | {r.wall_time_s:.2f} | "
+                     f"{r.rtf_running:.2f} | {r.reason} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
 def _print_results(results: list[RunResult]) -> None:
     for r in results:
         line = (f"{r.run}: {r.status}  sim {r.sim_time_s:.2f} s  wall {r.wall_time_s:.2f} s  "
-                f"{r.rtf:.2f}x real time  bag {r.bag}")
+                f"{r.rtf_running:.2f}x real time  bag {r.bag}")
         print(line + (f"  ({r.reason})" if r.reason else ""))
 
 

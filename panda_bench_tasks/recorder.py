@@ -24,8 +24,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
 from panda_bench_sim.config import ConfigError
-from panda_bench_sim.node import run_node
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, run_node
 
 from .bag import BagExistsError, RunBag, state_topic, string_from_cdr
 
@@ -122,12 +121,11 @@ class RecorderNode(Node):
         self.get_logger().info(f"bag closed: {self.bag.path} ({sum(self.bag.counts.values())} messages)")
 
     def spin(self) -> None:
-        from panda_bench_sim.node import make_executor
+        from panda_bench_sim.ros_io import make_executor, spin_until_stopped
 
         executor = make_executor()
         executor.add_node(self)
-        while not self.done:
-            executor.spin_once(timeout_sec=0.1)
+        spin_until_stopped(executor, lambda: False if self.done else 0.1)
         # Stragglers on other topics (the last controller state) may still be in flight: take them.
         deadline = time.monotonic() + 0.2
         while time.monotonic() < deadline:

@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
@@ -23,7 +21,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
 from panda_bench_sim.config import ConfigError
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, trajectory_to_msg, wrench_msg
+from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, run_node, trajectory_to_msg,
+                                    wrench_msg)
 
 from .task import check_task, load_task, task_events  # noqa: F401  (check_task: re-exported for the launcher)
 
@@ -71,35 +70,6 @@ class TaskNode(Node):
     def _rewind(self) -> None:
         self._next = 0
         self._next_ns = self._events[0][0]
-
-
-def run_node(factory, name: str, args=None) -> int:
-    """``panda_bench_sim.node.run_node``'s contract (one line and exit 2 on ConfigError, clean SIGINT/SIGTERM).
-
-    Kept here because importing ``panda_bench_sim.node`` imports PyBullet, whose import prints a
-    build banner on stderr: the task node's error would no longer be one line.
-    """
-    import signal
-
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    node = None
-    try:
-        node = factory()
-        rclpy.spin(node)
-        return 0
-    except ConfigError as exc:
-        print(f"{name}: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 - the context may already be shut down by a signal
-                pass
-        rclpy.try_shutdown()
 
 
 def main(args=None) -> None:

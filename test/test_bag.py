@@ -233,6 +233,22 @@ def test_joint_order_and_mixed_layouts_decode_exactly(tmp_path):
     np.testing.assert_array_equal(r.stamp_ns, src["stamps_ns"])
 
 
+def test_extra_gripper_joints_are_dropped(tmp_path):
+    src = synthetic_run(n=200, push=False)
+    names = list(JOINT_NAMES) + ["panda_finger_joint1", "panda_finger_joint2"]
+
+    def wide(a):
+        return np.hstack([a, np.full((a.shape[0], 2), 0.04)])
+
+    bag = write_run_bag(tmp_path / "gripper", src["stamps_ns"], wide(src["q"]), wide(src["qd"]), wide(src["tau"]),
+                        src["trajectory"], command=wide(src["command"]), joint_names=names, config=config_for())
+    r = load_bag(bag)
+    np.testing.assert_array_equal(r.q, src["q"])
+    np.testing.assert_array_equal(r.command, src["command"])
+    assert "/joint_states: ignored joints ['panda_finger_joint1', 'panda_finger_joint2'] (not panda_joint1..7)" \
+        in r.warnings
+
+
 def test_disturbances_from_the_topic_when_the_sim_reported_none(tmp_path):
     src = synthetic_run(n=700)
     src["events"] = [e for e in src["events"] if e[2] not in (ev.DISTURBANCE_START, ev.DISTURBANCE_END)]
@@ -345,12 +361,15 @@ def test_results_folder_keeps_good_bags_and_lists_bad_ones(tmp_path):
         {"run": "good_a", "controller": "joint_position_controller", "task": "synthetic", "status": "completed",
          "reason": "", "bag": "good_a"},
         {"run": "never", "controller": "mrac", "task": "synthetic", "status": "failed",
-         "reason": "controller node exited with code 1", "bag": None}]))
+         "reason": "controller node exited with code 1", "bag": None},
+        {"run": "gone", "controller": "aic", "task": "synthetic", "status": "completed", "reason": "",
+         "bag": "gone"}]))
     assert [p.name for p in find_bags(root)] == ["good_a", "good_b", "junk", "noref"]
     res = load_results(root)
     assert sorted(r.name for r in res.runs) == ["good_a", "good_b"]
     assert {Path(s.path).name: s.reason.split(";")[0] for s in res.skipped} == {
-        "junk": "not an MCAP file (bad magic bytes)", "noref": "missing /reference_trajectory"}
+        "junk": "not an MCAP file (bad magic bytes)", "noref": "missing /reference_trajectory",
+        "gone": "listed in summary.json but no bag found there"}
     failed = {f["run"]: f for f in res.failed_runs()}
     assert set(failed) == {"good_b", "never"}
     assert failed["good_b"]["reason"] == "simulation diverged" and failed["good_b"]["analysed"]

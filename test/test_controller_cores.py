@@ -6,7 +6,7 @@ import pytest
 
 from panda_bench_controllers.core import (CONTROLLERS, ActiveInferenceController, JointEffortController,
                                           JointPositionController, JointVelocityController,
-                                          ModelReferenceAdaptiveController, ParamSpec, make_controller)
+                                          ModelReferenceAdaptiveController, ParamSpec, aic_step, make_controller)
 from panda_bench_controllers.trajectory import Trajectory, quintic_move, step_schedule
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, Q_MAX, READY_POSE
@@ -37,20 +37,25 @@ AIC_PARAMS = dict(sigma_q=[1.0, 0.8, 1.2, 0.9, 1.1, 1.3, 0.7], sigma_qdot=[1.0, 
 
 
 def aic_by_hand(mu, mu_p, mu_pp, u, q, qd, mu_d, p):
-    """REFERENCE.md §6, one joint at a time with plain floats. Returns new state, F and errors."""
+    """REFERENCE.md §6, one joint at a time with plain floats. Returns new state, F and errors.
+
+    With ``p["beta"]`` (attractor rate; absent = 1, the reference code) the state prediction errors
+    are μ' + β(μ − μ_d) and μ'' + β μ', and β enters the μ and μ' updates as their derivatives.
+    """
     sq, sqd, smu = p["sigma_q"], p["sigma_qdot"], p["sigma_mu"]
     smud = [p["sigma_mudot"]] * 7
     k_mu, k_a, h = p["k_mu"], p["k_a"], p["period"]
+    beta = p.get("beta", [1.0] * 7)
     new = {"mu": [], "mu_p": [], "mu_pp": [], "u": [], "e_q": [], "e_qdot": []}
     F = 0.0
     for j in range(7):
         m, mp, mpp, uj = float(mu[j]), float(mu_p[j]), float(mu_pp[j]), float(u[j])
-        qj, qdj, mdj = float(q[j]), float(qd[j]), float(mu_d[j])
+        qj, qdj, mdj, b = float(q[j]), float(qd[j]), float(mu_d[j]), float(beta[j])
         e_q, e_qd = qj - m, qdj - mp
-        e_mu, e_mud = mp + m - mdj, mpp + mp
+        e_mu, e_mud = mp + b * (m - mdj), mpp + b * mp
         F += e_q**2 / sq[j] + e_qd**2 / sqd[j] + e_mu**2 / smu[j] + e_mud**2 / smud[j]
-        dm = mp - k_mu * (-e_q / sq[j] + e_mu / smu[j])
-        dmp = mpp - k_mu * (-e_qd / sqd[j] + e_mu / smu[j] + e_mud / smud[j])
+        dm = mp - k_mu * (-e_q / sq[j] + b * e_mu / smu[j])
+        dmp = mpp - k_mu * (-e_qd / sqd[j] + e_mu / smu[j] + b * e_mud / smud[j])
         dmpp = -k_mu * e_mud / smud[j]
         m2, mp2, mpp2 = m + h * dm, mp + h * dmp, mpp + h * dmpp
         u2 = uj - h * k_a * ((qdj - mp2) / sqd[j] + (qj - m2) / sq[j])
@@ -114,6 +119,71 @@ def test_aic_tick_from_a_nontrivial_state():
     assert values[labels.index("free_energy")] == pytest.approx(F, rel=1e-12)
     np.testing.assert_allclose(values[labels.index("e_q/panda_joint1"):][:7], new["e_q"], atol=1e-14)
     np.testing.assert_allclose(values[labels.index("mu_d/panda_joint1"):][:7], mu_d)
+
+
+AIC_BETA_PARAMS = dict(AIC_PARAMS, beta=[1.3, 2.0, 0.5, 1.0, 3.0, 1.7, 0.8])
+
+
+def test_aic_attractor_rate_ticks_match_hand_computation():
+    c = ActiveInferenceController()
+    c.configure(AIC_BETA_PARAMS)
+    c.activate(0.0, Q0, QD0)
+    rng = np.random.default_rng(7)
+    state = dict(mu=Q0 + rng.normal(0, 0.05, 7), mu_p=rng.normal(0, 0.2, 7), mu_pp=rng.normal(0, 0.5, 7),
+                 u=rng.normal(0, 5.0, 7))
+    c.set_beliefs(**state)
+    c.set_reference(Trajectory.hold(P2_PLACE))
+    q, qd = Q0 + 0.05, QD0
+    for k in range(2):
+        tau = c.update(0.001 * (k + 1), q, qd)
+        new, F = aic_by_hand(state["mu"], state["mu_p"], state["mu_pp"], state["u"], q, qd, P2_PLACE,
+                             AIC_BETA_PARAMS)
+        for key in ("mu", "mu_p", "mu_pp", "u"):
+            np.testing.assert_allclose(getattr(c, key), new[key], rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(tau, new["u"], rtol=1e-10, atol=1e-13)
+        assert c.free_energy() == pytest.approx(F, rel=1e-12)
+        state = {key: new[key] for key in ("mu", "mu_p", "mu_pp", "u")}
+        q, qd = q - 0.003, qd + 0.02
+    # The same tick with β = 1 (the reference code) is a different law.
+    ref = _aic()
+    ref.activate(0.0, Q0, QD0)
+    ref.set_beliefs(**state)
+    ref.set_command(P2_PLACE)
+    c.set_command(P2_PLACE)
+    assert np.abs(ref.update(1.0, q, qd) - c.update(1.0, q, qd)).max() > 1e-3
+
+
+def _free_energy(mu, mu_p, mu_pp, q, qd, mu_d, p):
+    """The generalised F of the AIC docstring, written independently of aic_step."""
+    beta = np.asarray(p["beta"])
+    return float(np.sum((q - mu) ** 2 / np.asarray(p["sigma_q"]) + (qd - mu_p) ** 2 / np.asarray(p["sigma_qdot"])
+                        + (mu_p + beta * (mu - mu_d)) ** 2 / np.asarray(p["sigma_mu"])
+                        + (mu_pp + beta * mu_p) ** 2 / p["sigma_mudot"]))
+
+
+def test_aic_belief_update_descends_the_generalised_free_energy():
+    # aic_step must be μ̇ = μ' − k_μ ½∂F/∂μ, μ̇' = μ'' − k_μ ½∂F/∂μ', μ̇'' = −k_μ ½∂F/∂μ'' for the F with β.
+    p = AIC_BETA_PARAMS
+    gains = dict(sigma_q=np.asarray(p["sigma_q"]), sigma_qdot=np.asarray(p["sigma_qdot"]),
+                 sigma_mu=np.asarray(p["sigma_mu"]), sigma_mudot=p["sigma_mudot"], k_mu=p["k_mu"], k_a=p["k_a"],
+                 h=p["period"], beta=np.asarray(p["beta"]))
+    rng = np.random.default_rng(11)
+    mu, mu_p, mu_pp, u, qd = (rng.normal(0, 0.3, 7) for _ in range(5))
+    q, mu_d = Q0, P1_LEFT_BIN
+    mu2, mu_p2, mu_pp2, _ = aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, **gains)
+    k_mu, h = p["k_mu"], p["period"]
+    grads = ((mu_p - (mu2 - mu) / h) / k_mu, (mu_pp - (mu_p2 - mu_p) / h) / k_mu, -(mu_pp2 - mu_pp) / h / k_mu)
+    beliefs = [mu, mu_p, mu_pp]
+    eps = 1e-6
+    for b, grad in enumerate(grads):
+        fd = np.empty(7)
+        for j in range(7):
+            hi = [x.copy() for x in beliefs]
+            lo = [x.copy() for x in beliefs]
+            hi[b][j] += eps
+            lo[b][j] -= eps
+            fd[j] = (_free_energy(*hi, q, qd, mu_d, p) - _free_energy(*lo, q, qd, mu_d, p)) / (2 * eps)
+        np.testing.assert_allclose(grad, 0.5 * fd, rtol=1e-5, atol=1e-6, err_msg=("mu", "mu_p", "mu_pp")[b])
 
 
 # ---------------------------------------------------------------------------- MRAC
@@ -327,7 +397,7 @@ def test_position_controller_closes_the_loop_on_a_unit_inertia_plant():
 def test_effort_controller_feeds_forward_inverse_dynamics_of_the_reference():
     model = FakeModel()
     c = make_controller("joint_effort_controller", model=model)
-    c.configure({})
+    c.configure({"feedforward": "continuous"})
     c.activate(0.0, Q0, QD0)
     tau = c.update(0.001, Q0 + 0.3, QD0)  # holding: gravity of the activation pose, not of the measurement
     np.testing.assert_allclose(tau, FakeModel.g * np.sin(Q0))
@@ -338,6 +408,18 @@ def test_effort_controller_feeds_forward_inverse_dynamics_of_the_reference():
         q_d, qd_d, qdd_d = traj.sample(t)
         np.testing.assert_allclose(tau, FakeModel.m * qdd_d + FakeModel.b * qd_d + FakeModel.g * np.sin(q_d))
         np.testing.assert_allclose(model.calls[-1][0], q_d)
+    # Default "discrete": backward / central differences of the reference at the control period.
+    c.deactivate()
+    c.configure({})
+    c.activate(2.0, Q0, QD0)
+    c.set_reference(traj)
+    h = 0.001
+    for t in (0.3, 1.0):
+        tau = c.update(t, Q0, QD0)
+        q_prev, q_d, q_next = (traj.sample(t + dt)[0] for dt in (-h, 0.0, h))
+        qd_fd, qdd_fd = (q_d - q_prev) / h, (q_next - 2 * q_d + q_prev) / h**2
+        np.testing.assert_allclose(tau, FakeModel.m * qdd_fd + FakeModel.b * qd_fd + FakeModel.g * np.sin(q_d))
+        np.testing.assert_allclose(qdd_fd, traj.sample(t)[2], rtol=1e-3, atol=1e-4)  # close to the analytic one
     c.set_command(np.arange(7.0))
     np.testing.assert_array_equal(c.update(2.0, Q0, QD0), np.arange(7.0))
 
@@ -369,6 +451,7 @@ def test_effort_controller_without_model():
     ("aic", {"k_mu": "fast"}, "k_mu", "expected a number"),
     ("aic", {"k_a": True}, "k_a", "expected a number"),
     ("aic", {"period": 0.0}, "period", "must be > 0.0"),
+    ("aic", {"beta": [1, 1, 1, 1, 1, 1, 0]}, "beta[6]", "must be > 0.0"),
     ("mrac", {"k1_sum": "textbook"}, "k1_sum", "expected one of position_quirk, velocity"),
     ("mrac", {"e01": [1.0] * 3}, "e01", "got 3"),
     ("mrac", {"omega": -2.0}, "omega", "must be > 0.0"),
@@ -426,6 +509,7 @@ def test_parameters_declare_default_description_range_and_published_gains():
     aic = ActiveInferenceController.PARAMETERS
     assert [aic[k].default[0] for k in ("sigma_q", "sigma_qdot", "sigma_mu", "sigma_mudot")] == [1, 1, 5, 10]
     assert (aic["k_mu"].default, aic["k_a"].default, aic["period"].default) == (11.67, 700.0, 0.001)
+    assert aic["beta"].default == (1.0,) * 7  # the reference code's unit attractor rate
     mrac = ModelReferenceAdaptiveController.PARAMETERS
     for key in ("alpha1", "alpha2", "e01", "e02", "e11", "e12", "f01", "f02"):
         assert list(mrac[key].default) == [float(v) for v in MRAC_DEFAULTS[key]], key

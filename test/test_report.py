@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -297,6 +298,8 @@ def test_machine_readable_outputs(report):
     with (out / "metrics_long.csv").open() as f:
         rows = list(csv.DictReader(f))
     keys = {(r["run"], r["scope"], r["metric"]) for r in rows}
+    params = {r["metric"]: r["value"] for r in rows if r["scope"] == "parameter"}
+    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 15
     for metric in ["time_to_reach_s", "rise_time_s", "settling_time_rel_s", "overshoot_pct",
                    "steady_state_error_rad", "iae_rad_s", "ise_rad2_s", "itae_rad_s2", "rmse_rad"]:
         assert ("position_push", "segment", metric) in keys
@@ -308,17 +311,34 @@ def test_machine_readable_outputs(report):
     with (out / "paper_tables.csv").open() as f:
         table = list(csv.reader(f))
     assert table[0][:4] == ["table", "controller", "force applied at (s)", "response time (s)"]
-    assert {r[1] for r in table[1:]} >= {"effort", "position"}
-    assert any(r[1] == "AIC" and r[2] == "no pushes in these runs" for r in table[1:]) is False  # AIC absent
+    rows = {r[1]: r for r in table[1:]}
+    assert list(rows) == ["effort", "position", "velocity", "AIC", "MRAC"]
+    assert rows["position"][0] == "1" and rows["AIC"][0] == "2"
+    assert rows["position"][2] == "0.8" and float(rows["position"][3]) > 0.1  # our push onset, response time
+    assert rows["position"][4:6] == ["3.7 and 5.7", "0.1"]  # the paper's
+    assert rows["velocity"][2] == rows["MRAC"][2] == "not in these results"
     assert (out / "runs.csv").read_text().count("\n") == 5
     assert "joint_position_controller" in (out / "controllers.csv").read_text()
 
 
 def test_cli(results, tmp_path, capsys):
-    assert main([str(results), "--out", str(tmp_path / "rep")]) == 0
+    small = tmp_path / "small"
+    for run in ("position_nopush", "corrupt"):
+        shutil.copytree(results / run, small / run)
+    assert main([str(small)]) == 0
     captured = capsys.readouterr()
-    assert "4 run(s) analysed" in captured.out and (tmp_path / "rep" / "report.html").is_file()
-    assert "skipped" in captured.err and "corrupt" in captured.err
+    assert "1 run(s) analysed" in captured.out and (small / "report" / "report.html").is_file()
+    assert f"skipped {small / 'corrupt'}: missing /joint_states and /reference_trajectory" in captured.err
+    assert "corrupt.mcap: file is truncated or damaged" in captured.err
+    params = tmp_path / "params.yaml"
+    params.write_text("metrics:\n  abs_band_rad: 0.5\n")
+    assert main([str(small), "--out", str(tmp_path / "rep"), "--params", str(params)]) == 0
+    data = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert data["parameters"]["abs_band_rad"] == 0.5
+    capsys.readouterr()
+    params.write_text("metrics:\n  no_such: 1\n")
+    assert main([str(small), "--params", str(params)]) == 2
+    assert "params.yaml: metrics.no_such: unknown key" in capsys.readouterr().err
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main([str(empty)]) == 2

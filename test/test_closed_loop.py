@@ -1,0 +1,115 @@
+"""Closed loop without DDS: plant core + controller core, configured from the shipped gain files.
+
+Every controller, on both plant presets, starts at rest at P1 and follows a P1 → P2 reference
+starting at t = 0.5 s: a 2 s quintic move (zero velocity and acceleration at both ends) and, for
+the closed-loop controllers, the reference code's step goal. The error (max over joints of
+|q − P2|) must stay within the documented band from the documented time after the move's end up
+to 4 s after it, without leaving the joint limits. The numbers come from the gain files' comments
+(config/controllers/*.yaml; tools/tune_check.py runs the same loop over every pose pair).
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from panda_bench_controllers.gains import build_controller, default_gains_file
+from panda_bench_controllers.trajectory import quintic_move, step_schedule
+from panda_bench_sim.core import PandaPlant, load_preset
+from panda_bench_sim.panda import P1_LEFT_BIN, P2_PLACE, Q_MAX, Q_MIN
+
+H = 0.001
+T0 = 0.5            # move start, s
+MOVE = 2.0          # quintic duration, s
+WINDOW = 4.0        # the issue's criterion: within the band no later than 4 s after the move ends
+
+# (controller, plant, profile, band rad, from s after the move end, until s after the move end)
+CASES = [
+    # gaz2019: the issue's criterion (0.01 rad no later than 4 s) with the 0.5 s margin the aic and
+    # mrac gain files document. Measured on P1-P2: position 0 / 1.18 s, velocity 0 / 1.80 s,
+    # effort 0 s, aic 2.29 / 3.16 s, mrac 1.51 / 2.62 s (quintic / step).
+    ("joint_position_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("joint_position_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    ("joint_velocity_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("joint_velocity_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    ("joint_effort_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("aic", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("aic", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    ("mrac", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("mrac", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    # gazebo_reference, aic and mrac with the reference code's values (aic/mrac.gazebo_reference.yaml
+    # document what they achieve). The PID controllers have no gazebo_reference gain file and run
+    # their gaz2019 gains: near P2 the antiphase joint-1/joint-3 mode of this preset (link 3's
+    # tensor zeroed by PyBullet) is beyond the 1 kHz limit of D = 30 (max eig h M^-1 D = 3.2 > 2),
+    # so joints 1 and 3 chatter at +-87 N·m. Measured on P1-P2: position 0.2 rad at 1.27 s (0.13
+    # left at 4 s) / 0.5 rad at 1.78 s; velocity 0.2 rad at 2.90 s / 0.5 rad at 1.75 s (0.36 left);
+    # the open-loop effort controller holds 0.01 rad until 3.94 s after the move, then drifts.
+    ("joint_position_controller", "gazebo_reference", "quintic", 0.2, 2.0, WINDOW),
+    ("joint_position_controller", "gazebo_reference", "step", 0.5, 2.5, WINDOW),
+    ("joint_velocity_controller", "gazebo_reference", "quintic", 0.2, 3.5, WINDOW),
+    ("joint_velocity_controller", "gazebo_reference", "step", 0.5, 2.5, WINDOW),
+    ("joint_effort_controller", "gazebo_reference", "quintic", 0.01, 0.0, 3.5),
+    ("aic", "gazebo_reference", "quintic", 0.02, 3.5, WINDOW),
+    ("aic", "gazebo_reference", "step", 0.05, 4.0, WINDOW),
+    ("mrac", "gazebo_reference", "quintic", 0.1, 3.0, WINDOW),
+    ("mrac", "gazebo_reference", "step", 0.1, 4.0, WINDOW),
+]
+
+
+def pose_change(controller: str, plant_name: str, profile: str, until: float):
+    """Run P1 → P2 until ``until`` s after the move end; returns (t after the end, error, left limits, source)."""
+    plant = PandaPlant(load_preset(plant_name))
+    try:
+        ctl, _, source = build_controller(controller, plant_name)
+        if profile == "quintic":
+            traj, t_end = quintic_move(T0, MOVE, P1_LEFT_BIN, P2_PLACE), T0 + MOVE
+        else:
+            traj, t_end = step_schedule([T0], [P2_PLACE], q_start=P1_LEFT_BIN), T0 + 0.001  # 1 ms ramp
+        plant.reset(P1_LEFT_BIN)
+        ctl.set_reference(traj)
+        q, qd, _ = plant.state()
+        ctl.activate(0.0, q, qd)
+        n = int(round((t_end + until) / H))
+        qs = np.empty((n, 7))
+        for k in range(n):
+            plant.set_effort(ctl.update(k * H, q, qd))
+            plant.step()
+            q, qd, _ = plant.state()
+            qs[k] = q
+    finally:
+        plant.close()
+    t_after = (np.arange(n) + 1) * H - t_end
+    left_limits = bool((qs < Q_MIN - 1e-3).any() or (qs > Q_MAX + 1e-3).any())
+    return t_after, np.abs(qs - P2_PLACE).max(axis=1), left_limits, source
+
+
+@pytest.mark.parametrize("controller, plant, profile, band, t_from, t_to", CASES,
+                         ids=[f"{c}-{p}-{prof}" for c, p, prof, *_ in CASES])
+def test_pose_change_within_documented_band(controller, plant, profile, band, t_from, t_to):
+    t_after, err, left_limits, source = pose_change(controller, plant, profile, t_to)
+    assert Path(source).name == default_gains_file(controller, plant).name
+    assert np.isfinite(err).all()
+    window = err[t_after >= t_from - 1e-9]
+    outside = np.flatnonzero(err > band)
+    last_exit = t_after[outside[-1]] if outside.size else -np.inf
+    assert window.max() <= band, (f"{controller} on {plant} ({profile}): {window.max():.4f} rad after "
+                                  f"{t_from} s (band {band}); last outside the band at {last_exit:.3f} s")
+    assert not left_limits, f"{controller} on {plant} ({profile}) left the joint limits"
+
+
+def test_gazebo_reference_gain_files_are_the_reference_code():
+    # aic/mrac on gazebo_reference run the reference code's values, which are the cores' defaults
+    # (test_controller_cores checks those against REFERENCE.md §6-7).
+    for controller in ("aic", "mrac"):
+        assert default_gains_file(controller, "gazebo_reference").name == f"{controller}.gazebo_reference.yaml"
+        ctl, params, _ = build_controller(controller, "gazebo_reference")
+        defaults = ctl.validate({})
+        assert set(params) == set(defaults)
+        for key, value in ctl.params.items():
+            np.testing.assert_array_equal(value, defaults[key], err_msg=f"{controller}.{key}")
+    # ... and the gaz2019 files differ from them only where the comments say they were tuned.
+    tuned = {"aic": {"beta", "k_mu"}, "mrac": {"zeta", "alpha1", "e01", "e02", "e11", "e12", "f01", "f02"}}
+    for controller, keys in tuned.items():
+        ctl, _, _ = build_controller(controller, "gaz2019")
+        defaults = ctl.validate({})
+        changed = {k for k, v in ctl.params.items() if not np.array_equal(v, defaults[k])}
+        assert changed == keys, controller
