@@ -261,12 +261,13 @@ class Results:
                             "reason": r.failure_reason, "bag": str(r.path), "analysed": True})
                 seen.add(r.name)
                 seen.add(str(r.path.resolve()))
+        base = self.root if self.root.is_dir() else self.root.parent
         for s in self.summary:
             if s.get("status") == "completed":
                 continue
             name = str(s.get("run", ""))
             bag = s.get("bag")
-            key_bag = str((self.root / bag).resolve()) if bag else None
+            key_bag = str(summary_bag_path(base, bag).resolve()) if bag else None
             if name in seen or (key_bag and key_bag in seen):
                 continue
             out.append({"run": name, "controller": s.get("controller", "?"), "task": s.get("task", "?"),
@@ -980,6 +981,16 @@ def find_bags(root) -> list[Path]:
     return sorted(found)
 
 
+def summary_bag_path(base: Path, bag: str) -> Path:
+    """Where a summary.json ``bag`` entry is: as written (absolute, or relative to the working directory the
+    launcher ran in) if it exists, else relative to the results folder, else by name in it (a moved folder)."""
+    p = Path(bag)
+    for candidate in (p, base / p, base / p.name):
+        if candidate.exists():
+            return candidate
+    return base / p.name
+
+
 def read_summary(root: Path) -> tuple[list[dict], str | None]:
     """The launcher's ``summary.json`` (list of run records) and a problem description, if any."""
     path = Path(root) / "summary.json"
@@ -1016,8 +1027,9 @@ def load_results(root) -> Results:
     for s in summary:
         # A run the launcher reports as completed must have its bag here; say so when it does not.
         bag = s.get("bag")
-        if bag and s.get("status") == "completed" and (base / bag).resolve() not in on_disk:
-            skipped.append(SkippedBag(str(base / bag), "listed in summary.json but no bag found there"))
+        if bag and s.get("status") == "completed" and summary_bag_path(base, bag).resolve() not in on_disk:
+            skipped.append(SkippedBag(str(summary_bag_path(base, bag)), "listed in summary.json but no bag found "
+                                                                        "there"))
     for bag in bags:
         try:
             runs.append(load_bag(bag))

@@ -246,10 +246,23 @@ class _ModelQueries:
         return self._bullet.inverse_dynamics(q, qd, qdd)
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
-        """Motor torque that produces q̈ at (q, q̇) on this plant: rigid body + damping + friction."""
+        """Motor torque that produces q̈ at (q, q̇) on this plant: rigid body + damping + friction.
+
+        Friction is evaluated with the plant's own arithmetic (:class:`_Friction`), so a feedforward
+        from this model cancels the plant's friction to the last bit.
+        """
         qd = np.asarray(qd, dtype=float)
-        return (self._bullet.inverse_dynamics(q, qd, qdd) + self.preset.joint_damping * qd
-                + friction_torque(self.preset.friction_phi, qd))
+        tau = self._bullet.inverse_dynamics(q, qd, qdd) + self.preset.joint_damping * qd
+        if self._friction_fn.enabled:
+            tau = tau + self._friction_fn(qd)
+        return tau
+
+    @property
+    def _friction_fn(self) -> "_Friction":
+        f = self.__dict__.get("_friction_cache")
+        if f is None:
+            f = self.__dict__["_friction_cache"] = _Friction(self.preset.friction_phi)
+        return f
 
 
 class PandaModel(_ModelQueries):
@@ -297,6 +310,8 @@ class PandaPlant(_ModelQueries):
         self.q_upper = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[9]
                                  for j in self._joints])
         self._qd_diverged = divergence_velocity_factor * QD_MAX
+        self._qd_diverged_list = self._qd_diverged.tolist()
+        self._neg_tau_limit = -self.tau_limit
         self._friction = _Friction(preset.friction_phi)
         self._damping = preset.joint_damping if np.any(preset.joint_damping) else None
         self._zeros = [0.0] * N_JOINTS
@@ -318,13 +333,16 @@ class PandaPlant(_ModelQueries):
         self._command[:] = 0.0
         self.clear_wrench()
         self.steps = 0
-        self._read()
+        self._read(check=False)  # a state set on purpose is not a divergence; stepping from it may be
         self._applied = self._clamp(self._command)
 
-    def _read(self) -> None:
+    def _read(self, check: bool = True) -> None:
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
         self._q = np.array([s[0] for s in states])
         self._qd = np.array([s[1] for s in states])
+        # Divergence check on the Python floats (cheaper than numpy on 7 values); NaN fails `<`.
+        if check and not all(abs(s[1]) < lim and s[0] - s[0] == 0.0 for s, lim in zip(states, self._qd_diverged_list)):
+            self._diverged()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, q̇, applied motor effort) as copies, joint order ``panda_joint1..7``."""
@@ -333,19 +351,19 @@ class PandaPlant(_ModelQueries):
     # -- inputs ------------------------------------------------------------------------------
     def set_effort(self, tau) -> np.ndarray:
         """Hold a new effort command (zero-order hold until the next call); returns the clamped value."""
-        tau = np.asarray(tau, dtype=float)
+        tau = np.array(tau, dtype=float)  # a copy: the caller may reuse its array
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"effort command must have {N_JOINTS} values, got shape {tau.shape}")
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             raise ValueError("effort command contains NaN or infinite values")
-        self._command = tau.copy()
+        self._command = tau
         self._applied = self._clamp(tau)
-        return self._applied.copy()
+        return self._applied
 
     def _clamp(self, tau: np.ndarray) -> np.ndarray:
         lim = self.tau_limit
         if self.preset.effort_limit == "hard":
-            return np.clip(tau, -lim, lim)
+            return np.minimum(np.maximum(tau, self._neg_tau_limit), lim)  # np.clip, at a third of the cost
         # Gazebo's soft limits (REFERENCE §4): the allowed effort range shrinks near the position limits.
         kp, kv = self.preset.k_position, self.preset.k_velocity
         v_lo = np.clip(-kp * (self._q - self.q_lower), -QD_MAX, QD_MAX)
@@ -399,12 +417,8 @@ class PandaPlant(_ModelQueries):
             pybullet.stepSimulation(physicsClientId=c)
             self.steps += 1
             self._read()
-            self._check_divergence()
 
-    def _check_divergence(self) -> None:
-        # One vectorised comparison on the hot path; NaN compares False, so it fails too.
-        if (np.abs(self._qd) < self._qd_diverged).all() and np.isfinite(self._q).all():
-            return
+    def _diverged(self) -> None:
         bad = ~np.isfinite(self._q) | ~(np.abs(self._qd) < self._qd_diverged)
         j = int(np.flatnonzero(bad)[0])
         raise SimulationDiverged(

@@ -55,6 +55,7 @@ def run_inprocess(spec, config: dict):
     plant.reset(np.asarray(config["initial_pose"], dtype=float))
 
     bag = RunBag(spec.bag_path, spec.controller, config) if spec.record else None
+    recording = bag is not None
     write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
     state_name = state_topic(spec.controller)
     js_enc = JointStateEncoder(JOINT_NAMES)
@@ -96,13 +97,15 @@ def run_inprocess(spec, config: dict):
                 event("task", te.event, te.stamp_ns, **te.fields)
                 next_task_event += 1
             q, qd, tau_applied = plant.state()
-            write("joint_states", js_enc.encode(t_ns, q, qd, tau_applied), t_ns)
+            if recording:
+                write("joint_states", js_enc.encode(t_ns, q, qd, tau_applied), t_ns)
             t = t_ns * 1e-9
             if not core.is_active:
                 core.activate(t, q, qd)
             tau = core.update(t, q, qd)
-            write("effort_command", cmd_enc.encode(t_ns, tau), t_ns)
-            if (tick + 1) % STATE_DECIMATION == 1 % STATE_DECIMATION:
+            if recording:
+                write("effort_command", cmd_enc.encode(t_ns, tau), t_ns)
+            if recording and (tick + 1) % STATE_DECIMATION == 1 % STATE_DECIMATION:
                 write(state_name, state_enc.encode(np.concatenate(([t], core.state_values()))), t_ns)
             if not np.isfinite(tau).all():
                 bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(tau))]
@@ -119,7 +122,8 @@ def run_inprocess(spec, config: dict):
                           scheduled_ns=w.stamp_ns)
                 plant.step()
                 physics_steps += 1
-                write("clock", encode_clock(physics_steps * physics_ns), physics_steps * physics_ns)
+                if recording:
+                    write("clock", encode_clock(physics_steps * physics_ns), physics_steps * physics_ns)
         tick = n_ticks
         end_ns = physics_steps * physics_ns
         while next_task_event < len(task_schedule) and task_schedule[next_task_event].stamp_ns <= end_ns:
