@@ -738,12 +738,34 @@ def _json_custom(custom: dict, key: str, where: Path, warnings: list[str]) -> di
     try:
         value = json.loads(text)
     except ValueError as exc:
-        warnings.append(f"metadata custom_data '{key}' is not valid JSON ({exc}); ignored")
-        return None
+        try:
+            value = json.loads(_unfold_json(text))
+        except ValueError:
+            warnings.append(f"metadata custom_data '{key}' is not valid JSON ({exc}); ignored")
+            return None
     if not isinstance(value, dict):
         warnings.append(f"metadata custom_data '{key}' is not a JSON object; ignored")
         return None
     return value
+
+
+def _unfold_json(text: str) -> str:
+    """Undo the YAML writer's fold inside an escape: rosbags writes metadata.yaml with ruamel.yaml, whose
+    double-quoted emitter may break a long line right after an escaped backslash, which reads back as
+    "\\ n" instead of "\\n". In JSON a backslash is always followed by the escaped character, never by a
+    space, so dropping one space after each backslash restores exactly the original text."""
+    out = []
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c == "\\" and i + 1 < n:
+            j = i + 2 if text[i + 1] == " " and i + 2 < n else i + 1
+            out.append(c + text[j])
+            i = j + 1
+        else:
+            out.append(c)
+            i += 1
+    return "".join(out)
 
 
 def load_bag(path) -> RunData:

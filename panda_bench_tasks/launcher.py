@@ -292,7 +292,19 @@ class GraphRun:
                 return self.finished is not None
 
             # The run's own length at the slowest plausible rate, plus the lockstep timeout.
-            spin_until(finished, total_s * 50 + spec.lockstep_timeout + 60, "the run to finish")
+            try:
+                spin_until(finished, total_s * 50 + spec.lockstep_timeout + 60, "the run to finish")
+            except _Abort as exc:
+                if self._stop_requested or self.finished is not None or "recorder_node exited" in str(exc):
+                    raise
+                # A node died mid-run: the sim's lockstep timeout (or the recorder's absence) decides
+                # how the run ends; wait for the sim's verdict so the bag records it, then stop.
+                died = str(exc)
+                deadline = time.monotonic() + spec.lockstep_timeout + 5.0
+                while self.finished is None and time.monotonic() < deadline and not self._stop_requested:
+                    executor.spin_once(timeout_sec=0.05)
+                sim_reason = (self.finished or {}).get("reason", "")
+                raise _Abort("; ".join(r for r in (sim_reason, died) if r)) from None
             run_wall = time.monotonic() - progress.t0
             progress.update(self.sim_ns * 1e-9, force=True)
             progress.done()

@@ -216,6 +216,25 @@ def test_round_trip_arrays_config_events(tmp_path):
     assert not r.truncated and r.warnings == []
 
 
+def test_config_with_a_long_task_text_survives_the_metadata_yaml(tmp_path):
+    """rosbags writes metadata.yaml with ruamel.yaml, which folds long double-quoted lines right after an
+    escaped backslash (the JSON's \\n): the loader must still return the exact configuration."""
+    from panda_bench_sim.config import data_dir
+
+    text = (data_dir("config") / "tasks" / "robustness.yaml").read_text() + 'a "quoted" back\\slash → ✓\n'
+    cfg = config_for(task={"name": "robustness", "source": "config/tasks/robustness.yaml", "text": text,
+                           "summary": {"duration_s": 16.0}})
+    bag, _ = write_synthetic(tmp_path / "long", n=200, config=cfg)
+    raw = (bag / "metadata.yaml").read_text()
+    with pytest.raises(ValueError):  # the writer's fold really is there: plain JSON parsing fails
+        json.loads(__import__("yaml").safe_load(raw)["rosbag2_bagfile_information"]["custom_data"]["panda_bench"])
+    r = load_bag(bag)
+    assert r.config == cfg and r.warnings == []
+    mcap = next(bag.glob("*.mcap"))
+    shutil.copy(mcap, tmp_path / "loose.mcap")  # the MCAP's own metadata record has the same fold
+    assert load_bag(tmp_path / "loose.mcap").config == cfg
+
+
 def test_joint_order_and_mixed_layouts_decode_exactly(tmp_path):
     """Columns come back in panda_joint1..7 order whatever the message order, and messages whose layout differs
     (a frame_id on some) take the per-message path without changing the numbers."""
