@@ -602,8 +602,11 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         vals = [v for v in ttr.values() if math.isfinite(v)]
         spread = max(vals) - min(vals)
         same = spread <= max(0.2 * float(np.mean(vals)), 0.1)
-        verdict = "agrees" if same else "disagrees"
+        never = [_label(c) for c, v in ttr.items() if not math.isfinite(v)]
+        verdict = ("agrees" if same and not never else "partly" if same else "disagrees")
         ours = ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
+        if never:
+            ours += f"; {', '.join(never)} reached no pose within the band"
     else:
         verdict, ours = "cannot compare", ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
     if miss:
@@ -702,12 +705,18 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         agree += 0.5 <= ratio <= 2.0
         parts.append(f"{_label(c)} {fmt(ours_c, 2)} s (paper {paper} s)")
     verdict = ("cannot compare" if n == 0 else "agrees" if agree == n else "partly" if agree else "disagrees")
+    against_ref = sorted({_label(c) for c, ras in groups.items() for ra in ras
+                          if ra.metrics["disturbances"] and ra.baseline_name == "reference"})
+    baseline_note = (f"; {', '.join(against_ref)}: no undisturbed run of the same reference in these results, so "
+                     "the deviation is measured from the reference and the controller's own tracking lag counts "
+                     "as deviation (run the same task without pushes, e.g. pick_and_place, to separate them)"
+                     if against_ref else "")
     rows.append(["Response times after the force: effort 0.3, position 0.1, velocity 0.2, AIC 0.3, MRAC 0.1 s",
                  "; ".join(parts) or "no pushes", verdict + (f" ({agree}/{n} within a factor 2)" if n else ""),
                  "response = push duration + time until every joint is back within "
                  f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion and stays; the paper read "
                  "the time off plots of an instantaneous force of unknown size, so only the order of magnitude and "
-                 "the ranking are comparable; " + plant_note])
+                 "the ranking are comparable; " + plant_note + baseline_note])
 
     # 8. force timing
     times = sorted({tuple(round(d["t_on"], 3) for d in ra.metrics["disturbances"]) for ras in groups.values()

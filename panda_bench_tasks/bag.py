@@ -36,6 +36,9 @@ LATCHED = {"reference_trajectory", "disturbance", "events"}
 _STAMP_FIRST = {"rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
                 "geometry_msgs/msg/WrenchStamped"}
 _STAMP = struct.Struct("<iI")
+# MCAP Message record: opcode, record length, channel id, sequence, log time, publish time (then data).
+_MCAP_MESSAGE = struct.Struct("<BQHIQQ")
+_MCAP_CHUNK_BYTES = 2**20  # rosbags' chunk size
 _STRING_LEN = struct.Struct("<I")
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -96,6 +99,11 @@ class RunBag:
         self.counts = dict.fromkeys(topics, 0)
         self.status: dict | None = None
         self.closed = False
+        storage = getattr(self._writer, "storage", None)
+        # rosbags' McapWriter.write builds each record through a dozen small BytesIO writes; at 3 kHz
+        # of messages that is the recorder's main cost. The fast path below writes the identical
+        # record in one pack (test_bag_writer checks the files are byte-identical).
+        self._storage = storage if all(hasattr(storage, a) for a in ("chunk", "channel_stats", "close_chunk")) else None
 
     def log_time(self, topic: str, data: bytes | memoryview) -> int:
         if self._stamp_first[topic]:
@@ -111,7 +119,29 @@ class RunBag:
         """Write one CDR payload; returns the log time used (ns)."""
         if log_time is None:
             log_time = self.log_time(topic, data)
-        self._writer.write(self.connections[topic], log_time, data)
+        conn = self.connections[topic]
+        st = self._storage
+        if st is None:
+            self._writer.write(conn, log_time, data)
+        else:
+            cid = conn.id
+            if log_time < st.message_start_time:
+                st.message_start_time = log_time
+            if log_time > st.message_end_time:
+                st.message_end_time = log_time
+            st.channel_stats[cid] += 1
+            chunk = st.chunk
+            if log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            bio = chunk.bio
+            chunk.msgs[cid].append((log_time, bio.tell()))
+            bio.write(_MCAP_MESSAGE.pack(0x05, 22 + len(data), cid, 0, log_time, log_time))
+            bio.write(data)
+            self._writer.counts[cid] += 1
+            if bio.tell() > _MCAP_CHUNK_BYTES:
+                st.close_chunk()
         self.counts[topic] += 1
         return log_time
 

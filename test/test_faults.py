@@ -74,9 +74,9 @@ def wait_for_ticks(bag_dir: Path, proc: subprocess.Popen, timeout: float = 120.0
 
 
 def joint_state_count(bag: Path) -> int:
-    from panda_bench_analysis.bag import load_run
+    from panda_bench_analysis.bag import load_bag
 
-    return len(load_run(bag).t)
+    return len(load_bag(bag).t)
 
 
 def test_controller_killed_mid_run_fails_the_run_and_keeps_the_bag(tmp_path, task_file):

@@ -347,3 +347,28 @@ def test_cli(results, tmp_path, capsys):
         main(["--help"])
     assert exc.value.code == 0
     assert "RESULTS_DIR" in capsys.readouterr().out
+
+
+def test_paper_comparison_verdicts_follow_the_numbers(tmp_path):
+    """Jitter finding: 'position worst, effort smoothest, on every joint' agrees only when our torques say so."""
+    from panda_bench_analysis.report import paper_comparison
+
+    def suite_with(chatter: dict):
+        root = tmp_path / "_".join(f"{k[6:9]}{v}" for k, v in chatter.items())
+        for ctrl, amp in chatter.items():
+            src = synthetic_run(n=600, push=False)
+            src["tau"] = 5.0 * np.sin(np.linspace(0, 3, 600))[:, None] + amp * (np.arange(600) % 2)[:, None]
+            write_run_bag(root / ctrl, config=config_for(controller=ctrl), **src)
+        return analyze_results(load_results(root), PARAMS)
+
+    def jitter_row(suite):
+        rows = paper_comparison(suite).rows
+        return next(r for r in rows if r[0].startswith("Position and velocity PID jitter"))
+
+    row = jitter_row(suite_with({"joint_effort_controller": 0.0, "joint_position_controller": 1.0,
+                                 "joint_velocity_controller": 0.5}))
+    assert row[2] == "agrees"
+    assert "position worst ✓" in row[1] and "effort smoothest ✓" in row[1] and "every joint ✓" in row[1]
+    row = jitter_row(suite_with({"joint_effort_controller": 2.0, "joint_position_controller": 0.1,
+                                 "joint_velocity_controller": 0.5}))
+    assert row[2] == "disagrees" and "position worst ✗" in row[1] and "effort smoothest ✗" in row[1]

@@ -78,11 +78,11 @@ def analysis_time(seconds: float, out: Path) -> dict:
     spec.task = "robustness"
     result = run_one(spec)
     t0 = time.perf_counter()
-    from panda_bench_analysis.analysis import analyze_run
-    from panda_bench_analysis.bag import load_run
+    from panda_bench_analysis.analysis import analyze_run, load_parameters
+    from panda_bench_analysis.bag import load_bag
 
-    run = load_run(Path(result.bag))
-    analyze_run(run)
+    run = load_bag(Path(result.bag))
+    analyze_run(run, load_parameters())
     metrics_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     analyze(out / "analysis", out / "analysis-report")
