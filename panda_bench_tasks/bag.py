@@ -103,7 +103,9 @@ class RunBag:
         # rosbags' McapWriter.write builds each record through a dozen small BytesIO writes; at 3 kHz
         # of messages that is the recorder's main cost. The fast path below writes the identical
         # record in one pack (test_bag_writer checks the files are byte-identical).
-        self._storage = storage if all(hasattr(storage, a) for a in ("chunk", "channel_stats", "close_chunk")) else None
+        fast = all(hasattr(storage, a) for a in ("chunk", "channel_stats", "close_chunk", "message_start_time")) and all(
+            hasattr(self._writer, a) for a in ("min_timestamp", "max_timestamp", "counts"))
+        self._storage = storage if fast else None
 
     def log_time(self, topic: str, data: bytes | memoryview) -> int:
         if self._stamp_first[topic]:
@@ -126,9 +128,9 @@ class RunBag:
         else:
             cid = conn.id
             if log_time < st.message_start_time:
-                st.message_start_time = log_time
+                st.message_start_time = self._writer.min_timestamp = log_time
             if log_time > st.message_end_time:
-                st.message_end_time = log_time
+                st.message_end_time = self._writer.max_timestamp = log_time
             st.channel_stats[cid] += 1
             chunk = st.chunk
             if log_time < chunk.message_start_time:
