@@ -161,6 +161,10 @@ class RunData:
     warnings: list[str] = field(default_factory=list)
     truncated: bool = False
 
+    def __repr__(self) -> str:
+        return (f"RunData({str(self.path)!r}, controller={self.controller!r}, task={self.task!r}, "
+                f"status={self.run_status!r}, ticks={self.t.size}, pushes={len(self.disturbances)})")
+
     # -- identification -------------------------------------------------------------------
     @property
     def controller(self) -> str:
@@ -735,6 +739,14 @@ def _json_custom(custom: dict, key: str, where: Path, warnings: list[str]) -> di
     text = custom.get(key)
     if text is None:
         return None
+    if text.startswith("base64:"):  # panda_bench_tasks.bag.metadata_json: JSON that needed escapes
+        import base64
+
+        try:
+            text = base64.b64decode(text[len("base64:"):]).decode()
+        except ValueError as exc:
+            warnings.append(f"metadata custom_data '{key}' is not valid base64 ({exc}); ignored")
+            return None
     try:
         value = json.loads(text)
     except ValueError as exc:

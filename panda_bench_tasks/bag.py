@@ -84,7 +84,7 @@ class RunBag:
             raise BagExistsError(f"{self.path}: bag path exists; a run never overwrites a bag (choose another --out)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.set_custom_data("panda_bench", json.dumps(config, sort_keys=True, default=_jsonable))
+        self._writer.set_custom_data("panda_bench", metadata_json(config))
         self._writer.open()
         prefix = namespace.rstrip("/") + "/"
         topics = dict(RUN_TOPICS)
@@ -99,6 +99,7 @@ class RunBag:
         self.counts = dict.fromkeys(topics, 0)
         self.status: dict | None = None
         self.closed = False
+        self._config = config
         storage = getattr(self._writer, "storage", None)
         # rosbags' McapWriter.write builds each record through a dozen small BytesIO writes; at 3 kHz
         # of messages that is the recorder's main cost. The fast path below writes the identical
@@ -147,14 +148,30 @@ class RunBag:
         self.counts[topic] += 1
         return log_time
 
+    def write_config_event(self) -> None:
+        """The configuration also as a t = 0 event, so a bag whose recorder died (no metadata) still says it."""
+        self.write("events", encode_string(ev.make_event("recorder", "run_config", 0, config=self._config)), 0)
+
     def set_status(self, status: dict) -> None:
         self.status = status
-        self._writer.set_custom_data("panda_bench_status", json.dumps(status, sort_keys=True, default=_jsonable))
+        self._writer.set_custom_data("panda_bench_status", metadata_json(status))
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
             self._writer.close()
+
+
+def metadata_json(value: dict) -> str:
+    """JSON for ``custom_data``. rosbags' YAML emitter (ruamel) can fold a long double-quoted line
+    right after an escaping backslash, corrupting the JSON; a value that needs backslashes (newlines,
+    quotes: the task file's text) is therefore stored as ``base64:<JSON in base64>``."""
+    import base64
+
+    text = json.dumps(value, sort_keys=True, default=_jsonable)
+    if "\\" in text:
+        return "base64:" + base64.b64encode(text.encode()).decode()
+    return text
 
 
 def _jsonable(value):

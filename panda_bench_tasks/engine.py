@@ -56,6 +56,8 @@ def run_inprocess(spec, config: dict):
 
     bag = RunBag(spec.bag_path, spec.controller, config) if spec.record else None
     recording = bag is not None
+    if recording:
+        bag.write_config_event()
     write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
     state_name = state_topic(spec.controller)
     js_enc = JointStateEncoder(JOINT_NAMES)

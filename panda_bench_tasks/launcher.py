@@ -454,7 +454,13 @@ def cmd_suite(args) -> int:
 
 
 def _write_summary(out: Path, results: list[RunResult], wall: float) -> None:
-    data = {"version": VERSION, "wall_time_s": round(wall, 3), "runs": [r.as_dict() for r in results]}
+    runs = []
+    for r in results:
+        d = r.as_dict()
+        if d["bag"]:  # relative to the results folder, so the folder can move
+            d["bag"] = os.path.relpath(Path(d["bag"]).resolve(), out.resolve())
+        runs.append(d)
+    data = {"version": VERSION, "wall_time_s": round(wall, 3), "runs": runs}
     (out / "summary.json").write_text(json.dumps(data, indent=1))
     lines = ["| run | engine | status | sim time (s) | wall time (s) | real-time factor | reason |",
              "|---|---|---|---|---|---|---|"]
@@ -474,7 +480,8 @@ def _print_results(results: list[RunResult]) -> None:
 def cmd_analyze(args) -> int:
     from panda_bench_analysis.report import main as analyze_main
 
-    return analyze_main([str(args.results)] + (["--out", str(args.out)] if args.out else []))
+    return analyze_main([str(args.results)] + (["--out", str(args.out)] if args.out else [])
+                        + (["--params", str(args.params)] if args.params else []))
 
 
 def cmd_replay(args) -> int:
@@ -502,7 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_suite)
     p = sub.add_parser("analyze", help="metrics, tables, figures and report of a results folder (or one bag)")
     p.add_argument("results", type=Path, help="results folder or bag directory")
-    p.add_argument("--out", type=Path, default=None, help="where to write the report (default: the results folder)")
+    p.add_argument("--out", type=Path, default=None, help="where to write the report (default: RESULTS/report)")
+    p.add_argument("--params", type=Path, default=None,
+                   help="metric parameter file (default: config/analysis.yaml)")
     p.set_defaults(func=cmd_analyze)
     p = sub.add_parser("replay", help="republish a bag's messages on their topics with /clock, like ros2 bag play")
     p.add_argument("bag", type=Path, help="bag directory (or .mcap file)")

@@ -58,6 +58,7 @@ class RecorderNode(Node):
             self.bag = RunBag(output, controller, config, namespace=self.get_namespace())
         except BagExistsError as exc:
             raise ConfigError(output, "output", str(exc)) from None
+        self.bag.write_config_event()
         topics = dict(_TYPES)
         topics[state_topic(controller)] = (Float64MultiArray, STREAM_QOS)
         for topic, (msg_type, qos) in topics.items():

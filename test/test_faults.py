@@ -177,5 +177,5 @@ def test_suite_reports_failed_runs_instead_of_aborting(tmp_path, task_file):
     summary = json.loads((tmp_path / "study" / "summary.json").read_text())
     status = {r["task"]: r["status"] for r in summary["runs"]}
     assert status == {"faulty": "completed", "push": "failed"}
-    report = (tmp_path / "study" / "report.md").read_text()
+    report = (tmp_path / "study" / "report" / "report.md").read_text()
     assert "aic-push" in report and "failed" in report

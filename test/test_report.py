@@ -357,7 +357,8 @@ def test_paper_comparison_verdicts_follow_the_numbers(tmp_path):
         root = tmp_path / "_".join(f"{k[6:9]}{v}" for k, v in chatter.items())
         for ctrl, amp in chatter.items():
             src = synthetic_run(n=600, push=False)
-            src["tau"] = 5.0 * np.sin(np.linspace(0, 3, 600))[:, None] + amp * (np.arange(600) % 2)[:, None]
+            wave = 5.0 * np.sin(np.linspace(0, 3, 600)) + amp * (np.arange(600) % 2)
+            src["tau"] = np.repeat(wave[:, None], 7, axis=1)
             write_run_bag(root / ctrl, config=config_for(controller=ctrl), **src)
         return analyze_results(load_results(root), PARAMS)
 
