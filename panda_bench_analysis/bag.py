@@ -740,12 +740,12 @@ def _json_custom(custom: dict, key: str, where: Path, warnings: list[str]) -> di
     if text is None:
         return None
     if text.startswith("base64:"):  # panda_bench_tasks.bag.metadata_json: JSON that needed escapes
-        import base64
+        from panda_bench_tasks.bag import parse_metadata_json
 
         try:
-            text = base64.b64decode(text[len("base64:"):]).decode()
+            text = json.dumps(parse_metadata_json(text))
         except ValueError as exc:
-            warnings.append(f"metadata custom_data '{key}' is not valid base64 ({exc}); ignored")
+            warnings.append(f"metadata custom_data '{key}' is not valid base64 JSON ({exc}); ignored")
             return None
     try:
         value = json.loads(text)

@@ -174,6 +174,15 @@ def metadata_json(value: dict) -> str:
     return text
 
 
+def parse_metadata_json(text: str):
+    """Inverse of :func:`metadata_json` (raises ValueError on bad base64 or JSON)."""
+    import base64
+
+    if text.startswith("base64:"):
+        text = base64.b64decode(text[len("base64:"):]).decode()
+    return json.loads(text)
+
+
 def _jsonable(value):
     if hasattr(value, "tolist"):
         return value.tolist()

@@ -13,6 +13,8 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
+from panda_bench_tasks.bag import parse_metadata_json
+
 REPO = Path(__file__).resolve().parent.parent
 TASK = """
 description: fault test task
@@ -94,7 +96,7 @@ def test_controller_killed_mid_run_fails_the_run_and_keeps_the_bag(tmp_path, tas
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/joint_states"] > 1000
     status = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["custom_data"]
-    finished = json.loads(status["panda_bench_status"])
+    finished = parse_metadata_json(status["panda_bench_status"])
     assert finished["status"] == "failed" and "no command from controller" in finished["reason"]
 
 
@@ -136,9 +138,9 @@ def test_diverging_simulation_fails_with_tick_and_joint(tmp_path, engine):
 
 def test_two_runs_at_once_never_see_each_other(tmp_path, task_file):
     first = launcher("run", "--controller", "aic", "--task", str(task_file), "--out", str(tmp_path / "a"),
-                     "--duration", "1.0", "--quiet")
+                     "--duration", "1.0", "--lockstep-timeout", "30", "--quiet")
     second = launcher("run", "--controller", "mrac", "--task", str(task_file), "--out", str(tmp_path / "b"),
-                      "--duration", "1.0", "--quiet")
+                      "--duration", "1.0", "--lockstep-timeout", "30", "--quiet")
     for proc in (first, second):
         out, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, out + err

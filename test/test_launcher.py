@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
+from panda_bench_tasks.bag import parse_metadata_json
+
 from panda_bench_controllers.core import CONTROLLERS
 from panda_bench_sim.panda import JOINT_NAMES
 
@@ -84,12 +86,12 @@ def test_run_writes_a_complete_bag(graph_bags):
         assert list(msg.name) == list(JOINT_NAMES)
     metadata = (bag / "metadata.yaml").read_text()
     assert "storage_identifier: mcap" in metadata
-    config = json.loads(_custom_data(bag)["panda_bench"])
+    config = parse_metadata_json(_custom_data(bag)["panda_bench"])
     assert config["controller"]["name"] == "aic"
     assert config["plant"]["name"] == "gaz2019"
     assert config["task"]["name"] == "short" and "short test task" in config["task"]["text"]
     assert config["version"] and "seed" in config
-    status = json.loads(_custom_data(bag)["panda_bench_status"])
+    status = parse_metadata_json(_custom_data(bag)["panda_bench_status"])
     assert status["status"] == "completed" and status["ticks"] == TICKS
 
 
@@ -136,8 +138,8 @@ def test_inprocess_engine_writes_the_graphs_bag(graph_bags, short_task, tmp_path
     for topic in ("/joint_states", "/effort_command", "/clock", "/disturbance", "/reference_trajectory",
                   f"/{controller}/state"):
         assert payloads(bag, topic) == payloads(graph_bags[controller], topic), topic
-    graph_config = json.loads(_custom_data(graph_bags[controller])["panda_bench"])
-    engine_config = json.loads(_custom_data(bag)["panda_bench"])
+    graph_config = parse_metadata_json(_custom_data(graph_bags[controller])["panda_bench"])
+    engine_config = parse_metadata_json(_custom_data(bag)["panda_bench"])
     assert engine_config.pop("engine") == "inprocess" and graph_config.pop("engine") == "graph"
     assert engine_config == graph_config
 
