@@ -14,6 +14,7 @@ from __future__ import annotations
 import bisect
 import math
 import sys
+import threading
 import time
 
 import numpy as np
@@ -93,8 +94,14 @@ class SimNode(Node):
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         self.create_subscription(JointState, "effort_command", self._on_command, STREAM_QOS)
         self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, LATCHED_ALL_QOS)
-        self.create_service(Trigger, "~/start", self._on_start)
-        self.create_service(Trigger, "~/reset", self._on_reset)
+        # ~/start and ~/reset live on a companion node spun in its own thread: rclpy's fast events
+        # executor (used for the 1 kHz topics) does not serve services in this rclpy release.
+        self._lock = threading.RLock()
+        self.service_node = Node(f"{self.get_name()}_services", namespace=self.get_namespace(), context=self.context,
+                                 start_parameter_services=False)
+        base = self.get_fully_qualified_name()
+        self.service_node.create_service(Trigger, f"{base}/start", self._on_start)
+        self.service_node.create_service(Trigger, f"{base}/reset", self._on_reset)
 
         self._state_msg = JointState()
         self._state_msg.name = list(JOINT_NAMES)
@@ -217,6 +224,10 @@ class SimNode(Node):
 
     # -- callbacks ---------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
+        with self._lock:
+            self._on_command_locked(msg)
+
+    def _on_command_locked(self, msg) -> None:
         if not self.running:
             return
         stamp = stamp_ns(msg.header.stamp)
@@ -249,6 +260,10 @@ class SimNode(Node):
                 self._latencies.append(time.monotonic() - self._last_publish_wall)
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
+        with self._lock:
+            self._on_disturbance_locked(msg)
+
+    def _on_disturbance_locked(self, msg) -> None:
         link = msg.header.frame_id
         stamp = stamp_ns(msg.header.stamp)
         if link not in self.plant.link_names:
@@ -273,10 +288,15 @@ class SimNode(Node):
         self.event("disturbance_scheduled", link=link, scheduled_ns=stamp, force=force, torque=torque)
 
     def _on_start(self, request, response):
-        response.success, response.message = self.start()
+        with self._lock:
+            response.success, response.message = self.start()
         return response
 
     def _on_reset(self, request, response):
+        with self._lock:
+            return self._reset_locked(response)
+
+    def _reset_locked(self, response):
         self._reset_run()
         for i, e in enumerate(self._schedule):  # keep the latched schedule, replay it from the start
             self._schedule[i] = e
@@ -285,6 +305,10 @@ class SimNode(Node):
         return response
 
     def _check_timeout(self) -> None:
+        with self._lock:
+            self._check_timeout_locked()
+
+    def _check_timeout_locked(self) -> None:
         if not self.running:
             return
         if self.mode == "free_run":
@@ -311,15 +335,27 @@ class SimNode(Node):
 
 class _SimRunner(SimNode):
     def spin(self) -> None:
-        executor = make_executor(services=True)
+        from rclpy.executors import SingleThreadedExecutor
+
+        services = SingleThreadedExecutor(context=self.context)
+        services.add_node(self.service_node)
+        thread = threading.Thread(target=spin_until_stopped, args=(services,), daemon=True)
+        thread.start()
+        executor = make_executor()
         executor.add_node(self)
         if self.mode == "lockstep":
             spin_until_stopped(executor)
-            return
-        spin_until_stopped(executor, lambda: min(self.free_run_step_if_due(), 0.01))
+        else:
+            spin_until_stopped(executor, lambda: min(self._free_run_step(), 0.01))
+        thread.join(timeout=1.0)
+
+    def _free_run_step(self) -> float:
+        with self._lock:
+            return self.free_run_step_if_due()
 
     def close(self) -> None:
         self.plant.close()
+        self.service_node.destroy_node()
 
 
 def main(args=None) -> None:
