@@ -1,0 +1,106 @@
+"""controller_node on topics: one effort_command per joint_states with the same stamp, names matched, bad input."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
+from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS, joint_state_msg
+from rosgraph import REPO
+
+
+@pytest.fixture
+def controller(graph):
+    """A joint_position_controller node plus the probe's publisher and collectors."""
+    graph.spawn("panda_bench_controllers.node", "-p", "controller:=joint_position_controller")
+    pub = graph.node.create_publisher(JointState, "joint_states", STREAM_QOS)
+    got = {"commands": [], "events": [], "state": []}
+    graph.node.create_subscription(JointState, "effort_command", got["commands"].append, STREAM_QOS)
+    graph.node.create_subscription(String, "events", lambda m: got["events"].append(json.loads(m.data)),
+                                   LATCHED_ALL_QOS)
+    graph.node.create_subscription(Float64MultiArray, "joint_position_controller/state", got["state"].append,
+                                   STREAM_QOS)
+    graph.spin_until(lambda: pub.get_subscription_count() >= 1 and graph.node.count_publishers("effort_command") >= 1
+                     and graph.node.count_publishers("joint_position_controller/state") >= 1, what="controller_node")
+    # Our readers are seen from here; give the controller's writers a moment to match them too.
+    deadline = time.monotonic() + 0.5
+    graph.spin_until(lambda: time.monotonic() > deadline, what="matching")
+    return graph, pub, got
+
+
+def _state(stamp_ns, q, names=JOINT_NAMES, qd=None):
+    msg = JointState()
+    msg.name = list(names)
+    return joint_state_msg(msg, stamp_ns, q, np.zeros(len(q)) if qd is None else qd, np.zeros(len(q)))
+
+
+def test_every_state_answered_with_its_stamp(controller):
+    graph, pub, got = controller
+    for k in range(20):
+        pub.publish(_state(k * 1_000_000, READY_POSE))
+    graph.spin_until(lambda: len(got["commands"]) >= 20, what="20 commands")
+    stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in got["commands"]]
+    assert stamps == [k * 1_000_000 for k in range(20)]
+    assert all(list(c.name) == list(JOINT_NAMES) and len(c.effort) == 7 for c in got["commands"])
+    # Holding the activation pose: at that pose the PID output is zero.
+    assert np.allclose(got["commands"][-1].effort, 0.0)
+    graph.spin_until(lambda: len(got["state"]) >= 2, what="state diagnostics")
+    labels = [d.label for d in got["state"][0].layout.dim]
+    assert labels[0] == "stamp" and len(labels) == len(got["state"][0].data)
+
+
+def test_reordered_names_are_matched_by_name(controller):
+    graph, pub, got = controller
+    pub.publish(_state(0, READY_POSE))
+    pushed = READY_POSE.copy()
+    pushed[3] += 0.1  # panda_joint4 displaced: the restoring effort acts on joint 4 only
+    order = [3, 0, 6, 1, 5, 2, 4]
+    pub.publish(_state(1_000_000, pushed[order], [JOINT_NAMES[i] for i in order]))
+    graph.spin_until(lambda: len(got["commands"]) >= 2, what="2 commands")
+    effort = np.array(got["commands"][1].effort)
+    assert effort[3] < -10.0 and np.allclose(np.delete(effort, 3), 0.0)
+
+
+def test_missing_joint_gives_an_error_and_no_command(controller):
+    graph, pub, got = controller
+    pub.publish(_state(0, READY_POSE[:6], JOINT_NAMES[:6]))
+    graph.spin_until(lambda: any(e["event"] == "error" for e in got["events"]), what="error event")
+    error = next(e for e in got["events"] if e["event"] == "error")
+    assert "panda_joint7" in error["message"] and "no command sent" in error["message"]
+    pub.publish(_state(1_000_000, READY_POSE))
+    graph.spin_until(lambda: len(got["commands"]) >= 1, what="next command")
+    assert [c.header.stamp.nanosec for c in got["commands"]] == [1_000_000]
+
+
+def test_nan_measurement_gives_zero_effort_and_an_error(controller):
+    graph, pub, got = controller
+    pub.publish(_state(0, READY_POSE))
+    bad = READY_POSE.copy()
+    bad[2] = np.nan
+    pub.publish(_state(1_000_000, bad))
+    graph.spin_until(lambda: len(got["commands"]) >= 2 and any(e["event"] == "error" for e in got["events"]),
+                     what="command and error")
+    assert np.array_equal(got["commands"][1].effort, np.zeros(7))
+    error = next(e for e in got["events"] if e["event"] == "error")
+    assert "panda_joint3" in error["message"] and "zero effort" in error["message"]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["-p", "controller:=lqr"], ["controller", "lqr", "known"]),
+    (["-p", "controller:=aic", "-p", "sigma_q:=-1.0"], ["sigma_q", ">"]),
+    (["-p", "controller:=mrac", "-p", "alpha1:=[1.0, 2.0]"], ["alpha1", "7"]),
+])
+def test_bad_configuration_fails_at_start_up_with_one_line(graph, args, words):
+    result = subprocess.run([sys.executable, "-m", "panda_bench_controllers.node", "--ros-args", *args], cwd=REPO,
+                            env=graph.env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("controller_node: ")
+    assert all(w in lines[0] for w in words), lines[0]
