@@ -40,7 +40,7 @@ def test_task_node_latches_schedule_and_follows_clock(graph):
     got = [(stamp_ns(w.header.stamp), w.header.frame_id, (w.wrench.force.x, w.wrench.force.y, w.wrench.force.z))
            for w in wrenches]
     assert got == [(w.stamp_ns, w.link, w.force) for w in task.disturbances]
-    assert got[0][0] == 2_000_000_000 and got[1][2] == (0.0, 0.0, 0.0)
+    assert got[0][0] == 4_000_000_000 and got[1][2] == (0.0, 0.0, 0.0)
 
     clock = graph.node.create_publisher(Clock, "clock", STREAM_QOS)
     graph.spin_until(lambda: clock.get_subscription_count() > 0, what="task_node subscribing to clock")
@@ -54,21 +54,21 @@ def test_task_node_latches_schedule_and_follows_clock(graph):
     # Clock times off the schedule: the events must carry the scheduled stamps, not the clock's.
     tick(0)
     graph.spin_until(lambda: len(events) >= 1, what="first segment_start")
-    tick(2_000_500_000)  # past segment 1 (1 s) and the first push (2 s)
+    tick(4_000_500_000)  # past segment 1 (3 s) and the first push (4 s)
     graph.spin_until(lambda: len(events) >= 3, what="segment 1 and disturbance 0 start")
     assert events == expected[:3]
     first = [parse_event(e) for e in events]
-    assert [(e["event"], e["stamp_ns"]) for e in first] == [("segment_start", 0), ("segment_start", 1_000_000_000),
-                                                             ("disturbance_start", 2_000_000_000)]
+    assert [(e["event"], e["stamp_ns"]) for e in first] == [("segment_start", 0), ("segment_start", 3_000_000_000),
+                                                             ("disturbance_start", 4_000_000_000)]
     assert first[1]["pose"] == "right_shelf" and first[1]["kind"] == "move" and first[1]["index"] == 1
     assert first[2]["link"] == "panda_link7" and first[2]["source"] == "task"
-    for ns in range(2_001_000_000, 16_000_000_001, 1_000_000_000 // 4):  # the rest of the run, 4 Hz
+    for ns in range(4_001_000_000, 28_000_000_001, 1_000_000_000 // 4):  # the rest of the run, 4 Hz
         tick(ns)
-    tick(16_000_000_000)
+    tick(28_000_000_000)
     graph.spin_until(lambda: len(events) >= len(expected), what="task_finished")
     assert events == expected
     assert parse_event(events[-1])["event"] == "task_finished"
-    assert parse_event(events[-1])["stamp_ns"] == 16_000_000_000
+    assert parse_event(events[-1])["stamp_ns"] == 28_000_000_000
     tick(0)  # a sim ~/reset sends the clock back: the schedule replays from the start
     graph.spin_until(lambda: len(events) > len(expected), what="replayed segment_start")
     assert events[len(expected):] == expected[:1]

@@ -16,9 +16,9 @@ from panda_bench_tasks.task import (STEP_RAMP_NS, WrenchEvent, check_task, load_
 TASK_DIR = data_dir("config") / "tasks"
 SHIPPED = sorted(p.stem for p in TASK_DIR.glob("*.yaml"))
 ORDER = ["initial", "right_shelf", "place", "left_shelf", "place", "initial"]
-# Pick and place timeline: hold 1 s, then 5 × (move 2 s, hold 1 s). Times are whole nanoseconds; seconds
+# Pick and place timeline: hold 3 s, then 5 × (move 2 s, hold 3 s). Times are whole nanoseconds; seconds
 # are ns · 1e-9, the conversion ros_io and events use, so the test compares like with like.
-STARTS_NS = [0, 1, 3, 4, 6, 7, 9, 10, 12, 13, 15]
+STARTS_NS = [0, 3, 5, 8, 10, 13, 15, 18, 20, 23, 25]
 STARTS_NS = [s * 1_000_000_000 for s in STARTS_NS]
 STARTS = [ns * 1e-9 for ns in STARTS_NS]
 MOVE_STARTS = STARTS[1::2]
@@ -36,7 +36,7 @@ def test_every_shipped_task_loads(name):
     path = TASK_DIR / f"{name}.yaml"
     assert task.name == name and task.source == str(path)
     assert task.text == path.read_text()
-    assert 15.0 <= task.duration_s <= 20.0  # five controllers × three tasks in real time on two cores
+    assert 25.0 <= task.duration_s <= 30.0  # room to settle (AIC, MRAC), yet a suite of minutes on two cores
     np.testing.assert_array_equal(task.initial_pose, task.trajectory.sample(0.0)[0])
     json.dumps(task_summary(task))
     assert check_task(path).duration_ns == task.duration_ns  # by path as well as by name
@@ -58,9 +58,9 @@ def test_timeline(name):
     assert task.segment_starts_ns == tuple(STARTS_NS)
     assert [s.kind for s in task.segments] == ["hold"] + ["move", "hold"] * 5
     assert [s.pose for s in task.segments] == ["initial"] + [p for p in ORDER[1:] for _ in range(2)]
-    assert task.duration_ns == 16_000_000_000 and task.duration_s == 16.0
-    assert task.segment_bounds_ns(0) == (0, 1_000_000_000)
-    assert task.segment_bounds_ns(len(STARTS) - 1) == (15_000_000_000, 16_000_000_000)
+    assert task.duration_ns == 28_000_000_000 and task.duration_s == 28.0
+    assert task.segment_bounds_ns(0) == (0, 3_000_000_000)
+    assert task.segment_bounds_ns(len(STARTS) - 1) == (25_000_000_000, 28_000_000_000)
 
 
 def test_quintic_reference_reaches_each_pose_at_rest():
@@ -81,8 +81,8 @@ def test_quintic_reference_reaches_each_pose_at_rest():
                                    atol=1e-9)
         assert (np.abs(qd_mid) < QD_MAX).all()
     # Same points the shared builder makes for equal move times: one sampler, one answer.
-    ref = quintic_schedule([0.0, 1.0, 4.0, 7.0, 10.0, 13.0], [task.poses[p] for p in ORDER], 2.0)
-    ts = np.linspace(-1.0, 17.0, 3001)
+    ref = quintic_schedule([0.0, 3.0, 8.0, 13.0, 18.0, 23.0], [task.poses[p] for p in ORDER], 2.0)
+    ts = np.linspace(-1.0, 29.0, 3001)
     for a, b in zip(traj.sample_many(ts), ref.sample_many(ts)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
@@ -97,10 +97,10 @@ def test_step_reference_switches_with_the_1ms_ramp():
         np.testing.assert_array_equal(traj.sample(ns * 1e-9)[0], q_from)
         np.testing.assert_allclose(traj.sample((ns + 500_000) * 1e-9)[0], 0.5 * (q_from + q_to), atol=1e-9)
         np.testing.assert_array_equal(traj.sample((ns + 1_000_000) * 1e-9)[0], q_to)
-        np.testing.assert_array_equal(traj.sample((ns + 2_999_000_000) * 1e-9)[0], q_to)  # held move_time + dwell
+        np.testing.assert_array_equal(traj.sample((ns + 4_999_000_000) * 1e-9)[0], q_to)  # held move_time + dwell
     np.testing.assert_array_equal(traj.segment_starts(), [0.0] + MOVE_STARTS)
-    ref = step_schedule([0.0, 1.0, 4.0, 7.0, 10.0, 13.0], [task.poses[p] for p in ORDER])
-    ts = np.linspace(-1.0, 17.0, 3001)
+    ref = step_schedule([0.0, 3.0, 8.0, 13.0, 18.0, 23.0], [task.poses[p] for p in ORDER])
+    ts = np.linspace(-1.0, 29.0, 3001)
     np.testing.assert_allclose(traj.sample_many(ts)[0], ref.sample_many(ts)[0], rtol=0, atol=1e-12)
 
 
@@ -113,14 +113,14 @@ def test_trajectory_message_round_trip_is_exact():
         np.testing.assert_array_equal(back.times, traj.times)
         np.testing.assert_array_equal(back.positions, traj.positions)
         assert back.interpolation == traj.interpolation
-        ts = np.linspace(0, 16, 1601)
+        ts = np.linspace(0, 28, 2801)
         for a, b in zip(back.sample_many(ts), traj.sample_many(ts)):
             np.testing.assert_array_equal(a, b)
 
 
 def test_robustness_disturbances_are_start_end_pairs_during_moves():
     task = load_task("robustness")
-    assert [w.stamp_ns for w in task.disturbances] == [2_000_000_000, 2_100_000_000, 8_000_000_000, 8_100_000_000]
+    assert [w.stamp_ns for w in task.disturbances] == [4_000_000_000, 4_100_000_000, 14_000_000_000, 14_100_000_000]
     assert [w.link for w in task.disturbances] == ["panda_link7"] * 2 + ["panda_link5"] * 2
     assert all(isinstance(w, WrenchEvent) for w in task.disturbances)
     starts, ends = task.disturbances[0::2], task.disturbances[1::2]
@@ -154,8 +154,8 @@ def test_task_events_schedule():
     assert segs[3].fields == {"index": 3, "pose": "place", "kind": "move"}
     assert segs[4].fields == {"index": 4, "pose": "place", "kind": "hold"}
     dist = [(e.stamp_ns, e.event, e.fields["link"]) for e in evs if e.event.startswith("disturbance")]
-    assert dist == [(2_000_000_000, "disturbance_start", "panda_link7"), (2_100_000_000, "disturbance_end", "panda_link7"),
-                    (8_000_000_000, "disturbance_start", "panda_link5"), (8_100_000_000, "disturbance_end", "panda_link5")]
+    assert dist == [(4_000_000_000, "disturbance_start", "panda_link7"), (4_100_000_000, "disturbance_end", "panda_link7"),
+                    (14_000_000_000, "disturbance_start", "panda_link5"), (14_100_000_000, "disturbance_end", "panda_link5")]
     assert evs[-1].event == "task_finished" and evs[-1].stamp_ns == task.duration_ns
 
 
@@ -180,10 +180,10 @@ def test_repetitions_and_per_entry_overrides(tmp_path):
         d["sequence"][2] = {"pose": "place", "move_time": 3.0, "dwell": 0.5}
     task = load_task(_write(tmp_path, edit))
     assert task.sequence == tuple(ORDER[:1] + ORDER[1:] * 2)
-    # 1 + 2 × (4 × (2 + 1) + (3 + 0.5))
-    assert task.duration_ns == 32_000_000_000
+    # 3 + 2 × (4 × (2 + 3) + (3 + 0.5))
+    assert task.duration_ns == 50_000_000_000
     s = task.segments
-    assert task.segment_starts_ns[2:6] == (3_000_000_000, 4_000_000_000, 7_000_000_000, 7_500_000_000)
+    assert task.segment_starts_ns[2:6] == (5_000_000_000, 8_000_000_000, 11_000_000_000, 11_500_000_000)
     assert (s[2].pose, s[3].pose, s[4].pose, s[5].pose) == ("right_shelf", "place", "place", "left_shelf")
     assert (s[2].kind, s[3].kind, s[4].kind, s[5].kind) == ("hold", "move", "hold", "move")
 
@@ -208,7 +208,7 @@ def _set(path, value):
 
 
 def _push(**fields):
-    base = {"link": "panda_link7", "start": 2.0, "duration": 0.1, "magnitude": 40.0}
+    base = {"link": "panda_link7", "start": 4.0, "duration": 0.1, "magnitude": 40.0}
     base.update(fields)
     return {k: v for k, v in base.items() if v is not None}
 
@@ -256,13 +256,13 @@ BAD = {
     "push while holding": (_set(["disturbances"], [_push(start=0.5)]), "disturbances[0].direction", "does not move"),
     "missing start": (_set(["disturbances"], [_push(start=None)]), "disturbances[0].start", "missing"),
     "too short": (_set(["disturbances"], [_push(duration=0.0001)]), "disturbances[0].duration", "physics step"),
-    "starts not increasing": (_set(["disturbances"], [_push(start=8.0), _push(start=2.0)]), "disturbances[1].start",
+    "starts not increasing": (_set(["disturbances"], [_push(start=14.0), _push(start=4.0)]), "disturbances[1].start",
                               "strictly increase"),
-    "overlapping": (_set(["disturbances"], [_push(start=2.0, duration=0.5), _push(start=2.3)]),
+    "overlapping": (_set(["disturbances"], [_push(start=4.0, duration=0.5), _push(start=4.3)]),
                     "disturbances[1].start", "overlaps disturbances[0]"),
-    "after the end": (_set(["disturbances"], [_push(start=16.0, magnitude=None, force=[1, 0, 0])]),
+    "after the end": (_set(["disturbances"], [_push(start=28.0, magnitude=None, force=[1, 0, 0])]),
                       "disturbances[0].start", "not before the task's end"),
-    "ends after the end": (_set(["disturbances"], [_push(start=15.95, magnitude=None, force=[1, 0, 0])]),
+    "ends after the end": (_set(["disturbances"], [_push(start=27.95, magnitude=None, force=[1, 0, 0])]),
                            "disturbances[0].duration", "after the task's end"),
     "disturbances not a list": (_set(["disturbances"], {"link": "panda_link7"}), "disturbances", "expected a list"),
 }
@@ -294,4 +294,4 @@ def test_cli_check_exits_2_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{path}: poses.place[3]: " in err
     assert main(["robustness"]) == 0
-    assert json.loads(capsys.readouterr().out)["duration_s"] == 16.0
+    assert json.loads(capsys.readouterr().out)["duration_s"] == 28.0

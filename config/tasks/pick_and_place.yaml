@@ -19,7 +19,8 @@
 #        opposite_motion: against the reference velocity of the link's CoM at `start` (must be moving).
 #     optional torque: [tx, ty, tz] N·m, world frame.
 # Timeline: hold the first pose for its dwell, then per entry a move segment (move_time) and a hold
-# segment (dwell). This file: 1 + 5 × (2 + 1) = 16 s of sim time.
+# segment (dwell). This file: 3 + 5 × (2 + 3) = 28 s of sim time; the 3 s holds give the slow
+# attractors (AIC, MRAC) time to settle, as the reference code's 3–6 s goal switching did.
 description: pick and place through the four poses of the paper, smooth quintic moves
 profile: quintic
 poses:
@@ -29,5 +30,5 @@ poses:
   left_shelf: [1.0, 0.5, 0.0, -2.0, 0.0, 2.5, 0.0]     # P1
 sequence: [initial, right_shelf, place, left_shelf, place, initial]
 move_time: 2.0
-dwell: 1.0
+dwell: 3.0
 repetitions: 1

@@ -19,9 +19,9 @@
 #        opposite_motion: against the reference velocity of the link's CoM at `start` (must be moving).
 #     optional torque: [tx, ty, tz] N·m, world frame.
 # Timeline: hold the first pose for its dwell, then per entry a move segment (move_time) and a hold
-# segment. This file: the pick_and_place timeline (16 s) plus two 0.1 s, 40 N pushes, each at the
-# middle (peak speed) of a move: link 7 during initial → right_shelf (move 1–3 s), link 5 during
-# place → left_shelf (move 7–9 s). With Franka's PD gains and gravity compensation they deflect the
+# segment. This file: the pick_and_place timeline (28 s) plus two 0.1 s, 40 N pushes, each at the
+# middle (peak speed) of a move: link 7 during initial → right_shelf (move 3–5 s), link 5 during
+# place → left_shelf (move 13–15 s). With Franka's PD gains and gravity compensation they deflect the
 # flange by about 3 cm and the arm recovers within the move.
 description: pick and place with two pushes opposite to the motion (links 7 and 5), as in the paper
 profile: quintic
@@ -32,8 +32,8 @@ poses:
   left_shelf: [1.0, 0.5, 0.0, -2.0, 0.0, 2.5, 0.0]     # P1
 sequence: [initial, right_shelf, place, left_shelf, place, initial]
 move_time: 2.0
-dwell: 1.0
+dwell: 3.0
 repetitions: 1
 disturbances:
-  - {link: panda_link7, start: 2.0, duration: 0.1, magnitude: 40.0, direction: opposite_motion}
-  - {link: panda_link5, start: 8.0, duration: 0.1, magnitude: 40.0, direction: opposite_motion}
+  - {link: panda_link7, start: 4.0, duration: 0.1, magnitude: 40.0, direction: opposite_motion}
+  - {link: panda_link5, start: 14.0, duration: 0.1, magnitude: 40.0, direction: opposite_motion}
