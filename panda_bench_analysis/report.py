@@ -735,8 +735,9 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  "gains recorded with every run (metrics.json, controller_params)" + (f" for {', '.join(gains)}"
                                                                                       if gains else ""),
                  "not a measurement",
-                 "our gains come from config/controllers (Franka's published PD gains for the PIDs, the reference "
-                 "code's AIC/MRAC gains); the payload preset and further tasks can be run with the same analysis"])
+                 "our gains come from config/controllers, whose comments say which values are published (Franka's "
+                 "PD gains, the AIC/MRAC reference code's) and which were tuned by hand here, with the check that "
+                 "tuned them (tools/tune_check.py); the payload preset and further tasks run with the same analysis"])
     return Table(["paper (Zhang & Liu 2021)", "ours", "verdict", "why"], rows)
 
 
