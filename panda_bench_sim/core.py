@@ -17,6 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import (ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
+                     resolve_named)
+from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
+
 
 def _import_pybullet():
     # PyBullet's C extension prints a build banner on stderr at import; silence that one line so a
@@ -34,9 +38,6 @@ def _import_pybullet():
 
 pybullet = _import_pybullet()
 
-from .config import (ConfigError, as_bool, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
-                     resolve_named)
-from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
 
 GRAVITY = 9.81
 EFFORT_LIMITS = ("hard", "gazebo_soft")

@@ -297,9 +297,7 @@ class SimNode(Node):
             return self._reset_locked(response)
 
     def _reset_locked(self, response):
-        self._reset_run()
-        for i, e in enumerate(self._schedule):  # keep the latched schedule, replay it from the start
-            self._schedule[i] = e
+        self._reset_run()  # the latched disturbance schedule stays and replays from its start
         self.event("reset")
         response.success, response.message = True, "reset to the initial pose, paused"
         return response

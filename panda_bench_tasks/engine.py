@@ -25,7 +25,7 @@ from panda_bench_controllers.gains import build_controller
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
 from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
+from panda_bench_sim.panda import JOINT_NAMES
 
 from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_clock, encode_string,
                   state_topic)

@@ -15,7 +15,6 @@ import signal
 import struct
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -201,7 +200,6 @@ class GraphRun:
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
-        from panda_bench_sim import events as ev
         from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS, isolated_env, reserve_domain_id
 
         spec = self.spec

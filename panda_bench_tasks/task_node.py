@@ -20,7 +20,6 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
-from panda_bench_sim.config import ConfigError
 from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, run_node, trajectory_to_msg,
                                     wrench_msg)
 
