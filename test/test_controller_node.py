@@ -104,3 +104,22 @@ def test_bad_configuration_fails_at_start_up_with_one_line(graph, args, words):
     lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("controller_node: ")
     assert all(w in lines[0] for w in words), lines[0]
+
+
+def test_commands_topic_drives_the_controller_like_forward_command_controller(controller):
+    graph, pub, got = controller
+    commands = graph.node.create_publisher(Float64MultiArray, "joint_position_controller/commands", 10)
+    graph.spin_until(lambda: commands.get_subscription_count() >= 1, what="commands subscription")
+    pub.publish(_state(0, READY_POSE))
+    graph.spin_until(lambda: len(got["commands"]) >= 1, what="first command")
+    target = READY_POSE.copy()
+    target[0] += 0.2  # a position setpoint for panda_joint1 only
+    msg = Float64MultiArray()
+    msg.data = target.tolist()
+    commands.publish(msg)
+    deadline = time.monotonic() + 1.0
+    graph.spin_until(lambda: time.monotonic() > deadline, what="command delivery")
+    pub.publish(_state(1_000_000, READY_POSE))
+    graph.spin_until(lambda: len(got["commands"]) >= 2, what="second command")
+    effort = np.array(got["commands"][1].effort)
+    assert effort[0] > 10.0 and np.allclose(effort[1:], 0.0)
