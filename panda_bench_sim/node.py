@@ -129,6 +129,7 @@ class SimNode(Node):
         self._active_disturbance = None
         self._last_publish_wall = None
         self._latencies: list[float] = []
+        self._published_wall: dict[int, float] = {}  # free-run: stamp → wall time of its joint_states
         self._missed = 0
         self._command_stamp_ns = None
 
@@ -193,6 +194,10 @@ class SimNode(Node):
         msg.effort = float_array(tau)
         self.state_pub.publish(msg)
         self._last_publish_wall = time.monotonic()
+        if self.mode == "free_run":
+            self._published_wall[self.now_ns] = self._last_publish_wall
+            if len(self._published_wall) > 1000:  # answers older than a second are not coming
+                self._published_wall.pop(next(iter(self._published_wall)))
 
     # -- stepping ----------------------------------------------------------------------------
     def _advance(self) -> None:
@@ -256,8 +261,9 @@ class SimNode(Node):
             self._advance()
         else:
             self.plant.set_effort(tau)
-            if stamp == self.now_ns and self._last_publish_wall is not None:
-                self._latencies.append(time.monotonic() - self._last_publish_wall)
+            published = self._published_wall.pop(stamp, None)
+            if published is not None:  # command latency: joint_states out → its answer in
+                self._latencies.append(time.monotonic() - published)
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         with self._lock:
