@@ -200,7 +200,9 @@ class GraphRun:
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
-        from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS, isolated_env, reserve_domain_id
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from panda_bench_sim.ros_io import LATCHED_ALL_QOS, isolated_env, reserve_domain_id
 
         spec = self.spec
         domain, lock = reserve_domain_id()
@@ -229,7 +231,11 @@ class GraphRun:
                 sec, nsec = clock_stamp.unpack_from(data, 4)
                 self.sim_ns = sec * 1_000_000_000 + nsec
 
-            node.create_subscription(Clock, "clock", on_clock, STREAM_QOS, raw=True)
+            # Progress only: best effort, latest sample. A reliable keep-all reader here would make the
+            # sim's clock writer hold every sample until this (slow, Python) launcher acknowledged it.
+            progress_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                                      reliability=ReliabilityPolicy.BEST_EFFORT)
+            node.create_subscription(Clock, "clock", on_clock, progress_qos, raw=True)
             for name, cmd in self._commands(str(config_file)).items():
                 log = open(log_dir / f"{name}.log", "w")
                 self.procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
