@@ -375,7 +375,8 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
         ax.set_xlim(-0.5, len(ctrls) - 0.5)
         ax.set_ylabel(label, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
-        if key == "tv_rate_Nm_s":
+        # A spread of more than 50× (an open-loop controller that drifts) would flatten the others' bars.
+        if key in ("tv_rate_Nm_s", "steady_state_error_max_rad", "rmse_rad"):
             vals_all = [ra.metrics["summary"][key] for ras in groups.values() for ra in ras]
             vals_all = [v for v in vals_all if v is not None and math.isfinite(v) and v > 0]
             if vals_all and max(vals_all) / max(min(vals_all), 1e-12) > 50:
