@@ -123,15 +123,19 @@ def load_preset(name_or_path: str) -> PlantPreset:
 
 
 def friction_torque(phi: np.ndarray | None, qd: np.ndarray) -> np.ndarray:
-    """Gaz et al. 2019 sigmoid friction τ_f(q̇), zero at rest; the plant subtracts it (it opposes motion)."""
+    """Gaz et al. 2019 sigmoid friction τ_f(q̇), zero at rest; the plant subtracts it (it opposes motion).
+
+    τ_f(q̇) = φ1 / (1 + exp(−φ2 (q̇ + φ3))) − φ1 / (1 + exp(−φ2 φ3)), per joint.
+    """
+    qd = np.asarray(qd, dtype=float)
     if phi is None:
         return np.zeros_like(qd)
-    phi1, phi2, phi3 = phi
-    return phi1 / (1.0 + np.exp(-phi2 * (qd + phi3))) - phi1 / (1.0 + np.exp(-phi2 * phi3))
+    return _Friction(phi)(qd)
 
 
 class _Friction:
-    """friction_torque with its constants folded, for the physics hot path."""
+    """The friction law with its constants folded: the one arithmetic the plant, the model and
+    friction_torque share, so a model-based feedforward cancels the plant's friction to the last bit."""
 
     def __init__(self, phi: np.ndarray | None):
         self.enabled = phi is not None
@@ -232,6 +236,7 @@ class _ModelQueries:
 
     preset: PlantPreset
     _bullet: _Bullet
+    _friction: _Friction
 
     def gravity(self, q) -> np.ndarray:
         """g(q), N·m."""
@@ -254,16 +259,9 @@ class _ModelQueries:
         """
         qd = np.asarray(qd, dtype=float)
         tau = self._bullet.inverse_dynamics(q, qd, qdd) + self.preset.joint_damping * qd
-        if self._friction_fn.enabled:
-            tau = tau + self._friction_fn(qd)
+        if self._friction.enabled:
+            tau = tau + self._friction(qd)
         return tau
-
-    @property
-    def _friction_fn(self) -> "_Friction":
-        f = self.__dict__.get("_friction_cache")
-        if f is None:
-            f = self.__dict__["_friction_cache"] = _Friction(self.preset.friction_phi)
-        return f
 
 
 class PandaModel(_ModelQueries):
@@ -277,6 +275,7 @@ class PandaModel(_ModelQueries):
     def __init__(self, preset: PlantPreset):
         self.preset = preset
         self._bullet = _Bullet(preset, 0.001)
+        self._friction = _Friction(preset.friction_phi)
 
     def close(self):
         self._bullet.close()

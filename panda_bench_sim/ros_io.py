@@ -13,6 +13,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from panda_bench_controllers.trajectory import trajectory_from_msg  # noqa: F401  (re-exported beside trajectory_to_msg)
+
 from .config import ConfigError
 
 NS_PER_S = 1_000_000_000
@@ -107,13 +109,6 @@ def trajectory_to_msg(trajectory, stamp: int = 0):
         point.time_from_start = Duration(sec=sec, nanosec=nanosec)
         msg.points.append(point)
     return msg
-
-
-def trajectory_from_msg(msg):
-    """trajectory_msgs/JointTrajectory → Trajectory (joint columns reordered by name)."""
-    from panda_bench_controllers.trajectory import trajectory_from_msg as convert
-
-    return convert(msg)
 
 
 def wrench_msg(stamp: int, link: str, force, torque=(0.0, 0.0, 0.0)):
