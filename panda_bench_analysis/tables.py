@@ -1,0 +1,507 @@
+"""The report's tables as data, and their machine-readable twins.
+
+A :class:`Table` is headers, rows of strings and a caption; the page builder
+(:mod:`panda_bench_analysis.report`) renders it to Markdown and HTML. Here:
+the number formatting every table shares, the runs / per-controller /
+comparison / push / segment / jitter tables, the paper's Tables 1 and 2, the
+point-by-point comparison with the paper's findings (verdicts), and
+``metrics.json`` / ``*.csv``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from panda_bench_sim.panda import JOINT_NAMES
+
+from .analysis import PAPER_LABELS, UNITS, RunAnalysis, SuiteAnalysis
+
+# REFERENCE.md §1, Tables 1 and 2 of Zhang & Liu 2021.
+PAPER_TABLE = {
+    "joint_effort_controller": ("3 and 5", 0.3),
+    "joint_position_controller": ("3.7 and 5.7", 0.1),
+    "joint_velocity_controller": ("3.1 and 4.5", 0.2),
+    "aic": ("3 and 5", 0.3),
+    "mrac": ("6.4", 0.1),
+}
+BASIC = ("joint_effort_controller", "joint_position_controller", "joint_velocity_controller")
+ADVANCED = ("aic", "mrac")
+SHORT_JOINTS = [f"j{i}" for i in range(1, 8)]
+
+
+# ---------------------------------------------------------------------------------- formatting
+def fmt(v, digits: int = 3, scale: float = 1.0) -> str:
+    """A number for a table: ``—`` for missing/NaN, yes/no for booleans, ``digits`` significant digits."""
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, str):
+        return v
+    try:
+        x = float(v) * scale
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(x):
+        return "—"
+    if x == 0:
+        return "0"
+    if abs(x) >= 10 ** digits or abs(x) < 10 ** -(digits + 1):
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}"
+
+
+def _label(ctrl: str) -> str:
+    return PAPER_LABELS.get(ctrl, ctrl)
+
+
+def _jsonable(x):
+    """NaN/inf → None, numpy → Python, recursively (strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+@dataclass
+class Table:
+    headers: list[str]
+    rows: list[list[str]]
+    caption: str = ""
+
+
+# ---------------------------------------------------------------------------------- tables
+def runs_table(suite: SuiteAnalysis) -> Table:
+    rows = []
+    for ra in suite.runs:
+        mt = ra.metrics
+        notes = "; ".join(mt["warnings"]) if mt["warnings"] else ""
+        rows.append([ra.name, f"{_label(mt['controller'])} ({mt['controller']})", mt["task"], mt["plant"],
+                     str(mt["engine"] or "—"), mt["status"] + (" (truncated)" if mt["truncated"] else ""),
+                     fmt(mt["duration_s"], 4), str(mt["ticks"]), mt["reference_interpolation"], mt["push_baseline"],
+                     notes])
+    return Table(["run", "controller", "task", "plant", "engine", "status", "duration (s)", "ticks",
+                  "reference", "push baseline", "notes"], rows)
+
+
+_SUMMARY_COLUMNS = [
+    ("moves reached", lambda s: f"{s['moves_reached']}/{s['moves']}"),
+    ("time to reach mean (s)", lambda s: fmt(s["time_to_reach_mean_s"])),
+    ("time to reach max (s)", lambda s: fmt(s["time_to_reach_max_s"])),
+    ("EE time to reach (s)", lambda s: fmt(s["ee_time_to_reach_mean_s"])),
+    ("rise (s)", lambda s: fmt(s["rise_time_mean_s"])),
+    ("settling rel (s)", lambda s: fmt(s["settling_time_rel_mean_s"])),
+    ("overshoot max (%)", lambda s: fmt(s["overshoot_max_pct"])),
+    ("SSE max (rad)", lambda s: fmt(s["steady_state_error_max_rad"])),
+    ("RMSE (rad)", lambda s: fmt(s["rmse_rad"])),
+    ("EE RMSE (mm)", lambda s: fmt(s["ee_rmse_m"], scale=1e3)),
+    ("TV (N·m/s)", lambda s: fmt(s["tv_rate_Nm_s"])),
+    ("HF ratio (joint)", lambda s: f"{fmt(s['hf_ratio'])} ({_short(s['hf_worst_joint'])})"),
+    ("dominant (Hz)", lambda s: fmt(s["dominant_hz"])),
+    ("saturation", lambda s: fmt(s["saturation_ratio"])),
+    ("∫τ² (N²m²s)", lambda s: fmt(s["effort_energy_N2m2s"])),
+    ("pushes recovered", lambda s: f"{s['pushes_recovered']}/{s['pushes']}" if s["pushes"] else "—"),
+    ("response (s)", lambda s: fmt(s["response_time_mean_s"])),
+]
+
+
+def _short(joint) -> str:
+    return "—" if not joint else joint.replace("panda_joint", "j")
+
+
+def controller_tables(suite: SuiteAnalysis) -> list[tuple[str, Table]]:
+    out = []
+    for ctrl, ras in suite.by_controller().items():
+        rows = [[ra.run.task, ra.name, ra.metrics["status"]] + [f(ra.metrics["summary"]) for _, f in _SUMMARY_COLUMNS]
+                for ra in ras]
+        out.append((ctrl, Table(["task", "run", "status"] + [h for h, _ in _SUMMARY_COLUMNS], rows,
+                                f"{_label(ctrl)} ({ctrl}): one row per run")))
+    return out
+
+
+def comparison_table(suite: SuiteAnalysis) -> Table:
+    rows = []
+    for ctrl, s in suite.controller_summary().items():
+        rows.append([f"{_label(ctrl)} ({ctrl})", str(s["runs"]), ", ".join(s["tasks"]),
+                     f"{s['moves_reached']}/{s['moves']}", fmt(s["time_to_reach_mean_s"]), fmt(s["rmse_rad"]),
+                     fmt(s["ee_rmse_m"], scale=1e3), fmt(s["steady_state_error_max_rad"]),
+                     fmt(s["overshoot_max_pct"]), fmt(s["tv_rate_Nm_s"]), fmt(s["hf_ratio"]),
+                     fmt(s["saturation_ratio"]), fmt(s["effort_energy_N2m2s"]),
+                     f"{s['pushes_recovered']}/{s['pushes']}" if s["pushes"] else "—",
+                     fmt(s["response_time_mean_s"]), fmt(s["peak_deviation_max_rad"])])
+    return Table(["controller", "runs", "tasks", "moves reached", "time to reach (s)", "RMSE (rad)", "EE RMSE (mm)",
+                  "SSE max (rad)", "overshoot max (%)", "TV (N·m/s)", "HF ratio", "saturation", "∫τ² (N²m²s)",
+                  "pushes recovered", "response (s)", "peak deviation (rad)"], rows,
+                 "means over each controller's completed runs (worst value for maxima)")
+
+
+def paper_rows(suite: SuiteAnalysis, group) -> list[list[str]]:
+    rows = []
+    by = suite.by_controller(completed_only=True)
+    for ctrl in group:
+        paper_at, paper_resp = PAPER_TABLE[ctrl]
+        if ctrl not in by:
+            rows.append([_label(ctrl), "not in these results", "—", paper_at, fmt(paper_resp), "—"])
+            continue
+        pushed = [ra for ra in by[ctrl] if ra.metrics["disturbances"]]
+        if not pushed:
+            rows.append([_label(ctrl), "no pushes in these runs", "—", paper_at, fmt(paper_resp), "—"])
+        for ra in pushed:
+            ds = ra.metrics["disturbances"]
+            at = " and ".join(fmt(d["t_on"], 3) for d in ds)
+            resp = [d["all"]["response_time_s"] for d in ds]
+            resp_s = " and ".join(fmt(v, 2) for v in resp)
+            rows.append([_label(ctrl), at, resp_s, paper_at, fmt(paper_resp), f"{ra.run.task} / {ra.name}"])
+    return rows
+
+
+def paper_tables(suite: SuiteAnalysis) -> list[Table]:
+    headers = ["controller", "force applied at (s)", "response time (s)", "paper: force applied at (s)",
+               "paper: response time (s)", "task / run"]
+    return [Table(headers, paper_rows(suite, BASIC), "Table 1 (basic controllers), ours beside the paper's"),
+            Table(headers, paper_rows(suite, ADVANCED), "Table 2 (advanced controllers), ours beside the paper's")]
+
+
+def push_table(suite: SuiteAnalysis) -> Table:
+    rows = []
+    for ra in suite.runs:
+        for d in ra.metrics["disturbances"]:
+            a, e = d["all"], d["ee"]
+            rows.append([f"{_label(ra.run.controller)} / {ra.name}", str(d["index"] + 1), d["link"],
+                         fmt(d["force_norm_N"]), fmt(d["t_on"], 4), fmt(d["duration_s"]),
+                         f"{fmt(a['peak_deviation_rad'])} ({_short(a['peak_joint'])})",
+                         fmt(e["peak_deviation_m"], scale=1e3), fmt(a["recovery_time_s"]),
+                         fmt(a["response_time_s"]), fmt(a["recovered"]), fmt(e["recovery_time_s"]),
+                         fmt(a["iae_rad_s"]), fmt(a["saturation_ratio"]), fmt(a["tv_rate_Nm_s"]),
+                         ra.metrics["push_baseline"]])
+    return Table(["controller / run", "push", "link", "force (N)", "onset (s)", "duration (s)",
+                  "peak deviation (rad, joint)", "EE peak (mm)", "recovery (s)", "response (s)", "recovered",
+                  "EE recovery (s)", "IAE (rad·s)", "saturation", "TV in window (N·m/s)", "baseline"], rows)
+
+
+def segment_table(ra: RunAnalysis) -> Table:
+    rows = []
+    for s in ra.metrics["segments"]:
+        a, e = s["all"], s["ee"]
+        rows.append([str(s["index"]), s["kind"], s["pose"] or "—", fmt(s["t_start"], 4), fmt(s["t_end"], 4),
+                     fmt(a["step_rad"]), fmt(a["time_to_reach_s"]), fmt(e["time_to_reach_s"]), fmt(a["rise_time_s"]),
+                     fmt(a["settling_time_rel_s"]), fmt(a["overshoot_pct"]), fmt(a["steady_state_error_rad"]),
+                     fmt(e["steady_state_error_m"], scale=1e3), fmt(a["iae_rad_s"]), fmt(a["ise_rad2_s"]),
+                     fmt(a["itae_rad_s2"]), fmt(a["rmse_rad"]), fmt(e["rmse_m"], scale=1e3)])
+    return Table(["#", "kind", "pose", "start (s)", "end (s)", "step (rad)", "time to reach (s)",
+                  "EE time to reach (s)", "rise (s)", "settling rel (s)", "overshoot (%)", "SSE (rad)", "EE SSE (mm)",
+                  "IAE (rad·s)", "ISE (rad²·s)", "ITAE (rad·s²)", "RMSE (rad)", "EE RMSE (mm)"], rows,
+                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: goal segments (all joints)")
+
+
+def jitter_table(ra: RunAnalysis) -> Table:
+    j = ra.metrics["jitter"]["joint"]
+    rows = [[name, fmt(j["tv_rate_Nm_s"][name]), fmt(j["rms_rate_Nm_s"][name]), fmt(j["hf_ratio"][name]),
+             fmt(j["dominant_hz"][name]), fmt(j["saturation_ratio"][name]),
+             fmt(ra.metrics["energy"]["joint"]["effort_energy_N2m2s"][name]),
+             fmt(ra.metrics["energy"]["joint"]["work_J"][name])] for name in JOINT_NAMES]
+    return Table(["joint", "TV (N·m/s)", "RMS τ̇ (N·m/s)", "HF ratio", "dominant (Hz)", "saturation",
+                  "∫τ² (N²m²s)", "work (J)"], rows,
+                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: applied-torque jitter and energy per joint")
+
+
+# ---------------------------------------------------------------------------------- paper comparison
+def _vals(suite: SuiteAnalysis, ctrl: str, key: str) -> list[float]:
+    out = []
+    for ra in suite.by_controller(completed_only=True).get(ctrl, []):
+        v = ra.metrics["summary"][key]
+        if v is not None and isinstance(v, (int, float)) and math.isfinite(v):
+            out.append(float(v))
+    return out
+
+
+def _mean(suite, ctrl, key) -> float:
+    v = _vals(suite, ctrl, key)
+    return float(np.mean(v)) if v else math.nan
+
+
+def paper_comparison(suite: SuiteAnalysis) -> Table:
+    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs): verdict and why."""
+    groups = suite.by_controller(completed_only=True)
+    present = set(groups)
+    plants = sorted({ra.run.plant for ra in suite.runs})
+    profiles = sorted({ra.run.reference.interpolation for ra in suite.runs})
+    plant_note = (f"plant preset {', '.join(plants)}"
+                  + (" (Gaz et al. 2019 identified dynamics with friction, not the paper's Gazebo model)"
+                     if "gaz2019" in plants else "")
+                  + (" (the Gazebo reference model; its link 3/5 inertias are not physical)"
+                     if "gazebo_reference" in plants else ""))
+    effort_note = ("effort here is the applied torque at the full 1 kHz rate; the paper's ROS 1 Gazebo "
+                   "joint_states effort was the commanded torque, often at 50 Hz, which hides chattering")
+    rows = []
+
+    def missing(ctrls):
+        gone = [c for c in ctrls if c not in present]
+        return f"not in these results: {', '.join(_label(c) for c in gone)}" if gone else ""
+
+    # 1. accuracy
+    reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in ras),
+                   sum(int(ra.metrics["summary"]["moves"]) for ra in ras)) for c, ras in groups.items()}
+    ours = "; ".join(f"{_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
+    ok = bool(reached) and all(a == b for a, b in reached.values())
+    rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band: {ours}",
+                 "agrees" if ok else "partly: " + ", ".join(_label(c) for c, (a, b) in reached.items() if a < b)
+                 + " miss some poses",
+                 f"'reached' = every joint within {suite.params.metrics.abs_band_rad} rad of the target until the "
+                 "segment ends — a stricter, measured criterion than the paper's visual check; " + plant_note])
+
+    # 2. basic controllers take the same time to reach
+    ttr = {c: _mean(suite, c, "time_to_reach_mean_s") for c in BASIC if c in present}
+    miss = missing(BASIC)
+    if len([v for v in ttr.values() if math.isfinite(v)]) >= 2:
+        vals = [v for v in ttr.values() if math.isfinite(v)]
+        spread = max(vals) - min(vals)
+        same = spread <= max(0.2 * float(np.mean(vals)), 0.1)
+        never = [_label(c) for c, v in ttr.items() if not math.isfinite(v)]
+        verdict = ("agrees" if same and not never else "partly" if same else "disagrees")
+        ours = ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
+        if never:
+            ours += f"; {', '.join(never)} reached no pose within the band"
+    else:
+        verdict, ours = "cannot compare", ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
+    if miss:
+        ours += f"; {miss}"
+    rows.append(["The three basic controllers take the same time to reach the poses", f"mean time to reach: {ours}",
+                 verdict, f"reference profile(s): {', '.join(profiles)} — with a smooth (quintic) reference the time "
+                 "to reach is set by the move time for any controller that tracks it, with steps it is each loop's "
+                 "bandwidth; same = spread ≤ 20 % of the mean (or 0.1 s)"])
+
+    # 3. jitter of the basic controllers
+    tv = {c: _mean(suite, c, "tv_rate_Nm_s") for c in BASIC if c in present}
+    if len(tv) >= 2 and all(math.isfinite(v) for v in tv.values()):
+        order = sorted(tv, key=tv.get, reverse=True)
+        parts = []
+        if "joint_position_controller" in tv:
+            parts.append("position worst" + (" ✓" if order[0] == "joint_position_controller" else " ✗"))
+        if "joint_effort_controller" in tv:
+            parts.append("effort smoothest" + (" ✓" if order[-1] == "joint_effort_controller" else " ✗"))
+        all_joints = _all_joints_higher(suite, "joint_position_controller", "joint_effort_controller")
+        if all_joints is not None:
+            parts.append("position above effort on every joint" + (" ✓" if all_joints else " ✗"))
+        good = all("✓" in p for p in parts)
+        verdict = "agrees" if good else ("partly" if any("✓" in p for p in parts) else "disagrees")
+        ours = ("torque total variation: " + ", ".join(f"{_label(c)} {fmt(tv[c])} N·m/s" for c in order)
+                + "; HF ratio: " + ", ".join(f"{_label(c)} {fmt(_mean(suite, c, 'hf_ratio'))}" for c in order)
+                + " — " + "; ".join(parts))
+    else:
+        verdict, ours = "cannot compare", missing(BASIC) or "—"
+    rows.append(["Position and velocity PID jitter visibly in effort (position worst, all joints, whole task); "
+                 "the effort controller shows none", ours, verdict,
+                 effort_note + "; the effort controller is the open-loop inverse dynamics of a smooth reference, so "
+                 "its torque is smooth by construction; our plant has no sensor noise, so PID chatter can only come "
+                 "from the loop itself (derivative kicks, saturation), gains from config/controllers"])
+
+    # 4. MRAC faster than AIC
+    a_t, m_t = _mean(suite, "aic", "time_to_reach_mean_s"), _mean(suite, "mrac", "time_to_reach_mean_s")
+    a_c, m_c = _mean(suite, "aic", "cycle_time_s"), _mean(suite, "mrac", "cycle_time_s")
+    if math.isfinite(a_t) and math.isfinite(m_t):
+        verdict = "agrees" if m_t < a_t else "disagrees"
+        ours = f"mean time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s; cycle time MRAC {fmt(m_c)} s, AIC {fmt(a_c)} s"
+    else:
+        verdict = "cannot compare"
+        ours = missing(ADVANCED) or f"time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s (not reached)"
+    rows.append(["MRAC completes the cycle faster than AIC (about 20 s vs 30 s)", ours, verdict,
+                 "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, REFERENCE §8), which "
+                 "alone gives 30 s vs 20 s; here every controller gets the same schedule, so the cycle time is fixed "
+                 "by the task and the time to reach each pose is the fair comparison"])
+
+    # 5. MRAC jitters more than AIC, joint 2 worst
+    a_tv, m_tv = _mean(suite, "aic", "tv_rate_Nm_s"), _mean(suite, "mrac", "tv_rate_Nm_s")
+    worst = sorted({ra.metrics["summary"]["tv_worst_joint"] for ra in groups.get("mrac", [])
+                    if ra.metrics["summary"]["tv_worst_joint"]})
+    if math.isfinite(a_tv) and math.isfinite(m_tv):
+        more = m_tv > a_tv
+        j2 = worst == ["panda_joint2"]
+        verdict = "agrees" if more and j2 else ("partly" if more or j2 else "disagrees")
+        ours = (f"torque total variation MRAC {fmt(m_tv)} N·m/s vs AIC {fmt(a_tv)} N·m/s; MRAC's worst joint "
+                f"{', '.join(_short(w) for w in worst) or '—'}")
+    else:
+        verdict, ours = "cannot compare", missing(ADVANCED) or "—"
+    rows.append(["MRAC jitters much more than AIC (joint 2 worst)", ours, verdict,
+                 effort_note + "; MRAC's adaptive gains grow with the running error sums (reference code's quirks "
+                 "kept, REFERENCE §7), gains as in the reference code unless config/controllers says otherwise"])
+
+    # 6. AIC reacts more smoothly to the force
+    def push_mean(ctrl, key, scope="all"):
+        v = [d[scope][key] for ra in groups.get(ctrl, []) for d in ra.metrics["disturbances"]]
+        v = [x for x in v if x is not None and isinstance(x, (int, float)) and math.isfinite(x)]
+        return float(np.mean(v)) if v else math.nan
+
+    a_w, m_w = push_mean("aic", "tv_rate_Nm_s"), push_mean("mrac", "tv_rate_Nm_s")
+    a_p, m_p = push_mean("aic", "peak_deviation_m", "ee"), push_mean("mrac", "peak_deviation_m", "ee")
+    if math.isfinite(a_w) and math.isfinite(m_w):
+        verdict = "agrees" if a_w < m_w else "disagrees"
+        ours = (f"torque total variation during the pushes: AIC {fmt(a_w)} N·m/s, MRAC {fmt(m_w)} N·m/s; "
+                f"EE peak deviation AIC {fmt(a_p, scale=1e3)} mm, MRAC {fmt(m_p, scale=1e3)} mm")
+    else:
+        verdict = "cannot compare"
+        ours = missing(ADVANCED) or "no pushes recorded for AIC and MRAC"
+    rows.append(["AIC reacts more smoothly to the force than MRAC", ours, verdict,
+                 "'smoothly' measured as the torque's total variation in the push window; the push is the task's "
+                 "(link, magnitude, duration), the same for every controller"])
+
+    # 7. response times
+    parts, agree, n = [], 0, 0
+    for c, (_, paper) in PAPER_TABLE.items():
+        if c not in present:
+            continue
+        ours_c = _mean(suite, c, "response_time_mean_s")
+        if not math.isfinite(ours_c):
+            parts.append(f"{_label(c)} — (paper {paper})")
+            n += 1
+            continue
+        n += 1
+        ratio = ours_c / paper
+        agree += 0.5 <= ratio <= 2.0
+        parts.append(f"{_label(c)} {fmt(ours_c, 2)} s (paper {paper} s)")
+    verdict = ("cannot compare" if n == 0 else "agrees" if agree == n else "partly" if agree else "disagrees")
+    against_ref = sorted({_label(c) for c, ras in groups.items() for ra in ras
+                          if ra.metrics["disturbances"] and ra.baseline_name == "reference"})
+    baseline_note = (f"; {', '.join(against_ref)}: no undisturbed run of the same reference in these results, so "
+                     "the deviation is measured from the reference and the controller's own tracking lag counts "
+                     "as deviation (run the same task without pushes, e.g. pick_and_place, to separate them)"
+                     if against_ref else "")
+    rows.append(["Response times after the force: effort 0.3, position 0.1, velocity 0.2, AIC 0.3, MRAC 0.1 s",
+                 "; ".join(parts) or "no pushes", verdict + (f" ({agree}/{n} within a factor 2)" if n else ""),
+                 "response = push duration + time until every joint is back within "
+                 f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion and stays; the paper read "
+                 "the time off plots of an instantaneous force of unknown size, so only the order of magnitude and "
+                 "the ranking are comparable; " + plant_note + baseline_note])
+
+    # 8. force timing
+    times = sorted({tuple(round(d["t_on"], 3) for d in ra.metrics["disturbances"]) for ras in groups.values()
+                    for ra in ras if ra.metrics["disturbances"]})
+    rows.append(["Forces at different times per controller (3 and 5 s, 3.7 and 5.7 s, ... 6.4 s)",
+                 "push onsets in our runs: " + ("; ".join(" and ".join(fmt(t, 3) for t in ts) for ts in times)
+                                                or "none"),
+                 "differs by design" if times else "cannot compare",
+                 "the task schedules the pushes (same links, times and forces for every controller), at the middle "
+                 "of a move against its direction, so the response times are comparable across controllers"])
+
+    # 9. tuning
+    gains = sorted({_label(c) for c, ras in groups.items() for ra in ras if ra.metrics.get("controller_params")})
+    rows.append(["PID tuning was manual and the joints interact; future work: learning-based tuning, gripper and "
+                 "payload, more tasks",
+                 "gains recorded with every run (metrics.json, controller_params)" + (f" for {', '.join(gains)}"
+                                                                                      if gains else ""),
+                 "not a measurement",
+                 "our gains come from config/controllers, whose comments say which values are published (Franka's "
+                 "PD gains, the AIC/MRAC reference code's) and which were tuned by hand here, with the check that "
+                 "tuned them (tools/tune_check.py); the payload preset and further tasks run with the same analysis"])
+    return Table(["paper (Zhang & Liu 2021)", "ours", "verdict", "why"], rows)
+
+
+def _all_joints_higher(suite: SuiteAnalysis, a: str, b: str) -> bool | None:
+    groups = suite.by_controller(completed_only=True)
+    ra_a = groups.get(a, [])
+    ra_b = groups.get(b, [])
+    if not ra_a or not ra_b:
+        return None
+    tv_a = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_a], axis=0)
+    tv_b = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_b], axis=0)
+    return bool(np.all(tv_a > tv_b))
+
+
+# ---------------------------------------------------------------------------------- machine-readable outputs
+def _long_rows(suite: SuiteAnalysis):
+    # The parameters first, so the file states what its numbers were computed with.
+    for key, value in suite.params.as_dict().items():
+        yield ["*", "*", "*", "parameter", "", "", key, value, ""]
+    for ra in suite.runs:
+        mt = ra.metrics
+        base = [mt["run"], mt["controller"], mt["task"]]
+
+        def block(scope, index, data):
+            for part in ("joint", "all", "ee"):
+                for metric, value in (data.get(part) or {}).items():
+                    unit = UNITS.get(metric, "")
+                    if part == "joint" and isinstance(value, dict):
+                        for joint, v in value.items():
+                            yield base + [scope, index, joint, metric, v, unit]
+                    elif not isinstance(value, (dict, list)):
+                        yield base + [scope, index, "all" if part == "all" else "ee", metric, value, unit]
+
+        for key, value in mt["summary"].items():
+            if not isinstance(value, list):
+                yield base + ["summary", "", "all", key, value, UNITS.get(key, "")]
+        for s in mt["segments"]:
+            yield from block("segment", s["index"], s)
+        yield from block("tracking", "", mt["tracking"])
+        yield from block("jitter", "", mt["jitter"])
+        yield from block("energy", "", mt["energy"])
+        for d in mt["disturbances"]:
+            yield from block("disturbance", d["index"], d)
+
+
+def _csv_value(v):
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(v)
+    return v
+
+
+def write_machine_readable(suite: SuiteAnalysis, out: Path) -> list[Path]:
+    files = []
+    p = out / "metrics.json"
+    p.write_text(json.dumps(_jsonable(suite.as_dict()), indent=1, allow_nan=False) + "\n")
+    files.append(p)
+    p = out / "metrics_long.csv"
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "controller", "task", "scope", "index", "joint", "metric", "value", "unit"])
+        for row in _long_rows(suite):
+            w.writerow([_csv_value(v) for v in row])
+    files.append(p)
+    p = out / "runs.csv"
+    keys = list(suite.runs[0].metrics["summary"]) if suite.runs else []
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "controller", "task", "plant", "status", "duration_s", "push_baseline"] + keys)
+        for ra in suite.runs:
+            mt = ra.metrics
+            s = mt["summary"]
+            w.writerow([mt["run"], mt["controller"], mt["task"], mt["plant"], mt["status"],
+                        _csv_value(mt["duration_s"]), mt["push_baseline"]]
+                       + [_csv_value(" ".join(map(str, s[k])) if isinstance(s[k], list) else s[k]) for k in keys])
+    files.append(p)
+    p = out / "controllers.csv"
+    cs = suite.controller_summary()
+    ckeys = list(next(iter(cs.values()))) if cs else []
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["controller"] + ckeys)
+        for c, s in cs.items():
+            w.writerow([c] + [_csv_value(" ".join(s[k]) if isinstance(s[k], list) else s[k]) for k in ckeys])
+    files.append(p)
+    p = out / "paper_tables.csv"
+    with p.open("w", newline="") as f:
+        w = csv.writer(f)
+        tables = paper_tables(suite)
+        w.writerow(["table"] + tables[0].headers)
+        for k, t in enumerate(tables, start=1):
+            for r in t.rows:
+                w.writerow([k] + r)
+    files.append(p)
+    return files
