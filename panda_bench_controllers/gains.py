@@ -13,7 +13,8 @@ from typing import Any, Mapping
 
 from panda_bench_sim.config import ConfigError, data_dir, load_yaml, ros_parameters
 
-from .core import CONTROLLERS, Controller, make_controller
+from .base import Controller
+from .registry import CONTROLLERS, make_controller
 
 NODE_NAME = "controller_node"
 

@@ -24,7 +24,7 @@ from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_i
 from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, float_array, run_node, stamp_ns,
                                     trajectory_from_msg)
 
-from .core import CONTROLLERS
+from .registry import CONTROLLERS
 from .gains import build_controller, default_gains_file, load_gains
 
 

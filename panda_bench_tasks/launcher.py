@@ -93,8 +93,8 @@ def prepare(spec: RunSpec) -> dict:
 
     Raises ConfigError (one line naming file, key and problem) for any bad input.
     """
-    from panda_bench_controllers.core import CONTROLLERS
     from panda_bench_controllers.gains import default_gains_file, load_gains
+    from panda_bench_controllers.registry import CONTROLLERS
     from panda_bench_sim.core import load_preset, urdf_for_preset
     from panda_bench_tasks.task import load_task, task_summary
 
@@ -430,7 +430,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_suite(args) -> int:
-    from panda_bench_controllers.core import CONTROLLERS
+    from panda_bench_controllers.registry import CONTROLLERS
 
     controllers = args.controllers or list(CONTROLLERS)
     tasks = args.tasks or list(DEFAULT_TASKS)

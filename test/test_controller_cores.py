@@ -4,9 +4,12 @@ import math
 import numpy as np
 import pytest
 
-from panda_bench_controllers.core import (CONTROLLERS, ActiveInferenceController, JointEffortController,
-                                          JointPositionController, JointVelocityController,
-                                          ModelReferenceAdaptiveController, ParamSpec, aic_step, make_controller)
+from panda_bench_controllers.aic import ActiveInferenceController, aic_step
+from panda_bench_controllers.base import ParamSpec
+from panda_bench_controllers.effort import JointEffortController
+from panda_bench_controllers.mrac import ModelReferenceAdaptiveController
+from panda_bench_controllers.pid_controllers import JointPositionController, JointVelocityController
+from panda_bench_controllers.registry import CONTROLLERS, make_controller
 from panda_bench_controllers.trajectory import Trajectory, quintic_move, step_schedule
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, Q_MAX, READY_POSE

@@ -13,7 +13,7 @@ from rosbags.highlevel import AnyReader
 
 from panda_bench_tasks.bag import parse_metadata_json
 
-from panda_bench_controllers.core import CONTROLLERS
+from panda_bench_controllers.registry import CONTROLLERS
 from panda_bench_sim.panda import JOINT_NAMES
 
 REPO = Path(__file__).resolve().parent.parent

@@ -17,7 +17,7 @@ import pytest
 from panda_bench_analysis.analysis import analyze_results, analyze_run, goal_segments, load_parameters
 from panda_bench_analysis.bag import load_bag, load_results
 from panda_bench_analysis.report import analyze, main
-from panda_bench_controllers.core import make_controller
+from panda_bench_controllers.registry import make_controller
 from panda_bench_controllers.trajectory import quintic_schedule, step_schedule
 from panda_bench_sim import events as ev
 from panda_bench_sim.config import load_yaml, resolve_named, ros_parameters

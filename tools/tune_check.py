@@ -17,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from panda_bench_controllers.core import CONTROLLERS  # noqa: E402
+from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 from panda_bench_controllers.gains import build_controller  # noqa: E402
 from panda_bench_controllers.trajectory import quintic_move, step_schedule  # noqa: E402
 from panda_bench_sim.core import PandaModel, PandaPlant, SimulationDiverged, load_preset  # noqa: E402

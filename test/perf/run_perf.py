@@ -29,7 +29,7 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
 import bench_physics  # noqa: E402
 import bench_recorder  # noqa: E402
 
-from panda_bench_controllers.core import CONTROLLERS  # noqa: E402
+from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 
 TASK = "pick_and_place"
 

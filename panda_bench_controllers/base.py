@@ -1,0 +1,374 @@
+"""The base of every controller core: lifecycle, declared parameters, validation; no ROS imports.
+
+Every controller maps a measurement ``(t, q, q̇)`` to a joint effort (DESIGN.md,
+"Controllers"); the ROS node and the in-process engine drive the same objects,
+so the law is tested here without DDS.
+
+Lifecycle (as a ros2_control ``ControllerInterface``)::
+
+    unconfigured --configure()--> inactive --activate(t, q, q̇)--> active
+                                  ^                                  |
+                                  +-----------deactivate()-----------+
+
+* :meth:`Controller.configure` validates a flat parameter dict against the
+  class's :attr:`~Controller.PARAMETERS` (declared-parameter style: default,
+  description, range) and raises :class:`~panda_bench_sim.config.ConfigError`
+  naming the key. Allowed whenever the controller is not active.
+* :meth:`Controller.activate` resets all internal state from the first
+  measurement. Until a reference arrives the controller holds the position
+  measured at activation, as joint_trajectory_controller does.
+* :meth:`Controller.update` returns a fresh float64 (7,) effort, all zeros
+  while not active.
+
+References. :meth:`Controller.set_reference` installs a :class:`Trajectory`
+(sampled with the shared JTC spline rule) and :meth:`Controller.set_command`
+installs a constant ``<controller>/commands`` vector, whose meaning is the
+controller's command interface (:attr:`Controller.COMMAND_INTERFACE`); the
+latest call wins, as with forward_command_controller. Both are accepted in
+any lifecycle state and survive activation, so a latched reference that
+arrives before activation is followed from the first active tick.
+``set_reference(None)`` returns to holding the last measured position.
+
+Efforts are never clamped here: the plant applies the Panda's limits (the
+PID's own optional ``u_clamp`` is the one exception, because it is part of the
+PID's anti-windup).
+
+Hot path: update() is numpy over the 7 joints with preallocated buffers; the
+returned effort is a new array the caller may keep.
+"""
+from __future__ import annotations
+
+import array
+import math
+from typing import Any, ClassVar, Mapping, NamedTuple
+
+import numpy as np
+
+from panda_bench_sim.config import ConfigError, as_float, as_str, as_vector, check_keys
+from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
+
+from .trajectory import Trajectory
+
+__all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", "POSITIVE", "ANY", "PERIOD",
+           "joint_vector", "per_joint", "check_measurement", "check_order", "compile_linear"]
+
+INF = math.inf
+
+UNCONFIGURED = "unconfigured"
+INACTIVE = "inactive"
+ACTIVE = "active"
+
+
+# ---------------------------------------------------------------------------- parameters
+class Range(NamedTuple):
+    """Allowed numeric range of a parameter (inclusive unless ``lo_exclusive``); ``allow_inf`` admits ±inf."""
+
+    lo: float = -INF
+    hi: float = INF
+    lo_exclusive: bool = False
+    allow_inf: bool = False
+
+    def describe(self) -> str:
+        lo = "(" if self.lo_exclusive else "["
+        return f"{lo}{self.lo}, {self.hi}]"
+
+
+class ParamSpec(NamedTuple):
+    """A declared parameter: ``default``, ``description``, ``range``.
+
+    The default's type fixes the kind: a tuple of 7 floats is a per-joint
+    vector (a scalar is accepted and broadcast), a float a scalar, a str a
+    choice whose ``range`` is the tuple of allowed strings.
+    """
+
+    default: Any
+    description: str
+    range: Any
+
+    @property
+    def kind(self) -> str:
+        if isinstance(self.default, str):
+            return "choice"
+        if isinstance(self.default, tuple):
+            return "vector"
+        return "scalar"
+
+
+NONNEG = Range(0.0)
+POSITIVE = Range(0.0, lo_exclusive=True)
+ANY = Range(allow_inf=True)
+PERIOD = Range(0.0, 1.0, lo_exclusive=True)
+
+
+def joint_vector(*values: float) -> tuple[float, ...]:
+    """A per-joint default; one value is repeated for all joints."""
+    if len(values) == 1:
+        values = values * N_JOINTS
+    assert len(values) == N_JOINTS
+    return tuple(float(v) for v in values)
+
+
+def _check_number(value: Any, source: str, key: str, rng: Range) -> float:
+    """One number within ``rng``; ±inf only where the range allows it (clamps)."""
+    if rng.allow_inf and isinstance(value, (int, float)) and not isinstance(value, bool) and math.isinf(value):
+        return float(value)
+    return as_float(value, source, key, min_value=None if math.isinf(rng.lo) else rng.lo,
+                    max_value=None if math.isinf(rng.hi) else rng.hi, exclusive_min=rng.lo_exclusive)
+
+
+def _check_vector(value: Any, source: str, key: str, rng: Range) -> np.ndarray:
+    """A scalar or a list of 7 numbers within ``rng`` (→ float64 (7,)), or a ConfigError naming the key."""
+    if isinstance(value, (np.ndarray, array.array)):  # rclpy returns double arrays as array.array
+        value = value.tolist()
+    if rng.allow_inf:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value] * N_JOINTS
+        if not isinstance(value, (list, tuple)) or len(value) != N_JOINTS:
+            got = len(value) if isinstance(value, (list, tuple)) else repr(value)
+            raise ConfigError(source, key, f"expected a number or a list of {N_JOINTS} numbers, got {got}")
+        return np.array([_check_number(v, source, f"{key}[{i}]", rng) for i, v in enumerate(value)])
+    out = as_vector(value, source, key, N_JOINTS, min_value=None if math.isinf(rng.lo) else rng.lo,
+                    exclusive_min=rng.lo_exclusive)
+    if not math.isinf(rng.hi):
+        for i, v in enumerate(out):
+            if v > rng.hi:
+                raise ConfigError(source, f"{key}[{i}]", f"must be <= {rng.hi}, got {v}")
+    return out
+
+
+def validate_parameters(specs: Mapping[str, ParamSpec], params: Mapping[str, Any] | None,
+                        source: str = "<params>") -> dict[str, Any]:
+    """Defaults overlaid with ``params``, every value checked and typed (vectors → float64 (7,))."""
+    if params is not None and not isinstance(params, Mapping):
+        raise ConfigError(source, "", f"expected a mapping of parameters, got {type(params).__name__}")
+    params = dict(params or {})
+    check_keys(params, specs, source)
+    out: dict[str, Any] = {}
+    for key, spec in specs.items():
+        value = params.get(key, spec.default)
+        kind = spec.kind
+        if kind == "choice":
+            out[key] = as_str(value, source, key, choices=spec.range)
+        elif kind == "vector":
+            out[key] = _check_vector(value, source, key, spec.range)
+        else:
+            out[key] = _check_number(value, source, key, spec.range)
+    return out
+
+
+def check_order(values: dict, source: str, lo_key: str, hi_key: str) -> None:
+    if lo_key in values and hi_key in values:
+        bad = np.flatnonzero(np.asarray(values[lo_key]) > np.asarray(values[hi_key]))
+        if bad.size:
+            i = int(bad[0])
+            raise ConfigError(source, f"{lo_key}[{i}]", f"must be <= {hi_key}[{i}]")
+
+
+
+# ---------------------------------------------------------------------------- base class
+class Controller:
+    """Base of all controller cores: lifecycle, parameter validation, reference bookkeeping.
+
+    Subclasses set :attr:`name`, :attr:`PARAMETERS`, :attr:`COMMAND_INTERFACE`
+    and implement ``_on_configure``, ``_on_activate``, ``_compute`` and the
+    diagnostics pair ``_labels`` / ``state_values``.
+    """
+
+    name: ClassVar[str] = ""
+    PARAMETERS: ClassVar[dict[str, ParamSpec]] = {}
+    #: What the values of ``<controller>/commands`` (:meth:`set_command`) mean.
+    COMMAND_INTERFACE: ClassVar[str] = "position"
+
+    def __init__(self, model: Any = None):
+        if model is not None and not callable(getattr(model, "inverse_dynamics", None)):
+            raise TypeError(f"{self.name}: model must provide inverse_dynamics(q, qd, qdd)")
+        self.model = model
+        self._lifecycle = UNCONFIGURED
+        self._source = "<params>"
+        self.params: dict[str, Any] = {}
+        self._trajectory: Trajectory | None = None
+        self._command: np.ndarray | None = None
+        self._hold_q = np.zeros(N_JOINTS)
+        self._last_q: np.ndarray | None = None
+        self._t_prev = 0.0
+        self._zeros = np.zeros(N_JOINTS)  # read-only stand-in for "no velocity / acceleration"
+        self._zeros.flags.writeable = False
+        self._labels_cache: tuple[str, ...] | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def lifecycle_state(self) -> str:
+        """``"unconfigured"``, ``"inactive"`` or ``"active"``."""
+        return self._lifecycle
+
+    @property
+    def is_active(self) -> bool:
+        return self._lifecycle == ACTIVE
+
+    @classmethod
+    def validate(cls, params: Mapping[str, Any] | None = None, source: str = "<params>") -> dict[str, Any]:
+        """Check ``params`` without building a controller; returns the typed, defaulted values."""
+        values = validate_parameters(cls.PARAMETERS, params, source)
+        cls._check_consistency(values, source)
+        return values
+
+    @classmethod
+    def _check_consistency(cls, values: dict, source: str) -> None:
+        """Cross-parameter checks (e.g. clamp order); per-key checks are in :func:`validate_parameters`."""
+
+    def configure(self, params: Mapping[str, Any] | None = None, source: str = "<params>") -> None:
+        """Validate ``params`` (flat, unknown keys rejected) and build the law; → inactive."""
+        if self._lifecycle == ACTIVE:
+            raise RuntimeError(f"{self.name}: cannot configure while active; deactivate first")
+        values = self.validate(params, source)
+        self._source = source
+        self.params = values
+        self._on_configure(values)
+        self._lifecycle = INACTIVE
+
+    def activate(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
+        """Reset all state from the first measurement and start holding ``q`` until a reference arrives."""
+        if self._lifecycle == UNCONFIGURED:
+            raise RuntimeError(f"{self.name}: configure() before activate()")
+        q = check_measurement(q, "q")
+        qd = check_measurement(qd, "qd")
+        self._hold_q = q.copy()
+        self._last_q = q.copy()
+        self._t_prev = float(t)
+        self._on_activate(float(t), q, qd)
+        self._lifecycle = ACTIVE
+
+    def deactivate(self) -> None:
+        """Stop commanding: → inactive, zero effort from now on."""
+        if self._lifecycle == ACTIVE:
+            self._lifecycle = INACTIVE
+
+    # ------------------------------------------------------------------ references
+    def set_reference(self, trajectory: Trajectory | None) -> None:
+        """Follow ``trajectory`` (absolute sim time); ``None`` holds the last measured position."""
+        if trajectory is None:
+            self._trajectory = None
+            self._command = None
+            if self._last_q is not None:
+                self._hold_q = self._last_q.copy()
+            self._on_hold_changed()
+            return
+        if tuple(trajectory.joint_names) != JOINT_NAMES:
+            raise ValueError(f"{self.name}: trajectory joints {list(trajectory.joint_names)} are not in "
+                             f"{list(JOINT_NAMES)} order; build it with Trajectory.from_points")
+        self._trajectory = trajectory
+        self._command = None
+
+    def set_command(self, values) -> None:
+        """``<controller>/commands``: a constant 7-vector in the :attr:`COMMAND_INTERFACE`; replaces the trajectory."""
+        values = np.array(values, dtype=float).reshape(-1)
+        if values.shape != (N_JOINTS,):
+            raise ValueError(f"{self.name}: command needs {N_JOINTS} values, got {values.size}")
+        if not np.isfinite(values).all():
+            raise ValueError(f"{self.name}: command contains non-finite values")
+        self._command = values
+        self._trajectory = None
+
+    @property
+    def reference_mode(self) -> str:
+        """``"trajectory"``, ``"command"`` or ``"hold"`` (the activation / last measured pose)."""
+        if self._trajectory is not None:
+            return "trajectory"
+        return "command" if self._command is not None else "hold"
+
+    @property
+    def trajectory(self) -> Trajectory | None:
+        return self._trajectory
+
+    def _position_goal(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """``(q_d, q̇_d, q̈_d, velocity_given)`` for controllers whose command is a position.
+
+        ``velocity_given`` is True only for a trajectory whose points carry
+        velocities; a command or the hold pose is a bare position.
+        """
+        traj = self._trajectory
+        if traj is not None:
+            q_d, qd_d, qdd_d = traj.sample(t)
+            return q_d, qd_d, qdd_d, traj.velocities is not None
+        cmd = self._command
+        z = self._zeros
+        return (self._hold_q if cmd is None else cmd), z, z, False
+
+    # ------------------------------------------------------------------ update
+    def update(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Effort (7,) for the measurement at time ``t``; zeros unless active.
+
+        ``q`` and ``qd`` are float arrays in ``JOINT_NAMES`` order (not
+        re-validated here: this is the 1 kHz path).
+        """
+        if self._lifecycle != ACTIVE:
+            return np.zeros(N_JOINTS)
+        tau = self._compute(t, q, qd)
+        self._last_q = q
+        return tau
+
+    def _dt(self, t: float) -> float:
+        """Measured period since the previous update; ``period`` when not positive (first tick, repeated stamp)."""
+        dt = t - self._t_prev
+        self._t_prev = t
+        return dt if dt > 0.0 else self._period
+
+    # ------------------------------------------------------------------ diagnostics
+    def state_labels(self) -> tuple[str, ...]:
+        """Labels of :meth:`state_values`, e.g. ``"p_term/panda_joint1"``; fixed per class."""
+        if self._labels_cache is None:
+            self._labels_cache = tuple(self._labels())
+        return self._labels_cache
+
+    def state_values(self) -> np.ndarray:
+        """Internals of the last update as a 1-D float array matching :meth:`state_labels`."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ subclass hooks
+    _period = 0.001
+
+    def _on_configure(self, values: dict) -> None:
+        raise NotImplementedError
+
+    def _on_activate(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _on_hold_changed(self) -> None:
+        """Hook: the hold pose changed (effort controller caches its hold torque)."""
+
+    def _compute(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _labels(self) -> list[str]:
+        raise NotImplementedError
+
+
+def check_measurement(x, what: str) -> np.ndarray:
+    x = np.array(x, dtype=float).reshape(-1)
+    if x.shape != (N_JOINTS,) or not np.isfinite(x).all():
+        raise ValueError(f"{what}: expected {N_JOINTS} finite values, got {x!r}")
+    return x
+
+
+def per_joint(prefix: str) -> list[str]:
+    return [f"{prefix}/{j}" for j in JOINT_NAMES]
+
+
+
+def compile_linear(step, n_in: int, n: int = N_JOINTS) -> np.ndarray:
+    """Matrix A with ``concat(step(*blocks(z))) == A @ z`` for a step that is linear in its inputs.
+
+    ``z`` is ``n_in`` blocks of ``n`` joints; column c of A is the step's
+    response to the unit vector e_c. Only valid for steps without constant
+    terms (checked: the response to z = 0 must be 0).
+    """
+    z = np.zeros(n_in * n)
+    if any(np.any(b != 0) for b in step(*z.reshape(n_in, n))):
+        raise ValueError("step is not linear (non-zero response to zero input)")
+    cols = []
+    for c in range(n_in * n):
+        z[:] = 0.0
+        z[c] = 1.0
+        cols.append(np.concatenate([np.broadcast_to(b, (n,)) for b in step(*z.reshape(n_in, n))]))
+    return np.ascontiguousarray(np.array(cols).T)
+

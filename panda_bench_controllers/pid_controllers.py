@@ -1,0 +1,128 @@
+"""Joint position and velocity controllers: ROS 1 effort_controllers' PID laws (REFERENCE.md §5)."""
+from __future__ import annotations
+
+import numpy as np
+
+from panda_bench_sim.panda import N_JOINTS, Q_MAX, Q_MIN
+
+from .base import ANY, INF, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
+from .pid import ANTIWINDUP_STRATEGIES, Pid
+
+__all__ = ["JointPositionController", "JointVelocityController"]
+
+
+def _pid_parameters(p, d, description: str) -> dict[str, ParamSpec]:
+    return {
+        "p": ParamSpec(joint_vector(*p), f"proportional gain per joint ({description})", NONNEG),
+        "i": ParamSpec(joint_vector(0.0), "integral gain per joint", NONNEG),
+        "d": ParamSpec(joint_vector(*d), "derivative gain per joint", NONNEG),
+        "i_clamp_min": ParamSpec(joint_vector(0.0), "lower bound of the integral contribution (legacy only); "
+                                 "ROS 1 default 0 silently disables the integral: widen it to use i", ANY),
+        "i_clamp_max": ParamSpec(joint_vector(0.0), "upper bound of the integral contribution (legacy only); "
+                                 "ROS 1 default 0 silently disables the integral: widen it to use i", ANY),
+        "u_clamp_min": ParamSpec(joint_vector(-INF), "lower output clamp of the PID (anti-windup; the plant "
+                                 "clamps to the effort limits anyway)", ANY),
+        "u_clamp_max": ParamSpec(joint_vector(INF), "upper output clamp of the PID", ANY),
+        "antiwindup": ParamSpec("legacy", "integral strategy: legacy (ROS 1), none, back_calculation, "
+                                "conditional_integration", ANTIWINDUP_STRATEGIES),
+        "tracking_time_constant": ParamSpec(joint_vector(0.0), "T_t of back_calculation, s; 0 selects sqrt(d/i) "
+                                            "(or p/i when d = 0)", NONNEG),
+        "period": ParamSpec(0.001, "nominal control period, s, used when the measured period is not "
+                            "positive (first update at the activation stamp)", PERIOD),
+    }
+
+
+class _PidController(Controller):
+    """Shared configuration of the PID-based controllers."""
+
+    @classmethod
+    def _check_consistency(cls, values: dict, source: str) -> None:
+        check_order(values, source, "i_clamp_min", "i_clamp_max")
+        check_order(values, source, "u_clamp_min", "u_clamp_max")
+
+    def _on_configure(self, v: dict) -> None:
+        self._period = v["period"]
+        self.pid = Pid(v["p"], v["i"], v["d"], i_clamp_min=v["i_clamp_min"], i_clamp_max=v["i_clamp_max"],
+                       u_clamp_min=v["u_clamp_min"], u_clamp_max=v["u_clamp_max"],
+                       antiwindup=v["antiwindup"], tracking_time_constant=v["tracking_time_constant"])
+        self._e = np.zeros(N_JOINTS)
+        self._e_dot = np.zeros(N_JOINTS)
+        self._target = np.zeros(N_JOINTS)
+
+    def _on_activate(self, t, q, qd) -> None:
+        self.pid.reset()
+        self._e.fill(0.0)
+        self._target[:] = q
+
+    def _labels(self) -> list[str]:
+        return (per_joint("setpoint") + per_joint("error") + per_joint("p_term")
+                + per_joint("i_term") + per_joint("d_term"))
+
+    def state_values(self) -> np.ndarray:
+        p, i, d = self.pid.terms()
+        return np.concatenate((self._target, self._e, p, i, d))
+
+
+class JointPositionController(_PidController):
+    """ROS 1 ``effort_controllers/JointPositionController``: τ = PID(clamp(q_d, limits) − q), no gravity term.
+
+    The derivative is ``q̇_d − q̇`` when the reference carries velocities (a
+    trajectory with velocity points), else the finite difference of the error,
+    so a position step or a new command gives ROS 1's one-tick derivative kick.
+    ``set_command`` values are joint positions.
+    """
+
+    name = "joint_position_controller"
+    COMMAND_INTERFACE = "position"
+    PARAMETERS = _pid_parameters((600, 600, 600, 600, 250, 150, 50), (30, 30, 30, 30, 10, 10, 5),
+                                 "N·m/rad; Franka move_to_start K")
+
+    def _compute(self, t, q, qd):
+        dt = self._dt(t)
+        q_d, qd_d, _, velocity_given = self._position_goal(t)
+        target, e = self._target, self._e
+        # Target clamped to the joint limits, as ROS 1 enforceJointLimits does.
+        np.minimum(q_d, Q_MAX, out=target)
+        np.maximum(target, Q_MIN, out=target)
+        np.subtract(target, q, out=e)
+        if velocity_given:
+            np.subtract(qd_d, qd, out=self._e_dot)
+            return self.pid.compute(e, dt, self._e_dot)
+        return self.pid.compute(e, dt)
+
+
+class JointVelocityController(_PidController):
+    """Velocity PID with the outer position loop a velocity interface needs upstream.
+
+    ``v_cmd = q̇_d + k_pos (q_d − q)``, ``τ = PID(v_cmd − q̇)`` with the finite
+    difference of that error as derivative. ``k_pos = 0`` is the pure ROS 1
+    ``effort_controllers/JointVelocityController``. ``set_command`` values are
+    joint velocities, used as ``v_cmd`` directly (no position loop).
+    """
+
+    name = "joint_velocity_controller"
+    COMMAND_INTERFACE = "velocity"
+    PARAMETERS = {
+        **_pid_parameters((30, 30, 30, 30, 10, 10, 5), (0.0,), "N·m·s/rad; Franka Gazebo velocity PID"),
+        "k_pos": ParamSpec(joint_vector(10.0), "outer position-loop gain per joint, 1/s (placeholder; 0 = pure "
+                           "velocity controller)", NONNEG),
+    }
+
+    def _on_configure(self, v: dict) -> None:
+        super()._on_configure(v)
+        self._k_pos = v["k_pos"]
+
+    def _compute(self, t, q, qd):
+        dt = self._dt(t)
+        target, e = self._target, self._e
+        if self._command is not None and self._trajectory is None:
+            target[:] = self._command  # v_cmd given directly
+        else:
+            q_d, qd_d, _, _ = self._position_goal(t)
+            np.minimum(q_d, Q_MAX, out=e)
+            np.maximum(e, Q_MIN, out=e)
+            e -= q
+            np.multiply(self._k_pos, e, out=target)
+            target += qd_d
+        np.subtract(target, qd, out=e)
+        return self.pid.compute(e, dt)
