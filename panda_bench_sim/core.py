@@ -181,6 +181,17 @@ def urdf_for_preset(preset: PlantPreset) -> tuple[str, ET.Element]:
     return tmp, root
 
 
+def robot_description(preset: PlantPreset) -> str:
+    """The URDF of the plant in use (the preset's file, plus the payload link if it has one): what sim_node
+    publishes on ``robot_description`` and the bag records, so Foxglove and RViz draw the arm it simulated."""
+    path, _ = urdf_for_preset(preset)
+    try:
+        return Path(path).read_text()
+    finally:
+        if path != str(preset.urdf_path):
+            os.unlink(path)
+
+
 class _Bullet:
     """One PyBullet DIRECT client with the Panda loaded and its default motors disabled."""
 

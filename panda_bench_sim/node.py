@@ -28,9 +28,9 @@ from std_srvs.srv import Trigger
 
 from . import events as ev
 from .config import ConfigError
-from .core import PandaPlant, SimulationDiverged, load_preset
+from .core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
-from .ros_io import (LATCHED_ALL_QOS, NS_PER_S, STREAM_QOS, float_array, make_executor, run_node, set_stamp,
+from .ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, float_array, make_executor, run_node, set_stamp,
                      spin_until_stopped, stamp_ns)
 
 MODES = ("lockstep", "free_run")
@@ -92,6 +92,9 @@ class SimNode(Node):
         self.clock_pub = self.create_publisher(Clock, "clock", STREAM_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", STREAM_QOS)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
+        # The plant's URDF, latched, as robot_state_publisher offers it: RViz, Foxglove and the bag see the arm.
+        self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
+        self.description_pub.publish(String(data=robot_description(self.preset)))
         self.create_subscription(JointState, "effort_command", self._on_command, STREAM_QOS)
         self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, LATCHED_ALL_QOS)
         # ~/start and ~/reset live on a companion node spun in its own thread: rclpy's fast events

@@ -27,10 +27,11 @@ RUN_TOPICS: dict[str, str] = {
     "reference_trajectory": "trajectory_msgs/msg/JointTrajectory",
     "disturbance": "geometry_msgs/msg/WrenchStamped",
     "events": "std_msgs/msg/String",
+    "robot_description": "std_msgs/msg/String",
 }
 STATE_TYPE = "std_msgs/msg/Float64MultiArray"
 # Which topics are latched (transient local) in the graph; recorded so `ros2 bag play` can offer them so.
-LATCHED = {"reference_trajectory", "disturbance", "events"}
+LATCHED = {"reference_trajectory", "disturbance", "events", "robot_description"}
 # Types whose CDR payload starts with a builtin_interfaces/Time (header.stamp or clock) right after
 # the 4-byte encapsulation header: the log time is read from bytes 4..12 without deserialising.
 _STAMP_FIRST = {"rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
@@ -114,6 +115,8 @@ class RunBag:
         if topic == "events":
             event = ev.parse_event(string_from_cdr(data))
             return int(event.get("stamp_ns", 0))
+        if topic == "robot_description":  # published once, before the run starts
+            return 0
         # <controller>/state: data[0] is the stamp in seconds (decimated topic, deserialising is cheap)
         msg = TYPESTORE.deserialize_cdr(bytes(data), STATE_TYPE)
         return int(round(msg.data[0] * 1e9)) if len(msg.data) else 0

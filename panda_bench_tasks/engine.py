@@ -24,7 +24,7 @@ import numpy as np
 from panda_bench_controllers.gains import build_controller
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
-from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset
+from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from panda_bench_sim.panda import JOINT_NAMES
 
 from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_clock, encode_string,
@@ -67,7 +67,8 @@ def run_inprocess(spec, config: dict):
     def event(_source: str, _event: str, _stamp: int, **fields) -> None:
         write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
 
-    # Before the start, as in the graph: the latched reference and disturbances, their receipts.
+    # Before the start, as in the graph: the plant's URDF, the latched reference and disturbances, their receipts.
+    write("robot_description", encode_string(robot_description(preset)), 0)
     write("reference_trajectory", ros_to_cdr(traj_msg, "trajectory_msgs/msg/JointTrajectory"), 0)
     event("controller_node", "reference_received", 0, controller=spec.controller, points=len(traj_msg.points))
     event("controller_node", "controller_ready", 0, controller=spec.controller)

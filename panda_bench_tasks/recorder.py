@@ -30,7 +30,8 @@ from .bag import BagExistsError, RunBag, state_topic, string_from_cdr
 
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
           "effort_command": (JointState, STREAM_QOS), "reference_trajectory": (JointTrajectory, LATCHED_QOS),
-          "disturbance": (WrenchStamped, LATCHED_ALL_QOS), "events": (String, LATCHED_ALL_QOS)}
+          "disturbance": (WrenchStamped, LATCHED_ALL_QOS), "events": (String, LATCHED_ALL_QOS),
+          "robot_description": (String, LATCHED_QOS)}
 
 
 class RecorderNode(Node):

@@ -31,7 +31,8 @@ disturbances:
   - {link: panda_link7, start: 0.4, duration: 0.05, force: [0.0, 30.0, 0.0]}
 """
 TICKS = 900  # 0.2 s dwell + 0.5 s move + 0.2 s dwell at 1 kHz
-TOPICS = {"/clock", "/joint_states", "/effort_command", "/reference_trajectory", "/disturbance", "/events"}
+TOPICS = {"/clock", "/joint_states", "/effort_command", "/reference_trajectory", "/disturbance", "/events",
+          "/robot_description"}
 
 
 def panda_bench(*args, timeout=300):
@@ -79,6 +80,11 @@ def test_run_writes_a_complete_bag(graph_bags):
         assert counts["/effort_command"] == TICKS
         assert counts["/clock"] == TICKS + 1
         assert counts["/disturbance"] == 2
+        assert counts["/robot_description"] == 1
+        (desc_conn,) = [c for c in reader.connections if c.topic == "/robot_description"]
+        (_, log_time, raw), = reader.messages(connections=[desc_conn])
+        urdf = reader.deserialize(raw, desc_conn.msgtype).data
+        assert log_time == 0 and urdf.startswith("<?xml") and 'name="panda_joint7"' in urdf
         assert counts["/aic/state"] == TICKS // 10
         (state_conn,) = [c for c in reader.connections if c.topic == "/joint_states"]
         first = next(reader.messages(connections=[state_conn]))
@@ -136,7 +142,7 @@ def test_inprocess_engine_writes_the_graphs_bag(graph_bags, short_task, tmp_path
     assert result.returncode == 0, result.stdout + result.stderr
     bag = tmp_path / f"{controller}-short"
     for topic in ("/joint_states", "/effort_command", "/clock", "/disturbance", "/reference_trajectory",
-                  f"/{controller}/state"):
+                  "/robot_description", f"/{controller}/state"):
         assert payloads(bag, topic) == payloads(graph_bags[controller], topic), topic
     graph_config = parse_metadata_json(_custom_data(graph_bags[controller])["panda_bench"])
     engine_config = parse_metadata_json(_custom_data(bag)["panda_bench"])

@@ -408,3 +408,22 @@ def test_divergence_on_huge_wrench(plant):
     with pytest.raises(SimulationDiverged, match=r"panda_joint\d"):
         plant.step(100)
     plant.reset(READY_POSE)
+
+
+def test_robot_description_is_the_simulated_urdf_with_its_payload(tmp_path):
+    """What sim_node publishes: the preset's URDF file as is, or with the payload link the plant carries."""
+    import tempfile
+    import xml.etree.ElementTree as ET
+
+    from panda_bench_sim.core import robot_description
+
+    plain = load_preset("gaz2019")
+    assert robot_description(plain) == plain.urdf_path.read_text()
+    before = set(Path(tempfile.gettempdir()).glob("panda_bench_payload_*"))
+    path = write_preset(tmp_path, "urdf: panda.urdf\npayload:\n  mass: 1.5\n  com: [0.0, 0.0, 0.02]\n")
+    root = ET.fromstring(robot_description(load_preset(path)))
+    (payload,) = [link for link in root.iter("link") if link.get("name") == "panda_payload"]
+    assert payload.find("inertial/mass").get("value") == "1.5"
+    (joint,) = [j for j in root.iter("joint") if j.get("name") == "panda_payload_joint"]
+    assert joint.find("parent").get("link") == "panda_link8"
+    assert set(Path(tempfile.gettempdir()).glob("panda_bench_payload_*")) == before  # no temp file left

@@ -16,7 +16,7 @@ from std_srvs.srv import Trigger
 
 from panda_bench_sim import events as ev
 from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
-from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, STREAM_QOS, float_array, set_stamp, stamp_ns,
+from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, float_array, set_stamp, stamp_ns,
                                     wrench_msg)
 
 MS = 1_000_000  # ns
@@ -365,6 +365,24 @@ def test_stale_stamp_is_rejected(sim):
     assert done["status"] == "failed"
     msgs = errors(events)
     assert len(msgs) == 1 and "stale" in msgs[0]
+
+
+# ------------------------------------------------------------------------------------- robot_description
+@pytest.mark.parametrize("sim", ["/main"], indirect=True)
+def test_robot_description_is_latched_for_late_subscribers(sim):
+    """A subscriber that joins long after sim_node published still gets the plant's URDF (transient local)."""
+    from panda_bench_sim.core import load_preset, robot_description
+
+    got = []
+    sub = sim.graph.node.create_subscription(String, f"{sim.ns}/robot_description", lambda m: got.append(m.data),
+                                             LATCHED_QOS)
+    try:
+        sim.graph.spin_until(lambda: got, 30.0, "robot_description")
+        spin_for(sim.graph, 0.2)
+        assert got == [robot_description(load_preset("gaz2019"))]
+        assert '<robot name="panda">' in got[0] and 'name="panda_link8"' in got[0]
+    finally:
+        sim.graph.node.destroy_subscription(sub)
 
 
 # ------------------------------------------------------------------------------------- timeout
