@@ -186,6 +186,26 @@ def parse_metadata_json(text: str):
     return json.loads(text)
 
 
+def read_bag_metadata(path: str | Path) -> tuple[dict | None, dict | None]:
+    """(configuration, final status) from a closed bag's ``metadata.yaml``; (None, None) while it is open,
+    cut off or unreadable: only a closed bag has its metadata, so this is how a study tells complete bags."""
+    import yaml
+
+    try:
+        info = yaml.safe_load((Path(path) / "metadata.yaml").read_text()) or {}
+        custom = info.get("rosbag2_bagfile_information", info).get("custom_data") or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return None, None
+    out = []
+    for key in ("panda_bench", "panda_bench_status"):
+        try:
+            value = parse_metadata_json(str(custom[key])) if key in custom else None
+        except ValueError:
+            value = None
+        out.append(value if isinstance(value, dict) else None)
+    return out[0], out[1]
+
+
 def _jsonable(value):
     if hasattr(value, "tolist"):
         return value.tolist()

@@ -21,7 +21,6 @@ from pathlib import Path
 
 from panda_bench_sim.config import ConfigError
 
-DEFAULT_TASKS = ("pick_and_place", "robustness")
 EXIT_CONFIG = 2
 VERSION = "0.1.0"
 
@@ -40,6 +39,7 @@ class RunSpec:
     lockstep_timeout: float = 5.0
     gains_file: str | None = None
     seed: int = 0
+    scenario: str = "ideal"
     engine: str = "graph"
     record: bool = True
     quiet: bool = False
@@ -70,6 +70,8 @@ class RunResult:
     wall_time_s: float = 0.0
     engine: str = "graph"
     run_wall_s: float = 0.0  # wall time from the sim's start to the end of the run (no process start-up)
+    scenario: str = "ideal"
+    seed: int = 0
 
     @property
     def rtf(self) -> float:
@@ -402,14 +404,21 @@ def run_one(spec: RunSpec) -> RunResult:
     if spec.engine == "inprocess":
         from panda_bench_tasks.engine import run_inprocess
 
-        return run_inprocess(spec, config)
-    return GraphRun(spec, config).run()
+        result = run_inprocess(spec, config)
+    else:
+        result = GraphRun(spec, config).run()
+    result.scenario, result.seed = spec.scenario, spec.seed
+    return result
 
 
 # -- command line ------------------------------------------------------------------------------
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", default="gaz2019", help="plant preset name or YAML path (default: gaz2019)")
-    p.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
+def _add_run_options(p: argparse.ArgumentParser, study: bool = False) -> None:
+    if study:
+        p.add_argument("--plant", default=None, help="plant preset name or YAML path (default: the study's)")
+    else:
+        p.add_argument("--plant", default="gaz2019", help="plant preset name or YAML path (default: gaz2019)")
+    p.add_argument("--out", type=Path, default=Path("results"), required=study == "required",
+                   help="results folder" + ("" if study == "required" else " (default: results)"))
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds of sim time "
                    "(default: the task's own length)")
     p.add_argument("--mode", choices=("lockstep", "free_run"), default="lockstep",
@@ -421,6 +430,18 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
+def _add_study_options(p: argparse.ArgumentParser) -> None:
+    from .executors import EXECUTORS
+
+    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the number of cores; with ray: "
+                   "the CPUs of the Ray instance it starts)")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="local: worker processes on this machine (default); ray: a Ray cluster")
+    p.add_argument("--address", default=None, help="Ray cluster address (ray start --head prints it); default: "
+                   "start a Ray instance on this machine")
+    p.add_argument("--no-report", action="store_true", help="skip the analysis report at the end")
+
+
 def cmd_run(args) -> int:
     spec = RunSpec(args.controller, args.task, args.plant, args.out, args.name, args.duration, args.mode,
                    args.lockstep_timeout, args.gains_file, engine=args.engine, quiet=args.quiet)
@@ -430,34 +451,39 @@ def cmd_run(args) -> int:
 
 
 def cmd_suite(args) -> int:
-    from panda_bench_controllers.registry import CONTROLLERS
+    """The paper's study (config/studies/paper.yaml), with --controllers/--tasks/--plant narrowing it."""
+    from .study import SUITE_STUDY, load_study, override
 
-    controllers = args.controllers or list(CONTROLLERS)
-    tasks = args.tasks or list(DEFAULT_TASKS)
-    specs = [RunSpec(c, t, args.plant, args.out, None, args.duration, args.mode, args.lockstep_timeout,
-                     engine=args.engine, quiet=args.quiet) for t in tasks for c in controllers]
-    for spec in specs:  # every configuration is checked before the first run starts
-        prepare(spec)
-    args.out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
-    results = []
-    for spec in specs:
-        try:
-            results.append(run_one(spec))
-        except ConfigError as exc:  # e.g. a bag that appeared meanwhile: reported, the study goes on
-            results.append(RunResult(spec.run_name, spec.controller, spec.task, spec.plant, "failed", str(exc)))
-        _write_summary(args.out, results, time.monotonic() - t0)
-    _print_results(results)
-    print(f"suite wall time: {time.monotonic() - t0:.1f} s; summary: {args.out / 'summary.json'}")
+    study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant)
+    return _run_study(study, args)
+
+
+def cmd_study(args) -> int:
+    from .study import load_study, override
+
+    return _run_study(override(load_study(args.study), plant=args.plant), args)
+
+
+def _run_study(study, args) -> int:
+    from .study import run_study
+
+    outcome = run_study(study, args.out, jobs=args.jobs, executor=args.executor, address=args.address,
+                        quiet=args.quiet, duration=args.duration, mode=args.mode,
+                        lockstep_timeout=args.lockstep_timeout, engine=args.engine)
+    _print_results(outcome.results)
+    failed = sum(r.status != "completed" for r in outcome.results)
+    print(f"study {study.name}: {len(outcome.results)} runs ({len(outcome.skipped)} complete before, {failed} failed), "
+          f"wall time {outcome.wall_time_s:.1f} s with --executor {args.executor} --jobs {args.jobs or 'default'}; "
+          f"summary: {args.out / 'summary.json'}")
     if not args.no_report:
         from panda_bench_analysis.report import analyze
 
         report = analyze(args.out)
         print(f"report: {report}")
-    return 0 if all(r.status == "completed" for r in results) else 1
+    return 0 if outcome.ok else 1
 
 
-def _write_summary(out: Path, results: list[RunResult], wall: float) -> None:
+def write_summary(out: Path, results: list[RunResult], wall: float) -> None:
     runs = []
     for r in results:
         d = r.as_dict()
@@ -466,11 +492,11 @@ def _write_summary(out: Path, results: list[RunResult], wall: float) -> None:
         runs.append(d)
     data = {"version": VERSION, "wall_time_s": round(wall, 3), "runs": runs}
     (out / "summary.json").write_text(json.dumps(data, indent=1))
-    lines = ["| run | engine | status | sim time (s) | wall time (s) | real-time factor | reason |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| run | scenario | seed | engine | status | sim time (s) | wall time (s) | real-time factor | reason |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        lines.append(f"| {r.run} | {r.engine} | {r.status} | {r.sim_time_s:.2f} | {r.wall_time_s:.2f} | "
-                     f"{r.rtf_running:.2f} | {r.reason} |")
+        lines.append(f"| {r.run} | {r.scenario} | {r.seed} | {r.engine} | {r.status} | {r.sim_time_s:.2f} | "
+                     f"{r.wall_time_s:.2f} | {r.rtf_running:.2f} | {r.reason} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
@@ -505,12 +531,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains-file", default=None, help="ROS 2 parameter file with the controller's gains")
     _add_run_options(p)
     p.set_defaults(func=cmd_run)
-    p = sub.add_parser("suite", help="every controller on every task, one results folder, then the report")
-    p.add_argument("--controllers", nargs="*", default=None, help="subset of controllers (default: all five)")
-    p.add_argument("--tasks", nargs="*", default=None, help=f"tasks (default: {' '.join(DEFAULT_TASKS)})")
-    p.add_argument("--no-report", action="store_true", help="skip the analysis report at the end")
-    _add_run_options(p)
+    p = sub.add_parser("suite", help="the paper's study (config/studies/paper.yaml): every controller on its "
+                                      "tasks, one results folder, then the report")
+    p.add_argument("--controllers", nargs="*", default=None, help="subset of controllers (default: the study's)")
+    p.add_argument("--tasks", nargs="*", default=None, help="tasks (default: the study's)")
+    _add_study_options(p)
+    _add_run_options(p, study=True)
     p.set_defaults(func=cmd_suite)
+    p = sub.add_parser("study", help="a study file: controllers × tasks × scenarios × seeds, resumable, on worker "
+                                      "processes or a Ray cluster, then the report")
+    p.add_argument("study", help="study name (config/studies/<name>.yaml) or YAML path")
+    _add_study_options(p)
+    _add_run_options(p, study="required")
+    p.set_defaults(func=cmd_study)
     p = sub.add_parser("analyze", help="metrics, tables, figures and report of a results folder (or one bag)")
     p.add_argument("results", type=Path, help="results folder or bag directory")
     p.add_argument("--out", type=Path, default=None, help="where to write the report (default: RESULTS/report)")

@@ -1,0 +1,24 @@
+# The paper's study: every controller on the pick-and-place poses, without and with pushes, on the
+# ideal plant, one run each. `panda-bench suite` and `make bench` run this file.
+#
+# Study file format (panda_bench_tasks/study.py; unknown keys are errors, bad names stop before any run):
+#   description: text
+#   controllers: all (every built-in controller) or a list; an entry is a controller name or
+#                {controller: name, gains: gain file, label: name in the runs' names}
+#                gains: a file in config/controllers by name (e.g. joint_effort_controller.open_loop)
+#                or a path relative to this file; default: the controller's shipped gains for the plant.
+#                label: default the controller name, or the gain file's name when one is given.
+#   tasks:       [task name (config/tasks/<name>.yaml) or path relative to this file, ...]
+#   scenarios:   [scenario name (config/scenarios/<name>.yaml), ...]            (default [ideal])
+#   seeds:       a count N (seeds 0 .. N-1) or a list of distinct integers >= 0   (default 1)
+#   plant:       plant preset name or path                                      (default gaz2019)
+# One run per controller × task × scenario × seed, named
+#   <label>-<task>[-<plant> unless gaz2019][-<scenario> unless ideal][-s<seed> unless the seeds are [0]].
+# `panda-bench study FILE --out DIR` skips the runs whose bags in DIR are complete, so rerunning an
+# interrupted study finishes it.
+description: the paper's benchmark - every controller, pick and place without and with pushes
+controllers: all
+tasks: [pick_and_place, robustness]
+scenarios: [ideal]
+seeds: [0]
+plant: gaz2019

@@ -1,0 +1,238 @@
+"""Where a study's runs execute: ``local`` worker processes or a ``ray`` cluster.
+
+Both take RunSpecs and give back RunResults through the same callbacks, so the
+study (:mod:`.study`) does not care which one ran a run, and both call the one
+entry point :func:`panda_bench_tasks.launcher.run_one`, so a run's bag depends
+on its configuration only, not on the executor (lockstep runs are
+deterministic). A run that crashes its worker fails that run alone.
+
+* ``local``: one fresh worker process per run (``spawn``: no state shared with
+  the driver or with other runs), at most ``jobs`` at a time. A graph run in a
+  worker reserves its own ROS domain, as every launcher run does.
+* ``ray``: one Ray task per run (1 CPU each, no automatic retry, so a failure
+  shows as a failed run and a rerun of the study resumes it). The task runs in
+  a temporary folder on the worker's machine and returns the bag's files as
+  bytes; the driver writes them into its own output folder, so workers need
+  no shared file system.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from panda_bench_sim.config import ConfigError
+
+EXECUTORS = ("local", "ray")
+
+
+def default_jobs() -> int:
+    """The number of cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def make_executor(name: str, *, jobs: int | None = None, address: str | None = None):
+    if name == "local":
+        if address:
+            raise ConfigError("--address", address, "only the ray executor connects to an address")
+        return LocalExecutor(jobs or default_jobs())
+    if name == "ray":
+        return RayExecutor(jobs, address)
+    raise ConfigError("--executor", name, f"unknown executor; known: {', '.join(EXECUTORS)}")
+
+
+def _failed(spec, reason: str):
+    from .launcher import RunResult
+
+    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, "failed", reason,
+                     str(spec.bag_path) if spec.bag_path.exists() else "", engine=spec.engine,
+                     scenario=spec.scenario, seed=spec.seed)
+
+
+def run_guarded(spec):
+    """run_one, with every exception turned into a failed RunResult (the run's bag, if any, stays)."""
+    from .launcher import run_one
+
+    try:
+        return run_one(spec)
+    except ConfigError as exc:
+        return _failed(spec, str(exc))
+    except KeyboardInterrupt:
+        return _failed(spec, "interrupted")
+    except Exception as exc:  # a bug in one run must not take the study down
+        return _failed(spec, f"{type(exc).__name__}: {exc}")
+
+
+# ---------------------------------------------------------------------------------- local
+def _local_worker(spec, conn) -> None:
+    """Body of a local worker process: one run, its result sent back through ``conn``."""
+    log_dir = spec.out / "logs" / spec.run_name
+    log_dir.mkdir(parents=True, exist_ok=True)
+    # Which process runs which run, for a user (or a test) who wants to stop one.
+    (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")
+    conn.send(run_guarded(spec))
+    conn.close()
+
+
+def _exit_reason(pid: int, code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"worker process {pid} was killed by {name} before the run finished"
+    return f"worker process {pid} exited with code {code} before reporting a result"
+
+
+class LocalExecutor:
+    """At most ``jobs`` runs at once, each in a fresh worker process."""
+
+    def __init__(self, jobs: int):
+        if jobs < 1:
+            raise ConfigError("--jobs", str(jobs), "need at least 1")
+        self.jobs = jobs
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def run(self, specs, on_start, on_done, tick) -> None:
+        import multiprocessing
+        from multiprocessing.connection import wait
+
+        ctx = multiprocessing.get_context("spawn")
+        pending = list(specs)
+        running: dict = {}  # process sentinel → (process, receiving end, spec)
+
+        def collect(sentinel) -> None:
+            proc, recv, spec = running.pop(sentinel)
+            result = None
+            try:
+                if recv.poll():
+                    result = recv.recv()
+            except (EOFError, OSError):
+                result = None
+            proc.join()
+            recv.close()
+            on_done(spec, result if result is not None else _failed(spec, _exit_reason(proc.pid, proc.exitcode)))
+
+        try:
+            while pending or running:
+                while pending and len(running) < self.jobs:
+                    spec = pending.pop(0)
+                    recv, send = ctx.Pipe(duplex=False)
+                    proc = ctx.Process(target=_local_worker, args=(spec, send), name=f"panda-bench {spec.run_name}")
+                    proc.start()
+                    send.close()
+                    running[proc.sentinel] = (proc, recv, spec)
+                    on_start(spec)
+                for sentinel in wait(list(running), timeout=1.0):
+                    collect(sentinel)
+                tick()
+        except KeyboardInterrupt:
+            # The workers got the same SIGINT: they close their bags (marked failed) and report.
+            deadline = time.monotonic() + 30.0
+            for proc, _, _ in list(running.values()):
+                proc.join(max(0.0, deadline - time.monotonic()))
+                if proc.is_alive():
+                    proc.kill()
+            for sentinel in list(running):
+                collect(sentinel)
+            raise
+
+
+# ---------------------------------------------------------------------------------- ray
+def run_shipped(spec) -> tuple:
+    """A Ray task's body: the run in a temporary folder on the worker, then its bag and logs as bytes.
+
+    Returns (RunResult, {path relative to the output folder: bytes}, host name). metadata.yaml comes last,
+    so a driver interrupted while writing leaves a bag without it, which a resumed study reruns.
+    """
+    import socket
+
+    tmp = Path(tempfile.mkdtemp(prefix="panda-bench-run-"))
+    try:
+        local = replace(spec, out=tmp)
+        result = run_guarded(local)
+        files: dict[str, bytes] = {}
+        for root in (local.bag_path, tmp / "logs" / spec.run_name):
+            paths = sorted(root.rglob("*")) if root.is_dir() else ([root] if root.is_file() else [])
+            for p in sorted(paths, key=lambda p: p.name == "metadata.yaml"):
+                if p.is_file():
+                    files[p.relative_to(tmp).as_posix()] = p.read_bytes()
+        return result, files, socket.gethostname()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_shipped(out: Path, spec, result, files: dict[str, bytes]):
+    """Write a shipped run's files into the driver's output folder; the result then points at them."""
+    for rel, data in files.items():
+        dest = out / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_bytes(data)
+    result.bag = str(spec.bag_path) if spec.bag_path.exists() else ""
+    return result
+
+
+class RayExecutor:
+    """Runs as Ray tasks: on the cluster at ``address``, else on a Ray instance started here with ``jobs`` CPUs."""
+
+    def __init__(self, jobs: int | None, address: str | None):
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("--executor", "ray", "Ray is not installed; install the extra: pip install "
+                                                   "'panda-bench[ray]'") from None
+        self.jobs, self.address = jobs, address
+        self.started = False
+
+    def __enter__(self):
+        import ray
+
+        if not ray.is_initialized():
+            if self.address:
+                ray.init(address=self.address, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(num_cpus=self.jobs or default_jobs(), include_dashboard=False, log_to_driver=False)
+            self.started = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.started:
+            import ray
+
+            ray.shutdown()
+
+    def run(self, specs, on_start, on_done, tick) -> None:
+        import ray
+
+        task = ray.remote(num_cpus=1, max_retries=0)(run_shipped)
+        slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # in flight: what the cluster can run at once
+        pending = list(specs)
+        in_flight: dict = {}  # ObjectRef → spec
+        while pending or in_flight:
+            while pending and len(in_flight) < slots:
+                spec = pending.pop(0)
+                in_flight[task.remote(spec)] = spec
+                on_start(spec)
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
+            for ref in ready:
+                spec = in_flight.pop(ref)
+                try:
+                    result, files, _host = ray.get(ref)
+                    result = write_shipped(spec.out, spec, result, files)
+                except ray.exceptions.RayError as exc:
+                    lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+                    result = _failed(spec, f"Ray task failed: {lines[0] if lines else type(exc).__name__}")
+                on_done(spec, result)
+            tick()

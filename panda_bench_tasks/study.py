@@ -1,0 +1,402 @@
+"""Studies: controllers × tasks × scenarios × seeds, one run each, resumable, spread over executors.
+
+A study file (``config/studies/<name>.yaml``; format in the header of
+``config/studies/paper.yaml``) declares the combinations; :func:`load_study`
+checks it (unknown keys, names and counts are :class:`ConfigError` naming file
+and key), :func:`study_specs` turns it into one :class:`RunSpec` per run with
+an explicit, unique run name, and :func:`run_study` validates every run before
+the first starts, skips the runs whose bags are complete (resume), sends the
+rest to an executor (:mod:`.executors`), keeps ``summary.json``/``summary.md``
+current after every run and shows one progress line for the whole study.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from panda_bench_sim.config import ConfigError, as_str, check_keys, data_dir, load_yaml, resolve_named
+
+STUDY_KEYS = {"description", "controllers", "tasks", "scenarios", "seeds", "plant"}
+CONTROLLER_KEYS = {"controller", "gains", "label"}
+DEFAULT_SCENARIO = "ideal"
+SUITE_STUDY = "paper"  # `panda-bench suite` (and `make bench`) runs config/studies/paper.yaml
+# Configuration keys a rerun may change without changing the bag's payloads (the engines write the
+# same bags) or that name a path on the machine that ran it.
+_RESUME_IGNORED = ("engine",)
+
+
+@dataclass(frozen=True)
+class StudyController:
+    """One controller entry: the controller, its gain file (None: the shipped one) and the label its runs carry."""
+
+    controller: str
+    gains_file: str | None
+    label: str
+
+
+@dataclass
+class Study:
+    source: Path
+    description: str
+    controllers: list[StudyController]
+    tasks: list[str]
+    scenarios: list[str]
+    seeds: list[int]
+    plant: str = "gaz2019"
+
+    @property
+    def name(self) -> str:
+        return self.source.stem
+
+    @property
+    def size(self) -> int:
+        return len(self.controllers) * len(self.tasks) * len(self.scenarios) * len(self.seeds)
+
+
+def known_scenarios() -> list[str]:
+    """Scenario names shipped in ``config/scenarios`` (``ideal`` alone until that folder exists)."""
+    directory = data_dir("config") / "scenarios"
+    names = sorted(p.stem for p in directory.glob("*.yaml")) if directory.is_dir() else []
+    return names or [DEFAULT_SCENARIO]
+
+
+def _names(value, source, key: str, what: str, *, required: bool = True) -> list:
+    if value is None and not required:
+        return []
+    if not isinstance(value, list) or not value:
+        raise ConfigError(source, key, f"expected a non-empty list of {what}, got {value!r}")
+    return value
+
+
+def _relative_file(value: str, source: Path) -> Path | None:
+    """A path written in the study file: relative to the study file's folder (then as given)."""
+    p = Path(value)
+    if p.suffix not in (".yaml", ".yml"):
+        return None
+    for candidate in ((source.parent / p) if not p.is_absolute() else p, p):
+        if candidate.is_file():
+            return candidate.resolve()
+    raise ConfigError(source, value, "file not found (relative paths are relative to the study file)")
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and check a study file given by path or by name (``config/studies/<name>.yaml``)."""
+    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_tasks.task import load_task
+
+    if Path(path).suffix in (".yaml", ".yml") and not Path(path).is_file():
+        raise ConfigError(path, "", "file not found")
+    source = resolve_named("studies", str(path))
+    data = load_yaml(source)
+    check_keys(data, STUDY_KEYS, source)
+    description = as_str(data.get("description", ""), source, "description")
+
+    controllers: list[StudyController] = []
+    raw = data.get("controllers")
+    if raw == "all":  # every built-in controller, in the registry's order
+        raw = list(CONTROLLERS)
+    for i, entry in enumerate(_names(raw, source, "controllers", "controller names (or 'all')")):
+        key = f"controllers[{i}]"
+        if isinstance(entry, str):
+            entry = {"controller": entry}
+        if not isinstance(entry, dict):
+            raise ConfigError(source, key, f"expected a controller name or a mapping, got {entry!r}")
+        check_keys(entry, CONTROLLER_KEYS, source, key + ".")
+        if "controller" not in entry:
+            raise ConfigError(source, key + ".controller", "missing")
+        name = as_str(entry["controller"], source, key + ".controller")
+        if name not in CONTROLLERS:
+            raise ConfigError(source, key + ".controller", f"unknown controller '{name}'; known: {', '.join(CONTROLLERS)}")
+        gains = None
+        if entry.get("gains") is not None:
+            g = as_str(entry["gains"], source, key + ".gains")
+            gains = str(_relative_file(g, source) or resolve_named("controllers", g))
+        label = entry.get("label")
+        if label is None:
+            label = name if gains is None or Path(gains).stem == name else Path(gains).stem
+        label = as_str(label, source, key + ".label")
+        if not label or any(c in label for c in "/\\ ") or label.startswith("."):
+            raise ConfigError(source, key + ".label", f"not usable in a run (folder) name: {label!r}")
+        controllers.append(StudyController(name, gains, label))
+    labels = [c.label for c in controllers]
+    dup = next((lab for lab in labels if labels.count(lab) > 1), None)
+    if dup:
+        raise ConfigError(source, "controllers", f"'{dup}' appears twice; give the entries distinct 'label's")
+
+    tasks = []
+    for i, t in enumerate(_names(data.get("tasks"), source, "tasks", "task names or files")):
+        t = as_str(t, source, f"tasks[{i}]")
+        resolved = _relative_file(t, source)
+        tasks.append(str(resolved) if resolved else t)
+        try:
+            load_task(tasks[-1])
+        except ConfigError as exc:
+            if exc.source.startswith("config/"):  # an unknown name: say where it was written
+                raise ConfigError(source, f"tasks[{i}]", exc.problem) from None
+            raise
+    if len(set(tasks)) != len(tasks):
+        raise ConfigError(source, "tasks", "a task appears twice")
+
+    known = known_scenarios()
+    scenarios = []
+    for i, s in enumerate(_names(data.get("scenarios", [DEFAULT_SCENARIO]), source, "scenarios", "scenario names")):
+        s = as_str(s, source, f"scenarios[{i}]")
+        if s not in known:
+            raise ConfigError(source, f"scenarios[{i}]", f"unknown scenario '{s}'; known: {', '.join(known)}")
+        scenarios.append(s)
+    if len(set(scenarios)) != len(scenarios):
+        raise ConfigError(source, "scenarios", "a scenario appears twice")
+
+    seeds = _seeds(data.get("seeds", 1), source)
+    plant = as_str(data.get("plant", "gaz2019"), source, "plant")
+    plant_file = _relative_file(plant, source)
+    plant = str(plant_file) if plant_file else plant
+    from panda_bench_sim.core import load_preset
+
+    try:
+        load_preset(plant)
+    except ConfigError as exc:
+        if exc.source.startswith("config/"):
+            raise ConfigError(source, "plant", exc.problem) from None
+        raise
+    return Study(source, description, controllers, tasks, scenarios, seeds, plant)
+
+
+def override(study: Study, *, controllers=None, tasks=None, plant=None) -> Study:
+    """The study narrowed or changed from the command line (``suite --controllers/--tasks``, ``--plant``)."""
+    from panda_bench_controllers.registry import CONTROLLERS
+
+    if controllers:
+        for c in controllers:
+            if c not in CONTROLLERS:
+                raise ConfigError("--controllers", c, f"unknown controller; known: {', '.join(CONTROLLERS)}")
+        study = replace(study, controllers=[StudyController(c, None, c) for c in controllers])
+    if tasks:
+        study = replace(study, tasks=list(tasks))
+    if plant:
+        study = replace(study, plant=plant)
+    return study
+
+
+def _seeds(value, source) -> list[int]:
+    """``seeds``: a count N (seeds 0..N-1) or a list of distinct non-negative integers."""
+    if isinstance(value, bool):
+        raise ConfigError(source, "seeds", f"expected a count or a list of integers, got {value!r}")
+    if isinstance(value, int):
+        if value < 1:
+            raise ConfigError(source, "seeds", f"need at least one seed, got {value}")
+        return list(range(value))
+    if not isinstance(value, list) or not value:
+        raise ConfigError(source, "seeds", f"expected a count or a non-empty list of integers, got {value!r}")
+    for i, s in enumerate(value):
+        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+            raise ConfigError(source, f"seeds[{i}]", f"expected a non-negative integer, got {s!r}")
+    if len(set(value)) != len(value):
+        raise ConfigError(source, "seeds", "a seed appears twice")
+    return list(value)
+
+
+def run_name(study: Study, c: StudyController, task: str, scenario: str, seed: int) -> str:
+    """``<label>-<task>[-<plant>][-<scenario>][-s<seed>]``: the scenario unless ideal, the seed unless the
+    study has the single seed 0, so the paper suite keeps its names (``aic-robustness``)."""
+    parts = [c.label, Path(task).stem]
+    if Path(study.plant).stem != "gaz2019":
+        parts.append(Path(study.plant).stem)
+    if scenario != DEFAULT_SCENARIO:
+        parts.append(scenario)
+    if study.seeds != [0]:
+        parts.append(f"s{seed}")
+    return "-".join(parts)
+
+
+def study_specs(study: Study, out: Path, **options):
+    """One RunSpec per combination, in a fixed order (task, scenario, seed, controller), so a study's
+    summary lists its runs the same way whatever executor ran them."""
+    from .launcher import RunSpec
+
+    specs = []
+    for task in study.tasks:
+        for scenario in study.scenarios:
+            for seed in study.seeds:
+                for c in study.controllers:
+                    specs.append(RunSpec(c.controller, task, plant=study.plant, out=out, scenario=scenario, seed=seed,
+                                         name=run_name(study, c, task, scenario, seed), gains_file=c.gains_file,
+                                         **options))
+    return specs
+
+
+# ---------------------------------------------------------------------------------- resume
+def _comparable(config: dict) -> dict:
+    c = {k: v for k, v in config.items() if k not in _RESUME_IGNORED}
+    if isinstance(c.get("controller"), dict):
+        c["controller"] = {k: v for k, v in c["controller"].items() if k != "gains_file"}
+    return json.loads(json.dumps(c, sort_keys=True, default=str))
+
+
+def bag_state(spec, config: dict) -> str:
+    """``new`` (no bag), ``complete`` (closed bag of this configuration whose run completed) or ``incomplete``.
+
+    A bag made with another configuration is a ConfigError: a study never mixes runs of two configurations.
+    """
+    from .bag import read_bag_metadata
+
+    if not spec.bag_path.exists():
+        return "new"
+    recorded, status = read_bag_metadata(spec.bag_path)
+    if recorded is not None and _comparable(recorded) != _comparable(config):
+        changed = sorted(k for k in set(_comparable(recorded)) | set(_comparable(config))
+                         if _comparable(recorded).get(k) != _comparable(config).get(k))
+        raise ConfigError(spec.bag_path, ", ".join(changed) or "config",
+                          "existing bag was made with another configuration; use a new --out for this study")
+    if status is not None and status.get("status") == "completed":
+        return "complete"
+    return "incomplete"
+
+
+# ---------------------------------------------------------------------------------- progress
+class StudyProgress:
+    """One line for the whole study: runs done of total, failures, running, elapsed and estimated time left."""
+
+    def __init__(self, name: str, total: int, skipped: int, quiet: bool, stream=None):
+        self.name, self.total, self.skipped, self.quiet = name, total, skipped, quiet
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.t0 = time.monotonic()
+        self.done = self.failed = self.running = 0
+        self.last = 0.0
+
+    def line(self) -> str:
+        elapsed = time.monotonic() - self.t0
+        todo = self.total - self.skipped
+        left = todo - self.done
+        eta = "—" if self.done == 0 else _clock(elapsed / self.done * left)
+        skipped = f" ({self.skipped} complete before)" if self.skipped else ""
+        return (f"study {self.name}: {self.done + self.skipped}/{self.total} runs done{skipped}, "
+                f"{self.failed} failed, {self.running} running, elapsed {_clock(elapsed)}, ETA {eta}")
+
+    def update(self, force: bool = False) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if not force and now - self.last < (0.5 if self.tty else 10.0):
+            return
+        self.last = now
+        self.stream.write(("\r\033[K" + self.line()) if self.tty else self.line() + "\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        self.update(force=True)
+        if self.tty and not self.quiet:
+            self.stream.write("\n")
+
+
+def _clock(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+# ---------------------------------------------------------------------------------- running
+@dataclass
+class StudyOutcome:
+    results: list = field(default_factory=list)   # RunResult per run, in study order
+    skipped: list[str] = field(default_factory=list)   # runs whose bags were complete before
+    wall_time_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return all(r.status == "completed" for r in self.results)
+
+
+def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local", address: str | None = None,
+              quiet: bool = False, **options) -> StudyOutcome:
+    """Run every run of ``study`` not already complete in ``out``; returns the results in study order.
+
+    Every run is validated before the first one starts (ConfigError), incomplete bags of an earlier attempt
+    are removed and rerun, summary.json/summary.md are rewritten after every finished run.
+    """
+    from .executors import make_executor
+    from .launcher import RunResult, prepare, write_summary
+
+    out = Path(out)
+    specs = study_specs(study, out, quiet=True, **options)
+    states = {}
+    for spec in specs:  # every configuration is checked before the first run starts
+        config = prepare(replace(spec, record=False))
+        states[spec.run_name] = bag_state(spec, config)
+    previous = _previous_results(out)
+    out.mkdir(parents=True, exist_ok=True)
+    by_name: dict[str, RunResult] = {}
+    skipped = [s.run_name for s in specs if states[s.run_name] == "complete"]
+    for name in skipped:
+        by_name[name] = previous.get(name) or _result_from_bag(next(s for s in specs if s.run_name == name))
+    todo = [s for s in specs if states[s.run_name] != "complete"]
+    for spec in todo:
+        if states[spec.run_name] == "incomplete":  # an earlier attempt died or failed: its bag is replaced
+            shutil.rmtree(spec.bag_path) if spec.bag_path.is_dir() else spec.bag_path.unlink()
+            shutil.rmtree(out / "logs" / spec.run_name, ignore_errors=True)
+
+    progress = StudyProgress(study.name, len(specs), len(skipped), quiet)
+    t0 = time.monotonic()
+
+    def ordered():
+        return [by_name[s.run_name] for s in specs if s.run_name in by_name]
+
+    def on_start(spec) -> None:
+        progress.running += 1
+        progress.update(force=progress.tty)
+
+    def on_done(spec, result) -> None:
+        by_name[spec.run_name] = result
+        progress.running -= 1
+        progress.done += 1
+        progress.failed += result.status != "completed"
+        write_summary(out, ordered(), time.monotonic() - t0)
+        progress.update(force=True)
+
+    write_summary(out, ordered(), 0.0)
+    progress.update(force=True)
+    if todo:
+        with make_executor(executor, jobs=jobs, address=address) as ex:
+            ex.run(todo, on_start, on_done, tick=progress.update)
+    progress.finish()
+    wall = time.monotonic() - t0
+    results = ordered()
+    write_summary(out, results, wall)
+    return StudyOutcome(results, skipped, wall)
+
+
+def _previous_results(out: Path) -> dict:
+    from .launcher import RunResult
+
+    try:
+        data = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    known = set(RunResult.__dataclass_fields__)
+    found = {}
+    for d in data.get("runs", []) if isinstance(data, dict) else []:
+        if isinstance(d, dict) and d.get("status") == "completed":
+            try:
+                r = RunResult(**{k: v for k, v in d.items() if k in known})
+            except TypeError:
+                continue
+            r.bag = str(out / r.bag) if r.bag and not Path(r.bag).is_absolute() else r.bag
+            found[r.run] = r
+    return found
+
+
+def _result_from_bag(spec):
+    """A RunResult for a complete bag that summary.json does not list (a summary lost with the interruption)."""
+    from .bag import read_bag_metadata
+    from .launcher import RunResult
+
+    config, status = read_bag_metadata(spec.bag_path)
+    ticks = (status or {}).get("ticks", 0)
+    sim = ticks * (config or {}).get("control_period_ns", 1_000_000) * 1e-9
+    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, "completed", "",
+                     str(spec.bag_path), sim, 0.0, (config or {}).get("engine", spec.engine), 0.0,
+                     scenario=spec.scenario, seed=spec.seed)

@@ -1,0 +1,103 @@
+"""Statistics of repeated runs, checked against hand-computed values on small synthetic tables."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from panda_bench_analysis import stats
+
+FAST = stats.BootstrapSettings(resamples=2000, seed=7)
+
+# A synthetic study table: one metric of three controllers on the same 8 seeds. "slow" is "fast" plus 1 s
+# (plus a little seed noise), "twin" is "fast" plus zero-mean noise: a clear and an unclear difference.
+SEEDS = list(range(8))
+FAST_S = np.array([1.10, 0.95, 1.30, 1.05, 0.90, 1.20, 1.00, 1.15])
+NOISE = np.array([0.03, -0.02, 0.01, -0.04, 0.02, 0.00, -0.01, 0.04])
+TABLE = {"fast": dict(zip(SEEDS, FAST_S)), "slow": dict(zip(SEEDS, FAST_S + 1.0 + NOISE)),
+         "twin": dict(zip(SEEDS, FAST_S + np.array([0.05, -0.05, 0.02, -0.02, 0.04, -0.04, 0.01, -0.01])))}
+
+
+def test_describe_hand_values():
+    d = stats.describe([1.0, 2.0, 3.0, 4.0, 10.0, math.nan], FAST)
+    assert d.n == 5 and d.mean == pytest.approx(4.0) and d.median == pytest.approx(3.0)
+    assert d.std == pytest.approx(math.sqrt(12.5))  # squared deviations 9+4+1+0+36 over n-1 = 4
+    assert d.ci_low < 4.0 < d.ci_high
+
+
+def test_bootstrap_interval_contains_known_mean_and_is_reproducible():
+    rng = np.random.default_rng(3)
+    x = 5.0 + rng.normal(0.0, 1.0, 30)
+    d = stats.describe(x, FAST)
+    assert d.ci_low < 5.0 < d.ci_high
+    assert d.ci_high - d.ci_low < 1.5  # 95 % of a mean of 30 N(0,1): about ±0.36·2
+    assert stats.describe(x, FAST) == d  # stated seed: the same interval every time
+    other = stats.describe(x, stats.BootstrapSettings(resamples=2000, seed=8))
+    assert (other.ci_low, other.ci_high) != (d.ci_low, d.ci_high)
+    # scipy's own call with the same settings gives the same bounds
+    ref = sps.bootstrap((x,), np.mean, n_resamples=2000, method="BCa", confidence_level=0.95,
+                        random_state=np.random.default_rng(7)).confidence_interval
+    assert (d.ci_low, d.ci_high) == pytest.approx((ref.low, ref.high))
+
+
+def test_single_sample_and_constant_sample():
+    one = stats.describe([2.5], FAST)
+    assert one.n == 1 and one.mean == 2.5 and math.isnan(one.ci_low) and math.isnan(one.ci_high)
+    const = stats.describe([0.5] * 6, FAST)
+    assert (const.ci_low, const.ci_high) == (0.5, 0.5)
+    assert stats.describe([], FAST).n == 0
+
+
+def test_wilson_hand_values():
+    # z = 1.959964: centre (0.8 + z²/20)/(1 + z²/10) = 0.716740, half-width
+    # z/(1 + z²/10)·sqrt(0.8·0.2/10 + z²/400) = 0.226578
+    r = stats.wilson(8, 10)
+    assert r.rate == 0.8
+    assert (r.ci_low, r.ci_high) == pytest.approx((0.490162, 0.943318), abs=1e-6)
+    full = stats.wilson(20, 20)
+    assert full.ci_high == pytest.approx(1.0) and full.ci_low == pytest.approx(20 / (20 + 1.959964 ** 2), abs=1e-6)
+    assert math.isnan(stats.wilson(0, 0).ci_low)
+
+
+def test_holm_hand_values():
+    # sorted 0.01, 0.03, 0.04 times 3, 2, 1 -> 0.03, 0.06, 0.04 -> monotone 0.03, 0.06, 0.06
+    adj = stats.holm([0.01, 0.04, 0.03, math.nan])
+    assert adj[:3] == pytest.approx([0.03, 0.06, 0.06]) and math.isnan(adj[3])
+    assert stats.holm([0.6, 0.9]) == pytest.approx([1.0, 1.0])  # capped at 1
+
+
+def test_rank_biserial_hand_value():
+    # differences 1, 2, -3, 4 -> ranks 1, 2, 3, 4; R+ = 7, R- = 3 -> (7 - 3)/10
+    p = stats.paired([2.0, 4.0, 0.0, 9.0], [1.0, 2.0, 3.0, 5.0], FAST)
+    assert p.rank_biserial == pytest.approx(0.4) and p.mean_difference == pytest.approx(1.0)
+
+
+def test_paired_comparisons_on_the_synthetic_table():
+    keys, fast, slow = stats.pairs_by_key(TABLE["fast"], TABLE["slow"])
+    assert keys == SEEDS
+    clear = stats.paired(fast, slow, FAST)
+    assert clear.n == 8 and clear.mean_difference == pytest.approx(-1.0 - NOISE.mean())
+    assert clear.diff_ci_high < 0 and stats.direction(clear.diff_ci_low, clear.diff_ci_high) == "a < b"
+    assert clear.rank_biserial == -1.0
+    ref = sps.wilcoxon(fast, slow)  # the same arrays through scipy directly
+    assert clear.p_value == pytest.approx(ref.pvalue) and clear.statistic == pytest.approx(ref.statistic)
+
+    _, f2, twin = stats.pairs_by_key(TABLE["fast"], TABLE["twin"])
+    unclear = stats.paired(f2, twin, FAST)
+    assert unclear.diff_ci_low < 0 < unclear.diff_ci_high
+    assert stats.direction(unclear.diff_ci_low, unclear.diff_ci_high) == "unclear"
+    assert unclear.p_value == pytest.approx(sps.wilcoxon(f2, twin).pvalue)
+    assert unclear.p_value > 0.5 > clear.p_value
+
+    adj = stats.holm([clear.p_value, unclear.p_value])
+    assert adj[0] == pytest.approx(min(1.0, 2 * clear.p_value))
+
+
+def test_paired_drops_incomplete_pairs_and_handles_ties():
+    p = stats.paired([1.0, math.nan, 3.0], [1.0, 2.0, 3.0], FAST)
+    assert p.n == 2 and p.p_value == 1.0 and p.mean_difference == 0.0
+    with pytest.raises(ValueError):
+        stats.paired([1.0], [1.0, 2.0])
+    assert stats.direction(math.nan, math.nan) == "no interval"

@@ -1,0 +1,195 @@
+"""Studies (issue 13): the file format, resume, local worker processes, a real local Ray instance."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from panda_bench_sim.config import ConfigError
+from panda_bench_tasks.study import known_scenarios, load_study, run_study, study_specs
+
+REPO = Path(__file__).resolve().parent.parent
+# Timing fields differ between any two executions; everything else in summary.json must not.
+WALL_CLOCK_FIELDS = {"wall_time_s", "run_wall_s", "real_time_factor", "real_time_factor_with_startup"}
+
+
+def write_study(tmp_path: Path, text: str, name: str = "study.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def cli(*args, timeout=300) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def payload_hashes(out: Path) -> dict[str, str]:
+    """run → SHA-256 over every message's topic, log time and payload, in file order."""
+    hashes = {}
+    for mcap in sorted(out.glob("*/*.mcap")):
+        h = hashlib.sha256()
+        with mcap.open("rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+                h.update(channel.topic.encode())
+                h.update(message.log_time.to_bytes(8, "little"))
+                h.update(message.data)
+        hashes[mcap.parent.name] = h.hexdigest()
+    return hashes
+
+
+def comparable_summary(out: Path) -> list[dict]:
+    runs = json.loads((out / "summary.json").read_text())["runs"]
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS} for r in runs]
+
+
+# ---------------------------------------------------------------------------------- the file format
+GOOD = "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseeds: 3\n"
+
+
+@pytest.mark.parametrize("text, key, problem", [
+    (GOOD + "repeats: 2\n", "repeats", "unknown key"),
+    ("controllers: [aic, pid9000]\ntasks: [robustness]\n", "controllers[1].controller", "unknown controller 'pid9000'"),
+    (GOOD + "scenarios: [ideal, on_the_moon]\n", "scenarios[1]", "unknown scenario 'on_the_moon'"),
+    ("controllers: [aic]\ntasks: [robustness]\nseeds: 0\n", "seeds", "at least one seed"),
+    ("controllers: [aic]\ntasks: [robustness]\nseeds: []\n", "seeds", "non-empty list"),
+    ("controllers: [aic]\ntasks: [robustness]\nseeds: [1, 1]\n", "seeds", "appears twice"),
+    ("controllers: [aic]\ntasks: [robustness]\nseeds: [0, -3]\n", "seeds[1]", "non-negative"),
+    ("controllers: [aic]\ntasks: [no_such_task]\n", "tasks[0]", "unknown tasks name"),
+    ("controllers: []\ntasks: [robustness]\n", "controllers", "non-empty list"),
+    ("controllers: [{controller: aic, gain: x.yaml}]\ntasks: [robustness]\n", "controllers[0].gain", "unknown key"),
+    ("controllers: [aic, aic]\ntasks: [robustness]\n", "controllers", "appears twice"),
+])
+def test_bad_study_files_name_file_and_key(tmp_path, text, key, problem):
+    path = write_study(tmp_path, text)
+    with pytest.raises(ConfigError) as err:
+        load_study(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: {key}: ") and problem in message and "\n" not in message
+
+
+def test_bad_study_stops_before_any_run_with_one_line(tmp_path):
+    path = write_study(tmp_path, "controllers: [aic]\ntasks: [robustness]\nseeds: 0\n")
+    result = cli("study", str(path), "--out", str(tmp_path / "out"), "--engine", "inprocess")
+    assert result.returncode == 2
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(path) in lines[0] and "seeds" in lines[0], result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_study_runs_are_every_combination_with_unique_names(tmp_path):
+    gains = tmp_path / "soft.yaml"
+    gains.write_text((REPO / "config/controllers/aic.yaml").read_text())
+    path = write_study(tmp_path, "controllers: [aic, {controller: aic, gains: soft.yaml}]\n"
+                                 "tasks: [pick_and_place, robustness]\nseeds: [4, 9]\n")
+    study = load_study(path)
+    assert [c.label for c in study.controllers] == ["aic", "soft"]
+    specs = study_specs(study, tmp_path / "out")
+    assert len(specs) == study.size == 8
+    assert len({s.run_name for s in specs}) == 8
+    assert {s.seed for s in specs} == {4, 9} and {s.gains_file for s in specs} == {None, str(gains.resolve())}
+    assert "soft-robustness-s9" in {s.run_name for s in specs}
+
+
+def test_the_paper_study_keeps_the_suites_run_names():
+    study = load_study("paper")
+    names = {s.run_name for s in study_specs(study, Path("results"))}
+    assert {"aic-robustness", "joint_position_controller-pick_and_place"} <= names
+    assert study.scenarios == ["ideal"] and study.seeds == [0]
+
+
+def test_shipped_studies_load():
+    for path in sorted((REPO / "config/studies").glob("*.yaml")):
+        assert load_study(path).size >= 1
+
+
+# ---------------------------------------------------------------------------------- executors
+def small_study(tmp_path: Path) -> Path:
+    """2 controllers × 2 scenarios (ideal plus one other, where the scenarios exist) × 3 seeds."""
+    scenarios = known_scenarios()
+    other = next((s for s in ("realistic", "sensor_noise") if s in scenarios), None)
+    listed = ["ideal"] + ([other] if other else [])
+    return write_study(tmp_path, f"controllers: [aic, joint_position_controller]\ntasks: [robustness]\n"
+                                 f"scenarios: [{', '.join(listed)}]\nseeds: 3\n")
+
+
+@pytest.fixture(scope="module")
+def local_study(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("local")
+    study = load_study(small_study(tmp))
+    outcome = run_study(study, tmp / "out", jobs=2, executor="local", quiet=True, duration=0.3, engine="inprocess")
+    return study, tmp / "out", outcome
+
+
+def test_local_executor_runs_every_run_in_worker_processes(local_study):
+    study, out, outcome = local_study
+    assert outcome.ok and len(outcome.results) == study.size
+    pids = {(out / "logs" / r.run / "worker.pid").read_text() for r in outcome.results}
+    assert len(pids) == study.size and str(os.getpid()) not in {p.strip() for p in pids}
+    assert len(payload_hashes(out)) == study.size
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["run"] for r in summary["runs"]] == [s.run_name for s in study_specs(study, out)]
+    assert {(r["scenario"], r["seed"]) for r in summary["runs"]} == {(s, k) for s in study.scenarios for k in range(3)}
+
+
+def test_ray_executor_gives_the_same_bags_and_summary(local_study, tmp_path):
+    import ray  # part of the test extra (pip install '.[test]')
+
+    study, local_out, _ = local_study
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        outcome = run_study(study, tmp_path / "ray", executor="ray", quiet=True, duration=0.3, engine="inprocess")
+    finally:
+        ray.shutdown()
+    assert outcome.ok
+    assert payload_hashes(tmp_path / "ray") == payload_hashes(local_out)
+    assert comparable_summary(tmp_path / "ray") == comparable_summary(local_out)
+
+
+def test_killed_worker_fails_only_its_run_and_a_rerun_completes_it(tmp_path):
+    path = write_study(tmp_path, "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseeds: 2\n")
+    out = tmp_path / "out"
+    args = ("study", str(path), "--out", str(out), "--jobs", "2", "--engine", "inprocess", "--duration", "8",
+            "--no-report")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    victim = "aic-robustness-s1"
+    pid_file = out / "logs" / victim / "worker.pid"
+    deadline = time.monotonic() + 120
+    while not (pid_file.is_file() and pid_file.read_text().strip()):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    os.kill(int(pid_file.read_text()), signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 1, stderr
+    status = {r["run"]: (r["status"], r["reason"]) for r in json.loads((out / "summary.json").read_text())["runs"]}
+    assert status.pop(victim)[1].endswith("was killed by SIGKILL before the run finished")
+    assert {s for s, _ in status.values()} == {"completed"} and len(status) == 3
+    before = {name: (out / name / "metadata.yaml").stat().st_mtime_ns for name in status}
+
+    again = cli(*args)
+    assert again.returncode == 0, again.stderr
+    assert "(3 complete before, 0 failed)" in again.stdout
+    summary = json.loads((out / "summary.json").read_text())["runs"]
+    assert [r["status"] for r in summary] == ["completed"] * 4
+    assert {name: (out / name / "metadata.yaml").stat().st_mtime_ns for name in status} == before  # not rerun
+    assert (out / victim / "metadata.yaml").is_file()
+
+
+def test_parallel_graph_runs_complete(tmp_path):
+    """Two real node graphs at once (--jobs 2), each on the ROS domain its launcher reserved."""
+    path = write_study(tmp_path, "controllers: [aic, mrac]\ntasks: [pick_and_place]\n")
+    result = cli("study", str(path), "--out", str(tmp_path / "out"), "--jobs", "2", "--duration", "0.3",
+                 "--no-report", "--quiet", timeout=400)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert len(payload_hashes(tmp_path / "out")) == 2
