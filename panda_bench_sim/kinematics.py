@@ -96,6 +96,19 @@ class Kinematics:
             robot = ET.parse(path).getroot()
         except (ET.ParseError, OSError) as exc:
             raise ValueError(f"{path}: cannot read URDF: {exc}") from None
+        return cls._from_robot(robot, path)
+
+    @classmethod
+    def from_string(cls, text: str, source: str = "robot_description") -> "Kinematics":
+        """As :meth:`from_urdf`, from URDF text (a recorded ``robot_description``); ``source`` names it in errors."""
+        try:
+            robot = ET.fromstring(text)
+        except ET.ParseError as exc:
+            raise ValueError(f"{source}: cannot read URDF: {exc}") from None
+        return cls._from_robot(robot, source)
+
+    @classmethod
+    def _from_robot(cls, robot: ET.Element, path) -> "Kinematics":
         joints = []
         for el in robot.iter("joint"):
             name = el.get("name", "")
@@ -199,6 +212,10 @@ class Kinematics:
             T[:, 3, 3] = 1.0
             out[link] = T
         return out
+
+    def parent_links(self) -> dict[str, str]:
+        """``{link: parent link}`` for every link but the root, in tree order (a parent before its children)."""
+        return {link: self._by_child[link].parent for link in self.link_names if link != self.root}
 
     # ------------------------------------------------------------------ single configuration
     def link_frames(self, q) -> dict[str, np.ndarray]:

@@ -514,6 +514,12 @@ def cmd_analyze(args) -> int:
                         + (["--params", str(args.params)] if args.params else []))
 
 
+def cmd_export(args) -> int:
+    from panda_bench_analysis.export import main as export_main
+
+    return export_main([str(args.run), "--out", str(args.out), "--rate", repr(args.rate)])
+
+
 def cmd_replay(args) -> int:
     from panda_bench_analysis.replay import replay
 
@@ -556,6 +562,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID to publish on (default: the environment's)")
     p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("export", help="copy a run bag with /tf, /robot_description and push markers for Foxglove/RViz")
+    p.add_argument("run", type=Path, help="run bag directory")
+    p.add_argument("--out", type=Path, required=True, help="folder for the exported bag (OUT/<run name>/)")
+    p.add_argument("--rate", type=float, default=100.0, help="/tf rate in Hz (default 100)")
+    p.set_defaults(func=cmd_export)
     return parser
 
 
