@@ -20,3 +20,8 @@ analysis:                     # how the analysis applies the metrics
   min_step_rad: 0.05          # relative metrics (rise, 2 % settling, overshoot) only for joints moving at least this, rad
   ee_link: panda_link8        # end-effector frame for the Cartesian metrics (the flange)
   figure_dpi: 100             # resolution of the report's PNG figures
+
+statistics:                   # intervals over repeated runs (a study's seeds), panda_bench_analysis/stats.py
+  confidence: 0.95            # of every interval (bootstrap of means and paired differences, Wilson for rates)
+  resamples: 10000            # bootstrap resamples (scipy.stats.bootstrap, BCa)
+  seed: 12345                 # of the bootstrap's generator, so the same results give the same intervals

@@ -36,6 +36,7 @@ from panda_bench_sim.config import ConfigError, as_float, as_str, check_keys, da
 from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
 
 from . import metrics as m
+from . import stats
 from .bag import Disturbance, Results, RunData
 
 __all__ = ["AnalysisParameters", "load_parameters", "Segment", "RunAnalysis", "SuiteAnalysis", "goal_segments",
@@ -68,11 +69,13 @@ class AnalysisParameters:
     ee_link: str
     figure_dpi: float
     source: str = ""
+    statistics: stats.BootstrapSettings = stats.DEFAULT  # intervals over repeated runs (section "statistics")
 
     def as_dict(self) -> dict:
         out = self.metrics.as_dict()
         out.update(rise_low=self.rise_low, rise_high=self.rise_high, min_step_rad=self.min_step_rad,
                    ee_link=self.ee_link, figure_dpi=self.figure_dpi)
+        out.update({f"statistics.{k}": v for k, v in self.statistics.as_dict().items()})
         return out
 
 
@@ -85,9 +88,12 @@ def _section(data: dict, key: str, source) -> dict:
     return value
 
 
-def _read_parameter_file(path: Path) -> tuple[dict, dict]:
+_STATISTICS_KEYS = {"confidence", "resamples", "seed"}
+
+
+def _read_parameter_file(path: Path) -> tuple[dict, dict, dict]:
     data = load_yaml(path)
-    check_keys(data, {"metrics", "analysis"}, path)
+    check_keys(data, {"metrics", "analysis", "statistics"}, path)
     metric_fields = {f.name: f for f in fields(m.MetricParameters)}
     mp = _section(data, "metrics", path)
     check_keys(mp, metric_fields, path, "metrics.")
@@ -107,7 +113,18 @@ def _read_parameter_file(path: Path) -> tuple[dict, dict]:
             avalues[k] = as_str(v, path, f"analysis.{k}")
         else:
             avalues[k] = as_float(v, path, f"analysis.{k}", min_value=0.0)
-    return values, avalues
+    sp = _section(data, "statistics", path)
+    check_keys(sp, _STATISTICS_KEYS, path, "statistics.")
+    svalues = {}
+    for k, v in sp.items():
+        if k == "confidence":
+            svalues[k] = as_float(v, path, "statistics.confidence", min_value=0.0, exclusive_min=True, max_value=0.999)
+        elif isinstance(v, bool) or not isinstance(v, int) or v < (100 if k == "resamples" else 0):
+            raise ConfigError(path, f"statistics.{k}", f"expected an integer >= {100 if k == 'resamples' else 0}, "
+                                                      f"got {v!r}")
+        else:
+            svalues[k] = v
+    return values, avalues, svalues
 
 
 def load_parameters(path=None) -> AnalysisParameters:
@@ -116,20 +133,22 @@ def load_parameters(path=None) -> AnalysisParameters:
     Unknown keys and bad values raise :class:`ConfigError` naming file and key.
     """
     default = data_dir("config") / DEFAULT_PARAMETERS
-    mv, av = _read_parameter_file(default)
+    mv, av, sv = _read_parameter_file(default)
     metric_names = {f.name for f in fields(m.MetricParameters)}
     missing = sorted((metric_names - set(mv)) | (set(_ANALYSIS_KEYS) - set(av)))
     if missing:
         raise ConfigError(default, missing[0], "missing (the shipped defaults must list every parameter)")
     source = str(default)
     if path is not None:
-        umv, uav = _read_parameter_file(Path(path))
+        umv, uav, usv = _read_parameter_file(Path(path))
         mv.update(umv)
         av.update(uav)
+        sv.update(usv)
         source = f"{path} (over {default})"
     if not 0.0 <= av["rise_low"] < av["rise_high"] <= 1.0:
         raise ConfigError(source, "analysis.rise_low", "need 0 <= rise_low < rise_high <= 1")
-    return AnalysisParameters(metrics=m.MetricParameters(**mv), source=source, **av)
+    return AnalysisParameters(metrics=m.MetricParameters(**mv), source=source,
+                              statistics=stats.BootstrapSettings(**sv), **av)
 
 
 # ---------------------------------------------------------------------------------- units and definitions

@@ -216,14 +216,67 @@ def fig_comparison(suite: SuiteAnalysis, path: Path, dpi: float) -> Path | None:
     return path
 
 
+def fig_intervals(st, group: tuple[str, str], path: Path, dpi: float) -> Path | None:
+    """One task × scenario of a study: per controller the seeds' values (box and points) and the mean with its
+    bootstrap interval, for the metrics of the comparison chart."""
+    from .study_stats import FIGURE_METRICS, _value, display
+
+    task, scen = group
+    ctrls = [c for c in st.controllers if (c, task, scen) in st.values]
+    if not ctrls:
+        return None
+    plt = _pyplot()
+    by_key = {(d["controller"], d["metric"]): d for d in st.descriptions if (d["task"], d["scenario"]) == group}
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.07, top=0.9, hspace=0.25, wspace=0.28)
+    x = np.arange(len(ctrls))
+    for ax, (key, label) in zip(axes.flat, FIGURE_METRICS):
+        samples = [[v for v in (_value(ra, key) for ra in st.values[(c, task, scen)].values()) if math.isfinite(v)]
+                   for c in ctrls]
+        filled = [i for i, s in enumerate(samples) if s]
+        if filled:
+            ax.boxplot([samples[i] for i in filled], positions=x[filled], widths=0.5, showfliers=False,
+                       medianprops=dict(color="tab:orange"), boxprops=dict(color="0.5"),
+                       whiskerprops=dict(color="0.5"), capprops=dict(color="0.5"))
+        for i in filled:
+            jitter = (np.arange(len(samples[i])) - (len(samples[i]) - 1) / 2) * min(0.3 / max(len(samples[i]), 1), 0.03)
+            ax.plot(x[i] + jitter, samples[i], ".", color="0.35", ms=3)
+            d = by_key.get((ctrls[i], key))
+            if d is not None and math.isfinite(d["ci_low"]):
+                ax.errorbar(x[i] + 0.3, d["mean"], yerr=[[d["mean"] - d["ci_low"]], [d["ci_high"] - d["mean"]]],
+                            fmt="o", color="tab:blue", ms=4, capsize=3)
+        ax.set_xticks(x, [display(c) for c in ctrls], fontsize=8)
+        ax.set_xlim(-0.5, len(ctrls) - 0.5)
+        ax.set_ylabel(label, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+        positive = [v for s in samples for v in s if v > 0]
+        if positive and len(positive) == sum(len(s) for s in samples) and max(positive) / min(positive) > 50:
+            ax.set_yscale("log")
+    seeds = st.seeds[group]
+    fig.suptitle(f"Task {task}, scenario {scen}: {len(seeds)} seed(s) per controller — box: quartiles of the seeds "
+                 f"(dots), orange: median; blue: mean with its {st.settings.confidence:.0%} bootstrap interval",
+                 fontsize=10)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
-    """All figures; returns {"comparison": Path|None, run name: {"positions", "efforts", "disturbances"}}."""
+    """All figures; returns {"comparison": Path|None, "intervals": {(task, scenario): Path},
+    id(run analysis): {"positions", "efforts", "disturbances"}} — the per-run figures for
+    :func:`.study_stats.figure_runs` only (one seed of each controller, task and scenario in a study)."""
+    from .study_stats import figure_runs, study_stats
+
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
-    out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison.png", dpi)}
+    out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison.png", dpi), "intervals": {}}
+    st = study_stats(suite)
+    if st.repeated:
+        for task, scen in st.groups:
+            out["intervals"][(task, scen)] = fig_intervals(st, (task, scen), fig_dir / _safe(f"intervals_{task}_{scen}.png"), dpi)
     used: set[str] = set()
-    for ra in suite.runs:
+    for ra in figure_runs(suite):
         stem = _safe(ra.name)
         k = 2
         while stem in used:

@@ -9,15 +9,17 @@ Writes into the output directory (default ``RESULTS_DIR/report``):
   figures (joint positions against the reference, efforts, push responses,
   comparison charts), our results beside the paper's findings point by point,
   and the metric definitions with every parameter value;
-* ``metrics.json`` (everything), ``metrics_long.csv`` (every number, one per
-  row: run, scope, index, joint, metric, value, unit), ``runs.csv``,
-  ``controllers.csv`` and ``paper_tables.csv``.
+* ``metrics.json`` (everything), ``statistics.json`` (intervals and paired
+  tests over seeds), ``metrics_long.csv`` (every number, one per row: run,
+  scope, index, joint, metric, value, unit), ``runs.csv``, ``controllers.csv``
+  and ``paper_tables.csv``.
 """
 from __future__ import annotations
 
 import argparse
 import base64
 import html
+import json
 import sys
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -28,7 +30,8 @@ from panda_bench_sim.config import ConfigError
 from .analysis import DEFINITIONS, SuiteAnalysis, analyze_results, load_parameters
 from .bag import BagError, load_results
 from .figures import write_figures
-from .tables import (PAPER_TABLE, Table, _label, comparison_table, controller_tables, fmt, jitter_table,
+from .study_stats import comparison_tables, description_tables, figure_runs, study_stats
+from .tables import (PAPER_TABLE, Table, _jsonable, _label, comparison_table, controller_tables, fmt, jitter_table,
                      paper_comparison, paper_tables, push_table, runs_table, segment_table, write_machine_readable)
 
 __all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures", "paper_comparison"]
@@ -128,6 +131,10 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     out.mkdir(parents=True, exist_ok=True)
     figs = write_figures(suite, out / "figures")
     files = write_machine_readable(suite, out)
+    st = study_stats(suite)
+    stats_file = out / "statistics.json"
+    stats_file.write_text(json.dumps(_jsonable(st.as_dict()), indent=1, allow_nan=False) + "\n")
+    files.append(stats_file)
     res = suite.results
     doc = Doc()
     title = "panda bench — controller benchmark report"
@@ -178,6 +185,31 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         if figs.get("comparison"):
             doc.fig(Figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
                                                "push response, one bar per task"))
+    doc.h(3, "4.1 Statistics over repeated runs (seeds)")
+    if not st.repeated:
+        doc.p("Every controller ran each task and scenario once (one seed): the numbers in this report are single "
+              "samples, so no intervals are shown. A study with several seeds (config/studies/, `seeds: N`) gives "
+              "means, medians, confidence intervals and paired tests here.")
+    else:
+        b = st.settings
+        doc.p(f"Per task and scenario, each controller's runs over the seeds: n, mean, median, sample standard "
+              f"deviation and the {b.confidence:.0%} bootstrap interval of the mean (scipy.stats.bootstrap, "
+              f"{b.method}, {b.resamples} resamples, seed {b.seed}); rates (moves reached, pushes recovered) with "
+              "Wilson score intervals. Completed runs only.")
+        for t in description_tables(st):
+            doc.table(t)
+        for (task, scen), path in figs.get("intervals", {}).items():
+            if path:
+                doc.fig(Figure(path, f"Task {task}, scenario {scen}: every seed's value per controller (box, dots) "
+                                     f"and the mean with its {b.confidence:.0%} bootstrap interval"))
+        doc.h(3, "4.2 Pairwise comparisons on the same seeds")
+        doc.p("Each pair of controllers on the seeds both ran (paired): mean difference A − B and matched-pairs "
+              "rank-biserial correlation, each with a paired bootstrap interval, the Wilcoxon signed-rank test "
+              "(two-sided) and its p-value Holm-adjusted over the pairs of the same metric, task and scenario. "
+              "'interval says' reads the interval of A − B: lower / higher where it excludes 0, 'unclear' where it "
+              "does not.")
+        for t in comparison_tables(st):
+            doc.table(t)
 
     doc.h(2, "5. Robustness: the paper's Table 1 and Table 2")
     doc.p("'force applied at' = onset of each push (sim time, s); 'response time' = push duration + recovery time "
@@ -189,7 +221,11 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         doc.table(Table(pt.headers, pt.rows, "every push in detail"))
 
     doc.h(2, "6. Figures per run")
-    for ra in suite.runs:
+    drawn = figure_runs(suite)
+    if len(drawn) < len(suite.runs):
+        doc.p(f"{len(drawn)} of {len(suite.runs)} runs: the lowest seed of each controller, task and scenario (and "
+              "every run that did not complete); the other seeds are in section 4.1's interval figures and tables.")
+    for ra in drawn:
         f = figs[id(ra)]
         doc.h(3, f"{_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
         doc.fig(Figure(f["positions"], f"{ra.name}: joint positions (blue) against the reference (dashed); grey "
@@ -203,6 +239,15 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     doc.h(2, "7. Our results beside the paper")
     doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Verdicts are computed from the numbers above "
           "(completed runs only); 'why' names what differs between their setup and ours.")
+    if st.repeated:
+        doc.p(f"With repeated runs each comparative claim is judged on its {st.settings.confidence:.0%} interval: "
+              "paired differences between two controllers on the same task, scenario and seed (pooled over all "
+              "of them), Wilson intervals for rates, bootstrap intervals for the response times. 'agrees' only "
+              "where the interval excludes the other answer, 'disagrees' where it excludes the claim, "
+              "'inconclusive' where it contains both.")
+    else:
+        doc.p("The runs are single samples (one seed each): the verdicts compare single numbers, without "
+              "intervals, and say nothing about how sure they are.")
     doc.table(paper_comparison(suite))
 
     doc.h(2, "8. Metric definitions and parameters")

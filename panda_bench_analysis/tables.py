@@ -235,7 +235,14 @@ def _mean(suite, ctrl, key) -> float:
 
 
 def paper_comparison(suite: SuiteAnalysis) -> Table:
-    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs): verdict and why."""
+    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs): verdict and why.
+
+    With repeated runs (several seeds) a comparative claim's verdict comes from its confidence interval
+    (:func:`.study_stats.claim_evidence`): "agrees" only where the interval excludes the other answer.
+    """
+    from .study_stats import claim_evidence, judge
+
+    evidence = claim_evidence(suite)
     groups = suite.by_controller(completed_only=True)
     present = set(groups)
     plants = sorted({ra.run.plant for ra in suite.runs})
@@ -263,6 +270,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  + " miss some poses",
                  f"'reached' = every joint within {suite.params.metrics.abs_band_rad} rad of the target until the "
                  "segment ends — a stricter, measured criterion than the paper's visual check; " + plant_note])
+    rows[-1] = judge(rows[-1], evidence, "accuracy")
 
     # 2. basic controllers take the same time to reach
     ttr = {c: _mean(suite, c, "time_to_reach_mean_s") for c in BASIC if c in present}
@@ -284,6 +292,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  verdict, f"reference profile(s): {', '.join(profiles)} — with a smooth (quintic) reference the time "
                  "to reach is set by the move time for any controller that tracks it, with steps it is each loop's "
                  "bandwidth; same = spread ≤ 20 % of the mean (or 0.1 s)"])
+    rows[-1] = judge(rows[-1], evidence, "basic_same_time")
 
     # 3. jitter of the basic controllers
     tv = {c: _mean(suite, c, "tv_rate_Nm_s") for c in BASIC if c in present}
@@ -309,6 +318,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  effort_note + "; the effort controller is the open-loop inverse dynamics of a smooth reference, so "
                  "its torque is smooth by construction; our plant has no sensor noise, so PID chatter can only come "
                  "from the loop itself (derivative kicks, saturation), gains from config/controllers"])
+    rows[-1] = judge(rows[-1], evidence, "basic_jitter")
 
     # 4. MRAC faster than AIC
     a_t, m_t = _mean(suite, "aic", "time_to_reach_mean_s"), _mean(suite, "mrac", "time_to_reach_mean_s")
@@ -323,6 +333,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, REFERENCE §8), which "
                  "alone gives 30 s vs 20 s; here every controller gets the same schedule, so the cycle time is fixed "
                  "by the task and the time to reach each pose is the fair comparison"])
+    rows[-1] = judge(rows[-1], evidence, "mrac_faster")
 
     # 5. MRAC jitters more than AIC, joint 2 worst
     a_tv, m_tv = _mean(suite, "aic", "tv_rate_Nm_s"), _mean(suite, "mrac", "tv_rate_Nm_s")
@@ -339,6 +350,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     rows.append(["MRAC jitters much more than AIC (joint 2 worst)", ours, verdict,
                  effort_note + "; MRAC's adaptive gains grow with the running error sums (reference code's quirks "
                  "kept, REFERENCE §7), gains as in the reference code unless config/controllers says otherwise"])
+    rows[-1] = judge(rows[-1], evidence, "mrac_jitter")
 
     # 6. AIC reacts more smoothly to the force
     def push_mean(ctrl, key, scope="all"):
@@ -358,6 +370,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     rows.append(["AIC reacts more smoothly to the force than MRAC", ours, verdict,
                  "'smoothly' measured as the torque's total variation in the push window; the push is the task's "
                  "(link, magnitude, duration), the same for every controller"])
+    rows[-1] = judge(rows[-1], evidence, "aic_smoother_push")
 
     # 7. response times
     parts, agree, n = [], 0, 0
@@ -386,6 +399,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion and stays; the paper read "
                  "the time off plots of an instantaneous force of unknown size, so only the order of magnitude and "
                  "the ranking are comparable; " + plant_note + baseline_note])
+    rows[-1] = judge(rows[-1], evidence, "response_times")
 
     # 8. force timing
     times = sorted({tuple(round(d["t_on"], 3) for d in ra.metrics["disturbances"]) for ras in groups.values()

@@ -299,7 +299,7 @@ def test_machine_readable_outputs(report):
         rows = list(csv.DictReader(f))
     keys = {(r["run"], r["scope"], r["metric"]) for r in rows}
     params = {r["metric"]: r["value"] for r in rows if r["scope"] == "parameter"}
-    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 15
+    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 19
     for metric in ["time_to_reach_s", "rise_time_s", "settling_time_rel_s", "overshoot_pct",
                    "steady_state_error_rad", "iae_rad_s", "ise_rad2_s", "itae_rad_s2", "rmse_rad"]:
         assert ("position_push", "segment", metric) in keys

@@ -101,3 +101,73 @@ def test_paired_drops_incomplete_pairs_and_handles_ties():
     with pytest.raises(ValueError):
         stats.paired([1.0], [1.0, 2.0])
     assert stats.direction(math.nan, math.nan) == "no interval"
+
+
+# ---------------------------------------------------------------------------------- claims judged on intervals
+class _Run:
+    def __init__(self, controller, seed, task="robustness", scenario="realistic"):
+        self.controller, self.task, self.plant, self.run_status = controller, task, "gaz2019", "completed"
+        self.config = {"seed": seed, "scenario": {"name": scenario}, "controller": {"name": controller}}
+
+
+class _RunAnalysis:
+    def __init__(self, controller, seed, **summary):
+        self.run = _Run(controller, seed)
+        base = {"moves": 20, "moves_reached": 20, "pushes": 0, "pushes_recovered": 0}
+        self.metrics = {"summary": {**base, **summary}, "disturbances": []}
+
+
+class _Suite:
+    """The slice of SuiteAnalysis the study statistics read: completed runs grouped by controller, parameters."""
+
+    def __init__(self, runs):
+        self.runs = runs
+        self.params = type("P", (), {"statistics": FAST})()
+
+    def by_controller(self, completed_only=False):
+        out = {}
+        for ra in self.runs:
+            out.setdefault(ra.run.controller, []).append(ra)
+        return out
+
+
+def _suite(mrac_offset: float, seeds=SEEDS) -> _Suite:
+    runs = []
+    for k in seeds:
+        runs.append(_RunAnalysis("aic", k, time_to_reach_mean_s=FAST_S[k] + 1.0, tv_rate_Nm_s=10.0 + NOISE[k]))
+        runs.append(_RunAnalysis("mrac", k, time_to_reach_mean_s=FAST_S[k] + 1.0 + mrac_offset + NOISE[k],
+                                 tv_rate_Nm_s=50.0 + 3 * NOISE[k]))
+    return _Suite(runs)
+
+
+@pytest.mark.parametrize("offset, verdict", [(-0.5, "agrees"), (0.5, "disagrees"), (0.0, "inconclusive")])
+def test_claims_agree_only_where_the_interval_says_so(offset, verdict):
+    from panda_bench_analysis.study_stats import claim_evidence, study_stats
+
+    suite = _suite(offset)
+    assert study_stats(suite).repeated
+    ev = claim_evidence(suite)
+    assert ev["mrac_faster"].verdict == verdict, ev["mrac_faster"].text
+    assert ev["mrac_jitter"].verdict == "agrees"  # 50 vs 10 N·m/s on every seed
+    assert ev["accuracy"].verdict == "agrees"  # 160/160 moves: Wilson lower bound 160/(160 + z²) = 0.977
+    assert "n = 8 pairs" in ev["mrac_faster"].text
+
+
+def test_accuracy_claim_uses_the_wilson_bound():
+    from panda_bench_analysis.study_stats import claim_evidence
+
+    suite = _suite(0.0)
+    for ra in suite.runs:
+        if ra.run.controller == "mrac" and ra.run.config["seed"] < 3:
+            ra.metrics["summary"]["moves_reached"] = 3  # 109/160 reached: Wilson upper bound below 0.95
+    ev = claim_evidence(suite)
+    assert ev["accuracy"].verdict == "partly" and "MRAC 109/160" in ev["accuracy"].text
+    few = _suite(0.0, seeds=[0, 1])  # 40/40 reached: lower bound 40/(40 + z²) = 0.912 < 0.95
+    assert claim_evidence(few)["accuracy"].verdict == "inconclusive"
+
+
+def test_single_seed_gives_no_intervals():
+    from panda_bench_analysis.study_stats import claim_evidence, study_stats
+
+    suite = _suite(-0.5, seeds=[0])
+    assert not study_stats(suite).repeated and claim_evidence(suite) == {}

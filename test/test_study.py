@@ -141,6 +141,21 @@ def test_local_executor_runs_every_run_in_worker_processes(local_study):
     assert {(r["scenario"], r["seed"]) for r in summary["runs"]} == {(s, k) for s in study.scenarios for k in range(3)}
 
 
+def test_study_report_has_intervals_over_the_seeds(local_study):
+    from panda_bench_analysis.report import analyze
+
+    study, out, _ = local_study
+    analyze(out)
+    data = json.loads((out / "report" / "statistics.json").read_text())
+    assert data["repeated"] and data["bootstrap"]["resamples"] == 10000
+    n = {(d["controller"], d["scenario"], d["metric"]): d["n"] for d in data["descriptions"]}
+    assert n[("aic", "ideal", "rmse_rad")] == 3
+    assert {(c["a"], c["b"]) for c in data["comparisons"]} == {("joint_position_controller", "aic")}
+    report = (out / "report" / "report.md").read_text()
+    assert "4.2 Pairwise comparisons on the same seeds" in report and "judged on its 95% interval" in report
+    assert len(list((out / "report" / "figures").glob("intervals_*.png"))) == len(study.scenarios)
+
+
 def test_ray_executor_gives_the_same_bags_and_summary(local_study, tmp_path):
     import ray  # part of the test extra (pip install '.[test]')
 
@@ -190,6 +205,8 @@ def test_parallel_graph_runs_complete(tmp_path):
     """Two real node graphs at once (--jobs 2), each on the ROS domain its launcher reserved."""
     path = write_study(tmp_path, "controllers: [aic, mrac]\ntasks: [pick_and_place]\n")
     result = cli("study", str(path), "--out", str(tmp_path / "out"), "--jobs", "2", "--duration", "0.3",
-                 "--no-report", "--quiet", timeout=400)
+                 "--quiet", timeout=400)
     assert result.returncode == 0, result.stdout + result.stderr
     assert len(payload_hashes(tmp_path / "out")) == 2
+    report = (tmp_path / "out" / "report" / "report.md").read_text()
+    assert "single samples, so no intervals are shown" in report
