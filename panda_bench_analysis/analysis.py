@@ -540,7 +540,9 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
     controller_cfg = cfg.get("controller") if isinstance(cfg.get("controller"), dict) else {}
     metrics = {
         "run": run.name, "bag": str(run.path), "controller": run.controller, "task": run.task, "plant": run.plant,
-        "engine": cfg.get("engine"), "mode": cfg.get("mode"), "seed": cfg.get("seed"),
+        "engine": cfg.get("engine"), "mode": cfg.get("mode"), "seed": cfg.get("seed"), "scenario": run.scenario,
+        # accuracy and robustness are measured on the truth; jitter on the applied torque
+        "state_source": "ground_truth/joint_states" if run.truth else "joint_states",
         "controller_params": controller_cfg.get("params"),
         "status": run.run_status, "reason": run.failure_reason if run.run_status != "completed" else "",
         "truncated": run.truncated, "duration_s": run.duration, "ticks": int(run.t.size),
@@ -570,7 +572,8 @@ def find_baseline(run: RunData, candidates: list[RunData]) -> RunData | None:
         return None
     ctrl = run.config.get("controller")
     for c in candidates:
-        if c is run or c.disturbances or c.controller != run.controller or c.plant != run.plant:
+        if (c is run or c.disturbances or c.controller != run.controller or c.plant != run.plant
+                or c.scenario != run.scenario or c.seed != run.seed):
             continue
         if c.config.get("controller") != ctrl or c.config.get("initial_pose") != run.config.get("initial_pose"):
             continue

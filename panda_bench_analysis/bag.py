@@ -1,7 +1,8 @@
 """Run bags → numpy arrays: one rosbag2 (MCAP) run directory, or a results folder of them.
 
-A run bag (DESIGN.md, "Recording") holds ``/joint_states`` every control tick,
-``/effort_command``, the latched ``/reference_trajectory``, ``/disturbance``,
+A run bag (DESIGN.md, "Recording") holds ``/joint_states`` every control tick
+(the measurement), ``/ground_truth/joint_states`` (the simulator's state at the
+same stamps, in runs whose scenario's sensors are not exact), ``/effort_command``, the latched ``/reference_trajectory``, ``/disturbance``,
 ``/events`` (JSON) and optional ``/<controller>/state``; its rosbag2
 ``custom_data`` carries the run configuration (key ``panda_bench``) and the
 final status (``panda_bench_status``). :func:`load_bag` turns one into a
@@ -44,17 +45,19 @@ __all__ = ["BagError", "Disturbance", "ControllerState", "RunData", "Results", "
 
 NS_PER_S = 1_000_000_000
 JOINT_STATES = "/joint_states"
+GROUND_TRUTH = "/ground_truth/joint_states"
 EFFORT_COMMAND = "/effort_command"
 REFERENCE = "/reference_trajectory"
 DISTURBANCE = "/disturbance"
 EVENTS = "/events"
 REQUIRED_TOPICS = (JOINT_STATES, REFERENCE)
-OPTIONAL_TOPICS = (EFFORT_COMMAND, EVENTS, DISTURBANCE)
+OPTIONAL_TOPICS = (EFFORT_COMMAND, EVENTS, DISTURBANCE)  # GROUND_TRUTH is optional and never warned about
 
 _JOINT_STATE = "sensor_msgs/msg/JointState"
 _MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 _TYPES = {
     JOINT_STATES: _JOINT_STATE,
+    GROUND_TRUTH: _JOINT_STATE,
     EFFORT_COMMAND: _JOINT_STATE,
     REFERENCE: "trajectory_msgs/msg/JointTrajectory",
     DISTURBANCE: "geometry_msgs/msg/WrenchStamped",
@@ -134,7 +137,11 @@ class RunData:
 
     ``t`` (s) and ``stamp_ns`` are the ``/joint_states`` stamps (one per
     control tick); ``q`` (rad), ``qd`` (rad/s), ``tau`` (N·m, the torque
-    actually applied) are (N, 7). ``command_t``/``command`` are the
+    actually applied) are (N, 7). ``q`` and ``qd`` are the *truth*: the
+    ``/ground_truth/joint_states`` values when the bag has them (``truth`` is
+    True), else ``/joint_states`` (exact sensors: the measurement is the
+    truth). ``q_measured``/``qd_measured`` are always ``/joint_states``, what
+    the controller saw. ``command_t``/``command`` are the
     controller's ``/effort_command`` (empty when the topic is missing).
     ``config`` is the ``panda_bench`` metadata (``{}`` when the bag has
     none) and ``status`` the final ``run_finished`` event (``None`` when
@@ -160,6 +167,15 @@ class RunData:
     missing_topics: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     truncated: bool = False
+    q_measured: np.ndarray | None = None
+    qd_measured: np.ndarray | None = None
+    truth: bool = False
+
+    def __post_init__(self):
+        if self.q_measured is None:
+            self.q_measured = self.q
+        if self.qd_measured is None:
+            self.qd_measured = self.qd
 
     def __repr__(self) -> str:
         return (f"RunData({str(self.path)!r}, controller={self.controller!r}, task={self.task!r}, "
@@ -192,6 +208,18 @@ class RunData:
         if isinstance(plant, dict) and plant.get("name"):
             return str(plant["name"])
         return "unknown"
+
+    @property
+    def scenario(self) -> str:
+        """The scenario's name (``"ideal"`` for bags from before scenarios existed)."""
+        scenario = self.config.get("scenario")
+        if isinstance(scenario, dict) and scenario.get("name"):
+            return str(scenario["name"])
+        return "ideal"
+
+    @property
+    def seed(self):
+        return self.config.get("seed")
 
     @property
     def run_status(self) -> str:
@@ -731,7 +759,9 @@ def _find_topic(raw: _Raw, name: str) -> str | None:
     """The bag topic for ``name``: exact, or the one topic ending in it (a launch namespace)."""
     if name in raw.topics:
         return name
-    hits = [t for t in raw.topics if t.endswith(name)]
+    # "/ns/ground_truth/joint_states" ends in "/joint_states" too: a longer known name is not a hit.
+    longer = [k for k in _TYPES if k != name and k.endswith(name)]
+    hits = [t for t in raw.topics if t.endswith(name) and not any(t.endswith(k) for k in longer)]
     return hits[0] if len(hits) == 1 else None
 
 
@@ -859,6 +889,22 @@ def load_bag(path) -> RunData:
     if dropped:
         warnings.append(f"{js_topic}: dropped {dropped} messages with repeated or out-of-order stamps")
 
+    q_meas, qd_meas = pos, vel
+    truth_topic = _find_topic(raw, GROUND_TRUTH)
+    truth = False
+    if truth_topic and raw.messages.get(truth_topic):
+        t_stamps, t_names, t_pos, t_vel, _ = _decode_joint_states(raw.messages[truth_topic], f"{path}: {truth_topic}")
+        t_order = _arm_columns(t_names, truth_topic, warnings)
+        if t_order is not None:
+            t_pos, t_vel = t_pos[:, t_order], t_vel[:, t_order]
+        t_stamps, t_pos, t_vel, _ = _monotonic(t_stamps, t_pos, t_vel)
+        idx = np.minimum(np.searchsorted(t_stamps, stamps), max(t_stamps.size - 1, 0))
+        if t_stamps.size and np.array_equal(t_stamps[idx], stamps):
+            pos, vel, truth = t_pos[idx], t_vel[idx], True
+        else:
+            warnings.append(f"{truth_topic}: does not cover every {js_topic} stamp; accuracy is measured on "
+                            f"{js_topic} (the measurement)")
+
     # Effort commands (optional).
     cmd_topic = _find_topic(raw, EFFORT_COMMAND)
     cmd_t, cmd = _commands(raw, cmd_topic, path, warnings)
@@ -880,7 +926,8 @@ def load_bag(path) -> RunData:
     run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
                   t=stamps / NS_PER_S, q=pos, qd=vel, tau=eff, command_t=cmd_t, command=cmd, reference=reference,
                   events=events, disturbances=disturbances, controller_states=states, topic_counts=dict(raw.counts),
-                  missing_topics=optional_missing, warnings=warnings, truncated=raw.truncated)
+                  missing_topics=optional_missing, warnings=warnings, truncated=raw.truncated,
+                  q_measured=q_meas, qd_measured=qd_meas, truth=truth)
     if run.t.size < 2:
         raise BagError(path, f"{js_topic}: only {run.t.size} message(s); nothing to analyse")
     return run

@@ -40,11 +40,14 @@ def load_gains(path: str | Path, controller: str) -> dict[str, Any]:
 
 
 def build_controller(controller: str, plant: str = "gaz2019", gains_file: str | Path | None = None,
-                     overrides: Mapping[str, Any] | None = None, model=None) -> tuple[Controller, dict, str]:
+                     overrides: Mapping[str, Any] | None = None, model=None,
+                     scenario=None) -> tuple[Controller, dict, str]:
     """A configured controller core plus the parameter values it was configured with and their source.
 
     ``overrides`` (e.g. ``--ros-args -p`` values) win over the gain file. The effort controller gets
-    the nominal model of ``plant`` (built here unless ``model`` is given).
+    the nominal model of ``plant`` (built here unless ``model`` is given): a scenario's mismatch never
+    enters it, its payload only when the scenario says ``known: true`` (``scenario``: a Scenario,
+    a name or a path; None = ideal).
     """
     if controller not in CONTROLLERS:
         raise ConfigError("controller", controller, f"unknown controller; known: {', '.join(CONTROLLERS)}")
@@ -55,9 +58,9 @@ def build_controller(controller: str, plant: str = "gaz2019", gains_file: str | 
         params.update(overrides)
         source = f"{path} + overrides"
     if model is None and controller == "joint_effort_controller":
-        from panda_bench_sim.core import PandaModel, load_preset
+        from panda_bench_sim.core import nominal_model
 
-        model = PandaModel(load_preset(plant))
+        model = nominal_model(plant, scenario)
     core = make_controller(controller, model=model)
     core.configure(params, source)
     return core, params, source

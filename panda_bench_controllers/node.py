@@ -47,6 +47,9 @@ class ControllerNode(Node):
             description=f"controller core: {', '.join(CONTROLLERS)}")).value
         plant = self.declare_parameter("plant", "gaz2019", ParameterDescriptor(
             description="plant preset whose nominal model the effort controller uses; also picks the gain file")).value
+        scenario = self.declare_parameter("scenario", "ideal", ParameterDescriptor(
+            description="the run's scenario: only a payload it declares known enters the controller's model "
+                        "(mismatch never does)")).value
         gains_file = self.declare_parameter("gains_file", "", ParameterDescriptor(
             description="ROS 2 parameter file with the gains; empty = config/controllers/<controller>[.<plant>].yaml"
         )).value
@@ -66,7 +69,7 @@ class ControllerNode(Node):
             value = _declare(self, key, default, spec.description).value
             if key not in file_params or _param_default(value) != default:
                 overrides[key] = _param_default(value)
-        self.core, self.params, source = build_controller(name, plant, path, overrides)
+        self.core, self.params, source = build_controller(name, plant, path, overrides, scenario=scenario)
         self.controller_name = name
         self.get_logger().info(f"{name} on plant '{plant}', gains from {source}")
 

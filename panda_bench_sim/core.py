@@ -8,6 +8,7 @@ on a PyBullet client of its own so queries never disturb a running plant.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -20,6 +21,7 @@ import numpy as np
 from .config import (ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
                      resolve_named)
 from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
+from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, scaled_losses
 
 
 def _import_pybullet():
@@ -149,8 +151,14 @@ class _Friction:
         return self._phi1 / (1.0 + np.exp(self._neg_phi2 * qd + self._shift)) - self._offset
 
 
-def urdf_for_preset(preset: PlantPreset) -> tuple[str, ET.Element]:
-    """The URDF file to load for ``preset`` (a temporary copy when a payload is added) and its XML root."""
+def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple[str, ET.Element]:
+    """The URDF file to load for ``preset`` and its XML root: the preset's own file, or a temporary
+    copy when the plant differs from it (preset payload, a scenario's link scale factors or payloads).
+
+    ``link_scales`` = (mass, CoM, inertia) factors for panda_link1..7 (7 values each); ``payloads``
+    are :class:`~panda_bench_sim.scenario.Payload` bodies fixed to the flange. The caller deletes
+    a temporary copy (its path differs from ``preset.urdf_path``).
+    """
     try:
         root = ET.parse(preset.urdf_path).getroot()
     except ET.ParseError as exc:
@@ -159,23 +167,23 @@ def urdf_for_preset(preset: PlantPreset) -> tuple[str, ET.Element]:
     missing = [n for n in JOINT_NAMES if n not in joints]
     if missing:
         raise ConfigError(preset.urdf_path, "", f"not a Panda URDF: joints {missing} missing")
-    if preset.payload_mass <= 0.0:
+    modified = False
+    if preset.payload_mass > 0.0:
+        # The preset's payload is a small sphere fixed to the flange; its inertia is that of a 2 cm solid sphere.
+        m = preset.payload_mass
+        inertia = 0.4 * m * 0.02 ** 2
+        _add_flange_body(root, "panda_payload", m, preset.payload_com, np.diag([inertia] * 3), "%.10g")
+        modified = True
+    if link_scales is not None:
+        _scale_links(root, *link_scales)
+        modified = True
+    for k, payload in enumerate(payloads):
+        _add_flange_body(root, "panda_scenario_payload" + (f"{k}" if k else ""), payload.mass, payload.com,
+                         payload.inertia, "%r")
+        modified = True
+    if not modified:
         return str(preset.urdf_path), root
-    # The payload is a small sphere fixed to the flange; its inertia is that of a 2 cm solid sphere.
-    m = preset.payload_mass
-    inertia = 0.4 * m * 0.02 ** 2
-    com = " ".join(f"{c:.10g}" for c in preset.payload_com)
-    link = ET.SubElement(root, "link", name="panda_payload")
-    inertial = ET.SubElement(link, "inertial")
-    ET.SubElement(inertial, "origin", xyz=com, rpy="0 0 0")
-    ET.SubElement(inertial, "mass", value=f"{m:.10g}")
-    ET.SubElement(inertial, "inertia", ixx=f"{inertia:.10g}", iyy=f"{inertia:.10g}", izz=f"{inertia:.10g}",
-                  ixy="0", ixz="0", iyz="0")
-    joint = ET.SubElement(root, "joint", name="panda_payload_joint", type="fixed")
-    ET.SubElement(joint, "parent", link="panda_link8")
-    ET.SubElement(joint, "child", link="panda_payload")
-    ET.SubElement(joint, "origin", xyz="0 0 0", rpy="0 0 0")
-    fd, tmp = tempfile.mkstemp(prefix="panda_bench_payload_", suffix=".urdf")
+    fd, tmp = tempfile.mkstemp(prefix="panda_bench_plant_", suffix=".urdf")
     with os.fdopen(fd, "w") as f:
         f.write(ET.tostring(root, encoding="unicode"))
     return tmp, root
@@ -192,15 +200,48 @@ def robot_description(preset: PlantPreset) -> str:
             os.unlink(path)
 
 
+def _add_flange_body(root: ET.Element, name: str, mass: float, com, inertia: np.ndarray, fmt: str) -> None:
+    """A rigid body fixed to panda_link8 (the flange) with its inertial; ``fmt`` formats the numbers."""
+    num = lambda v: fmt % float(v)  # noqa: E731
+    link = ET.SubElement(root, "link", name=name)
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=" ".join(num(c) for c in com), rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=num(mass))
+    ET.SubElement(inertial, "inertia", ixx=num(inertia[0, 0]), iyy=num(inertia[1, 1]), izz=num(inertia[2, 2]),
+                  ixy=num(inertia[0, 1]) if inertia[0, 1] else "0", ixz=num(inertia[0, 2]) if inertia[0, 2] else "0",
+                  iyz=num(inertia[1, 2]) if inertia[1, 2] else "0")
+    joint = ET.SubElement(root, "joint", name=f"{name}_joint", type="fixed")
+    ET.SubElement(joint, "parent", link="panda_link8")
+    ET.SubElement(joint, "child", link=name)
+    ET.SubElement(joint, "origin", xyz="0 0 0", rpy="0 0 0")
+
+
+def _scale_links(root: ET.Element, mass_scale, com_scale, inertia_scale) -> None:
+    """Multiply panda_link1..7's mass, CoM vector and inertia tensor by their factors, in place."""
+    links = {link.get("name"): link for link in root.iter("link")}
+    for i in range(N_JOINTS):
+        inertial = links[f"panda_link{i + 1}"].find("inertial")
+        if inertial is None:
+            continue
+        mass = inertial.find("mass")
+        mass.set("value", repr(float(mass.get("value")) * float(mass_scale[i])))
+        origin = inertial.find("origin")
+        if origin is not None and origin.get("xyz"):
+            origin.set("xyz", " ".join(repr(float(c) * float(com_scale[i])) for c in origin.get("xyz").split()))
+        tensor = inertial.find("inertia")
+        for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+            tensor.set(key, repr(float(tensor.get(key, "0")) * float(inertia_scale[i])))
+
+
 class _Bullet:
     """One PyBullet DIRECT client with the Panda loaded and its default motors disabled."""
 
-    def __init__(self, preset: PlantPreset, physics_step: float):
+    def __init__(self, preset: PlantPreset, physics_step: float, link_scales=None, payloads=()):
         self.client = pybullet.connect(pybullet.DIRECT)
         c = self.client
         pybullet.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         pybullet.setTimeStep(physics_step, physicsClientId=c)
-        path, _ = urdf_for_preset(preset)
+        path, _ = urdf_for_preset(preset, link_scales, payloads)
         try:
             self.body = pybullet.loadURDF(path, useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
                                           physicsClientId=c)
@@ -236,6 +277,11 @@ class _Bullet:
     def mass_matrix(self, q) -> np.ndarray:
         return np.array(pybullet.calculateMassMatrix(self.body, list(map(float, q)), physicsClientId=self.client))
 
+    def dynamics(self, link: str) -> tuple[float, np.ndarray]:
+        """(mass kg, principal moments of inertia kg·m²) PyBullet holds for ``link``."""
+        info = pybullet.getDynamicsInfo(self.body, self.link_index[link], physicsClientId=self.client)
+        return info[0], np.array(info[2])
+
     def close(self):
         if self.client is not None and pybullet.isConnected(self.client):
             pybullet.disconnect(self.client)
@@ -257,6 +303,10 @@ class _ModelQueries:
     def mass_matrix(self, q) -> np.ndarray:
         """M(q), 7×7 kg·m²."""
         return self._bullet.mass_matrix(q)
+
+    def link_dynamics(self, link: str) -> tuple[float, np.ndarray]:
+        """(mass kg, principal moments of inertia kg·m²) of ``link`` as the physics engine holds them."""
+        return self._bullet.dynamics(link)
 
     def rigid_body_inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """M(q) q̈ + c(q, q̇) + g(q), without joint losses."""
@@ -280,16 +330,26 @@ class PandaModel(_ModelQueries):
 
     ``inverse_dynamics`` includes the preset's joint damping and friction, so an
     open-loop feedforward from it reproduces the plant exactly in the absence of
-    disturbances. It runs on a PyBullet client of its own.
+    disturbances. It runs on a PyBullet client of its own. ``payload`` (a scenario's payload with
+    ``known: true``) is part of what the controller knows; a scenario's mismatch never is.
     """
 
-    def __init__(self, preset: PlantPreset):
+    def __init__(self, preset: PlantPreset, payload=None):
         self.preset = preset
-        self._bullet = _Bullet(preset, 0.001)
+        self._bullet = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
         self._friction = _Friction(preset.friction_phi)
 
     def close(self):
         self._bullet.close()
+
+
+def nominal_model(plant: str, scenario=None) -> PandaModel:
+    """The controllers' model of a run: the preset's published parameters, plus the scenario's payload
+    when it is ``known`` (``scenario``: a Scenario, a name or a path; None = ideal)."""
+    from .scenario import resolve_scenario
+
+    payload = None if scenario is None else resolve_scenario(scenario).payload
+    return PandaModel(load_preset(plant), payload if payload is not None and payload.known else None)
 
 
 class PandaPlant(_ModelQueries):
@@ -303,13 +363,29 @@ class PandaPlant(_ModelQueries):
     """
 
     def __init__(self, preset: PlantPreset, physics_step: float = 0.001, gravity_compensation: bool = False,
-                 divergence_velocity_factor: float = 25.0):
+                 divergence_velocity_factor: float = 25.0, scenario: Scenario | None = None, seed: int = 0,
+                 control_period: float | None = None):
         if not (physics_step > 0 and math.isfinite(physics_step)):
             raise ValueError(f"physics_step must be a positive number of seconds, got {physics_step}")
-        self.preset = preset
+        self.nominal_preset = preset
+        self.scenario = scenario
+        self.seed = seed
+        self.control_period = physics_step if control_period is None else control_period
+        # The scenario's per-run draws (mismatch factors, pushes, start offset); None on the ideal plant.
+        self.draws: Draws | None = None
+        link_scales, payloads = None, ()
+        if scenario is not None:
+            self.draws = draw(scenario, seed)
+            if scenario.mismatch.links_changed:
+                link_scales = (self.draws.mass_scale, self.draws.com_scale, self.draws.inertia_scale)
+            if not scenario.mismatch.exact:
+                damping, phi = scaled_losses(preset.joint_damping, preset.friction_phi, scenario.mismatch)
+                preset = dataclasses.replace(preset, joint_damping=damping, friction_phi=phi)
+            payloads = () if scenario.payload is None else (scenario.payload,)
+        self.preset = preset  # the plant's own parameters (nominal_preset: what the controllers are told)
         self.physics_step = physics_step
         self.gravity_compensation = gravity_compensation
-        self._bullet = _Bullet(preset, physics_step)
+        self._bullet = _Bullet(preset, physics_step, link_scales, payloads)
         self._client = self._bullet.client
         self._body = self._bullet.body
         self._joints = self._bullet.joints
@@ -346,6 +422,12 @@ class PandaPlant(_ModelQueries):
         self.steps = 0
         self._read(check=False)  # a state set on purpose is not a divergence; stepping from it may be
         self._applied = self._clamp(self._command)
+        # A reset restarts the scenario's noise streams and delay line: a reset run repeats a fresh one.
+        sc = self.scenario
+        self._sensors = (None if sc is None or sc.sensors.exact
+                         else SensorRuntime(sc.sensors, self.seed, self.control_period))
+        self._actuation = (None if sc is None or sc.actuation.exact
+                           else ActuationRuntime(sc.actuation, self.seed, self.control_period, self.tau_limit))
 
     def _read(self, check: bool = True) -> None:
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
@@ -356,8 +438,17 @@ class PandaPlant(_ModelQueries):
             self._diverged()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, q̇, applied motor effort) as copies, joint order ``panda_joint1..7``."""
+        """The truth: (q, q̇, applied motor effort) as copies, joint order ``panda_joint1..7``."""
         return self._q.copy(), self._qd.copy(), self._applied.copy()
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The measurement of this control tick (the scenario's sensor model applied to the truth):
+        (q, q̇, applied effort). Call once per published ``joint_states``: noise and the velocity
+        estimate advance with every call. With exact sensors it is :meth:`state`."""
+        if self._sensors is None:
+            return self.state()
+        q, qd = self._sensors.measure(self._q, self._qd)
+        return q, qd, self._applied.copy()
 
     # -- inputs ------------------------------------------------------------------------------
     def set_effort(self, tau) -> np.ndarray:
@@ -367,6 +458,8 @@ class PandaPlant(_ModelQueries):
             raise ValueError(f"effort command must have {N_JOINTS} values, got shape {tau.shape}")
         if not np.isfinite(tau).all():
             raise ValueError("effort command contains NaN or infinite values")
+        if self._actuation is not None:  # delay, torque noise, torque-rate limit (once per control tick)
+            tau = self._actuation.apply(tau, self._applied)
         self._command = tau
         self._applied = self._clamp(tau)
         return self._applied

@@ -1,7 +1,9 @@
 """``sim_node``: the PyBullet Panda on topics (a thin adapter around :class:`PandaPlant`).
 
-Publishes ``clock`` every physics step and ``joint_states`` every control tick,
-takes ``effort_command`` and ``disturbance``, reports on ``events``. Starts
+Publishes ``clock`` every physics step and ``joint_states`` every control tick
+(the measurement of the ``scenario``'s sensor model; when it is not exact, also
+``ground_truth/joint_states``, the simulator's state at the same stamp), takes
+``effort_command`` and ``disturbance``, reports on ``events``. Starts
 paused; ``~/start`` begins the run, ``~/reset`` puts it back at the initial pose.
 
 Lockstep (default): ``joint_states`` for tick k goes out, and the plant steps
@@ -27,6 +29,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from . import events as ev
+from . import scenario as sc
 from .config import ConfigError
 from .core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
@@ -47,6 +50,9 @@ class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim_node", **kwargs)
         self.declare_parameter("plant", "gaz2019", _descriptor("plant preset name (config/plant/<name>.yaml) or YAML path"))
+        self.declare_parameter("scenario", "ideal", _descriptor(
+            "scenario name (config/scenarios/<name>.yaml) or YAML path: sensors, actuation, mismatch, payload, pushes"))
+        self.declare_parameter("seed", 0, _descriptor("seed of every random draw of the scenario (>= 0)"))
         self.declare_parameter("initial_pose", READY_POSE.tolist(), _descriptor("initial joint positions, rad (7 values)"))
         self.declare_parameter("physics_step", 0.001, _descriptor("physics step, s", 1e-5, 0.01))
         self.declare_parameter("control_period", 0.001,
@@ -63,7 +69,7 @@ class SimNode(Node):
         self.declare_parameter("required_clock_subscribers", 0, ParameterDescriptor(
             description="~/start is refused until clock has this many matched subscriptions"))
         p = {name: self.get_parameter(name).value for name in
-             ("plant", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout", "stop_time",
+             ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout", "stop_time",
               "gravity_compensation", "autostart", "required_state_subscribers", "required_clock_subscribers")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
@@ -78,8 +84,11 @@ class SimNode(Node):
             raise ConfigError(src, "control_period", f"{p['control_period']} s is not a whole multiple of "
                               f"physics_step {p['physics_step']} s")
         self.preset = load_preset(p["plant"])
-        self.plant = PandaPlant(self.preset, p["physics_step"], p["gravity_compensation"])
-        self.q0 = q0
+        self.scenario = sc.load_scenario(p["scenario"])
+        seed = sc.check_seed(p["seed"], f"{src}: seed")
+        self.plant = PandaPlant(self.preset, p["physics_step"], p["gravity_compensation"], scenario=self.scenario,
+                                seed=seed, control_period=p["control_period"])
+        self.q0 = sc.initial_pose(q0, self.plant.draws)
         self.mode = p["mode"]
         self.substeps = int(round(ratio))
         self.physics_ns = int(round(p["physics_step"] * NS_PER_S))
@@ -91,6 +100,9 @@ class SimNode(Node):
 
         self.clock_pub = self.create_publisher(Clock, "clock", STREAM_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", STREAM_QOS)
+        # The truth, for the recorder only (controllers never subscribe); absent when it equals the measurement.
+        self.truth_pub = (self.create_publisher(JointState, "ground_truth/joint_states", STREAM_QOS)
+                          if self.scenario.publishes_ground_truth else None)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         # The plant's URDF, latched, as robot_state_publisher offers it: RViz, Foxglove and the bag see the arm.
         self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
@@ -108,14 +120,21 @@ class SimNode(Node):
 
         self._state_msg = JointState()
         self._state_msg.name = list(JOINT_NAMES)
+        self._truth_msg = JointState()
+        self._truth_msg.name = list(JOINT_NAMES)
         self._clock_msg = Clock()
         self._event_msg = String()
         # Disturbance schedule: (stamp_ns, arrival order, link, force, torque), applied in stamp order.
         self._schedule: list[tuple[int, int, str, list, list]] = []
         self._arrivals = 0
+        for p_ in self.plant.draws.pushes if self.plant.draws is not None else ():  # the scenario's drawn pushes
+            for stamp, force in ((p_.start_ns, list(p_.force)), (p_.end_ns, [0.0, 0.0, 0.0])):
+                self._schedule.append((stamp, self._arrivals, p_.link, force, [0.0, 0.0, 0.0]))
+                self._arrivals += 1
+        self._schedule.sort(key=lambda e: e[:2])
         self._reset_run()
         self._watchdog = self.create_timer(0.05, self._check_timeout)
-        self.get_logger().info(f"plant '{self.preset.name}', {self.mode}, control {self.period_ns / 1e6:g} ms, "
+        self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), {self.mode}, control {self.period_ns / 1e6:g} ms, "
                                f"physics {self.physics_ns / 1e6:g} ms, paused until ~/start")
         if p["autostart"]:
             self.start()
@@ -155,8 +174,12 @@ class SimNode(Node):
             return False, "already running"
         if self.finished:
             return False, "run finished; call ~/reset first"
-        for topic, pub in (("joint_states", self.state_pub), ("clock", self.clock_pub)):
-            matched, required = pub.get_subscription_count(), self.required_subscribers[topic]
+        wiring = [("joint_states", self.state_pub), ("clock", self.clock_pub)]
+        if self.truth_pub is not None:  # the recorder: every joint_states subscriber but the controller
+            wiring.append(("ground_truth/joint_states", self.truth_pub))
+        for topic, pub in wiring:
+            required = self.required_subscribers.get(topic, max(0, self.required_subscribers["joint_states"] - 1))
+            matched = pub.get_subscription_count()
             if matched < required:
                 return False, f"not wired yet: {topic} has {matched} of {required} subscriptions matched"
         self.running = True
@@ -189,7 +212,15 @@ class SimNode(Node):
         self.clock_pub.publish(self._clock_msg)
 
     def _publish_state(self) -> None:
-        q, qd, tau = self.plant.state()
+        if self.truth_pub is not None:
+            q, qd, tau = self.plant.state()
+            truth = self._truth_msg
+            set_stamp(truth.header.stamp, self.now_ns)
+            truth.position, truth.velocity, truth.effort = float_array(q), float_array(qd), float_array(tau)
+            self.truth_pub.publish(truth)
+            q, qd, tau = self.plant.measure()
+        else:
+            q, qd, tau = self.plant.state()
         msg = self._state_msg
         set_stamp(msg.header.stamp, self.now_ns)
         msg.position = float_array(q)

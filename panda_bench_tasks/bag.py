@@ -29,6 +29,7 @@ RUN_TOPICS: dict[str, str] = {
     "events": "std_msgs/msg/String",
     "robot_description": "std_msgs/msg/String",
 }
+GROUND_TRUTH = "ground_truth/joint_states"  # only in runs whose scenario's sensors are not exact
 STATE_TYPE = "std_msgs/msg/Float64MultiArray"
 # Which topics are latched (transient local) in the graph; recorded so `ros2 bag play` can offer them so.
 LATCHED = {"reference_trajectory", "disturbance", "events", "robot_description"}
@@ -60,6 +61,12 @@ def state_topic(controller: str) -> str:
     return f"{controller}/state"
 
 
+def has_ground_truth(config: dict) -> bool:
+    """Whether the run's sim publishes ``ground_truth/joint_states`` (its measurement is not the truth)."""
+    scenario = config.get("scenario")
+    return bool(isinstance(scenario, dict) and scenario.get("ground_truth_topic"))
+
+
 def stamp_from_cdr(data: bytes | memoryview) -> int:
     """Sim-time stamp (ns) of a CDR payload whose first field is a Time."""
     sec, nanosec = _STAMP.unpack_from(data, 4)
@@ -89,6 +96,8 @@ class RunBag:
         self._writer.open()
         prefix = namespace.rstrip("/") + "/"
         topics = dict(RUN_TOPICS)
+        if has_ground_truth(config):
+            topics[GROUND_TRUTH] = "sensor_msgs/msg/JointState"
         topics[state_topic(controller)] = STATE_TYPE
         self.connections = {}
         self._stamp_first = {}

@@ -8,7 +8,8 @@ itself runs controllers in-process with the hardware at 1 kHz; this is that
 arrangement, for fast studies (gain sweeps, repetitions).
 
 Order of one control tick k (t = k·period), exactly as the graph's message flow:
-  1. joint_states(t) from the plant state          (sim_node publishes)
+  1. ground_truth/joint_states(t) (when the scenario's sensors are not exact) and
+     joint_states(t), the measurement               (sim_node publishes)
   2. controller: activate on the first tick, update(t, q, q̇); effort_command(t)
      and, decimated, <controller>/state             (controller_node answers)
   3. plant.set_effort(τ); per physics step: due disturbances, step, clock
@@ -24,6 +25,7 @@ import numpy as np
 from panda_bench_controllers.gains import build_controller
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
+from panda_bench_sim import scenario as sc
 from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from panda_bench_sim.panda import JOINT_NAMES
 
@@ -47,12 +49,15 @@ def run_inprocess(spec, config: dict):
     physics_ns = config["physics_step_ns"]
     substeps = period_ns // physics_ns
     n_ticks = int(round(config["stop_time"] * 1e9 / period_ns))
-    plant = PandaPlant(preset, physics_ns * 1e-9)
-    core, _, _ = build_controller(spec.controller, spec.plant, config["controller"]["gains_file"])
+    scenario = sc.load_scenario(config["scenario"]["source"])
+    plant = PandaPlant(preset, physics_ns * 1e-9, scenario=scenario, seed=config["seed"],
+                       control_period=period_ns * 1e-9)
+    core, _, _ = build_controller(spec.controller, spec.plant, config["controller"]["gains_file"], scenario=scenario)
     traj_msg = trajectory_to_msg(task.trajectory)
     # The controller node samples the trajectory it rebuilt from the message; so does this loop.
     core.set_reference(trajectory_from_msg(traj_msg))
-    plant.reset(np.asarray(config["initial_pose"], dtype=float))
+    plant.reset(sc.initial_pose(config["initial_pose"], plant.draws))
+    truth = scenario.publishes_ground_truth
 
     bag = RunBag(spec.bag_path, spec.controller, config) if spec.record else None
     recording = bag is not None
@@ -72,7 +77,8 @@ def run_inprocess(spec, config: dict):
     write("reference_trajectory", ros_to_cdr(traj_msg, "trajectory_msgs/msg/JointTrajectory"), 0)
     event("controller_node", "reference_received", 0, controller=spec.controller, points=len(traj_msg.points))
     event("controller_node", "controller_ready", 0, controller=spec.controller)
-    schedule = []
+    # The scenario's drawn pushes come first, as in sim_node (scheduled at its start, before any message).
+    schedule = sim_pushes(plant.draws)
     for w in task.disturbances:
         write("disturbance", ros_to_cdr(wrench_msg(w.stamp_ns, w.link, w.force, w.torque),
                                         "geometry_msgs/msg/WrenchStamped"), w.stamp_ns)
@@ -99,7 +105,12 @@ def run_inprocess(spec, config: dict):
                 te = task_schedule[next_task_event]
                 event("task", te.event, te.stamp_ns, **te.fields)
                 next_task_event += 1
-            q, qd, tau_applied = plant.state()
+            if truth:
+                if recording:
+                    write("ground_truth/joint_states", js_enc.encode(t_ns, *plant.state()), t_ns)
+                q, qd, tau_applied = plant.measure()
+            else:
+                q, qd, tau_applied = plant.state()
             if recording:
                 write("joint_states", js_enc.encode(t_ns, q, qd, tau_applied), t_ns)
             t = t_ns * 1e-9
@@ -145,6 +156,17 @@ def run_inprocess(spec, config: dict):
     wall = time.monotonic() - t_wall0
     return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
                      str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
+
+
+def sim_pushes(draws) -> list:
+    """The scenario's drawn pushes as the sim's disturbance schedule entries (start and end wrenches)."""
+    from .task import WrenchEvent
+
+    out = []
+    for p in (draws.pushes if draws is not None else ()):
+        out.append(WrenchEvent(p.start_ns, p.link, p.force, (0.0, 0.0, 0.0)))
+        out.append(WrenchEvent(p.end_ns, p.link, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    return out
 
 
 def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int) -> None:

@@ -39,7 +39,7 @@ class RunSpec:
     lockstep_timeout: float = 5.0
     gains_file: str | None = None
     seed: int = 0
-    scenario: str = "ideal"
+    scenario: str = "ideal"  # config/scenarios/<name>.yaml or a YAML path
     engine: str = "graph"
     record: bool = True
     quiet: bool = False
@@ -50,6 +50,10 @@ class RunSpec:
         if self.name:
             return self.name
         suffix = "" if self.plant == "gaz2019" else f"-{Path(self.plant).stem}"
+        if self.scenario != "ideal":
+            suffix += f"-{Path(self.scenario).stem}"
+        if self.seed != 0:
+            suffix += f"-s{self.seed}"
         return f"{self.controller}-{Path(self.task).stem}{suffix}"
 
     @property
@@ -91,12 +95,13 @@ class RunResult:
 
 
 def prepare(spec: RunSpec) -> dict:
-    """Validate controller, gains, plant and task; returns the run configuration (bag metadata).
+    """Validate controller, gains, plant, scenario, seed and task; returns the run configuration (bag metadata).
 
     Raises ConfigError (one line naming file, key and problem) for any bad input.
     """
     from panda_bench_controllers.gains import default_gains_file, load_gains
     from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_sim import scenario as sc
     from panda_bench_sim.core import load_preset, urdf_for_preset
     from panda_bench_tasks.task import load_task, task_summary
 
@@ -106,6 +111,9 @@ def prepare(spec: RunSpec) -> dict:
         raise ConfigError("--mode", spec.mode, "expected lockstep or free_run")
     preset = load_preset(spec.plant)
     urdf_for_preset(preset)  # a malformed URDF fails here, before any process starts
+    scenario = sc.load_scenario(spec.scenario)
+    seed = sc.check_seed(spec.seed)
+    draws = sc.draw(scenario, seed)
     task = load_task(spec.task)
     gains_path = Path(spec.gains_file) if spec.gains_file else default_gains_file(spec.controller, spec.plant)
     gains = load_gains(gains_path, spec.controller)
@@ -119,11 +127,12 @@ def prepare(spec: RunSpec) -> dict:
         "robot": "panda",
         "engine": spec.engine,
         "mode": spec.mode,
-        "seed": spec.seed,
+        "seed": seed,
+        "scenario": sc.metadata(scenario, seed, draws),
         "plant": preset.as_dict(),
         "controller": {"name": spec.controller, "gains_file": str(gains_path), "params": gains},
         "task": {"name": task.name, "source": str(task.source), "text": task.text, "summary": task_summary(task)},
-        "initial_pose": [float(v) for v in task.initial_pose],
+        "initial_pose": [float(v) for v in task.initial_pose],  # the task's; the scenario's offset is in draws
         "stop_time": stop_time,
         "control_period_ns": 1_000_000,
         "physics_step_ns": 1_000_000,
@@ -180,13 +189,16 @@ class GraphRun:
     def _commands(self, config_file: str) -> dict[str, list[str]]:
         s, py = self.spec, sys.executable
         pose = "[" + ", ".join(repr(v) for v in self.config["initial_pose"]) + "]"
+        scenario = self.config["scenario"]["source"]
         sim = [py, "-m", "panda_bench_sim.node", "--ros-args", "-p", f"plant:={s.plant}", "-p",
+               f"scenario:={scenario}", "-p", f"seed:={self.config['seed']}", "-p",
                f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
                "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
                "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3"]
         ctl = [py, "-m", "panda_bench_controllers.node", "--ros-args", "-p", f"controller:={s.controller}",
-               "-p", f"plant:={s.plant}", "-p", f"gains_file:={self.config['controller']['gains_file']}",
+               "-p", f"plant:={s.plant}", "-p", f"scenario:={scenario}",
+               "-p", f"gains_file:={self.config['controller']['gains_file']}",
                "-p", "required_command_subscribers:=2"]
         task = [py, "-m", "panda_bench_tasks.task_node", "--ros-args", "-p", f"task:={s.task}"]
         rec = [py, "-m", "panda_bench_tasks.recorder", "--ros-args", "-p", f"output:={s.bag_path.resolve()}",
@@ -415,8 +427,14 @@ def run_one(spec: RunSpec) -> RunResult:
 def _add_run_options(p: argparse.ArgumentParser, study: bool = False) -> None:
     if study:
         p.add_argument("--plant", default=None, help="plant preset name or YAML path (default: the study's)")
+        p.add_argument("--scenario", default=None, help="run every run on this scenario instead of the study's: "
+                       "a name (config/scenarios/<name>.yaml) or YAML path")
+        p.add_argument("--seed", type=int, default=None, help="run every run with this seed instead of the study's")
     else:
         p.add_argument("--plant", default="gaz2019", help="plant preset name or YAML path (default: gaz2019)")
+        p.add_argument("--scenario", default="ideal", help="scenario name (config/scenarios/<name>.yaml) or YAML "
+                       "path: sensor noise, delay, mismatch, payload, pushes (default: ideal)")
+        p.add_argument("--seed", type=int, default=0, help="seed of every random draw of the scenario (default: 0)")
     p.add_argument("--out", type=Path, default=Path("results"), required=study == "required",
                    help="results folder" + ("" if study == "required" else " (default: results)"))
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds of sim time "
@@ -444,24 +462,27 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 
 def cmd_run(args) -> int:
     spec = RunSpec(args.controller, args.task, args.plant, args.out, args.name, args.duration, args.mode,
-                   args.lockstep_timeout, args.gains_file, engine=args.engine, quiet=args.quiet)
+                   args.lockstep_timeout, args.gains_file, seed=args.seed, scenario=args.scenario, engine=args.engine,
+                   quiet=args.quiet)
     result = run_one(spec)
     _print_results([result])
     return 0 if result.status == "completed" else 1
 
 
 def cmd_suite(args) -> int:
-    """The paper's study (config/studies/paper.yaml), with --controllers/--tasks/--plant narrowing it."""
+    """The paper's study (config/studies/paper.yaml), with --controllers/--tasks/--plant/--scenario/--seed
+    narrowing or changing it."""
     from .study import SUITE_STUDY, load_study, override
 
-    study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant)
+    study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant,
+                     scenario=args.scenario, seed=args.seed)
     return _run_study(study, args)
 
 
 def cmd_study(args) -> int:
     from .study import load_study, override
 
-    return _run_study(override(load_study(args.study), plant=args.plant), args)
+    return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed), args)
 
 
 def _run_study(study, args) -> int:

@@ -26,7 +26,7 @@ from panda_bench_sim import events as ev
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, run_node
 
-from .bag import BagExistsError, RunBag, state_topic, string_from_cdr
+from .bag import GROUND_TRUTH, BagExistsError, RunBag, has_ground_truth, state_topic, string_from_cdr
 
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
           "effort_command": (JointState, STREAM_QOS), "reference_trajectory": (JointTrajectory, LATCHED_QOS),
@@ -61,6 +61,9 @@ class RecorderNode(Node):
             raise ConfigError(output, "output", str(exc)) from None
         self.bag.write_config_event()
         topics = dict(_TYPES)
+        self.ground_truth = has_ground_truth(config)
+        if self.ground_truth:
+            topics[GROUND_TRUTH] = (JointState, STREAM_QOS)
         topics[state_topic(controller)] = (Float64MultiArray, STREAM_QOS)
         for topic, (msg_type, qos) in topics.items():
             callback = self._on_event if topic == "events" else self._writer_for(topic)
@@ -91,6 +94,8 @@ class RecorderNode(Node):
             ticks = int(event.get("ticks", 0))
             self.expected = {"joint_states": ticks, "effort_command": ticks,
                              "clock": int(event.get("physics_steps", 0)) + 1}
+            if self.ground_truth:
+                self.expected[GROUND_TRUTH] = ticks
             self.finished_wall = time.monotonic()
         elif kind == ev.TASK_FINISHED:
             self.task_finished = True

@@ -166,8 +166,9 @@ def load_study(path: str | Path) -> Study:
     return Study(source, description, controllers, tasks, scenarios, seeds, plant)
 
 
-def override(study: Study, *, controllers=None, tasks=None, plant=None) -> Study:
-    """The study narrowed or changed from the command line (``suite --controllers/--tasks``, ``--plant``)."""
+def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario=None, seed=None) -> Study:
+    """The study narrowed or changed from the command line (``suite --controllers/--tasks``, ``--plant``,
+    ``--scenario`` and ``--seed``: every run on that one scenario / with that one seed)."""
     from panda_bench_controllers.registry import CONTROLLERS
 
     if controllers:
@@ -179,6 +180,10 @@ def override(study: Study, *, controllers=None, tasks=None, plant=None) -> Study
         study = replace(study, tasks=list(tasks))
     if plant:
         study = replace(study, plant=plant)
+    if scenario is not None:
+        study = replace(study, scenarios=[scenario])
+    if seed is not None:
+        study = replace(study, seeds=[seed])
     return study
 
 
@@ -207,7 +212,7 @@ def run_name(study: Study, c: StudyController, task: str, scenario: str, seed: i
     if Path(study.plant).stem != "gaz2019":
         parts.append(Path(study.plant).stem)
     if scenario != DEFAULT_SCENARIO:
-        parts.append(scenario)
+        parts.append(Path(scenario).stem)  # a scenario given as a path names the run by its file
     if study.seeds != [0]:
         parts.append(f"s{seed}")
     return "-".join(parts)

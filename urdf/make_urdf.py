@@ -7,8 +7,11 @@ Kinematics (§2) are shared; the inertials differ per plant preset:
 ``panda.urdf`` / ``panda_hand.urdf`` carry Gaz et al. 2019 (§3),
 ``panda_gazebo_reference.urdf`` the original Gazebo model (§4).
 """
+from itertools import product
 from math import pi
 from pathlib import Path
+
+import numpy as np
 
 JOINTS = [  # xyz, rpy of joint j (parent link j-1 -> child link j)
     ((0, 0, 0.333), (0, 0, 0)),
@@ -37,7 +40,8 @@ GAZ2019 = [
     (0.735522, (1.0517e-2, -4.252e-3, 6.1597e-2), (1.2516e-2, -4.28e-4, -1.196e-3, 1.0027e-2, -7.41e-4, 4.815e-3)),
     (0.0, (0, 0, 0), (0, 0, 0, 0, 0, 0)),  # flange: a massless frame
 ]
-# Original Gazebo inertials; links 3 and 5 are not positive definite (kept for reproduction only).
+# Original Gazebo inertials as published; links 3 and 5 are not positive definite. The URDF gets the
+# nearest physically valid tensors instead (VALID_INERTIA_LINKS, nearest_valid_inertia).
 GAZEBO_REFERENCE = [
     (3.06357, (-0.029190, -0.000879, 0.056603), (0.009, 0, -0.0001, 0.0122, 0, 0.0122)),
     (2.34471, (0.000011, -0.031266, -0.069373), (0.01418, 0, 0, 0.01181, 0.00236, 0.005515)),
@@ -49,6 +53,50 @@ GAZEBO_REFERENCE = [
     (0.45606, (0, 0, 0), (0.3, 0, 0, 0.3, 0, 0.3)),
     (0.001, (0, 0, 0), (0.3, 0, 0, 0.3, 0, 0.3)),
 ]
+# Links whose published tensor no rigid body has; PyBullet zeroes such a tensor at load.
+VALID_INERTIA_LINKS = (3, 5)
+MIN_PRINCIPAL = 1e-4  # kg·m², smallest principal moment allowed (a thin rod's about its axis)
+TRIANGLE_MARGIN = 1e-6  # kg·m², slack in I3 <= I1 + I2, so rounding keeps the tensor valid
+
+
+def _tensor(ixx, ixy, ixz, iyy, iyz, izz):
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+
+
+def nearest_valid_inertia(values, floor=MIN_PRINCIPAL, margin=TRIANGLE_MARGIN):
+    """The physically valid inertia tensor nearest (Frobenius norm) to ``values`` = (ixx, ixy, ixz, iyy, iyz, izz).
+
+    Valid: principal moments >= ``floor`` and the largest at most the sum of the other two. The
+    constraint set depends on the eigenvalues only, so the nearest tensor keeps the eigenvectors and
+    projects the sorted eigenvalues onto {mu_i >= floor, mu_3 <= mu_1 + mu_2 - margin}: an exact
+    least-squares projection, found by trying every set of active constraints.
+    Returns (the six values, relative Frobenius distance).
+    """
+    published = _tensor(*values)
+    lam, vec = np.linalg.eigh(published)
+    rows = [np.eye(3)[i] for i in range(3)] + [np.array([1.0, 1.0, -1.0])]
+    rhs = [floor, floor, floor, margin]  # row · mu >= rhs
+    best = None
+    for active in product((False, True), repeat=4):
+        a = np.array([r for r, on in zip(rows, active) if on]).reshape(-1, 3)
+        b = np.array([v for v, on in zip(rhs, active) if on])
+        if a.shape[0]:  # minimise |mu - lam|² subject to a·mu = b (KKT system)
+            kkt = np.block([[np.eye(3), a.T], [a, np.zeros((a.shape[0], a.shape[0]))]])
+            try:
+                mu = np.linalg.solve(kkt, np.concatenate([lam, b]))[:3]
+            except np.linalg.LinAlgError:
+                continue
+        else:
+            mu = lam
+        if all(r @ mu >= v - 1e-15 for r, v in zip(rows, rhs)):
+            dist = np.sum((mu - lam) ** 2)
+            if best is None or dist < best[0]:
+                best = (dist, mu)
+    valid = vec @ np.diag(best[1]) @ vec.T
+    six = tuple(float(f"{valid[i, j]:.8g}") for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+    return six, float(np.linalg.norm(_tensor(*six) - published) / np.linalg.norm(published))
+
+
 HAND = (0.73, (-0.01, 0, 0.03), (0.001, 0, 0, 0.0025, 0, 0.0017))
 # Simple collision/visual cylinders (radius, length, z offset) per link; meshes are not needed.
 SHAPES = [(0.06, 0.2, 0.1), (0.06, 0.28, -0.15), (0.06, 0.12, 0.0), (0.06, 0.24, -0.1), (0.055, 0.12, 0.0),
@@ -111,6 +159,12 @@ if __name__ == "__main__":
     here = Path(__file__).resolve().parent
     (here / "panda.urdf").write_text(urdf("Gaz et al. 2019 identified inertials", GAZ2019, 0.0, hand=False))
     (here / "panda_hand.urdf").write_text(urdf("Gaz et al. 2019 identified inertials, with hand", GAZ2019, 0.0, hand=True))
+    reference = list(GAZEBO_REFERENCE)
+    for i in VALID_INERTIA_LINKS:
+        m, com, published = reference[i]
+        valid, rel = nearest_valid_inertia(published)
+        reference[i] = (m, com, valid)
+        print(f"panda_link{i}: published {published} -> nearest valid {valid} (relative Frobenius distance {rel:.3f})")
     (here / "panda_gazebo_reference.urdf").write_text(
-        urdf("original Gazebo inertials (reproduction only: links 3 and 5 not positive definite)",
-             GAZEBO_REFERENCE, 1.0, hand=False))
+        urdf("original Gazebo inertials (reproduction only; links 3 and 5: the nearest physically valid tensors "
+             "to the published, non-positive-definite ones)", reference, 1.0, hand=False))
