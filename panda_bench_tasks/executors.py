@@ -125,6 +125,13 @@ class LocalExecutor:
             recv.close()
             on_done(spec, result if result is not None else _failed(spec, _exit_reason(proc.pid, proc.exitcode)))
 
+        def on_term(signum, frame):
+            raise KeyboardInterrupt
+
+        import threading
+
+        main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
         try:
             while pending or running:
                 while pending and len(running) < self.jobs:
@@ -139,15 +146,29 @@ class LocalExecutor:
                     collect(sentinel)
                 tick()
         except KeyboardInterrupt:
-            # The workers got the same SIGINT: they close their bags (marked failed) and report.
-            deadline = time.monotonic() + 30.0
-            for proc, _, _ in list(running.values()):
-                proc.join(max(0.0, deadline - time.monotonic()))
-                if proc.is_alive():
-                    proc.kill()
+            # Ctrl-C reaches the workers too (one process group); anything else (SIGTERM, a signal to the
+            # driver alone) is passed on after a moment. Each worker then closes its bag, marked failed.
+            self._stop([proc for proc, _, _ in running.values()])
             for sentinel in list(running):
                 collect(sentinel)
             raise
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGTERM, previous)
+
+    @staticmethod
+    def _stop(procs) -> None:
+        for grace, action in ((2.0, "interrupt"), (30.0, "kill")):
+            deadline = time.monotonic() + grace
+            for proc in procs:
+                proc.join(max(0.0, deadline - time.monotonic()))
+            alive = [p for p in procs if p.is_alive()]
+            for proc in alive:
+                if action == "interrupt":
+                    os.kill(proc.pid, signal.SIGINT)
+                else:
+                    proc.kill()
+            procs = alive
 
 
 # ---------------------------------------------------------------------------------- ray
