@@ -145,9 +145,10 @@ def load_study(path: str | Path) -> Study:
     scenarios = []
     for i, s in enumerate(_names(data.get("scenarios", [DEFAULT_SCENARIO]), source, "scenarios", "scenario names")):
         s = as_str(s, source, f"scenarios[{i}]")
-        if s not in known:
+        resolved = _relative_file(s, source)  # a scenario file of the user's, checked by prepare() per run
+        if resolved is None and s not in known:
             raise ConfigError(source, f"scenarios[{i}]", f"unknown scenario '{s}'; known: {', '.join(known)}")
-        scenarios.append(s)
+        scenarios.append(str(resolved) if resolved else s)
     if len(set(scenarios)) != len(scenarios):
         raise ConfigError(source, "scenarios", "a scenario appears twice")
 

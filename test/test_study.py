@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from panda_bench_sim.config import ConfigError
-from panda_bench_tasks.study import known_scenarios, load_study, run_study, study_specs
+from panda_bench_tasks.study import load_study, run_study, study_specs
 
 REPO = Path(__file__).resolve().parent.parent
 # Timing fields differ between any two executions; everything else in summary.json must not.
@@ -59,7 +59,8 @@ GOOD = "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseed
 @pytest.mark.parametrize("text, key, problem", [
     (GOOD + "repeats: 2\n", "repeats", "unknown key"),
     ("controllers: [aic, pid9000]\ntasks: [robustness]\n", "controllers[1].controller", "unknown controller 'pid9000'"),
-    (GOOD + "scenarios: [ideal, on_the_moon]\n", "scenarios[1]", "unknown scenario 'on_the_moon'"),
+    (GOOD + "scenarios: [ideal, on_the_moon]\n", "scenarios[1]", "unknown scenario 'on_the_moon'; known: delay"),
+    (GOOD + "scenarios: [moon.yaml]\n", "moon.yaml", "file not found"),
     ("controllers: [aic]\ntasks: [robustness]\nseeds: 0\n", "seeds", "at least one seed"),
     ("controllers: [aic]\ntasks: [robustness]\nseeds: []\n", "seeds", "non-empty list"),
     ("controllers: [aic]\ntasks: [robustness]\nseeds: [1, 1]\n", "seeds", "appears twice"),
@@ -114,12 +115,9 @@ def test_shipped_studies_load():
 
 # ---------------------------------------------------------------------------------- executors
 def small_study(tmp_path: Path) -> Path:
-    """2 controllers × 2 scenarios (ideal plus one other, where the scenarios exist) × 3 seeds."""
-    scenarios = known_scenarios()
-    other = next((s for s in ("realistic", "sensor_noise") if s in scenarios), None)
-    listed = ["ideal"] + ([other] if other else [])
-    return write_study(tmp_path, f"controllers: [aic, joint_position_controller]\ntasks: [robustness]\n"
-                                 f"scenarios: [{', '.join(listed)}]\nseeds: 3\n")
+    """2 controllers × 2 scenarios × 3 seeds (realistic: each seed draws its own noise and mismatch)."""
+    return write_study(tmp_path, "controllers: [aic, joint_position_controller]\ntasks: [robustness]\n"
+                                 "scenarios: [ideal, realistic]\nseeds: 3\n")
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +133,9 @@ def test_local_executor_runs_every_run_in_worker_processes(local_study):
     assert outcome.ok and len(outcome.results) == study.size
     pids = {(out / "logs" / r.run / "worker.pid").read_text() for r in outcome.results}
     assert len(pids) == study.size and str(os.getpid()) not in {p.strip() for p in pids}
-    assert len(payload_hashes(out)) == study.size
+    hashes = payload_hashes(out)
+    assert len(hashes) == study.size
+    assert len({hashes[f"aic-robustness-realistic-s{k}"] for k in range(3)}) == 3  # each seed its own draws
     summary = json.loads((out / "summary.json").read_text())
     assert [r["run"] for r in summary["runs"]] == [s.run_name for s in study_specs(study, out)]
     assert {(r["scenario"], r["seed"]) for r in summary["runs"]} == {(s, k) for s in study.scenarios for k in range(3)}
@@ -153,7 +153,9 @@ def test_study_report_has_intervals_over_the_seeds(local_study):
     assert {(c["a"], c["b"]) for c in data["comparisons"]} == {("joint_position_controller", "aic")}
     report = (out / "report" / "report.md").read_text()
     assert "4.2 Pairwise comparisons on the same seeds" in report and "judged on its 95% interval" in report
-    assert len(list((out / "report" / "figures").glob("intervals_*.png"))) == len(study.scenarios)
+    assert len(list((out / "report" / "figures").glob("intervals_*.png"))) == 2  # one per task × scenario
+    spread = {(d["controller"], d["scenario"]): d for d in data["descriptions"] if d["metric"] == "tv_rate_Nm_s"}
+    assert spread[("aic", "realistic")]["ci_low"] < spread[("aic", "realistic")]["ci_high"]
 
 
 def test_ray_executor_gives_the_same_bags_and_summary(local_study, tmp_path):

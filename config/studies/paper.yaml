@@ -9,7 +9,8 @@
 #                or a path relative to this file; default: the controller's shipped gains for the plant.
 #                label: default the controller name, or the gain file's name when one is given.
 #   tasks:       [task name (config/tasks/<name>.yaml) or path relative to this file, ...]
-#   scenarios:   [scenario name (config/scenarios/<name>.yaml), ...]            (default [ideal])
+#   scenarios:   [scenario name (config/scenarios/<name>.yaml) or path relative to this file, ...]
+#                (default [ideal])
 #   seeds:       a count N (seeds 0 .. N-1) or a list of distinct integers >= 0   (default 1)
 #   plant:       plant preset name or path                                      (default gaz2019)
 # One run per controller × task × scenario × seed, named
