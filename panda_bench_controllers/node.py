@@ -6,6 +6,11 @@
 ``effort_command`` carrying the same stamp (lockstep). ``<controller>/state``
 carries decimated, labelled internals; ``<controller>/commands`` drives the
 controller directly, as forward_command_controller does.
+
+``joint_states`` is taken and ``effort_command`` / ``<controller>/state`` are
+published serialized (``panda_bench_sim.cdr``): the sim's canonical layout is read
+in place; any other joint_states (reordered names, other lengths) goes through
+rclpy's deserialiser and the full checks.
 """
 from __future__ import annotations
 
@@ -14,15 +19,16 @@ import sys
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
+from panda_bench_sim.cdr import Float64MultiArrayEncoder, JointStateEncoder
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
-from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, float_array, run_node, stamp_ns,
-                                    trajectory_from_msg)
+from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, run_node, stamp_ns, trajectory_from_msg
 
 from .registry import CONTROLLERS
 from .gains import build_controller, default_gains_file, load_gains
@@ -76,15 +82,13 @@ class ControllerNode(Node):
         self.effort_pub = self.create_publisher(JointState, "effort_command", STREAM_QOS)
         self.state_pub = self.create_publisher(Float64MultiArray, f"{name}/state", STREAM_QOS)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, STREAM_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states_raw, STREAM_QOS, raw=True)
         self.create_subscription(JointTrajectory, "reference_trajectory", self._on_trajectory, LATCHED_QOS)
         self.create_subscription(Float64MultiArray, f"{name}/commands", self._on_commands, 10)
 
-        self._command = JointState()
-        self._command.name = list(JOINT_NAMES)
-        labels = ("stamp",) + tuple(self.core.state_labels())
-        self._state = Float64MultiArray()
-        self._state.layout.dim = [MultiArrayDimension(label=label, size=1, stride=1) for label in labels]
+        self._state_codec = JointStateEncoder(JOINT_NAMES)
+        self._command_codec = JointStateEncoder(JOINT_NAMES, ("effort",))
+        self._state_encoder = Float64MultiArrayEncoder(("stamp",) + tuple(self.core.state_labels()))
         self._event = String()
         self._names: tuple | None = None
         self._order = None
@@ -131,6 +135,17 @@ class ControllerNode(Node):
         except ValueError as exc:
             self.error_once("commands", 0, f"rejected {self.controller_name}/commands: {exc}")
 
+    def _on_joint_states_raw(self, data: bytes) -> None:
+        decoded = self._state_codec.decode(data)
+        if decoded is None:  # not the sim's canonical layout: full deserialisation and checks
+            self._on_joint_states(deserialize_message(data, JointState))
+            return
+        stamp, (q, qd, _) = decoded
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            self._nonfinite(stamp, q, qd)
+            return
+        self._answer(stamp, q, qd)
+
     def _on_joint_states(self, msg: JointState) -> None:
         stamp = stamp_ns(msg.header.stamp)
         names = tuple(msg.name)
@@ -150,23 +165,28 @@ class ControllerNode(Node):
         qd = np.frombuffer(msg.velocity, dtype=np.float64) if hasattr(msg.velocity, "tobytes") else np.array(msg.velocity)
         if self._order is not None:
             q, qd = q[self._order], qd[self._order]
-        t = stamp * 1e-9
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            bad = [JOINT_NAMES[i] for i in np.flatnonzero(~(np.isfinite(q) & np.isfinite(qd)))]
-            self.error_once("nan", stamp, f"non-finite measurement on {bad} at t = {t:.3f} s: zero effort sent")
-            tau = np.zeros(N_JOINTS)
-        else:
-            if not self.core.is_active:
-                self.core.activate(t, q, qd)
-            tau = self.core.update(t, q, qd)
-        cmd = self._command
-        cmd.header.stamp = msg.header.stamp
-        cmd.effort = float_array(tau)
-        self.effort_pub.publish(cmd)
+            self._nonfinite(stamp, q, qd)
+            return
+        self._answer(stamp, q, qd)
+
+    def _nonfinite(self, stamp: int, q: np.ndarray, qd: np.ndarray) -> None:
+        bad = [JOINT_NAMES[i] for i in np.flatnonzero(~(np.isfinite(q) & np.isfinite(qd)))]
+        self.error_once("nan", stamp, f"non-finite measurement on {bad} at t = {stamp * 1e-9:.3f} s: zero effort sent")
+        self._publish(stamp, np.zeros(N_JOINTS))
+
+    def _answer(self, stamp: int, q: np.ndarray, qd: np.ndarray) -> None:
+        t = stamp * 1e-9
+        if not self.core.is_active:
+            self.core.activate(t, q, qd)
+        self._publish(stamp, self.core.update(t, q, qd))
+
+    def _publish(self, stamp: int, tau: np.ndarray) -> None:
+        self.effort_pub.publish(self._command_codec.encode(stamp, tau))
         self._ticks += 1
         if self.state_decimation and self._ticks % self.state_decimation == 1 % self.state_decimation:
-            self._state.data = float_array(np.concatenate(([t], self.core.state_values())))
-            self.state_pub.publish(self._state)
+            values = np.concatenate(([stamp * 1e-9], self.core.state_values()))
+            self.state_pub.publish(self._state_encoder.encode(values))
 
 
 def main(args=None) -> None:

@@ -143,3 +143,22 @@ def as_str(value: Any, source, key: str, choices=None) -> str:
     if choices is not None and value not in choices:
         raise ConfigError(source, key, f"expected one of {', '.join(choices)}, got {value!r}")
     return value
+
+
+def clock_interval_steps(rate_hz: float, physics_ns: int, source: str | Path, key: str = "clock_rate") -> int:
+    """Physics steps between two ``/clock`` messages for a clock rate (Hz; 0 = every physics step).
+
+    The sim publishes ``/clock`` at t = 0, after every physics step whose index is a multiple of
+    this interval, and after the run's last step (so a follower always sees the end time). The
+    clock period must be a whole multiple of the physics step, as in Gazebo.
+    """
+    if not (isinstance(rate_hz, (int, float)) and not isinstance(rate_hz, bool)) or not (rate_hz >= 0.0) \
+            or math.isinf(rate_hz):
+        raise ConfigError(source, key, f"must be a finite number of Hz >= 0 (0 = every physics step), got {rate_hz!r}")
+    if rate_hz == 0.0:
+        return 1
+    steps = 1e9 / rate_hz / physics_ns
+    if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6:
+        raise ConfigError(source, key, f"{rate_hz:g} Hz: the clock period {1e3 / rate_hz:g} ms must be a whole "
+                          f"multiple of the physics step {physics_ns / 1e6:g} ms")
+    return int(round(steps))

@@ -1,10 +1,17 @@
 """``sim_node``: the PyBullet Panda on topics (a thin adapter around :class:`PandaPlant`).
 
-Publishes ``clock`` every physics step and ``joint_states`` every control tick
-(the measurement of the ``scenario``'s sensor model; when it is not exact, also
-``ground_truth/joint_states``, the simulator's state at the same stamp), takes
-``effort_command`` and ``disturbance``, reports on ``events``. Starts
-paused; ``~/start`` begins the run, ``~/reset`` puts it back at the initial pose.
+Publishes ``joint_states`` every control tick (the measurement of the
+``scenario``'s sensor model; when it is not exact, also ``ground_truth/joint_states``,
+the simulator's state at the same stamp) and ``clock`` at the rate of the
+``clock_rate`` parameter (0 = every physics step; stamps carry sim time, so no
+node needs the clock to place a message), takes ``effort_command`` and
+``disturbance``, reports on ``events``. Starts paused; ``~/start`` begins the run,
+``~/reset`` puts it back at the initial pose.
+
+The 1 kHz topics go out as serialized CDR (``panda_bench_sim.cdr``, the bytes the
+in-process engine records) and ``effort_command`` is taken serialized: a message in
+the canonical layout is read in place, any other one (reordered names, a typed
+publisher's padding) through rclpy's deserialiser and the full checks.
 
 Lockstep (default): ``joint_states`` for tick k goes out, and the plant steps
 only once the ``effort_command`` stamped with tick k has arrived, so results
@@ -23,6 +30,7 @@ import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -30,10 +38,11 @@ from std_srvs.srv import Trigger
 
 from . import events as ev
 from . import scenario as sc
-from .config import ConfigError
+from .cdr import JointStateEncoder, encode_clock, encode_string
+from .config import ConfigError, clock_interval_steps
 from .core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
-from .ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, float_array, make_executor, run_node, set_stamp,
+from .ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, make_executor, run_node,
                      spin_until_stopped, stamp_ns)
 
 MODES = ("lockstep", "free_run")
@@ -63,6 +72,9 @@ class SimNode(Node):
         self.declare_parameter("stop_time", 0.0, _descriptor("sim time at which the run ends, s; 0 = never", 0.0, 1e7))
         self.declare_parameter("gravity_compensation", False,
                                _descriptor("add g(q) inside the plant (Franka's effort-without-gravity convention)"))
+        self.declare_parameter("clock_rate", 0.0, _descriptor(
+            "rate of /clock in sim time, Hz; 0 = every physics step (Gazebo's plugin: 10 Hz); the clock period "
+            "must be a whole multiple of physics_step", 0.0, 1e6))
         self.declare_parameter("autostart", False, _descriptor("start stepping right away instead of waiting for ~/start"))
         self.declare_parameter("required_state_subscribers", 0, ParameterDescriptor(
             description="~/start is refused until joint_states has this many matched subscriptions (no lost ticks)"))
@@ -70,7 +82,8 @@ class SimNode(Node):
             description="~/start is refused until clock has this many matched subscriptions"))
         p = {name: self.get_parameter(name).value for name in
              ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout", "stop_time",
-              "gravity_compensation", "autostart", "required_state_subscribers", "required_clock_subscribers")}
+              "gravity_compensation", "autostart", "required_state_subscribers", "required_clock_subscribers",
+              "clock_rate")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
@@ -93,6 +106,7 @@ class SimNode(Node):
         self.substeps = int(round(ratio))
         self.physics_ns = int(round(p["physics_step"] * NS_PER_S))
         self.period_ns = self.physics_ns * self.substeps
+        self.clock_every = clock_interval_steps(float(p["clock_rate"]), self.physics_ns, src)
         self.lockstep_timeout = p["lockstep_timeout"]
         self.n_ticks = int(round(p["stop_time"] * NS_PER_S / self.period_ns)) if p["stop_time"] > 0 else None
         self.required_subscribers = {"joint_states": p["required_state_subscribers"],
@@ -106,8 +120,8 @@ class SimNode(Node):
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         # The plant's URDF, latched, as robot_state_publisher offers it: RViz, Foxglove and the bag see the arm.
         self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
-        self.description_pub.publish(String(data=robot_description(self.preset)))
-        self.create_subscription(JointState, "effort_command", self._on_command, STREAM_QOS)
+        self.description_pub.publish(encode_string(robot_description(self.preset)))  # canonical CDR, as recorded
+        self.create_subscription(JointState, "effort_command", self._on_command_raw, STREAM_QOS, raw=True)
         self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, LATCHED_ALL_QOS)
         # ~/start and ~/reset live on a companion node spun in its own thread: rclpy's fast events
         # executor (used for the 1 kHz topics) does not serve services in this rclpy release.
@@ -118,11 +132,8 @@ class SimNode(Node):
         self.service_node.create_service(Trigger, f"{base}/start", self._on_start)
         self.service_node.create_service(Trigger, f"{base}/reset", self._on_reset)
 
-        self._state_msg = JointState()
-        self._state_msg.name = list(JOINT_NAMES)
-        self._truth_msg = JointState()
-        self._truth_msg.name = list(JOINT_NAMES)
-        self._clock_msg = Clock()
+        self._state_codec = JointStateEncoder(JOINT_NAMES)  # joint_states and ground_truth/joint_states
+        self._command_codec = JointStateEncoder(JOINT_NAMES, ("effort",))
         self._event_msg = String()
         # Disturbance schedule: (stamp_ns, arrival order, link, force, torque), applied in stamp order.
         self._schedule: list[tuple[int, int, str, list, list]] = []
@@ -144,6 +155,7 @@ class SimNode(Node):
         self.plant.reset(self.q0)
         self.tick = 0
         self.physics_steps = 0
+        self.clock_messages = 0
         self.running = False
         self.finished = False
         self.status = None
@@ -195,7 +207,8 @@ class SimNode(Node):
         self.running = False
         self.finished = True
         self.status = status
-        fields = {"status": status, "ticks": self.tick, "physics_steps": self.physics_steps}
+        fields = {"status": status, "ticks": self.tick, "physics_steps": self.physics_steps,
+                  "clock_messages": self.clock_messages}
         if reason:
             fields["reason"] = reason
         if self.mode == "free_run" and self._latencies:
@@ -208,25 +221,17 @@ class SimNode(Node):
 
     # -- publishing --------------------------------------------------------------------------
     def _publish_clock(self) -> None:
-        set_stamp(self._clock_msg.clock, self.now_ns)
-        self.clock_pub.publish(self._clock_msg)
+        self.clock_pub.publish(encode_clock(self.now_ns))
+        self.clock_messages += 1
 
     def _publish_state(self) -> None:
         if self.truth_pub is not None:
             q, qd, tau = self.plant.state()
-            truth = self._truth_msg
-            set_stamp(truth.header.stamp, self.now_ns)
-            truth.position, truth.velocity, truth.effort = float_array(q), float_array(qd), float_array(tau)
-            self.truth_pub.publish(truth)
+            self.truth_pub.publish(self._state_codec.encode(self.now_ns, q, qd, tau))
             q, qd, tau = self.plant.measure()
         else:
             q, qd, tau = self.plant.state()
-        msg = self._state_msg
-        set_stamp(msg.header.stamp, self.now_ns)
-        msg.position = float_array(q)
-        msg.velocity = float_array(qd)
-        msg.effort = float_array(tau)
-        self.state_pub.publish(msg)
+        self.state_pub.publish(self._state_codec.encode(self.now_ns, q, qd, tau))
         self._last_publish_wall = time.monotonic()
         if self.mode == "free_run":
             self._published_wall[self.now_ns] = self._last_publish_wall
@@ -236,12 +241,15 @@ class SimNode(Node):
     # -- stepping ----------------------------------------------------------------------------
     def _advance(self) -> None:
         """One control period: the held command through ``substeps`` physics steps, then the next state."""
+        last_tick = self.n_ticks is not None and self.tick + 1 >= self.n_ticks
         try:
-            for _ in range(self.substeps):
+            for k in range(self.substeps):
                 self._apply_due_disturbances()
                 self.plant.step()
                 self.physics_steps += 1
-                self._publish_clock()
+                # /clock at its rate, and always after the run's last step (clock_interval_steps).
+                if self.physics_steps % self.clock_every == 0 or (last_tick and k == self.substeps - 1):
+                    self._publish_clock()
         except SimulationDiverged as exc:
             self.error(str(exc))
             return
@@ -262,9 +270,14 @@ class SimNode(Node):
                        scheduled_ns=stamp)
 
     # -- callbacks ---------------------------------------------------------------------------
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command_raw(self, data: bytes) -> None:
+        decoded = self._command_codec.decode(data)
         with self._lock:
-            self._on_command_locked(msg)
+            if decoded is None:  # not the canonical layout: full deserialisation and checks
+                self._on_command_locked(deserialize_message(data, JointState))
+            elif self.running:
+                stamp, (tau,) = decoded
+                self._apply_command(stamp, tau)
 
     def _on_command_locked(self, msg) -> None:
         if not self.running:
@@ -282,14 +295,18 @@ class SimNode(Node):
         tau = np.frombuffer(msg.effort, dtype=np.float64) if hasattr(msg.effort, "tobytes") else np.array(msg.effort)
         if order is not None:
             tau = tau[order]
-        if not np.all(np.isfinite(tau)):
+        self._apply_command(stamp, tau)
+
+    def _apply_command(self, stamp: int, tau: np.ndarray) -> None:
+        if not np.isfinite(tau).all():
             bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(tau))]
-            self.error(f"rejected {where}: NaN or infinite effort on {bad}")
+            self.error(f"rejected effort_command at t = {stamp * 1e-9:.3f} s: NaN or infinite effort on {bad}")
             return
         if self.mode == "lockstep":
             if stamp != self.now_ns:
                 kind = "stale" if stamp < self.now_ns else "future"
-                self.error(f"rejected {where}: {kind} stamp, the current tick is t = {self.now_ns * 1e-9:.3f} s")
+                self.error(f"rejected effort_command at t = {stamp * 1e-9:.3f} s: {kind} stamp, the current tick "
+                           f"is t = {self.now_ns * 1e-9:.3f} s")
                 return
             self.plant.set_effort(tau)
             self._advance()

@@ -18,6 +18,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from panda_bench_sim import events as ev
+# The CDR encoders live beside the nodes that publish their bytes; re-exported for the bag's users.
+from panda_bench_sim.cdr import (Float64MultiArrayEncoder, JointStateEncoder, encode_clock, encode_string,  # noqa: F401
+                                 stamp_from_cdr, string_from_cdr)
 
 # Topic (relative name) → message type, as DESIGN.md's table.
 RUN_TOPICS: dict[str, str] = {
@@ -37,11 +40,9 @@ LATCHED = {"reference_trajectory", "disturbance", "events", "robot_description"}
 # the 4-byte encapsulation header: the log time is read from bytes 4..12 without deserialising.
 _STAMP_FIRST = {"rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
                 "geometry_msgs/msg/WrenchStamped"}
-_STAMP = struct.Struct("<iI")
 # MCAP Message record: opcode, record length, channel id, sequence, log time, publish time (then data).
 _MCAP_MESSAGE = struct.Struct("<BQHIQQ")
 _MCAP_CHUNK_BYTES = 2**20  # rosbags' chunk size
-_STRING_LEN = struct.Struct("<I")
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -65,18 +66,6 @@ def has_ground_truth(config: dict) -> bool:
     """Whether the run's sim publishes ``ground_truth/joint_states`` (its measurement is not the truth)."""
     scenario = config.get("scenario")
     return bool(isinstance(scenario, dict) and scenario.get("ground_truth_topic"))
-
-
-def stamp_from_cdr(data: bytes | memoryview) -> int:
-    """Sim-time stamp (ns) of a CDR payload whose first field is a Time."""
-    sec, nanosec = _STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
-def string_from_cdr(data: bytes | memoryview) -> str:
-    """The text of a std_msgs/String CDR payload."""
-    (n,) = _STRING_LEN.unpack_from(data, 4)
-    return bytes(data[8:8 + n - 1]).decode("utf-8", errors="replace")
 
 
 class RunBag:
@@ -160,6 +149,60 @@ class RunBag:
         self.counts[topic] += 1
         return log_time
 
+    def write_block(self, topic: str, log_times, payloads) -> None:
+        """Write n same-size CDR payloads (the rows of a uint8 (n, size) array) with their log times (ns).
+
+        The records are exactly those :meth:`write` would write one by one, in the same order, packed
+        with one numpy operation per block (the in-process engine records 1 kHz topics this way).
+        """
+        import numpy as np
+
+        log_times = np.asarray(log_times, dtype=np.int64)
+        n = len(log_times)
+        if n == 0:
+            return
+        st = self._storage
+        if st is None:
+            for t, row in zip(log_times.tolist(), payloads):
+                self.write(topic, row.tobytes(), t)
+            return
+        size = payloads.shape[1]
+        record = _MCAP_MESSAGE.size + size
+        rec = np.empty(n, dtype=np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                                          ("log_time", "<u8"), ("publish_time", "<u8"), ("data", "u1", (size,))]))
+        rec["op"] = 0x05
+        rec["length"] = 22 + size
+        cid = self.connections[topic].id
+        rec["channel"] = cid
+        rec["sequence"] = 0
+        rec["log_time"] = log_times
+        rec["publish_time"] = log_times
+        rec["data"] = payloads
+        raw = rec.view(np.uint8)
+        times = log_times.tolist()
+        lo, hi = min(times), max(times)
+        if lo < st.message_start_time:
+            st.message_start_time = self._writer.min_timestamp = lo
+        if hi > st.message_end_time:
+            st.message_end_time = self._writer.max_timestamp = hi
+        i = 0
+        while i < n:
+            chunk = st.chunk
+            start = chunk.bio.tell()
+            # As write(): the record that takes the chunk past its size limit is the chunk's last one.
+            k = min(n - i, max(0, _MCAP_CHUNK_BYTES - start) // record + 1)
+            part = times[i:i + k]
+            chunk.message_start_time = min(chunk.message_start_time, min(part))
+            chunk.message_end_time = max(chunk.message_end_time, max(part))
+            chunk.msgs[cid].extend(zip(part, range(start, start + k * record, record)))
+            chunk.bio.write(raw[i * record:(i + k) * record].data)
+            i += k
+            if chunk.bio.tell() > _MCAP_CHUNK_BYTES:
+                st.close_chunk()
+        st.channel_stats[cid] += n
+        self._writer.counts[cid] += n
+        self.counts[topic] += n
+
     def write_config_event(self) -> None:
         """The configuration also as a t = 0 event, so a bag whose recorder died (no metadata) still says it."""
         self.write("events", encode_string(ev.make_event("recorder", "run_config", 0, config=self._config)), 0)
@@ -221,98 +264,6 @@ def _jsonable(value):
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-# -- CDR encoding of the 1 kHz messages (the in-process engine's hot path) -------------------------
-# Byte-identical to what rclpy/Fast DDS put on the wire for the same message (little-endian CDR,
-# zero padding), which test_engine checks against rclpy's serializer and against graph bags.
-
-def _cdr_string(buf: bytearray, text: str) -> None:
-    _align(buf, 4)
-    raw = text.encode() + b"\x00"
-    buf += _STRING_LEN.pack(len(raw)) + raw
-
-
-def _align(buf: bytearray, n: int) -> None:
-    # Alignment counts from the end of the 4-byte encapsulation header.
-    pad = (-(len(buf) - 4)) % n
-    buf += b"\x00" * pad
-
-
-class JointStateEncoder:
-    """sensor_msgs/JointState CDR for fixed names and fixed array lengths, filled in place per tick.
-
-    ``fields`` says which of position/velocity/effort carry ``len(names)`` values (the others are
-    empty), e.g. ``("effort",)`` for ``effort_command``.
-    """
-
-    def __init__(self, names, fields=("position", "velocity", "effort"), frame_id: str = ""):
-        n = len(names)
-        buf = bytearray(b"\x00\x01\x00\x00")
-        buf += b"\x00" * 8  # stamp, filled per message
-        _cdr_string(buf, frame_id)
-        _align(buf, 4)
-        buf += _STRING_LEN.pack(n)
-        for name in names:
-            _cdr_string(buf, name)
-        self._offsets = []
-        for f in ("position", "velocity", "effort"):
-            _align(buf, 4)
-            count = n if f in fields else 0
-            buf += _STRING_LEN.pack(count)
-            if count:
-                _align(buf, 8)
-                self._offsets.append(len(buf))
-                buf += b"\x00" * (8 * n)
-        self._template = buf
-        self._n = n
-        self._pack = struct.Struct(f"<{n}d").pack_into
-
-    def encode(self, stamp: int, *arrays) -> bytes:
-        """CDR bytes for ``stamp`` (ns) and one float64 array per configured field, in field order."""
-        buf = self._template
-        _STAMP.pack_into(buf, 4, *divmod(int(stamp), 1_000_000_000))
-        for offset, values in zip(self._offsets, arrays):
-            buf[offset:offset + 8 * self._n] = values.tobytes()
-        return bytes(buf)
-
-
-def encode_clock(stamp: int) -> bytes:
-    """rosgraph_msgs/Clock CDR."""
-    return b"\x00\x01\x00\x00" + _STAMP.pack(*divmod(int(stamp), 1_000_000_000))
-
-
-def encode_string(text: str) -> bytes:
-    """std_msgs/String CDR, padded to a multiple of 4 bytes as Fast DDS sends it."""
-    buf = bytearray(b"\x00\x01\x00\x00")
-    _cdr_string(buf, text)
-    _align(buf, 4)
-    return bytes(buf)
-
-
-class Float64MultiArrayEncoder:
-    """std_msgs/Float64MultiArray CDR with a fixed labelled layout (one dimension per value, size 1)."""
-
-    def __init__(self, labels):
-        buf = bytearray(b"\x00\x01\x00\x00")
-        buf += _STRING_LEN.pack(len(labels))
-        for label in labels:
-            _cdr_string(buf, label)
-            _align(buf, 4)
-            buf += _STRING_LEN.pack(1) + _STRING_LEN.pack(1)  # size, stride
-        _align(buf, 4)
-        buf += _STRING_LEN.pack(0)  # data_offset
-        buf += _STRING_LEN.pack(len(labels))
-        _align(buf, 8)
-        self._offset = len(buf)
-        self._n = len(labels)
-        buf += b"\x00" * (8 * len(labels))
-        self._template = buf
-
-    def encode(self, values) -> bytes:
-        buf = self._template
-        buf[self._offset:] = values.tobytes()
-        return bytes(buf)
 
 
 def ros_to_cdr(msg, msgtype: str) -> bytes:

@@ -26,6 +26,7 @@ from panda_bench_controllers.gains import build_controller
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
 from panda_bench_sim import scenario as sc
+from panda_bench_sim.config import clock_interval_steps
 from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from panda_bench_sim.panda import JOINT_NAMES
 
@@ -49,6 +50,8 @@ def run_inprocess(spec, config: dict):
     physics_ns = config["physics_step_ns"]
     substeps = period_ns // physics_ns
     n_ticks = int(round(config["stop_time"] * 1e9 / period_ns))
+    clock_every = clock_interval_steps(config["clock_rate_hz"], physics_ns, "run configuration", "clock_rate_hz")
+    last_step = n_ticks * substeps
     scenario = sc.load_scenario(config["scenario"]["source"])
     plant = PandaPlant(preset, physics_ns * 1e-9, scenario=scenario, seed=config["seed"],
                        control_period=period_ns * 1e-9)
@@ -92,6 +95,7 @@ def run_inprocess(spec, config: dict):
     event("sim", ev.RUN_STARTED, 0, mode=config["mode"], period_ns=period_ns, physics_ns=physics_ns, ticks=n_ticks,
           plant=preset.name)
     write("clock", encode_clock(0), 0)
+    clock_messages = 1
 
     status, reason = "completed", ""
     t_loop0 = time.monotonic()
@@ -136,7 +140,9 @@ def run_inprocess(spec, config: dict):
                           scheduled_ns=w.stamp_ns)
                 plant.step()
                 physics_steps += 1
-                if recording:
+                # /clock as sim_node publishes it: at its rate and after the run's last step
+                if physics_steps % clock_every == 0 or physics_steps == last_step:
+                    clock_messages += 1
                     write("clock", encode_clock(physics_steps * physics_ns), physics_steps * physics_ns)
         tick = n_ticks
         end_ns = physics_steps * physics_ns
@@ -148,11 +154,11 @@ def run_inprocess(spec, config: dict):
         status, reason = "failed", str(exc)
     except BaseException as exc:  # KeyboardInterrupt or a bug: the bag still closes, readable, marked failed
         status, reason = "failed", f"{type(exc).__name__}: {exc}"
-        _finish(bag, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps)
+        _finish(bag, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps, clock_messages)
         raise
     end_ns = physics_steps * physics_ns
     loop_wall = time.monotonic() - t_loop0
-    _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps)
+    _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
     wall = time.monotonic() - t_wall0
     return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
                      str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
@@ -169,11 +175,12 @@ def sim_pushes(draws) -> list:
     return out
 
 
-def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int) -> None:
+def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int,
+            clock_messages: int) -> None:
     """The sim's closing events, the bag's status, closed bag and plant."""
     if status == "failed":
         event("sim", ev.ERROR, end_ns, message=reason)
-    finished = {"status": status, "ticks": tick, "physics_steps": physics_steps}
+    finished = {"status": status, "ticks": tick, "physics_steps": physics_steps, "clock_messages": clock_messages}
     if reason:
         finished["reason"] = reason
     event("sim", ev.RUN_FINISHED, end_ns, **finished)

@@ -22,6 +22,7 @@ from pathlib import Path
 from panda_bench_sim.config import ConfigError
 
 EXIT_CONFIG = 2
+ENGINES = ("graph", "composed", "inprocess")
 VERSION = "0.1.0"
 
 
@@ -43,6 +44,7 @@ class RunSpec:
     engine: str = "graph"
     record: bool = True
     quiet: bool = False
+    clock_rate: float = 100.0  # Hz of /clock in sim time (0 = every physics step); every stamp carries sim time
     config: dict = field(default_factory=dict)
 
     @property
@@ -102,11 +104,14 @@ def prepare(spec: RunSpec) -> dict:
     from panda_bench_controllers.gains import default_gains_file, load_gains
     from panda_bench_controllers.registry import CONTROLLERS
     from panda_bench_sim import scenario as sc
+    from panda_bench_sim.config import clock_interval_steps
     from panda_bench_sim.core import load_preset, urdf_for_preset
     from panda_bench_tasks.task import load_task, task_summary
 
     if spec.controller not in CONTROLLERS:
         raise ConfigError("--controller", spec.controller, f"unknown controller; known: {', '.join(CONTROLLERS)}")
+    if spec.engine not in ENGINES:
+        raise ConfigError("--engine", spec.engine, f"unknown engine; known: {', '.join(ENGINES)}")
     if spec.mode not in ("lockstep", "free_run"):
         raise ConfigError("--mode", spec.mode, "expected lockstep or free_run")
     preset = load_preset(spec.plant)
@@ -120,6 +125,7 @@ def prepare(spec: RunSpec) -> dict:
     stop_time = task.duration_s if spec.duration is None else spec.duration
     if not stop_time > 0:
         raise ConfigError("--duration", str(spec.duration), "must be a positive number of seconds")
+    clock_interval_steps(spec.clock_rate, 1_000_000, "--clock-rate", "")
     if spec.record and spec.bag_path.exists():
         raise ConfigError(str(spec.bag_path), "--out", "bag path exists; a run never overwrites a bag")
     return {
@@ -136,6 +142,7 @@ def prepare(spec: RunSpec) -> dict:
         "stop_time": stop_time,
         "control_period_ns": 1_000_000,
         "physics_step_ns": 1_000_000,
+        "clock_rate_hz": float(spec.clock_rate),
         "disturbance_messages": len(task.disturbances),
     }
 
@@ -172,9 +179,11 @@ class _Progress:
 
 
 class GraphRun:
-    """The real node graph of one run: four processes and a small supervising node."""
+    """The real node graph of one run: four processes (or, composed, one container process holding the
+    four nodes) and a small supervising node."""
 
     NODES = ("recorder_node", "sim_node", "controller_node", "task_node")
+    CONTAINER = "container"
 
     def __init__(self, spec: RunSpec, config: dict):
         self.spec, self.config = spec, config
@@ -184,6 +193,9 @@ class GraphRun:
         self.sim_ns = 0
         self._stop_requested: str | None = None
         self._unmet: list[str] = []
+        self.composed = spec.engine == "composed"
+        # The process whose clean exit says the bag is closed.
+        self.recorder_process = self.CONTAINER if self.composed else "recorder_node"
 
     # -- processes -----------------------------------------------------------------------
     def _commands(self, config_file: str) -> dict[str, list[str]]:
@@ -193,7 +205,7 @@ class GraphRun:
         sim = [py, "-m", "panda_bench_sim.node", "--ros-args", "-p", f"plant:={s.plant}", "-p",
                f"scenario:={scenario}", "-p", f"seed:={self.config['seed']}", "-p",
                f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
-               "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}",
+               "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}", "-p", f"clock_rate:={float(s.clock_rate)!r}",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
                "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3"]
         ctl = [py, "-m", "panda_bench_controllers.node", "--ros-args", "-p", f"controller:={s.controller}",
@@ -205,7 +217,16 @@ class GraphRun:
                "-p", f"controller:={s.controller}", "-p", f"config_file:={config_file}",
                # a run cut short (--duration) ends before the task's own task_finished event
                "-p", f"wait_for_task:={'true' if self.config['stop_time'] >= self.config['task']['summary']['duration_s'] else 'false'}"]
-        return {"recorder_node": rec, "sim_node": sim, "controller_node": ctl, "task_node": task}
+        commands = {"recorder_node": rec, "sim_node": sim, "controller_node": ctl, "task_node": task}
+        if not self.composed:
+            return commands
+        # Composed: the same nodes with the same parameters, from one parameter file, in one process.
+        from .container import parameter_file, parameters_from_command
+
+        params_path = Path(config_file).with_name("container_params.yaml")
+        params_path.write_text(parameter_file({n: parameters_from_command(c) for n, c in commands.items()}))
+        return {self.CONTAINER: [py, "-m", "panda_bench_tasks.container", "--ros-args", "--params-file",
+                                 str(params_path)]}
 
     def run(self) -> RunResult:
         import rclpy
@@ -313,7 +334,7 @@ class GraphRun:
             try:
                 spin_until(finished, total_s * 50 + spec.lockstep_timeout + 60, "the run to finish")
             except _Abort as exc:
-                if self._stop_requested or self.finished is not None or "recorder_node exited" in str(exc):
+                if self._stop_requested or self.finished is not None or f"{self.recorder_process} exited" in str(exc):
                     raise
                 # A node died mid-run: the sim's lockstep timeout (or the recorder's absence) decides
                 # how the run ends; wait for the sim's verdict so the bag records it, then stop.
@@ -326,14 +347,15 @@ class GraphRun:
             run_wall = time.monotonic() - progress.t0
             progress.update(self.sim_ns * 1e-9, force=True)
             progress.done()
-            rec = self.procs["recorder_node"]
+            rec = self.procs[self.recorder_process]
             deadline = time.monotonic() + 30.0
             while rec.poll() is None and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.05)
             if rec.poll() is None:
                 raise _Abort("recorder_node did not close the bag within 30 s of the end of the run")
             if rec.returncode != 0:
-                raise _Abort(f"recorder_node exited with code {rec.returncode} (see {log_dir / 'recorder_node.log'})")
+                raise _Abort(f"{self.recorder_process} exited with code {rec.returncode} "
+                             f"(see {log_dir / (self.recorder_process + '.log')})")
             status = self.finished.get("status", "failed")
             reason = self.finished.get("reason", "")
         except _Abort as exc:
@@ -352,7 +374,7 @@ class GraphRun:
         if status != "completed" and not reason:
             reason = "run did not complete"
         return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
-                         str(spec.bag_path), sim_time, wall, "graph", run_wall)
+                         str(spec.bag_path), sim_time, wall, spec.engine, run_wall)
 
     def _on_signal(self, signum, frame) -> None:
         self._stop_requested = f"interrupted by {signal.Signals(signum).name}"
@@ -376,7 +398,7 @@ class GraphRun:
             code = proc.poll()
             if code is None:
                 continue
-            if name == "recorder_node" and self.finished is not None and code == 0:
+            if name == self.recorder_process and self.finished is not None and code == 0:
                 continue  # the recorder ends by itself once the run is over and the bag is closed
             log = self.spec.out / "logs" / self.spec.run_name / f"{name}.log"
             tail = ""
@@ -390,7 +412,7 @@ class GraphRun:
 
     def _stop_all(self) -> None:
         # The recorder gets SIGINT first and time to close its bag; the others after it.
-        order = ["controller_node", "task_node", "sim_node", "recorder_node"]
+        order = ["controller_node", "task_node", "sim_node", "recorder_node", self.CONTAINER]
         for name in order:
             proc = self.procs.get(name)
             if proc is not None and proc.poll() is None:
@@ -400,7 +422,7 @@ class GraphRun:
             if proc is None:
                 continue
             try:
-                proc.wait(timeout=20 if name == "recorder_node" else 10)
+                proc.wait(timeout=20 if name == self.recorder_process else 10)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
@@ -443,8 +465,10 @@ def _add_run_options(p: argparse.ArgumentParser, study: bool = False) -> None:
                    help="lockstep (deterministic, default) or free_run (wall clock, for latency studies)")
     p.add_argument("--lockstep-timeout", type=float, default=5.0,
                    help="wall-clock seconds the sim waits for a command before failing the run")
-    p.add_argument("--engine", choices=("graph", "inprocess"), default="graph",
-                   help="graph: the real node graph (default); inprocess: the same cores in one loop, no DDS")
+    p.add_argument("--engine", choices=ENGINES, default="graph",
+                   help="graph: the real node graph, one process per node (default); composed: the same nodes in "
+                   "one process on one executor, as a component container; inprocess: the same cores in one loop, "
+                   "no DDS")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -463,7 +487,7 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 def cmd_run(args) -> int:
     spec = RunSpec(args.controller, args.task, args.plant, args.out, args.name, args.duration, args.mode,
                    args.lockstep_timeout, args.gains_file, seed=args.seed, scenario=args.scenario, engine=args.engine,
-                   quiet=args.quiet)
+                   quiet=args.quiet, clock_rate=args.clock_rate)
     result = run_one(spec)
     _print_results([result])
     return 0 if result.status == "completed" else 1
@@ -556,6 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="task name (config/tasks/<name>.yaml) or YAML path")
     p.add_argument("--name", default=None, help="run (bag) name; default <controller>-<task>[-<plant>]")
     p.add_argument("--gains-file", default=None, help="ROS 2 parameter file with the controller's gains")
+    p.add_argument("--clock-rate", type=float, default=100.0, help="rate of /clock in sim time, Hz (default 100; "
+                   "0 = every physics step); every stamp carries sim time, so no node needs a faster clock")
     _add_run_options(p)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("suite", help="the paper's study (config/studies/paper.yaml): every controller on its "

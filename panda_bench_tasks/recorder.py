@@ -93,7 +93,7 @@ class RecorderNode(Node):
             self.bag.set_status(event)
             ticks = int(event.get("ticks", 0))
             self.expected = {"joint_states": ticks, "effort_command": ticks,
-                             "clock": int(event.get("physics_steps", 0)) + 1}
+                             "clock": int(event.get("clock_messages", int(event.get("physics_steps", 0)) + 1))}
             if self.ground_truth:
                 self.expected[GROUND_TRUTH] = ticks
             self.finished_wall = time.monotonic()

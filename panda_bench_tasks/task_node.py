@@ -23,6 +23,7 @@ from panda_bench_sim import events as ev
 from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, run_node, trajectory_to_msg,
                                     wrench_msg)
 
+from .bag import ros_to_cdr
 from .task import check_task, load_task, task_events  # noqa: F401  (check_task: re-exported for the launcher)
 
 __all__ = ["TaskNode", "check_task", "main"]
@@ -37,9 +38,11 @@ class TaskNode(Node):
         self.traj_pub = self.create_publisher(JointTrajectory, "reference_trajectory", LATCHED_QOS)
         self.dist_pub = self.create_publisher(WrenchStamped, "disturbance", LATCHED_ALL_QOS)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
-        self.traj_pub.publish(trajectory_to_msg(self.task.trajectory, 0))
+        # Serialized with zero padding (bag.ros_to_cdr), the bytes the in-process engine records.
+        self.traj_pub.publish(ros_to_cdr(trajectory_to_msg(self.task.trajectory, 0), "trajectory_msgs/msg/JointTrajectory"))
         for w in self.task.disturbances:
-            self.dist_pub.publish(wrench_msg(w.stamp_ns, w.link, w.force, w.torque))
+            self.dist_pub.publish(ros_to_cdr(wrench_msg(w.stamp_ns, w.link, w.force, w.torque),
+                                             "geometry_msgs/msg/WrenchStamped"))
         # Pre-serialised, in stamp order: the 1 kHz clock callback only compares one integer.
         self._events = [(e.stamp_ns, ev.make_event("task", e.event, e.stamp_ns, **e.fields))
                         for e in task_events(self.task)]

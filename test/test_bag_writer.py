@@ -43,6 +43,42 @@ def test_fast_path_writes_the_same_file_as_rosbags(tmp_path):
     assert fast.counts["joint_states"] == n
 
 
+def test_block_writes_are_the_records_of_single_writes(tmp_path):
+    """write_block (the in-process engine's bulk path) writes the very records write() would, chunked alike."""
+    from panda_bench_sim.cdr import encode_clock_block
+
+    n = 5000  # several chunks; blocks of 700 rows cross the chunk limit mid-block
+    rng = np.random.default_rng(2)
+    stamps = np.arange(n, dtype=np.int64) * 1_000_000 + 999_999_000
+    q, qd, tau = rng.normal(size=(3, n, 7))
+    js, cmd = JointStateEncoder(JOINT_NAMES), JointStateEncoder(JOINT_NAMES, ("effort",))
+    labels = ("stamp", "a", "b")
+    state = Float64MultiArrayEncoder(labels)
+    rows = rng.normal(size=(n, 3))
+    one, block = RunBag(tmp_path / "one" / "run", "aic", {}), RunBag(tmp_path / "block" / "run", "aic", {})
+    for lo in range(0, n, 700):
+        hi = min(n, lo + 700)
+        for k in range(lo, hi):
+            one.write("joint_states", js.encode(stamps[k], q[k], qd[k], tau[k]), int(stamps[k]))
+        for k in range(lo, hi):
+            one.write("effort_command", cmd.encode(stamps[k], tau[k]), int(stamps[k]))
+        for k in range(lo, hi):
+            one.write("clock", encode_clock(stamps[k]), int(stamps[k]))
+        for k in range(lo, hi):
+            one.write("aic/state", state.encode(rows[k]), int(stamps[k]))
+        block.write_block("joint_states", stamps[lo:hi], js.encode_block(stamps[lo:hi], q[lo:hi], qd[lo:hi], tau[lo:hi]))
+        block.write_block("effort_command", stamps[lo:hi], cmd.encode_block(stamps[lo:hi], tau[lo:hi]))
+        block.write_block("clock", stamps[lo:hi], encode_clock_block(stamps[lo:hi]))
+        block.write_block("aic/state", stamps[lo:hi], state.encode_block(rows[lo:hi]))
+    one.close()
+    block.close()
+    assert one.counts == block.counts and block.counts["joint_states"] == n
+    a = (tmp_path / "one/run/run.mcap").read_bytes()
+    b = (tmp_path / "block/run/run.mcap").read_bytes()
+    end = a.index(b"serialized_metadata")
+    assert end > 3_000_000 and a[:end] == b[:end]
+
+
 def test_log_time_comes_from_the_message(tmp_path):
     bag = RunBag(tmp_path / "b", "mrac", {})
     enc = JointStateEncoder(JOINT_NAMES)

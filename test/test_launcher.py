@@ -78,7 +78,7 @@ def test_run_writes_a_complete_bag(graph_bags):
         assert TOPICS | {"/aic/state"} <= set(counts)
         assert counts["/joint_states"] == TICKS
         assert counts["/effort_command"] == TICKS
-        assert counts["/clock"] == TICKS + 1
+        assert counts["/clock"] == TICKS // 10 + 1  # 100 Hz /clock, the launcher's default
         assert counts["/disturbance"] == 2
         assert counts["/robot_description"] == 1
         (desc_conn,) = [c for c in reader.connections if c.topic == "/robot_description"]
@@ -135,10 +135,11 @@ def test_same_run_twice_gives_identical_joint_states(graph_bags, short_task, tmp
     assert digest(tmp_path / "aic-short", "/effort_command") == digest(graph_bags["aic"], "/effort_command")
 
 
+@pytest.mark.parametrize("engine", ["composed", "inprocess"])
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
-def test_inprocess_engine_writes_the_graphs_bag(graph_bags, short_task, tmp_path, controller):
+def test_every_engine_writes_the_graphs_bag(graph_bags, short_task, tmp_path, controller, engine):
     result = panda_bench("run", "--controller", controller, "--task", str(short_task), "--out", str(tmp_path),
-                         "--engine", "inprocess", "--quiet")
+                         "--engine", engine, "--quiet")
     assert result.returncode == 0, result.stdout + result.stderr
     bag = tmp_path / f"{controller}-short"
     for topic in ("/joint_states", "/effort_command", "/clock", "/disturbance", "/reference_trajectory",
@@ -146,8 +147,10 @@ def test_inprocess_engine_writes_the_graphs_bag(graph_bags, short_task, tmp_path
         assert payloads(bag, topic) == payloads(graph_bags[controller], topic), topic
     graph_config = parse_metadata_json(_custom_data(graph_bags[controller])["panda_bench"])
     engine_config = parse_metadata_json(_custom_data(bag)["panda_bench"])
-    assert engine_config.pop("engine") == "inprocess" and graph_config.pop("engine") == "graph"
+    assert engine_config.pop("engine") == engine and graph_config.pop("engine") == "graph"
     assert engine_config == graph_config
+    status = parse_metadata_json(_custom_data(bag)["panda_bench_status"])
+    assert status["status"] == "completed" and status["clock_messages"] == TICKS // 10 + 1
 
 
 def test_bad_task_fails_before_any_process_starts(tmp_path):

@@ -3,6 +3,8 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parent / "perf"))
 
 
@@ -12,11 +14,16 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     out = tmp_path / "perf.json"
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
-    for key in ("machine", "a_ceiling", "b_inprocess_rtf", "c_graph_rtf", "d_recorder", "e_analysis"):
+    for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
-    for row in figures["b_inprocess_rtf"]["per_controller"].values():
-        assert row["status"] == "completed" and row["recording"] > 0 and row["no_recording"] > 0
-    assert all(r["status"] == "completed" for r in figures["c_graph_rtf"]["per_controller"].values())
+    engines = figures["b_engines"]["per_engine"]
+    assert set(engines) == {"inprocess", "inprocess_no_recording", "composed", "graph"}
+    for rows in engines.values():
+        for row in rows.values():
+            assert row["status"] == "completed" and row["rtf"] > 0 and row["ceiling_rtf"] > 0
+            assert row["ratio_to_ceiling"] == pytest.approx(row["rtf"] / row["ceiling_rtf"], rel=0.05, abs=0.002)
+    for row in figures["c_suite"]["per_engine"].values():
+        assert row["runs"] == 2 and row["failed"] == 0 and row["wall_s"] > 0
     assert figures["d_recorder"]["dropped"] == 0
     assert figures["e_analysis"]["full_report_with_figures_s"] > 0

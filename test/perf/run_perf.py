@@ -1,15 +1,17 @@
 #!/usr/bin/env python3
-"""``make perf``: the performance figures of issue 6 in one table, plus JSON.
+"""``make perf``: the speed figures of every engine in one table, plus JSON.
 
 (a) ceiling: bare PyBullet steps per second of the Panda model;
-(b) in-process real-time factor per controller at 1 kHz, with and without recording;
-(c) graph real-time factor per controller at 1 kHz, lockstep, recorder on;
+(b) per engine and controller at 1 kHz, lockstep: the real-time factor and its ratio to the bare-step
+    ceiling measured right before that run (so the ratio holds across machines and load);
+    inprocess with and without recording, composed and graph with the recorder on;
+(c) the suite's wall time with each engine (the paper study, ``panda-bench suite --engine E``);
 (d) recorder throughput and memory over a long sim-time run;
 (e) analysis time of a 60 s bag.
 
-Usage: ``python test/perf/run_perf.py [--quick] [--json PATH]``. ``--quick`` shrinks every size so the
-test suite can check that the scripts work (its figures mean nothing). Each figure comes with the
-machine and the configuration that produced it.
+Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
+``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
+nothing). Each figure comes with the machine and the configuration that produced it.
 """
 from __future__ import annotations
 
@@ -34,40 +36,50 @@ from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 TASK = "pick_and_place"
 
 
+ENGINES = ("inprocess", "composed", "graph")
+CEILING_STEPS = 3000  # ~0.1 s of bare steps right before each run: the ceiling under the same load
+
+
 def _spec(controller: str, out: Path, duration: float, engine: str, record: bool = True):
     from panda_bench_tasks.launcher import RunSpec
 
     return RunSpec(controller, TASK, out=out, duration=duration, engine=engine, record=record, quiet=True)
 
 
-def inprocess_rtf(duration: float, out: Path, controllers) -> dict:
-    from panda_bench_tasks.launcher import prepare, run_one
-
-    table = {}
-    for controller in controllers:
-        row = {}
-        for record in (True, False):
-            spec = _spec(controller, out / f"inproc-{int(record)}", duration, "inprocess", record)
-            prepare(spec)
-            t0 = time.perf_counter()
-            result = run_one(spec)
-            wall = time.perf_counter() - t0
-            row["recording" if record else "no_recording"] = round(result.sim_time_s / wall, 2)
-            row["status"] = result.status
-        table[controller] = row
-    return table
+def ceiling_rtf(steps: int = CEILING_STEPS) -> float:
+    """Real-time factor of bare stepSimulation at 1 ms physics, measured now."""
+    us = bench_physics.bench_bare(bench_physics.load_preset("gaz2019"), steps, 0.001)
+    return 1e3 / us
 
 
-def graph_rtf(duration: float, out: Path, controllers) -> dict:
+def engine_rtf(engine: str, duration: float, out: Path, controllers, record: bool = True) -> dict:
+    """Per controller: the run's real-time factor (stepping only, no process start-up) and its ratio to
+    the bare-step ceiling measured just before it."""
     from panda_bench_tasks.launcher import run_one
 
     table = {}
     for controller in controllers:
-        result = run_one(_spec(controller, out / "graph", duration, "graph"))
-        # The run's own real-time factor: sim time over the wall time between ~/start and the end.
-        table[controller] = {"rtf": round(result.rtf_running, 2), "rtf_with_startup": round(result.rtf, 2),
-                             "status": result.status}
+        spec = _spec(controller, out / f"{engine}-{int(record)}", duration, engine, record)
+        ceiling = ceiling_rtf()
+        result = run_one(spec)
+        rtf = result.rtf_running
+        table[controller] = {"rtf": round(rtf, 2), "ceiling_rtf": round(ceiling, 1),
+                             "ratio_to_ceiling": round(rtf / ceiling, 3),
+                             "rtf_with_startup": round(result.rtf, 2), "status": result.status}
     return table
+
+
+def suite_wall_time(engine: str, out: Path, duration: float | None, controllers=None) -> dict:
+    """Wall time of the paper study (what `make bench` runs) with one engine, sequential runs, no report."""
+    from panda_bench_tasks.study import SUITE_STUDY, load_study, override, run_study
+
+    study = override(load_study(SUITE_STUDY), controllers=controllers)
+    t0 = time.perf_counter()
+    outcome = run_study(study, out / f"suite-{engine}", jobs=1, quiet=True, duration=duration, engine=engine)
+    wall = time.perf_counter() - t0
+    sim = sum(r.sim_time_s for r in outcome.results)
+    return {"runs": len(outcome.results), "sim_seconds": round(sim, 1), "wall_s": round(wall, 1),
+            "failed": sum(r.status != "completed" for r in outcome.results)}
 
 
 def analysis_time(seconds: float, out: Path) -> dict:
@@ -96,24 +108,40 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="tiny sizes: check that the benchmarks run")
     parser.add_argument("--json", metavar="PATH", default=str(REPO / "perf-results" / "perf.json"),
                         help="where to write the figures (default perf-results/perf.json)")
+    parser.add_argument("--suite-duration", type=float, default=None,
+                        help="sim seconds per suite run (default: each task's own length, as make bench)")
+    parser.add_argument("--suite-engines", nargs="*", choices=ENGINES, default=None,
+                        help="engines whose suite wall time is measured (default: all; none: skip)")
     args = parser.parse_args(argv)
     quick = args.quick
     work = Path(tempfile.mkdtemp(prefix="panda_bench_perf_"))
     try:
-        figures = {"machine": bench_physics.machine_facts(),
+        figures = {"machine": bench_physics.machine_facts(), "load_average_at_start": _load(),
                    "configuration": {"control_period_s": 0.001, "physics_step_s": 0.001, "mode": "lockstep",
                                      "plant": "gaz2019", "task": TASK, "quick": quick}}
         phys = bench_physics.main(["--steps", "500" if quick else "20000"])
         figures["a_ceiling"] = phys
-        duration = 0.5 if quick else 16.0
         controllers = ["joint_effort_controller", "aic"] if quick else list(CONTROLLERS)
-        figures["b_inprocess_rtf"] = {"sim_seconds": duration,
-                                      "per_controller": inprocess_rtf(duration, work, controllers)}
-        gduration = 0.3 if quick else 10.0
-        figures["c_graph_rtf"] = {"sim_seconds": gduration,
-                                  "per_controller": graph_rtf(gduration, work, controllers[-1:] if quick else controllers)}
+        durations = {"inprocess": 0.5 if quick else 16.0, "composed": 0.3 if quick else 10.0,
+                     "graph": 0.3 if quick else 10.0}
+        engines = {}
+        engines["inprocess"] = engine_rtf("inprocess", durations["inprocess"], work, controllers)
+        engines["inprocess_no_recording"] = engine_rtf("inprocess", durations["inprocess"], work, controllers,
+                                                       record=False)
+        for engine in ("composed", "graph"):
+            engines[engine] = engine_rtf(engine, durations[engine], work, controllers[-1:] if quick else controllers)
+        figures["b_engines"] = {"sim_seconds": durations, "per_engine": engines}
+        suite_engines = args.suite_engines
+        if suite_engines is None:  # the quick check exercises the same code on the two fast engines
+            suite_engines = ("inprocess", "composed") if quick else ENGINES
+        suite_duration = 0.2 if quick else args.suite_duration
+        figures["c_suite"] = {"sim_seconds_per_run": suite_duration or "task length",
+                              "per_engine": {e: suite_wall_time(e, work, suite_duration,
+                                                                controllers[-1:] if quick else None)
+                                             for e in suite_engines}}
         figures["d_recorder"] = bench_recorder.run_benchmark(2.0 if quick else 600.0)
         figures["e_analysis"] = analysis_time(1.0 if quick else 60.0, work)
+        figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
     _print_table(figures)
@@ -124,9 +152,16 @@ def main(argv=None) -> dict:
     return figures
 
 
+def _load() -> list[float]:
+    import os
+
+    return [round(x, 2) for x in os.getloadavg()]
+
+
 def _print_table(f: dict) -> None:
     m = f["machine"]
     print(f"\nmachine: {m}")
+    print(f"load average (1, 5, 15 min) at start {f['load_average_at_start']}, at end {f['load_average_at_end']}")
     print(f"configuration: {f['configuration']}")
     a = f["a_ceiling"]
     print("\n(a) ceiling")
@@ -134,13 +169,19 @@ def _print_table(f: dict) -> None:
     print(f"  bare PyBullet step: {us:.2f} µs -> {1e6 / us:,.0f} steps/s ({1e3 / us:.1f}x real time at 1 kHz)")
     for name, v in a["us_per_step"].items():
         print(f"  {name:42s} {v:8.2f} µs")
-    print(f"\n(b) in-process real-time factor ({f['b_inprocess_rtf']['sim_seconds']} s sim, {TASK})")
-    print(f"  {'controller':28s} {'recording':>10s} {'no recording':>13s}")
-    for c, row in f["b_inprocess_rtf"]["per_controller"].items():
-        print(f"  {c:28s} {row['recording']:10.2f} {row['no_recording']:13.2f}")
-    print(f"\n(c) graph real-time factor, lockstep, recorder on ({f['c_graph_rtf']['sim_seconds']} s sim)")
-    for c, row in f["c_graph_rtf"]["per_controller"].items():
-        print(f"  {c:28s} {row['rtf']:10.2f}   (with start-up: {row['rtf_with_startup']:.2f}; {row['status']})")
+    b = f["b_engines"]
+    print(f"\n(b) real-time factor per engine ({TASK}, sim seconds {b['sim_seconds']}); ceiling = bare-step "
+          f"real-time factor measured right before each run")
+    print(f"  {'engine':24s} {'controller':28s} {'rtf':>7s} {'ceiling':>8s} {'ratio':>6s} {'with start-up':>14s}")
+    for engine, rows in b["per_engine"].items():
+        for c, row in rows.items():
+            print(f"  {engine:24s} {c:28s} {row['rtf']:7.2f} {row['ceiling_rtf']:8.1f} {row['ratio_to_ceiling']:6.3f} "
+                  f"{row['rtf_with_startup']:14.2f}  {row['status']}")
+    c = f["c_suite"]
+    print(f"\n(c) suite wall time (paper study, sequential, sim seconds per run: {c['sim_seconds_per_run']})")
+    for engine, row in c["per_engine"].items():
+        print(f"  {engine:12s} {row['runs']} runs, {row['sim_seconds']} s sim, wall {row['wall_s']} s, "
+              f"failed {row['failed']}")
     d = f["d_recorder"]
     print(f"\n(d) recorder: {d['sim_seconds']} s of 1 kHz sim, {d['messages']} messages, {d['messages_per_s']} msg/s, "
           f"dropped {d['dropped']}, RSS first/last third {d['rss_mb_first_third_mean']}/{d['rss_mb_last_third_mean']} MB "

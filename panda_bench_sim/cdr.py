@@ -1,0 +1,184 @@
+"""CDR bytes of the 1 kHz messages, without ROS: what the nodes publish raw and the engine records.
+
+Byte-identical to what Fast DDS puts on the wire for the same message
+(little-endian CDR, encapsulation header ``00 01 00 00``, zero padding; test_bag_writer
+checks it against rclpy's serializer). sim_node and controller_node publish these
+bytes as serialized messages on ``joint_states``, ``effort_command``, ``clock`` and
+``<controller>/state``; the in-process engine writes the same bytes into its bag, so
+the engines agree bit for bit by construction.
+
+Decoding is a fast path for the fixed layouts these encoders produce (names in
+``JOINT_NAMES`` order, the expected array lengths, no frame_id): anything else
+returns ``None`` and the node falls back to rclpy's full deserialisation.
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+STAMP = struct.Struct("<iI")
+STRING_LEN = struct.Struct("<I")
+NS_PER_S = 1_000_000_000
+_FIELDS = ("position", "velocity", "effort")
+
+
+def stamp_from_cdr(data: bytes | memoryview) -> int:
+    """Sim-time stamp (ns) of a CDR payload whose first field is a Time (header.stamp or clock)."""
+    sec, nanosec = STAMP.unpack_from(data, 4)
+    return sec * NS_PER_S + nanosec
+
+
+def string_from_cdr(data: bytes | memoryview) -> str:
+    """The text of a std_msgs/String CDR payload."""
+    (n,) = STRING_LEN.unpack_from(data, 4)
+    return bytes(data[8:8 + n - 1]).decode("utf-8", errors="replace")
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    _align(buf, 4)
+    raw = text.encode() + b"\x00"
+    buf += STRING_LEN.pack(len(raw)) + raw
+
+
+def _align(buf: bytearray, n: int) -> None:
+    # Alignment counts from the end of the 4-byte encapsulation header.
+    pad = (-(len(buf) - 4)) % n
+    buf += b"\x00" * pad
+
+
+class JointStateEncoder:
+    """sensor_msgs/JointState CDR for fixed names and fixed array lengths, filled in place per tick.
+
+    ``fields`` says which of position/velocity/effort carry ``len(names)`` values (the others are
+    empty), e.g. ``("effort",)`` for ``effort_command``.
+    """
+
+    def __init__(self, names, fields=_FIELDS, frame_id: str = ""):
+        n = len(names)
+        buf = bytearray(b"\x00\x01\x00\x00")
+        buf += b"\x00" * 8  # stamp, filled per message
+        _cdr_string(buf, frame_id)
+        _align(buf, 4)
+        buf += STRING_LEN.pack(n)
+        for name in names:
+            _cdr_string(buf, name)
+        self.offsets: list[int] = []
+        self.fields = tuple(f for f in _FIELDS if f in fields)
+        for f in _FIELDS:
+            _align(buf, 4)
+            count = n if f in fields else 0
+            buf += STRING_LEN.pack(count)
+            if count:
+                _align(buf, 8)
+                self.offsets.append(len(buf))
+                buf += b"\x00" * (8 * n)
+        self._template = buf
+        self.template = bytes(buf)
+        self.size = len(buf)
+        self._n = n
+        # The fixed bytes between the stamp and each array, for the decoder's layout check.
+        bounds = [12] + [x for o in self.offsets for x in (o, o + 8 * n)] + [len(buf)]
+        self._fixed = [(bounds[i], bounds[i + 1], self.template[bounds[i]:bounds[i + 1]])
+                       for i in range(0, len(bounds), 2)]
+
+    def encode(self, stamp: int, *arrays) -> bytes:
+        """CDR bytes for ``stamp`` (ns) and one float64 array per configured field, in field order."""
+        buf = self._template
+        STAMP.pack_into(buf, 4, *divmod(int(stamp), NS_PER_S))
+        n8 = 8 * self._n
+        for offset, values in zip(self.offsets, arrays):
+            buf[offset:offset + n8] = values.tobytes()
+        return bytes(buf)
+
+    def encode_block(self, stamps: np.ndarray, *arrays: np.ndarray) -> np.ndarray:
+        """Many messages at once: rows of a uint8 (n, size) array, each row the bytes :meth:`encode`
+        gives for ``stamps[i]`` and the i-th row of every (n, len(names)) array."""
+        out = _stamped_rows(self.template, stamps)
+        n8 = 8 * self._n
+        for offset, values in zip(self.offsets, arrays):
+            out[:, offset:offset + n8] = _bytes_rows(values)
+        return out
+
+    def decode(self, data) -> tuple[int, list[np.ndarray]] | None:
+        """``(stamp_ns, [array per field])`` if ``data`` has exactly this encoder's layout, else None."""
+        if len(data) != self.size:
+            return None
+        mv = memoryview(data)
+        for lo, hi, fixed in self._fixed:
+            if mv[lo:hi] != fixed:
+                return None
+        sec, nanosec = STAMP.unpack_from(data, 4)
+        buf = np.frombuffer(data, dtype=np.uint8)
+        return sec * NS_PER_S + nanosec, [buf[o:o + 8 * self._n].view(np.float64).copy() for o in self.offsets]
+
+
+def encode_clock(stamp: int) -> bytes:
+    """rosgraph_msgs/Clock CDR."""
+    return b"\x00\x01\x00\x00" + STAMP.pack(*divmod(int(stamp), NS_PER_S))
+
+
+def encode_clock_block(stamps: np.ndarray) -> np.ndarray:
+    """:func:`encode_clock` of every stamp, as rows of a uint8 (n, 12) array."""
+    return _stamped_rows(b"\x00\x01\x00\x00" + bytes(8), stamps)
+
+
+def _stamped_rows(template: bytes, stamps: np.ndarray) -> np.ndarray:
+    """``template`` repeated once per stamp, with the stamp's (sec, nanosec) at bytes 4..12."""
+    stamps = np.asarray(stamps, dtype=np.int64)
+    out = np.empty((len(stamps), len(template)), dtype=np.uint8)
+    out[:] = np.frombuffer(template, dtype=np.uint8)
+    sec, nanosec = np.divmod(stamps, NS_PER_S)
+    out[:, 4:8] = _bytes_rows(sec.astype("<i4")[:, None])
+    out[:, 8:12] = _bytes_rows(nanosec.astype("<u4")[:, None])
+    return out
+
+
+def _bytes_rows(values: np.ndarray) -> np.ndarray:
+    """A (n, k) little-endian array as a uint8 (n, k * itemsize) view."""
+    values = np.ascontiguousarray(values)
+    if values.dtype.byteorder == ">":
+        values = values.astype(values.dtype.newbyteorder("<"))
+    return values.view(np.uint8).reshape(len(values), -1)
+
+
+def encode_string(text: str) -> bytes:
+    """std_msgs/String CDR, padded to a multiple of 4 bytes as Fast DDS sends it."""
+    buf = bytearray(b"\x00\x01\x00\x00")
+    _cdr_string(buf, text)
+    _align(buf, 4)
+    return bytes(buf)
+
+
+class Float64MultiArrayEncoder:
+    """std_msgs/Float64MultiArray CDR with a fixed labelled layout (one dimension per value, size 1)."""
+
+    def __init__(self, labels):
+        buf = bytearray(b"\x00\x01\x00\x00")
+        buf += STRING_LEN.pack(len(labels))
+        for label in labels:
+            _cdr_string(buf, label)
+            _align(buf, 4)
+            buf += STRING_LEN.pack(1) + STRING_LEN.pack(1)  # size, stride
+        _align(buf, 4)
+        buf += STRING_LEN.pack(0)  # data_offset
+        buf += STRING_LEN.pack(len(labels))
+        _align(buf, 8)
+        self.offset = len(buf)
+        self._n = len(labels)
+        buf += b"\x00" * (8 * len(labels))
+        self._template = buf
+        self.template = bytes(buf)
+
+    def encode(self, values) -> bytes:
+        buf = self._template
+        buf[self.offset:] = values.tobytes()
+        return bytes(buf)
+
+    def encode_block(self, values: np.ndarray) -> np.ndarray:
+        """:meth:`encode` of every row of a (n, len(labels)) array, as rows of a uint8 array."""
+        values = np.asarray(values, dtype="<f8")
+        out = np.empty((len(values), len(self.template)), dtype=np.uint8)
+        out[:] = np.frombuffer(self.template, dtype=np.uint8)
+        out[:, self.offset:] = _bytes_rows(values)
+        return out

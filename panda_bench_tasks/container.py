@@ -1,0 +1,109 @@
+"""``container``: the run's nodes in one process on one executor, as a ROS 2 component container holds them.
+
+``panda-bench run --engine composed`` starts this instead of four processes:
+recorder_node, sim_node, controller_node and task_node are the very node classes
+of the graph, created in one rclpy context (one DDS participant) and spun by one
+events executor, so their topics are real topics (``ros2 node list``, ``ros2 topic
+echo`` see them) while no message crosses a process boundary. Parameters come from
+a standard ROS 2 parameter file with one section per node name
+(``--ros-args --params-file FILE``); the launcher writes it from the same
+parameters it gives the graph's processes, so both write the same bag.
+
+The sim's ``~/start`` and ``~/reset`` services run on the sim's companion node in a
+thread of their own, as in sim_node's own process (rclpy's events executor does
+not serve services). The process ends once the recorder has closed the bag.
+
+Usage: ``python -m panda_bench_tasks.container --ros-args --params-file FILE``.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+NODES = ("recorder_node", "sim_node", "controller_node", "task_node")
+
+
+def parameter_file(parameters: dict[str, dict]) -> str:
+    """YAML text of a ROS 2 parameter file: ``{node: {ros__parameters: {...}}}``."""
+    import yaml
+
+    return yaml.safe_dump({node: {"ros__parameters": params} for node, params in parameters.items()},
+                          default_flow_style=None, sort_keys=True)
+
+
+def parameters_from_command(command: list[str]) -> dict:
+    """``-p name:=value`` pairs of a node's command line as typed values (ROS parses them as YAML)."""
+    import yaml
+
+    out = {}
+    for flag, arg in zip(command, command[1:]):
+        if flag == "-p":
+            name, _, value = arg.partition(":=")
+            out[name] = yaml.safe_load(value)
+    return out
+
+
+def main(args=None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from panda_bench_controllers.node import ControllerNode
+    from panda_bench_sim.config import ConfigError
+    from panda_bench_sim.node import SimNode
+    from panda_bench_sim.ros_io import Stop, make_executor, spin_until_stopped
+
+    from .recorder import RecorderNode
+    from .task_node import TaskNode
+
+    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    Stop.install()
+    nodes = []
+    recorder = sim = thread = None
+    stopping = threading.Event()
+    try:
+        # The recorder first: it is subscribed before anyone publishes.
+        recorder = RecorderNode()
+        nodes.append(recorder)
+        sim = SimNode()
+        nodes.append(sim)
+        nodes.append(ControllerNode())
+        nodes.append(TaskNode())
+        services = SingleThreadedExecutor()
+        services.add_node(sim.service_node)
+        thread = threading.Thread(target=spin_until_stopped, args=(services, lambda: False if stopping.is_set() else None),
+                                  daemon=True)
+        thread.start()
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        spin_until_stopped(executor, lambda: False if recorder.done else 0.1)
+        # Stragglers (the last controller state) may still be in flight: take them, as recorder_node does.
+        deadline = time.monotonic() + 0.2
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        return 0
+    except ConfigError as exc:
+        print(f"container: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        stopping.set()
+        if thread is not None:
+            thread.join(timeout=1.0)
+        if recorder is not None:
+            recorder.close()
+        if sim is not None:
+            sim.plant.close()
+            sim.service_node.destroy_node()
+        for node in nodes:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - the context may already be shut down
+                pass
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
