@@ -40,7 +40,7 @@ from . import stats
 from .bag import Disturbance, Results, RunData
 
 __all__ = ["AnalysisParameters", "load_parameters", "Segment", "RunAnalysis", "SuiteAnalysis", "goal_segments",
-           "analyze_run", "analyze_results", "find_baseline", "UNITS", "DEFINITIONS", "PAPER_LABELS"]
+           "analyze_run", "analyze_results", "find_baseline", "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
@@ -161,6 +161,20 @@ UNITS = {
     "saturation_ratio": "1", "effort_energy_N2m2s": "N²·m²·s", "work_J": "J",
     "peak_deviation_rad": "rad", "recovery_time_s": "s", "response_time_s": "s", "peak_deviation_m": "m",
     "recovered": "bool", "cycle_time_s": "s",
+}
+
+#: The scalar per-run metrics of a run's ``summary`` (name → unit): what a tuning objective may weight.
+#: Means are over moves (or pushes); maxima are the worst segment (or push); NaN where undefined
+#: (e.g. time_to_reach_max_s when a move never reached its target, push metrics without pushes).
+SUMMARY_METRICS = {
+    "moves_reached": "1", "time_to_reach_mean_s": "s", "time_to_reach_max_s": "s", "ee_time_to_reach_mean_s": "s",
+    "rise_time_mean_s": "s", "settling_time_rel_mean_s": "s", "overshoot_max_pct": "%",
+    "steady_state_error_max_rad": "rad", "ee_steady_state_error_max_m": "m", "rmse_rad": "rad", "ee_rmse_m": "m",
+    "iae_rad_s": "rad·s", "itae_rad_s2": "rad·s²", "ise_rad2_s": "rad²·s", "cycle_time_s": "s",
+    "tv_rate_Nm_s": "N·m/s", "hf_ratio": "1", "dominant_hz": "Hz", "rms_rate_Nm_s": "N·m/s",
+    "saturation_ratio": "1", "effort_energy_N2m2s": "N²·m²·s", "work_J": "J", "pushes_recovered": "1",
+    "recovery_time_mean_s": "s", "response_time_mean_s": "s", "peak_deviation_max_rad": "rad",
+    "ee_peak_deviation_max_m": "m",
 }
 
 DEFINITIONS = [
@@ -488,6 +502,8 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
         "ee_steady_state_error_max_m": _nanmax([s["ee"]["steady_state_error_m"] for s in segs]),
         "rmse_rad": tracking["all"]["rmse_rad"], "ee_rmse_m": tracking["ee"]["rmse_m"],
         "iae_rad_s": tracking["all"]["iae_rad_s"],
+        "itae_rad_s2": float(sum(s["all"]["itae_rad_s2"] for s in segs)),
+        "ise_rad2_s": float(sum(s["all"]["ise_rad2_s"] for s in segs)),
         "cycle_time_s": cycle,
         "tv_rate_Nm_s": jitter["all"]["tv_rate_Nm_s"], "tv_worst_joint": jitter["all"]["tv_worst_joint"],
         "hf_ratio": jitter["all"]["hf_ratio"], "hf_worst_joint": jitter["all"]["hf_worst_joint"],

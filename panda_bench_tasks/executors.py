@@ -14,6 +14,10 @@ deterministic). A run that crashes its worker fails that run alone.
   a temporary folder on the worker's machine and returns the bag's files as
   bytes; the driver writes them into its own output folder, so workers need
   no shared file system.
+
+``run`` takes any iterable of RunSpecs and draws from it only when a slot is
+free, so a caller may produce runs lazily (the tuner asks Optuna for the next
+trial only when a worker is idle, and drops the remaining runs of a pruned one).
 """
 from __future__ import annotations
 
@@ -70,6 +74,29 @@ def run_guarded(spec):
         return _failed(spec, f"{type(exc).__name__}: {exc}")
 
 
+class _Pending:
+    """The runs not yet started, drawn one at a time from a list or a lazy iterable."""
+
+    def __init__(self, specs):
+        self._it = iter(specs)
+        self._next = None
+        self._done = False
+
+    def __bool__(self) -> bool:
+        if self._next is None and not self._done:
+            try:
+                self._next = next(self._it)
+            except StopIteration:
+                self._done = True
+        return self._next is not None
+
+    def pop(self):
+        if not self:
+            raise IndexError("no run pending")
+        spec, self._next = self._next, None
+        return spec
+
+
 # ---------------------------------------------------------------------------------- local
 def _local_worker(spec, conn) -> None:
     """Body of a local worker process: one run, its result sent back through ``conn``."""
@@ -110,7 +137,7 @@ class LocalExecutor:
         from multiprocessing.connection import wait
 
         ctx = multiprocessing.get_context("spawn")
-        pending = list(specs)
+        pending = _Pending(specs)
         running: dict = {}  # process sentinel → (process, receiving end, spec)
 
         def collect(sentinel) -> None:
@@ -133,9 +160,9 @@ class LocalExecutor:
         main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
         try:
-            while pending or running:
-                while pending and len(running) < self.jobs:
-                    spec = pending.pop(0)
+            while running or pending:
+                while len(running) < self.jobs and pending:
+                    spec = pending.pop()
                     recv, send = ctx.Pipe(duplex=False)
                     proc = ctx.Process(target=_local_worker, args=(spec, send), name=f"panda-bench {spec.run_name}")
                     proc.start()
@@ -239,11 +266,11 @@ class RayExecutor:
 
         task = ray.remote(num_cpus=1, max_retries=0)(run_shipped)
         slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # in flight: what the cluster can run at once
-        pending = list(specs)
+        pending = _Pending(specs)
         in_flight: dict = {}  # ObjectRef → spec
-        while pending or in_flight:
-            while pending and len(in_flight) < slots:
-                spec = pending.pop(0)
+        while in_flight or pending:
+            while len(in_flight) < slots and pending:
+                spec = pending.pop()
                 in_flight[task.remote(spec)] = spec
                 on_start(spec)
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)

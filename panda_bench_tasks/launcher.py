@@ -552,6 +552,25 @@ def _print_results(results: list[RunResult]) -> None:
         print(line + (f"  ({r.reason})" if r.reason else ""))
 
 
+def cmd_tune(args) -> int:
+    """Optuna over the controller's search space (panda_bench_tasks.tuning); all input checked first."""
+    from .tuning import prepare_tuning, tune
+
+    settings = prepare_tuning(args.controller, args.objective, args.trials, args.out, storage=args.storage,
+                              study_name=args.study_name, sampler=args.sampler, seed=args.seed, jobs=args.jobs,
+                              executor=args.executor, address=args.address, space=args.space, start=args.start,
+                              pruning=not args.no_pruning, keep_bags=args.keep_bags, quiet=args.quiet)
+    r = tune(settings)
+    c = r["validation"]["costs"]
+    print(f"tune {r['study_name']}: {r['trials']['complete']} complete + {r['trials']['pruned']} pruned trials "
+          f"of {r['budget']}, best trial {r['best_trial']}, wall time {r['wall_time_s_this_invocation']:.1f} s here")
+    print("cost           training   held-out")
+    print(f"start gains  {c['start_training']:10.5g} {c['start_held_out']:10.5g}   {r['start_file']}")
+    print(f"tuned gains  {c['tuned_training']:10.5g} {c['tuned_held_out']:10.5g}   {r['gains_file']}")
+    print(f"report: {r['report']}")
+    return 0
+
+
 def cmd_analyze(args) -> int:
     from panda_bench_analysis.report import main as analyze_main
 
@@ -597,6 +616,32 @@ def build_parser() -> argparse.ArgumentParser:
     _add_study_options(p)
     _add_run_options(p, study="required")
     p.set_defaults(func=cmd_study)
+    p = sub.add_parser("tune", help="Optuna over a controller's search space against an objective file; writes "
+                                     "DIR/<controller>.tuned.yaml, validated on held-out seeds, and a report")
+    p.add_argument("--controller", required=True, help="controller to tune (built-in or plugin)")
+    p.add_argument("--objective", required=True, help="objective name (config/tuning/<name>.yaml) or YAML path")
+    p.add_argument("--trials", type=int, required=True, help="the study's budget: total trials (a rerun or another "
+                   "machine on the same storage runs only the missing ones)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (gain file, report, trial gain files)")
+    p.add_argument("--storage", default=None, help="Optuna storage, any SQLAlchemy URL (default: "
+                   "sqlite:///OUT/tune.db; e.g. postgresql://user:password@host/db for several machines)")
+    p.add_argument("--study-name", default=None, help="study in the storage (default: <controller>-<objective>)")
+    p.add_argument("--sampler", choices=("tpe", "cmaes", "random"), default="tpe", help="Optuna sampler (default tpe)")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    p.add_argument("--space", default=None, help="search-space file (default: config/tuning/<controller>.yaml, "
+                   "else the controller class's TUNING)")
+    p.add_argument("--start", default=None, help="gain file to start from and to take untuned values from "
+                   "(default: the shipped gains)")
+    p.add_argument("--no-pruning", action="store_true", help="run every trial on all its training runs")
+    p.add_argument("--keep-bags", action="store_true", help="keep every trial run's bag (default: removed once "
+                   "its cost is recorded)")
+    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the number of cores)")
+    from .executors import EXECUTORS
+
+    p.add_argument("--executor", choices=EXECUTORS, default="local", help="local worker processes (default) or ray")
+    p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_tune)
     p = sub.add_parser("analyze", help="metrics, tables, figures and report of a results folder (or one bag)")
     p.add_argument("results", type=Path, help="results folder or bag directory")
     p.add_argument("--out", type=Path, default=None, help="where to write the report (default: RESULTS/report)")

@@ -1,0 +1,210 @@
+"""panda-bench tune: bad input stops before any trial; a PID tuned from poor gains beats them on held-out seeds;
+reruns resume; two processes share one SQLite study; the gain file runs in controller_node and in-process."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from panda_bench_tasks.launcher import EXIT_CONFIG, RunSpec, main, run_one
+from rosgraph import REPO
+
+SHORT_TASK = """\
+description: one short move with a push, for tuning tests
+profile: quintic
+poses:
+  initial: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
+  place: [0.0, 0.2, 0.0, -1.0, 0.0, 1.2, 0.0]
+sequence: [initial, place]
+move_time: 1.5
+dwell: 0.5
+disturbances:
+  - {link: panda_link7, start: 1.25, duration: 0.05, magnitude: 30.0, direction: opposite_motion}
+"""
+
+OBJECTIVE = """\
+description: test objective
+tasks: [short.yaml]
+training_seeds: [0]
+held_out_seeds: [1]
+cost: {itae_rad_s2: 10.0, steady_state_error_max_rad: 50.0, peak_deviation_max_rad: 10.0}
+penalty: {failed: 1000.0, limit_violation: 1000.0, undefined_metric: 10.0}
+"""
+
+# Deliberately poor: a tenth of Franka's PD gains and no integral, so gravity sag is large.
+POOR_GAINS = """\
+controller_node:
+  ros__parameters:
+    controller: joint_position_controller
+    p: [60.0, 60.0, 60.0, 60.0, 25.0, 15.0, 5.0]
+    d: [3.0, 3.0, 3.0, 3.0, 1.0, 1.0, 0.5]
+"""
+
+SPACE = """\
+controller: joint_position_controller
+parameters:
+  p: {low: 0.5, high: 30.0, log: true, scale: true, joints: all}
+  d: {low: 0.5, high: 30.0, log: true, scale: true, joints: all}
+"""
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tune_inputs")
+    (d / "short.yaml").write_text(SHORT_TASK)
+    (d / "objective.yaml").write_text(OBJECTIVE)
+    (d / "poor.yaml").write_text(POOR_GAINS)
+    (d / "space.yaml").write_text(SPACE)
+    return d
+
+
+def _args(inputs: Path, out: Path, trials: int, *extra: str) -> list[str]:
+    return ["tune", "--controller", "joint_position_controller", "--objective", str(inputs / "objective.yaml"),
+            "--space", str(inputs / "space.yaml"), "--start", str(inputs / "poor.yaml"), "--trials", str(trials),
+            "--out", str(out), "--quiet", *extra]
+
+
+def _trials(db: Path, name: str = "joint_position_controller-objective"):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna.load_study(study_name=name, storage=f"sqlite:///{db}").get_trials()
+
+
+@pytest.fixture(scope="module")
+def tuned(inputs, tmp_path_factory):
+    """Tune 6 trials, then the same command with a budget of 9: the study resumes."""
+    out = tmp_path_factory.mktemp("tuned")
+    assert main(_args(inputs, out, 6, "--jobs", "2")) == 0
+    first = [(t.number, t.state.name, t.value, t.params) for t in _trials(out / "tune.db")]
+    assert main(_args(inputs, out, 9, "--jobs", "2")) == 0
+    return out, first
+
+
+def test_tuned_gains_beat_poor_start_on_held_out_seeds(tuned):
+    out, _ = tuned
+    result = json.loads((out / "joint_position_controller.tuning.json").read_text())
+    costs = result["validation"]["costs"]
+    assert costs["tuned_held_out"] < costs["start_held_out"]
+    assert costs["tuned_training"] <= costs["start_training"]
+    # The enqueued start is trial 0: its study cost is the start's training cost, re-run in the validation.
+    assert result["history"][0]["start"] and result["start_cost"] == pytest.approx(costs["start_training"])
+    assert result["best_cost"] == pytest.approx(costs["tuned_training"])  # lockstep runs are deterministic
+    text = (out / "joint_position_controller.tuned.yaml").read_text()
+    header = [ln for ln in text.splitlines() if ln.startswith("#")]
+    assert any("objective:" in ln for ln in header) and any("budget: 9 trials" in ln for ln in header)
+    assert any("seed 0" in ln for ln in header) and any(f"training cost {result['best_cost']:.6g}" in ln
+                                                         for ln in header)
+    report = (out / "tuning_report.md").read_text()
+    assert "held-out" in report and (out / "figures" / "joint_position_controller_history.png").stat().st_size > 0
+
+
+def test_rerun_resumes_the_study(tuned, inputs):
+    out, first = tuned
+    trials = _trials(out / "tune.db")
+    assert len(first) == 6 and len(trials) == 9
+    # Nothing lost: the first six trials are still there, unchanged.
+    assert [(t.number, t.state.name, t.value, t.params) for t in trials[:6]] == first
+    assert all(t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    # The same command again: the budget is met, no trial is added.
+    assert main(_args(inputs, out, 9)) == 0
+    assert len(_trials(out / "tune.db")) == 9
+
+
+def test_tuned_file_runs_in_controller_node_and_inprocess(tuned, inputs, tmp_path):
+    out, _ = tuned
+    gains = out / "joint_position_controller.tuned.yaml"
+    tuned_params = yaml.safe_load(gains.read_text())["controller_node"]["ros__parameters"]
+    for engine in ("inprocess", "graph"):  # graph: controller_node loads the file as its gains_file parameter
+        spec = RunSpec("joint_position_controller", str(inputs / "short.yaml"), out=tmp_path, name=engine,
+                       gains_file=str(gains), engine=engine, quiet=True)
+        result = run_one(spec)
+        assert result.status == "completed", result.reason
+        from panda_bench_analysis.bag import load_bag
+
+        recorded = load_bag(tmp_path / engine).config["controller"]
+        assert Path(recorded["gains_file"]) == gains
+        assert recorded["params"]["p"] == tuned_params["p"]
+    log = (tmp_path / "logs" / "graph" / "controller_node.log").read_text()
+    assert "Traceback" not in log
+
+
+def test_two_processes_share_one_sqlite_study(inputs, tmp_path):
+    db = tmp_path / "shared.db"
+    cmd = [sys.executable, "-m", "panda_bench_tasks.launcher"]
+    procs = [subprocess.Popen(cmd + _args(inputs, tmp_path / f"machine{k}", 4, "--jobs", "1", "--storage",
+                                          f"sqlite:///{db}", "--study-name", "shared", "--seed", str(k)),
+                              cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for k in range(2)]
+    outputs = [p.communicate(timeout=900)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outputs
+    trials = _trials(db, "shared")
+    # Both asked trials (two samplers, one study); none lost; the budget is shared (a race may add one).
+    assert 4 <= len(trials) <= 5
+    assert sorted(t.number for t in trials) == list(range(len(trials)))
+    assert all(t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    ran_here = [json.loads((tmp_path / f"machine{k}" / "joint_position_controller.tuning.json").read_text())
+                ["this_invocation"]["asked"] for k in range(2)]
+    assert all(n >= 1 for n in ran_here) and sum(ran_here) == len(trials)
+
+
+@pytest.mark.parametrize("change, expected", [
+    ({"space": "parameters:\n  p: {low: 1, high: 2}\n  bogus: {low: 1, high: 2}\n"}, "parameters.bogus: "),
+    ({"space": "parameters:\n  d: {low: -5, high: 2}\n"}, "parameters.d[0]: range [-5.0, 2.0] is outside"),
+    ({"space": "parameters:\n  p: {low: 0.5, high: 2, joints: all}\n  antiwindup: {choices: [legacy, magic]}\n"},
+     "parameters.antiwindup.choices: 'magic' is not an allowed value"),
+    ({"objective": OBJECTIVE.replace("itae_rad_s2", "itae_typo")}, "cost.itae_typo: unknown metric"),
+    ({"objective": OBJECTIVE.replace("held_out_seeds: [1]", "held_out_seeds: [0]")}, "held_out_seeds: seed 0"),
+])
+def test_bad_input_fails_with_one_line_before_any_trial(inputs, tmp_path, capsys, change, expected):
+    space = tmp_path / "space.yaml"
+    space.write_text("controller: joint_position_controller\n" + change.get("space", "parameters:\n  p: "
+                                                                                     "{low: 1, high: 2}\n"))
+    objective = tmp_path / "objective.yaml"
+    objective.write_text(change.get("objective", OBJECTIVE))
+    (tmp_path / "short.yaml").write_text(SHORT_TASK)
+    out = tmp_path / "out"
+    code = main(["tune", "--controller", "joint_position_controller", "--objective", str(objective),
+                 "--space", str(space), "--trials", "3", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == EXIT_CONFIG
+    assert len(err) == 1 and expected in err[0], err
+    assert not out.exists()  # no storage, no trial, no run
+
+
+def test_shipped_spaces_and_objectives_load():
+    from panda_bench_controllers.gains import default_gains_file, load_gains
+    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_tasks.tuning import check_space_with_start, load_objective, load_search_space
+
+    for name, cls in CONTROLLERS.items():
+        space = load_search_space(name)
+        start = cls.validate(load_gains(default_gains_file(name), name))
+        check_space_with_start(space, start)
+        assert space.start_values(start) is not None, name  # the shipped gains are the first trial
+    for path in sorted((REPO / "config/tuning").glob("*.yaml")):
+        if "controller" not in yaml.safe_load(path.read_text()):
+            load_objective(str(path))
+
+
+def test_plugin_declares_its_space_on_the_class(monkeypatch):
+    from panda_bench_controllers import registry
+    from panda_bench_controllers.pid_controllers import JointPositionController
+    from panda_bench_tasks.tuning import load_search_space
+
+    class Plugin(JointPositionController):
+        name = "plugin_pid"
+        TUNING = {"p": {"low": 10.0, "high": 100.0, "joints": [[1, 2], [3]]}}
+
+    monkeypatch.setitem(registry.CONTROLLERS, "plugin_pid", Plugin)
+    space = load_search_space("plugin_pid")
+    assert [d.name for d in space.dimensions] == ["p[1-2]", "p[3]"]
+    params = space.apply(Plugin.validate({}), {"p[1-2]": 20.0, "p[3]": 30.0})
+    assert params["p"][:4] == [20.0, 20.0, 30.0, 600.0]
+    Plugin.TUNING = {"p": {"low": 10.0, "high": "x"}}
+    with pytest.raises(Exception, match="parameters.p.high"):
+        load_search_space("plugin_pid")
