@@ -86,7 +86,6 @@ def _relative_file(value: str, source: Path) -> Path | None:
 def load_study(path: str | Path) -> Study:
     """Read and check a study file given by path or by name (``config/studies/<name>.yaml``)."""
     from panda_bench_controllers.registry import CONTROLLERS
-    from panda_bench_tasks.task import load_task
 
     if Path(path).suffix in (".yaml", ".yml") and not Path(path).is_file():
         raise ConfigError(path, "", "file not found")
@@ -127,8 +126,19 @@ def load_study(path: str | Path) -> Study:
     if dup:
         raise ConfigError(source, "controllers", f"'{dup}' appears twice; give the entries distinct 'label's")
 
+    tasks = check_tasks(data.get("tasks"), source)
+    scenarios = check_scenarios(data.get("scenarios", [DEFAULT_SCENARIO]), source)
+    seeds = _seeds(data.get("seeds", 1), source)
+    plant = check_plant(data.get("plant", "gaz2019"), source)
+    return Study(source, description, controllers, tasks, scenarios, seeds, plant)
+
+
+def check_tasks(value, source) -> list[str]:
+    """``tasks`` of a study (or tuning objective) file: names or paths relative to the file, each loaded."""
+    from panda_bench_tasks.task import load_task
+
     tasks = []
-    for i, t in enumerate(_names(data.get("tasks"), source, "tasks", "task names or files")):
+    for i, t in enumerate(_names(value, source, "tasks", "task names or files")):
         t = as_str(t, source, f"tasks[{i}]")
         resolved = _relative_file(t, source)
         tasks.append(str(resolved) if resolved else t)
@@ -140,10 +150,14 @@ def load_study(path: str | Path) -> Study:
             raise
     if len(set(tasks)) != len(tasks):
         raise ConfigError(source, "tasks", "a task appears twice")
+    return tasks
 
+
+def check_scenarios(value, source) -> list[str]:
+    """``scenarios``: shipped names or scenario files relative to the file."""
     known = known_scenarios()
     scenarios = []
-    for i, s in enumerate(_names(data.get("scenarios", [DEFAULT_SCENARIO]), source, "scenarios", "scenario names")):
+    for i, s in enumerate(_names(value, source, "scenarios", "scenario names")):
         s = as_str(s, source, f"scenarios[{i}]")
         resolved = _relative_file(s, source)  # a scenario file of the user's, checked by prepare() per run
         if resolved is None and s not in known:
@@ -151,20 +165,23 @@ def load_study(path: str | Path) -> Study:
         scenarios.append(str(resolved) if resolved else s)
     if len(set(scenarios)) != len(scenarios):
         raise ConfigError(source, "scenarios", "a scenario appears twice")
+    return scenarios
 
-    seeds = _seeds(data.get("seeds", 1), source)
-    plant = as_str(data.get("plant", "gaz2019"), source, "plant")
-    plant_file = _relative_file(plant, source)
-    plant = str(plant_file) if plant_file else plant
+
+def check_plant(value, source) -> str:
+    """``plant``: a preset name or a file relative to the file, loaded."""
     from panda_bench_sim.core import load_preset
 
+    plant = as_str(value, source, "plant")
+    plant_file = _relative_file(plant, source)
+    plant = str(plant_file) if plant_file else plant
     try:
         load_preset(plant)
     except ConfigError as exc:
         if exc.source.startswith("config/"):
             raise ConfigError(source, "plant", exc.problem) from None
         raise
-    return Study(source, description, controllers, tasks, scenarios, seeds, plant)
+    return plant
 
 
 def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario=None, seed=None) -> Study:

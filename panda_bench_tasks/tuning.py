@@ -327,10 +327,8 @@ class Objective:
 def load_objective(path: str) -> Objective:
     """An objective file by path or name (``config/tuning/<name>.yaml``), every name checked."""
     from panda_bench_analysis.analysis import SUMMARY_METRICS
-    from panda_bench_sim.core import load_preset
 
-    from .study import DEFAULT_SCENARIO, _relative_file, _seeds, known_scenarios
-    from .task import load_task
+    from .study import DEFAULT_SCENARIO, _seeds, check_plant, check_scenarios, check_tasks
 
     if Path(path).suffix in (".yaml", ".yml") and not Path(path).is_file():
         raise ConfigError(path, "", "file not found")
@@ -340,27 +338,8 @@ def load_objective(path: str) -> Objective:
     for k in ("tasks", "cost", "training_seeds", "held_out_seeds"):
         if k not in data:
             raise ConfigError(source, k, "missing")
-    tasks = []
-    raw = data["tasks"]
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError(source, "tasks", f"expected a non-empty list of task names or files, got {raw!r}")
-    for i, t in enumerate(raw):
-        t = as_str(t, source, f"tasks[{i}]")
-        resolved = _relative_file(t, source)
-        tasks.append(str(resolved) if resolved else t)
-        try:
-            load_task(tasks[-1])
-        except ConfigError as exc:
-            if exc.source.startswith("config/"):
-                raise ConfigError(source, f"tasks[{i}]", exc.problem) from None
-            raise
-    known = known_scenarios()
-    scenarios = data.get("scenarios", [DEFAULT_SCENARIO])
-    if not isinstance(scenarios, list) or not scenarios:
-        raise ConfigError(source, "scenarios", f"expected a non-empty list of scenario names, got {scenarios!r}")
-    for i, s in enumerate(scenarios):
-        if s not in known:
-            raise ConfigError(source, f"scenarios[{i}]", f"unknown scenario '{s}'; known: {', '.join(known)}")
+    tasks = check_tasks(data["tasks"], source)
+    scenarios = check_scenarios(data.get("scenarios", [DEFAULT_SCENARIO]), source)
     training = _seeds(data["training_seeds"], source)
     held_out = _seeds(data["held_out_seeds"], source)
     if isinstance(data["held_out_seeds"], int):  # a count: the seeds after the training ones
@@ -383,15 +362,7 @@ def load_objective(path: str) -> Objective:
     check_keys(penalty, PENALTY_KEYS, source, "penalty.")
     pen = {k: as_float(penalty.get(k, 1000.0 if k != "undefined_metric" else 100.0), source, f"penalty.{k}",
                        min_value=0.0) for k in PENALTY_KEYS}
-    plant = as_str(data.get("plant", "gaz2019"), source, "plant")
-    plant_file = _relative_file(plant, source)
-    plant = str(plant_file) if plant_file else plant
-    try:
-        load_preset(plant)
-    except ConfigError as exc:
-        if exc.source.startswith("config/"):
-            raise ConfigError(source, "plant", exc.problem) from None
-        raise
+    plant = check_plant(data.get("plant", "gaz2019"), source)
     duration = data.get("duration")
     if duration is not None:
         duration = as_float(duration, source, "duration", min_value=0.0, exclusive_min=True)
@@ -647,7 +618,7 @@ def _run_specs(s: TuneSettings, gains_file: Path, seeds: list[int], out: Path, p
         for scenario in s.objective.scenarios:
             for seed in seeds:
                 specs.append(RunSpec(s.controller, task, plant=s.objective.plant, out=out,
-                                     name=f"{prefix}-{Path(task).stem}-{scenario}-s{seed}",
+                                     name=f"{prefix}-{Path(task).stem}-{Path(scenario).stem}-s{seed}",
                                      duration=s.objective.duration, gains_file=str(gains_file), seed=seed,
                                      scenario=scenario, engine="inprocess", quiet=True))
     return specs

@@ -19,14 +19,14 @@
 #                    undefined_metric: added per weighted metric that is undefined for the run
 #                      (NaN, e.g. time_to_reach_max_s when a move never reached its target)  (default 100)
 #   limit_tolerance_rad: default 0.001
-# Until scenarios with random draws exist (config/scenarios), every seed gives the same plant, so this
-# file uses one seed each; with a randomized scenario, list it and raise the seed counts.
+# The plant is `realistic` (sensor noise and quantization, estimated velocity, torque-rate limit, model
+# mismatch drawn from the seed), so training and held-out seeds are different plants.
 description: accuracy, speed, jitter and push rejection on a short reach-and-push task
 tasks: [reach_and_push]
-scenarios: [ideal]
+scenarios: [realistic]
 plant: gaz2019
-training_seeds: [0]
-held_out_seeds: [1]
+training_seeds: [0, 1]
+held_out_seeds: [100, 101]
 cost:
   itae_rad_s2: 10.0            # tracking error, time-weighted within each goal segment (rad·s², all joints)
   time_to_reach_max_s: 0.5     # slowest move to reach its target band (s); undefined if a move never does
