@@ -45,6 +45,7 @@ File format (unknown keys are errors; every section optional):
       force: [min, max] N     magnitude, uniform
       duration: [min, max] s  uniform, at most one window slice
       window: [start, end] s  sim time; each push starts uniformly inside its slice and ends in it
+                              (start and duration rounded to whole milliseconds)
       direction: sphere | horizontal   uniform on the unit sphere / in the world xy-plane
     initial_offset: rad, scalar or 7 values: the start pose is the task's plus U(−x, +x) per joint
                     (kept 0.01 rad inside the joint limits)
@@ -71,6 +72,7 @@ STREAMS: dict[str, int] = {
 }
 NOISE_BLOCK = 1024  # ticks of noise drawn per generator call
 PUSH_DIRECTIONS = ("sphere", "horizontal")
+PUSH_STAMP_NS = 1_000_000  # drawn push times are whole milliseconds
 OFFSET_MARGIN = 0.01  # rad inside the joint limits for an offset start pose
 PUSHABLE_LINKS = LINK_NAMES[1:]
 
@@ -404,8 +406,9 @@ def draw(scenario: Scenario, seed: int) -> Draws:
             duration = dist.duration[0] + r[1] * (dist.duration[1] - dist.duration[0])
             slice_start = dist.window[0] + i * slice_s
             start = slice_start + r[2] * (slice_s - duration)
-            start_ns = int(round(start * 1e6)) * 1000  # whole microseconds
-            end_ns = start_ns + int(round(duration * 1e6)) * 1000
+            # Whole milliseconds (the default physics step), so the recorded draw is when the sim applies it.
+            start_ns = int(round(start * 1e3)) * PUSH_STAMP_NS
+            end_ns = start_ns + max(1, int(round(duration * 1e3))) * PUSH_STAMP_NS
             pushes.append(ScheduledPush(link, start_ns, end_ns, tuple(float(v) for v in magnitude * d)))
 
     offset = stream(seed, "initial_offset").uniform(-1.0, 1.0, size=N_JOINTS) * scenario.initial_offset

@@ -105,7 +105,8 @@ def test_each_purpose_has_its_own_stream(tmp_path):
     assert other_seed.pushes != with_more.pushes and not np.array_equal(other_seed.mass_scale, with_more.mass_scale)
     for p in with_more.pushes:
         assert p.link in ("panda_link4", "panda_link7") and 20 <= np.linalg.norm(p.force) <= 40
-        assert 1e9 <= p.start_ns < p.end_ns <= 3e9 and 0.05e9 - 1e3 <= p.end_ns - p.start_ns <= 0.1e9 + 1e3
+        assert 1e9 <= p.start_ns < p.end_ns <= 3e9 and 0.05e9 <= p.end_ns - p.start_ns <= 0.1e9
+        assert p.start_ns % 1_000_000 == 0 and p.end_ns % 1_000_000 == 0
     assert with_more.pushes[0].end_ns <= 2e9 <= with_more.pushes[1].start_ns  # one push per window slice
     # Position noise does not depend on whether velocity noise is drawn too.
     a = sc.SensorRuntime(sc.SensorModel(position_noise_std=np.full(7, 1e-3)), 3, 0.001)
@@ -249,3 +250,21 @@ def test_engine_records_truth_scenario_and_draws(tmp_path, hold_task):
                             engine="inprocess", out=tmp_path / "again", quiet=True))
     for topic in ("/joint_states", "/ground_truth/joint_states", "/effort_command"):
         assert _digest(Path(again.bag), topic) == _digest(Path(result.bag), topic), topic
+
+
+def test_torque_noise_is_added_to_the_command_and_reported_as_applied(tmp_path):
+    scenario = sc.load_scenario(str(write(tmp_path, "actuation: {torque_noise_std: [0.1, 0.1, 0.1, 0.1, 0.02, 0.02, "
+                                                    "0.02]}\n")))
+    plant = PandaPlant(load_preset("gaz2019"), gravity_compensation=True, scenario=scenario, seed=2)
+    plant.reset(READY_POSE)
+    command = np.full(7, 0.5)
+    noise = []
+    for _ in range(2000):
+        applied = plant.set_effort(command)
+        noise.append(applied - command)
+        assert np.array_equal(plant.measure()[2], applied)  # what joint_states reports
+        plant.step()
+    noise = np.array(noise)
+    np.testing.assert_allclose(noise.std(axis=0), [0.1] * 4 + [0.02] * 3, rtol=0.08)
+    assert np.all(np.abs(noise.mean(axis=0)) < 5 * noise.std(axis=0) / np.sqrt(2000))
+    plant.close()

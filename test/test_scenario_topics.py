@@ -210,31 +210,70 @@ dwell: 0.1
 """
 
 
+# The realistic plant plus everything else that is drawn: torque noise, two random pushes, a start offset.
+DRAWN = """
+actuation:
+  torque_rate_limit: 1000.0
+  torque_noise_std: 0.01
+pushes:
+  count: 2
+  links: [panda_link5, panda_link7]
+  force: [10.0, 30.0]
+  duration: [0.02, 0.05]
+  window: [0.1, 0.5]
+initial_offset: 0.02
+"""
+
+
 @pytest.fixture(scope="module")
 def realistic_bags(tmp_path_factory):
     from test_launcher import panda_bench
 
+    from panda_bench_sim.scenario import load_scenario
+
     folder = tmp_path_factory.mktemp("realistic")
     task = folder / "short.yaml"
     task.write_text(SHORT_TASK)
+    text = load_scenario("realistic").text
+    scenario = folder / "drawn.yaml"
+    scenario.write_text(text[:text.index("actuation:")] + text[text.index("mismatch:"):] + DRAWN)
     bags = {}
-    for engine, seed in (("graph", 3), ("inprocess", 3), ("inprocess", 4)):
-        out = folder / f"{engine}{seed}"
+    for engine, seed, name in (("graph", 3, "drawn"), ("inprocess", 3, "drawn"), ("inprocess", 3, "realistic"),
+                               ("inprocess", 4, "realistic")):
+        out = folder / f"{engine}{seed}{name}"
         result = panda_bench("run", "--controller", "joint_position_controller", "--task", str(task), "--scenario",
-                             "realistic", "--seed", str(seed), "--engine", engine, "--out", str(out), "--quiet")
+                             str(scenario) if name == "drawn" else name, "--seed", str(seed), "--engine", engine,
+                             "--out", str(out), "--quiet")
         assert result.returncode == 0, result.stdout + result.stderr
-        bags[engine, seed] = out / f"joint_position_controller-short-realistic-s{seed}"
+        bags[engine, seed, name] = out / f"joint_position_controller-short-{name}-s{seed}"
     return bags
 
 
 def test_same_seed_gives_the_same_bag_in_both_engines(realistic_bags):
     from test_launcher import payloads
 
-    graph, engine = realistic_bags["graph", 3], realistic_bags["inprocess", 3]
+    graph, engine = realistic_bags["graph", 3, "drawn"], realistic_bags["inprocess", 3, "drawn"]
     for topic in ("/joint_states", "/ground_truth/joint_states", "/effort_command", "/clock",
                   "/joint_position_controller/state"):
         assert payloads(graph, topic) == payloads(engine, topic), topic
     assert len(payloads(graph, "/ground_truth/joint_states")) == 600
+
+
+def test_drawn_pushes_and_start_offset_are_applied_and_recorded(realistic_bags):
+    from panda_bench_analysis.bag import load_bag
+    from panda_bench_tasks.task import load_task
+
+    for key in (("graph", 3, "drawn"), ("inprocess", 3, "drawn")):
+        run = load_bag(realistic_bags[key])
+        draws = run.config["scenario"]["draws"]
+        assert len(draws["pushes"]) == 2
+        # The sim applied each drawn push at its stamp, on its link, with its force; the analysis sees them.
+        assert [(d.link, round(d.t_on * 1e9), round(d.t_off * 1e9), d.force) for d in run.disturbances] == [
+            (p["link"], p["start_ns"], p["end_ns"], tuple(p["force"])) for p in draws["pushes"]]
+        offset = np.array(draws["initial_offset"])
+        assert 0 < np.abs(offset).max() <= 0.02
+        task_pose = load_task(run.config["task"]["source"]).initial_pose
+        np.testing.assert_array_equal(run.q[0], task_pose + offset)  # the truth starts at the offset pose
 
 
 def test_two_seeds_differ_in_measurement_and_share_the_truth_until_a_command_differs(realistic_bags):
@@ -242,7 +281,8 @@ def test_two_seeds_differ_in_measurement_and_share_the_truth_until_a_command_dif
 
     from panda_bench_analysis.bag import load_bag
 
-    a, b = load_bag(realistic_bags["inprocess", 3]), load_bag(realistic_bags["inprocess", 4])
+    # The realistic plant (no drawn start offset: both seeds start from the same true state).
+    a, b = load_bag(realistic_bags["inprocess", 3, "realistic"]), load_bag(realistic_bags["inprocess", 4, "realistic"])
     assert not np.array_equal(a.q_measured[0], b.q_measured[0])  # other noise from the first sample on
     assert np.array_equal(a.q[0], b.q[0]) and a.truth and b.truth
     # joint_states k reports the torque applied over step k-1 -> k: the first tick whose torque
