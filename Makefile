@@ -3,7 +3,7 @@
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.panda-bench-installed
-SOURCES := pyproject.toml $(shell find panda_bench_sim panda_bench_controllers panda_bench_tasks panda_bench_analysis config urdf resource -type f -not -name '*.pyc' 2>/dev/null)
+SOURCES := pyproject.toml $(shell find panda_bench_sim panda_bench_controllers panda_bench_tasks panda_bench_analysis config urdf resource launch -type f -not -name '*.pyc' 2>/dev/null)
 # Each study in a folder of its own: bags are never overwritten, so a second run must not reuse one.
 OUT ?= results/$(shell date +%Y%m%d-%H%M%S)
 PYTEST_ARGS ?=

@@ -99,6 +99,8 @@ class ActiveInferenceController(Controller):
                           "(1 = reference code)", POSITIVE),
     }
 
+    RUN_STATE = ("_z", "_z_prev")
+
     def _on_configure(self, v: dict) -> None:
         self._period = v["period"]
         self._beta = v["beta"]

@@ -226,6 +226,27 @@ class Controller:
         self._on_configure(values)
         self._lifecycle = INACTIVE
 
+    #: Attributes (numpy arrays) holding the run's state (beliefs, integrators, adaptive gains): a live
+    #: parameter change keeps their values, as a ros2_control controller keeps its state on a gain update.
+    RUN_STATE: ClassVar[tuple[str, ...]] = ()
+
+    def set_parameters(self, changes: Mapping[str, Any], source: str = "<live parameters>") -> dict[str, tuple]:
+        """Change parameters of a configured (possibly active) controller: validated as in :meth:`configure`
+        (ConfigError naming the key, nothing changed), then the law is rebuilt with the new values while
+        :attr:`RUN_STATE` keeps its values. Returns ``{name: (old, new)}`` for the values that changed."""
+        if self._lifecycle == UNCONFIGURED:
+            raise RuntimeError(f"{self.name}: configure() before set_parameters()")
+        values = self.validate({**self.params, **changes}, source)
+        changed = {k: (self.params[k], values[k]) for k in changes if not _same_value(self.params[k], values[k])}
+        if not changed:
+            return {}
+        saved = {name: np.array(getattr(self, name), copy=True) for name in self.RUN_STATE}
+        self._on_configure(values)
+        for name, value in saved.items():
+            np.copyto(getattr(self, name), value)  # in place: cores keep views into these buffers
+        self.params = values
+        return changed
+
     def activate(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
         """Reset all state from the first measurement and start holding ``q`` until a reference arrives."""
         if self._lifecycle == UNCONFIGURED:
@@ -341,6 +362,12 @@ class Controller:
 
     def _labels(self) -> list[str]:
         raise NotImplementedError
+
+
+def _same_value(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    return a == b
 
 
 def check_measurement(x, what: str) -> np.ndarray:

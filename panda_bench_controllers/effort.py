@@ -52,6 +52,8 @@ class JointEffortController(Controller):
             raise ConfigError(self._source, "model", f"{self.name} needs a dynamics model with "
                               "inverse_dynamics(q, qd, qdd) to follow a trajectory reference")
 
+    RUN_STATE = ("_tau", "_hold_tau")
+
     def _on_configure(self, v: dict) -> None:
         self._require_model()
         self._tau = np.zeros(N_JOINTS)

@@ -79,6 +79,8 @@ class ModelReferenceAdaptiveController(Controller):
                             "this tick) or velocity (textbook: Σ_{j<k} q_e q̇ᵀ)", K1_SUMS),
     }
 
+    RUN_STATE = ("_v", "_sig", "_w2", "_U", "_P")
+
     def _on_configure(self, v: dict) -> None:
         h, w, z = v["period"], v["omega"], v["zeta"]
         n = N_JOINTS

@@ -11,13 +11,20 @@ controller directly, as forward_command_controller does.
 published serialized (``panda_bench_sim.cdr``): the sim's canonical layout is read
 in place; any other joint_states (reordered names, other lengths) goes through
 rclpy's deserialiser and the full checks.
+
+Gains are live, as in ros2_control: ``ros2 param set`` on a declared gain is
+validated by the core's declaration (type, range, vector length; refused with
+the reason otherwise), applied at the next control tick, and reported on
+``events`` as ``parameter_changed`` (stamp of that tick, name, old and new
+value), so the bag says the run changed gains. ``controller``, ``plant``,
+``gains_file`` and the wiring parameters are read-only.
 """
 from __future__ import annotations
 
 import sys
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -28,15 +35,17 @@ from panda_bench_sim import events as ev
 from panda_bench_sim.cdr import Float64MultiArrayEncoder, JointStateEncoder
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, run_node, stamp_ns, trajectory_from_msg
+from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node, stamp_ns,
+                                    trajectory_from_msg, use_sim_time_by_default, wall_timer)
 
 from .registry import CONTROLLERS
 from .gains import build_controller, default_gains_file, load_gains
 
 
 def _declare(node: Node, name: str, default, description: str):
-    # Dynamic typing: `-p p:=[600, 600, ...]` arrives as an integer array; the core validates types.
-    return node.declare_parameter(name, default, ParameterDescriptor(description=description, dynamic_typing=True))
+    # Dynamic typing: `-p p:=[600, 600, ...]` arrives as an integer array; the core's declaration
+    # validates every value, at startup and in the on-set callback.
+    return node.declare_parameter(name, default, descriptor(description, dynamic_typing=True))
 
 
 def _param_default(value):
@@ -49,21 +58,23 @@ def _param_default(value):
 class ControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("controller_node", **kwargs)
-        name = self.declare_parameter("controller", "joint_position_controller", ParameterDescriptor(
-            description=f"controller core: {', '.join(CONTROLLERS)}")).value
-        plant = self.declare_parameter("plant", "gaz2019", ParameterDescriptor(
-            description="plant preset whose nominal model the effort controller uses; also picks the gain file")).value
-        scenario = self.declare_parameter("scenario", "ideal", ParameterDescriptor(
-            description="the run's scenario: only a payload it declares known enters the controller's model "
-                        "(mismatch never does)")).value
-        gains_file = self.declare_parameter("gains_file", "", ParameterDescriptor(
-            description="ROS 2 parameter file with the gains; empty = config/controllers/<controller>[.<plant>].yaml"
-        )).value
-        self.state_decimation = self.declare_parameter("state_decimation", 10, ParameterDescriptor(
-            description="publish <controller>/state every N control ticks (0 = never)")).value
-        self.required_subscribers = self.declare_parameter("required_command_subscribers", 1, ParameterDescriptor(
-            description="announce controller_ready on events once effort_command has this many matched "
-                        "subscriptions (and <controller>/state one fewer) and a reference has arrived")).value
+        use_sim_time_by_default(self)
+        name = self.declare_parameter("controller", "joint_position_controller", descriptor(
+            f"controller core: {', '.join(CONTROLLERS)}", read_only=True)).value
+        plant = self.declare_parameter("plant", "gaz2019", descriptor(
+            "plant preset whose nominal model the effort controller uses; also picks the gain file",
+            read_only=True)).value
+        scenario = self.declare_parameter("scenario", "ideal", descriptor(
+            "the run's scenario: only a payload it declares known enters the controller's model "
+            "(mismatch never does)", read_only=True)).value
+        gains_file = self.declare_parameter("gains_file", "", descriptor(
+            "ROS 2 parameter file with the gains; empty = config/controllers/<controller>[.<plant>].yaml",
+            read_only=True)).value
+        self.state_decimation = self.declare_parameter("state_decimation", 10, descriptor(
+            "publish <controller>/state every N control ticks (0 = never)", read_only=True)).value
+        self.required_subscribers = self.declare_parameter("required_command_subscribers", 1, descriptor(
+            "announce controller_ready on events once effort_command has this many matched "
+            "subscriptions (and <controller>/state one fewer) and a reference has arrived", read_only=True)).value
         if name not in CONTROLLERS:
             raise ConfigError("controller_node parameters", "controller",
                               f"unknown controller '{name}'; known: {', '.join(CONTROLLERS)}")
@@ -73,11 +84,13 @@ class ControllerNode(Node):
         for key, spec in CONTROLLERS[name].PARAMETERS.items():
             default = _param_default(file_params.get(key, spec.default))
             value = _declare(self, key, default, spec.description).value
-            if key not in file_params or _param_default(value) != default:
+            if _param_default(value) != default:  # only what -p (or a parameter file) really changed
                 overrides[key] = _param_default(value)
         self.core, self.params, source = build_controller(name, plant, path, overrides, scenario=scenario)
         self.controller_name = name
         self.get_logger().info(f"{name} on plant '{plant}', gains from {source}")
+        self._pending: dict = {}  # validated gain changes, applied at the next tick
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.effort_pub = self.create_publisher(JointState, "effort_command", STREAM_QOS)
         self.state_pub = self.create_publisher(Float64MultiArray, f"{name}/state", STREAM_QOS)
@@ -95,7 +108,27 @@ class ControllerNode(Node):
         self._ticks = 0
         self._reported: set[str] = set()
         self._has_reference = False
-        self._ready_timer = self.create_timer(0.05, self._announce_ready)
+        self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate gain changes against the core's declaration; they take effect at the next tick."""
+        changes = {p.name: _param_default(p.value) for p in params if p.name in self.core.PARAMETERS}
+        if not changes:
+            return SetParametersResult(successful=True)  # use_sim_time and the like: rclpy handles them
+        try:
+            self.core.validate({**self.core.params, **self._pending, **changes}, "ros2 param set")
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=f"{exc.key}: {exc.problem}")
+        self._pending.update(changes)
+        return SetParametersResult(successful=True)
+
+    def _apply_pending(self, stamp: int) -> None:
+        pending, self._pending = self._pending, {}
+        changed = self.core.set_parameters(pending, "ros2 param set")
+        for key, (old, new) in changed.items():
+            old, new = _param_default(old), _param_default(new)
+            self.event("parameter_changed", stamp, name=key, old=old, new=new)
+            self.get_logger().info(f"{key} changed at t = {stamp * 1e-9:.3f} s: {old} -> {new}")
 
     def _announce_ready(self) -> None:
         """One controller_ready event once nothing this node publishes can be lost (a launcher waits for it)."""
@@ -177,6 +210,8 @@ class ControllerNode(Node):
 
     def _answer(self, stamp: int, q: np.ndarray, qd: np.ndarray) -> None:
         t = stamp * 1e-9
+        if self._pending:
+            self._apply_pending(stamp)
         if not self.core.is_active:
             self.core.activate(t, q, qd)
         self._publish(stamp, self.core.update(t, q, qd))

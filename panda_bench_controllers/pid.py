@@ -140,6 +140,13 @@ class Pid:
         self._u.fill(0.0)
         self._u_unsat.fill(0.0)
 
+    def copy_state_from(self, other: "Pid") -> None:
+        """Take over ``other``'s integral, previous error and last terms: a re-tuned PID carries on
+        where the old one was (control_toolbox's setGains keeps the integrator too)."""
+        for name in ("_i_acc", "_e_prev", "_p_term", "_i_term", "_d_term", "_u", "_u_unsat"):
+            np.copyto(getattr(self, name), getattr(other, name))
+        self._have_prev = other._have_prev
+
     def compute(self, e: np.ndarray, dt: float, e_dot: np.ndarray | None = None) -> np.ndarray:
         """Command for error ``e`` after a period ``dt`` (s); ``e_dot`` if known, else a finite difference.
 

@@ -40,6 +40,15 @@ class _PidController(Controller):
         check_order(values, source, "i_clamp_min", "i_clamp_max")
         check_order(values, source, "u_clamp_min", "u_clamp_max")
 
+    RUN_STATE = ("_e", "_e_dot", "_target")
+
+    def set_parameters(self, changes, source: str = "<live parameters>") -> dict[str, tuple]:
+        old = self.pid
+        changed = super().set_parameters(changes, source)
+        if changed:
+            self.pid.copy_state_from(old)
+        return changed
+
     def _on_configure(self, v: dict) -> None:
         self._period = v["period"]
         self.pid = Pid(v["p"], v["i"], v["d"], i_clamp_min=v["i_clamp_min"], i_clamp_max=v["i_clamp_max"],

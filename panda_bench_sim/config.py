@@ -72,7 +72,7 @@ def resolve_named(kind: str, name_or_path: str) -> Path:
     if candidate.exists():
         return candidate
     known = sorted(f.stem for f in directory.glob("*.yaml"))
-    raise ConfigError(f"config/{kind}", name_or_path, f"unknown {kind} name; known: {', '.join(known)}")
+    raise ConfigError(f"config/{kind}", name_or_path, f"unknown {kind.removesuffix('s')} name; known: {', '.join(known)}")
 
 
 def ros_parameters(data: dict, source: str | Path, node: str | None = None) -> dict:

@@ -13,10 +13,19 @@ in-process engine records) and ``effort_command`` is taken serialized: a message
 the canonical layout is read in place, any other one (reordered names, a typed
 publisher's padding) through rclpy's deserialiser and the full checks.
 
+The run's length and start pose come from the task when not given: with
+``stop_time`` 0 the run ends at the last point of ``reference_trajectory`` (the
+task's end), and an unset ``initial_pose`` is its first point. ``autostart``
+starts the run by itself once it is wired (the subscriber counts and the
+``*_ready`` events of ``required_ready``), as ``panda-bench run`` does.
+
 Lockstep (default): ``joint_states`` for tick k goes out, and the plant steps
 only once the ``effort_command`` stamped with tick k has arrived, so results
 depend on the configuration alone. Free-run: the plant steps at wall-clock rate
 with the latest command, and missed deadlines and command latency are reported.
+A malformed command ends the run when the controller is the only publisher of
+``effort_command``; with other publishers on the topic it may be a stranger's,
+so it is rejected with a ``command_rejected`` event and the run goes on.
 """
 from __future__ import annotations
 
@@ -28,13 +37,14 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 
 from . import events as ev
 from . import scenario as sc
@@ -42,52 +52,70 @@ from .cdr import JointStateEncoder, encode_clock, encode_string
 from .config import ConfigError, clock_interval_steps
 from .core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
-from .ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, make_executor, run_node,
-                     spin_until_stopped, stamp_ns)
+from .ros_io import (DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, descriptor, make_executor,
+                     run_node, spin_until_stopped, stamp_ns, trajectory_from_msg, use_sim_time_by_default, wall_timer)
 
 MODES = ("lockstep", "free_run")
-
-
-def _descriptor(description: str, lo: float | None = None, hi: float | None = None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description)
-    if lo is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-    return d
+# Cannot change while the node runs: `ros2 param set` answers that they are read-only.
+_FIXED = dict(read_only=True)
 
 
 class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim_node", **kwargs)
-        self.declare_parameter("plant", "gaz2019", _descriptor("plant preset name (config/plant/<name>.yaml) or YAML path"))
-        self.declare_parameter("scenario", "ideal", _descriptor(
-            "scenario name (config/scenarios/<name>.yaml) or YAML path: sensors, actuation, mismatch, payload, pushes"))
-        self.declare_parameter("seed", 0, _descriptor("seed of every random draw of the scenario (>= 0)"))
-        self.declare_parameter("initial_pose", READY_POSE.tolist(), _descriptor("initial joint positions, rad (7 values)"))
-        self.declare_parameter("physics_step", 0.001, _descriptor("physics step, s", 1e-5, 0.01))
+        use_sim_time_by_default(self)
+        self.declare_parameter("plant", "gaz2019", descriptor("plant preset name (config/plant/<name>.yaml) or YAML path",
+                                                              **_FIXED))
+        self.declare_parameter("scenario", "ideal", descriptor(
+            "scenario name (config/scenarios/<name>.yaml) or YAML path: sensors, actuation, mismatch, payload, pushes",
+            **_FIXED))
+        self.declare_parameter("seed", 0, descriptor("seed of every random draw of the scenario (>= 0)", **_FIXED))
+        # [] defaults: dynamic typing, as an uninitialised parameter would break `ros2 param dump` (rclpy).
+        self.declare_parameter("initial_pose", [], descriptor(
+            "initial joint positions, rad (7 values); [] = the first point of reference_trajectory (the task's "
+            "start pose), the ready pose until one arrives", dynamic_typing=True, **_FIXED))
+        self.declare_parameter("physics_step", 0.001, descriptor("physics step, s", 1e-5, 0.01, **_FIXED))
         self.declare_parameter("control_period", 0.001,
-                               _descriptor("control period, s; a whole multiple of physics_step", 1e-5, 1.0))
-        self.declare_parameter("mode", "lockstep", _descriptor("lockstep (deterministic) or free_run (wall clock)"))
+                               descriptor("control period, s; a whole multiple of physics_step", 1e-5, 1.0, **_FIXED))
+        self.declare_parameter("mode", "lockstep", descriptor("lockstep (deterministic) or free_run (wall clock)",
+                                                              **_FIXED))
         self.declare_parameter("lockstep_timeout", 5.0,
-                               _descriptor("wall-clock seconds to wait for a command before the run fails", 0.01, 3600.0))
-        self.declare_parameter("stop_time", 0.0, _descriptor("sim time at which the run ends, s; 0 = never", 0.0, 1e7))
+                               descriptor("wall-clock seconds to wait for a command before the run fails", 0.01, 3600.0))
+        self.declare_parameter("stop_time", 0.0, descriptor(
+            "sim time at which the run ends, s; 0 = at the end of reference_trajectory (the task's length), "
+            "never without one", 0.0, 1e7, **_FIXED))
         self.declare_parameter("gravity_compensation", False,
-                               _descriptor("add g(q) inside the plant (Franka's effort-without-gravity convention)"))
-        self.declare_parameter("clock_rate", 0.0, _descriptor(
+                               descriptor("add g(q) inside the plant (Franka's effort-without-gravity convention)",
+                                          **_FIXED))
+        self.declare_parameter("clock_rate", 0.0, descriptor(
             "rate of /clock in sim time, Hz; 0 = every physics step (Gazebo's plugin: 10 Hz); the clock period "
-            "must be a whole multiple of physics_step", 0.0, 1e6))
-        self.declare_parameter("autostart", False, _descriptor("start stepping right away instead of waiting for ~/start"))
-        self.declare_parameter("required_state_subscribers", 0, ParameterDescriptor(
-            description="~/start is refused until joint_states has this many matched subscriptions (no lost ticks)"))
-        self.declare_parameter("required_clock_subscribers", 0, ParameterDescriptor(
-            description="~/start is refused until clock has this many matched subscriptions"))
+            "must be a whole multiple of physics_step", 0.0, 1e6, **_FIXED))
+        self.declare_parameter("autostart", False, descriptor(
+            "start by itself once the run is wired (required_* below) instead of waiting for ~/start", **_FIXED))
+        self.declare_parameter("required_state_subscribers", 0, descriptor(
+            "the run starts only once joint_states has this many matched subscriptions (no lost ticks)", **_FIXED))
+        self.declare_parameter("required_clock_subscribers", 0, descriptor(
+            "the run starts only once clock has this many matched subscriptions", **_FIXED))
+        self.declare_parameter("required_ready", [], descriptor(
+            "node names whose *_ready event (on events) the run waits for, e.g. [controller_node, task_node, "
+            "recorder_node]; a task_ready also makes it wait for the task's disturbances", dynamic_typing=True,
+            **_FIXED))
         p = {name: self.get_parameter(name).value for name in
-             ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout", "stop_time",
-              "gravity_compensation", "autostart", "required_state_subscribers", "required_clock_subscribers",
-              "clock_rate")}
+             ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout",
+              "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
+              "required_clock_subscribers", "required_ready", "clock_rate")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
-        q0 = np.asarray(p["initial_pose"], dtype=float)
+        ready = p["required_ready"]
+        if not isinstance(ready, (list, tuple)) or not all(isinstance(n, str) for n in ready):
+            raise ConfigError(src, "required_ready", f"expected a list of node names, got {ready!r}")
+        pose = p["initial_pose"]
+        if isinstance(pose, (str, bool)) or not isinstance(pose, (list, tuple)) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in pose):
+            raise ConfigError(src, "initial_pose", f"expected {N_JOINTS} numbers, got {pose!r}")
+        self.pose_from_reference = len(pose) == 0
+        q0 = READY_POSE.copy() if self.pose_from_reference else np.asarray(pose, dtype=float)
         if q0.shape != (N_JOINTS,) or not np.all(np.isfinite(q0)):
             raise ConfigError(src, "initial_pose", f"expected {N_JOINTS} finite numbers, got {list(p['initial_pose'])}")
         if outside_limits(q0):
@@ -109,8 +137,13 @@ class SimNode(Node):
         self.clock_every = clock_interval_steps(float(p["clock_rate"]), self.physics_ns, src)
         self.lockstep_timeout = p["lockstep_timeout"]
         self.n_ticks = int(round(p["stop_time"] * NS_PER_S / self.period_ns)) if p["stop_time"] > 0 else None
+        self.length_from_reference = self.n_ticks is None
+        self.autostart = p["autostart"]
         self.required_subscribers = {"joint_states": p["required_state_subscribers"],
                                      "clock": p["required_clock_subscribers"]}
+        self.required_ready = set(p["required_ready"] or ())
+        self.ready: dict[str, dict] = {}  # node name → its *_ready event
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.clock_pub = self.create_publisher(Clock, "clock", STREAM_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", STREAM_QOS)
@@ -122,15 +155,15 @@ class SimNode(Node):
         self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
         self.description_pub.publish(encode_string(robot_description(self.preset)))  # canonical CDR, as recorded
         self.create_subscription(JointState, "effort_command", self._on_command_raw, STREAM_QOS, raw=True)
-        self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, LATCHED_ALL_QOS)
-        # ~/start and ~/reset live on a companion node spun in its own thread: rclpy's fast events
-        # executor (used for the 1 kHz topics) does not serve services in this rclpy release.
-        self._lock = threading.RLock()
-        self.service_node = Node(f"{self.get_name()}_services", namespace=self.get_namespace(), context=self.context,
-                                 start_parameter_services=False)
-        base = self.get_fully_qualified_name()
-        self.service_node.create_service(Trigger, f"{base}/start", self._on_start)
-        self.service_node.create_service(Trigger, f"{base}/reset", self._on_reset)
+        self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, DISTURBANCE_QOS)
+        self.create_subscription(JointTrajectory, "reference_trajectory", self._on_reference, LATCHED_QOS)
+        if self.required_ready:
+            self.create_subscription(String, "events", self._on_event, LATCHED_ALL_QOS)
+        self._lock = threading.RLock()  # free-run stepping runs beside the executor's callbacks
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._command_topic = self.resolve_topic_name("effort_command")
+        self._command_publishers: set[str] = set()  # every node seen publishing effort_command this run
 
         self._state_codec = JointStateEncoder(JOINT_NAMES)  # joint_states and ground_truth/joint_states
         self._command_codec = JointStateEncoder(JOINT_NAMES, ("effort",))
@@ -144,11 +177,11 @@ class SimNode(Node):
                 self._arrivals += 1
         self._schedule.sort(key=lambda e: e[:2])
         self._reset_run()
-        self._watchdog = self.create_timer(0.05, self._check_timeout)
-        self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), {self.mode}, control {self.period_ns / 1e6:g} ms, "
-                               f"physics {self.physics_ns / 1e6:g} ms, paused until ~/start")
-        if p["autostart"]:
-            self.start()
+        self._watchdog = wall_timer(self, 0.05, self._check_timeout)
+        self._graph_poll = wall_timer(self, 1.0, self._poll_command_publishers)
+        waits = "autostart once wired" if self.autostart else "paused until ~/start"
+        self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), {self.mode}, "
+                               f"control {self.period_ns / 1e6:g} ms, physics {self.physics_ns / 1e6:g} ms, {waits}")
 
     # -- run state ---------------------------------------------------------------------------
     def _reset_run(self) -> None:
@@ -166,6 +199,8 @@ class SimNode(Node):
         self._published_wall: dict[int, float] = {}  # free-run: stamp → wall time of its joint_states
         self._missed = 0
         self._command_stamp_ns = None
+        self._rejected = 0
+        self._autostart_waiting = ""
 
     @property
     def now_ns(self) -> int:
@@ -186,15 +221,11 @@ class SimNode(Node):
             return False, "already running"
         if self.finished:
             return False, "run finished; call ~/reset first"
-        wiring = [("joint_states", self.state_pub), ("clock", self.clock_pub)]
-        if self.truth_pub is not None:  # the recorder: every joint_states subscriber but the controller
-            wiring.append(("ground_truth/joint_states", self.truth_pub))
-        for topic, pub in wiring:
-            required = self.required_subscribers.get(topic, max(0, self.required_subscribers["joint_states"] - 1))
-            matched = pub.get_subscription_count()
-            if matched < required:
-                return False, f"not wired yet: {topic} has {matched} of {required} subscriptions matched"
+        unwired = self.unwired()
+        if unwired:
+            return False, f"not wired yet: {unwired}"
         self.running = True
+        self._command_publishers = set(self._publisher_names())
         self.event(ev.RUN_STARTED, mode=self.mode, period_ns=self.period_ns, physics_ns=self.physics_ns,
                    ticks=self.n_ticks, plant=self.preset.name)
         self._publish_clock()
@@ -202,6 +233,26 @@ class SimNode(Node):
         if self.mode == "free_run":
             self._next_deadline = time.monotonic() + self.period_ns * 1e-9
         return True, "started"
+
+    def unwired(self) -> str:
+        """What the run still waits for before it may start ("" when wired)."""
+        wiring = [("joint_states", self.state_pub), ("clock", self.clock_pub)]
+        if self.truth_pub is not None:  # the recorder: every joint_states subscriber but the controller
+            wiring.append(("ground_truth/joint_states", self.truth_pub))
+        for topic, pub in wiring:
+            required = self.required_subscribers.get(topic, max(0, self.required_subscribers["joint_states"] - 1))
+            matched = pub.get_subscription_count()
+            if matched < required:
+                return f"{topic} has {matched} of {required} subscriptions matched"
+        missing = sorted(self.required_ready - set(self.ready))
+        if missing:
+            return f"no *_ready event yet from {', '.join(missing)}"
+        task = self.ready.get("task_node")
+        if task is not None and len(self._schedule) < int(task.get("disturbances", 0)):
+            return f"{len(self._schedule)} of the task's {task['disturbances']} disturbance messages received"
+        if "task_node" in self.required_ready and self.n_ticks is None:
+            return "no reference_trajectory yet (the run's length)"
+        return ""
 
     def finish(self, status: str, reason: str = "") -> None:
         self.running = False
@@ -283,14 +334,14 @@ class SimNode(Node):
         if not self.running:
             return
         stamp = stamp_ns(msg.header.stamp)
-        where = f"effort_command at t = {stamp * 1e-9:.3f} s"
+        where = f"effort_command stamped t = {stamp * 1e-9:.3f} s"
         try:
             order = joint_index(msg.name, where) if msg.name else None
         except JointNameError as exc:
-            self.error(f"rejected {exc}")
+            self.reject(str(exc))
             return
         if len(msg.effort) != N_JOINTS:
-            self.error(f"rejected {where}: {len(msg.effort)} effort values, expected {N_JOINTS}")
+            self.reject(f"{where}: {len(msg.effort)} effort values, expected {N_JOINTS}")
             return
         tau = np.frombuffer(msg.effort, dtype=np.float64) if hasattr(msg.effort, "tobytes") else np.array(msg.effort)
         if order is not None:
@@ -300,13 +351,13 @@ class SimNode(Node):
     def _apply_command(self, stamp: int, tau: np.ndarray) -> None:
         if not np.isfinite(tau).all():
             bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(tau))]
-            self.error(f"rejected effort_command at t = {stamp * 1e-9:.3f} s: NaN or infinite effort on {bad}")
+            self.reject(f"effort_command stamped t = {stamp * 1e-9:.3f} s: NaN or infinite effort on {bad}")
             return
         if self.mode == "lockstep":
             if stamp != self.now_ns:
                 kind = "stale" if stamp < self.now_ns else "future"
-                self.error(f"rejected effort_command at t = {stamp * 1e-9:.3f} s: {kind} stamp, the current tick "
-                           f"is t = {self.now_ns * 1e-9:.3f} s")
+                self.reject(f"effort_command stamped t = {stamp * 1e-9:.3f} s: {kind} stamp, the current tick "
+                            f"is t = {self.now_ns * 1e-9:.3f} s")
                 return
             self.plant.set_effort(tau)
             self._advance()
@@ -315,6 +366,36 @@ class SimNode(Node):
             published = self._published_wall.pop(stamp, None)
             if published is not None:  # command latency: joint_states out → its answer in
                 self._latencies.append(time.monotonic() - published)
+
+    def reject(self, problem: str) -> None:
+        """A command that cannot be applied. rclpy does not say which publisher sent a message, so the
+        publishers of effort_command seen during the run decide: the controller alone → its command is
+        broken and the run fails (as in the in-process engine); several → it may be a stranger's, so it
+        is reported and the run goes on (in lockstep the tick still waits for a valid command)."""
+        now = f"at t = {self.now_ns * 1e-9:.3f} s"
+        self._command_publishers.update(self._publisher_names())
+        publishers = sorted(self._command_publishers)
+        if len(publishers) <= 1:
+            self.error(f"rejected {problem} ({now}" + (f", from {publishers[0]})" if publishers else ")"))
+            return
+        self._rejected += 1
+        message = (f"rejected {problem} ({now}; effort_command has {len(publishers)} publishers: "
+                   f"{', '.join(publishers)}; the run goes on)")
+        if self._rejected <= 10 or self._rejected % 1000 == 0:  # a flood of bad commands must not flood the bag
+            self.get_logger().warning(message)
+            self.event("command_rejected", message=message, publishers=publishers, rejected=self._rejected)
+
+    def _publisher_names(self) -> list[str]:
+        out = []
+        for info in self.get_publishers_info_by_topic(self._command_topic):
+            ns = info.node_namespace.rstrip("/")
+            out.append(f"{ns}/{info.node_name}")
+        return out
+
+    def _poll_command_publishers(self) -> None:
+        with self._lock:
+            if self.running:
+                self._command_publishers.update(self._publisher_names())
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         with self._lock:
@@ -344,6 +425,55 @@ class SimNode(Node):
         self._schedule.insert(pos, entry)
         self.event("disturbance_scheduled", link=link, scheduled_ns=stamp, force=force, torque=torque)
 
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        """The task's reference: its last point is the run's end (stop_time 0), its first the start pose."""
+        with self._lock:
+            try:
+                traj = trajectory_from_msg(msg)
+            except (JointNameError, ValueError) as exc:
+                self.error(f"rejected reference_trajectory: {exc}", fail=False)
+                return
+            if self.length_from_reference and not self.finished:
+                self.n_ticks = max(1, int(round(traj.times[-1] * NS_PER_S / self.period_ns)))
+                if self.running and self.tick >= self.n_ticks:
+                    self.finish("completed")
+            if self.pose_from_reference and not (self.running or self.finished):
+                q0 = np.asarray(traj.positions[0], dtype=float)
+                if outside_limits(q0):
+                    self.error(f"rejected reference_trajectory as the start pose: outside the joint limits at "
+                               f"{outside_limits(q0)}", fail=False)
+                else:
+                    self.q0 = sc.initial_pose(q0, self.plant.draws)
+                    self.plant.reset(self.q0)
+            if self.length_from_reference or self.pose_from_reference:
+                self.get_logger().info("reference_trajectory: " + ", ".join(
+                    ([f"run length {self.n_ticks} ticks"] if self.length_from_reference else [])
+                    + (["start pose from its first point"] if self.pose_from_reference else [])))
+
+    def _on_event(self, msg: String) -> None:
+        event = ev.parse_event(msg.data)
+        kind, source = str(event.get("event", "")), str(event.get("source", ""))
+        if kind.endswith("_ready") and source in self.required_ready:
+            with self._lock:
+                self.ready[source] = event
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for param in params:  # read-only ones never get here: rclpy refuses them first
+            if param.name == "lockstep_timeout":
+                value = param.value
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                    return SetParametersResult(successful=False, reason="lockstep_timeout: expected seconds > 0")
+                self.lockstep_timeout = float(value)
+        return SetParametersResult(successful=True)
+
+    def _try_autostart(self) -> None:
+        if not self.autostart or self.running or self.finished:
+            return
+        ok, why = self.start()
+        if not ok and why != self._autostart_waiting:
+            self._autostart_waiting = why
+            self.get_logger().info(f"autostart waits: {why}")
+
     def _on_start(self, request, response):
         with self._lock:
             response.success, response.message = self.start()
@@ -364,6 +494,7 @@ class SimNode(Node):
             self._check_timeout_locked()
 
     def _check_timeout_locked(self) -> None:
+        self._try_autostart()
         if not self.running:
             return
         if self.mode == "free_run":
@@ -390,19 +521,13 @@ class SimNode(Node):
 
 class _SimRunner(SimNode):
     def spin(self) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-
-        services = SingleThreadedExecutor(context=self.context)
-        services.add_node(self.service_node)
-        thread = threading.Thread(target=spin_until_stopped, args=(services,), daemon=True)
-        thread.start()
+        # ~/start, ~/reset and the parameter services are served by the same (events) executor as the topics.
         executor = make_executor()
         executor.add_node(self)
         if self.mode == "lockstep":
             spin_until_stopped(executor)
         else:
             spin_until_stopped(executor, lambda: min(self._free_run_step(), 0.01))
-        thread.join(timeout=1.0)
 
     def _free_run_step(self) -> float:
         with self._lock:
@@ -410,7 +535,6 @@ class _SimRunner(SimNode):
 
     def close(self) -> None:
         self.plant.close()
-        self.service_node.destroy_node()
 
 
 def main(args=None) -> None:

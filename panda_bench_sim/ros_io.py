@@ -10,6 +10,7 @@ from array import array
 
 import numpy as np
 import rclpy
+import rclpy.exceptions
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -25,9 +26,14 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityP
 # Published once before the run starts, read by nodes that may join later (a latched topic).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# A schedule of messages published ahead of time (disturbances, events): every one kept for late joiners.
+# A schedule of messages published ahead of time (events): every one kept for late joiners.
 LATCHED_ALL_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Readers of ``disturbance``: volatile, so the default QoS of ``ros2 topic pub`` (and any user's publisher)
+# matches; reliable keep-all, so no push is lost. The task node publishes its schedule only once these
+# readers are matched (a volatile reader gets no history), see task_node.
+DISTURBANCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 
 
 def stamp_ns(stamp) -> int:
@@ -135,6 +141,55 @@ def joint_state_msg(msg, stamp: int, q=None, qd=None, tau=None):
     return msg
 
 
+# -- node parameters and timers -------------------------------------------------------------------
+
+def descriptor(description: str, lo: float | None = None, hi: float | None = None, *, read_only: bool = False,
+               dynamic_typing: bool = False):
+    """A ParameterDescriptor: ``read_only`` for what cannot change while the node runs (``ros2 param set``
+    then answers so), a float range when ``lo`` is given."""
+    from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+
+    d = ParameterDescriptor(description=description, read_only=read_only, dynamic_typing=dynamic_typing)
+    if lo is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    return d
+
+
+def use_sim_time_by_default(node) -> None:
+    """DESIGN.md: the nodes run with ``use_sim_time``. rclpy declares it false; unless the user set it
+    (``-p use_sim_time:=false``, a parameter file), it becomes true. Nothing here depends on the node
+    clock for timing (see :func:`wall_timer`), so the choice only affects log stamps and ``get_clock()``."""
+    from rclpy.parameter import Parameter
+
+    if "use_sim_time" not in node._parameter_overrides:  # the node's command-line and file overrides
+        node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+
+
+def wall_timer(node, period: float, callback):
+    """A timer on the steady wall clock: with ``use_sim_time`` the node clock stands still while the sim
+    waits (paused, or a lockstep tick without its command), and a watchdog must not stand still with it."""
+    from rclpy.clock import Clock, ClockType
+
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def parameter_error_line(exc) -> str:
+    """One line for an rclpy ParameterException raised while a node declares its parameters."""
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    name = exc.args[1] if len(exc.args) > 1 else "?"
+    if isinstance(exc, InvalidParameterTypeException):
+        text = str(exc.args[0])
+        got = text.split("' to '", 1)[1].split("' of type", 1)[0] if "' to '" in text else "?"
+        expected = text.rsplit("expecting type '", 1)[-1].rstrip("'").replace("Type.", "").lower()
+        hint = " (write it with a decimal point, e.g. 1.0)" if expected == "double" and got.lstrip("-").isdigit() else ""
+        return f"parameter '{name}': expected {expected}, got {got!r}{hint}"
+    if isinstance(exc, InvalidParameterValueException):
+        reason = str(exc.args[0]).split("Reason: ", 1)[-1]
+        return f"parameter '{name}': {reason}"
+    return f"parameter '{name}': {exc.args[0]}"
+
+
 # -- running a node -------------------------------------------------------------------------------
 
 def make_executor(services: bool = False):
@@ -199,6 +254,9 @@ def run_node(factory, name: str, args=None) -> int:
         return 0
     except ConfigError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    except rclpy.exceptions.ParameterException as exc:  # a -p value of the wrong type or out of range
+        print(f"{name}: {parameter_error_line(exc)}", file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0

@@ -78,7 +78,7 @@ class RunBag:
     def __init__(self, path: str | Path, controller: str, config: dict, namespace: str = "/"):
         self.path = Path(path)
         if self.path.exists():
-            raise BagExistsError(f"{self.path}: bag path exists; a run never overwrites a bag (choose another --out)")
+            raise BagExistsError(f"{self.path}: bag path exists; a run never overwrites a bag")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.set_custom_data("panda_bench", metadata_json(config))
@@ -207,6 +207,11 @@ class RunBag:
         """The configuration also as a t = 0 event, so a bag whose recorder died (no metadata) still says it."""
         self.write("events", encode_string(ev.make_event("recorder", "run_config", 0, config=self._config)), 0)
 
+    def set_config(self, config: dict) -> None:
+        """Replace the run configuration (a hand run's recorder learns it from the nodes after opening)."""
+        self._config = config
+        self._writer.set_custom_data("panda_bench", metadata_json(config))
+
     def set_status(self, status: dict) -> None:
         self.status = status
         self._writer.set_custom_data("panda_bench_status", metadata_json(status))
@@ -214,7 +219,21 @@ class RunBag:
     def close(self) -> None:
         if not self.closed:
             self.closed = True
+            # rosbags writes `ros_distro: rosbags` into the MCAP metadata record and metadata.yaml; the
+            # bag is a ROS 2 Jazzy run, as `ros2 bag info` and the analysis should see.
+            storage = self._writer.storage
+            storage_close = storage.close
+            storage.close = lambda version, metadata: storage_close(version, _jazzy(metadata))
             self._writer.close()
+            meta = self.path / "metadata.yaml"
+            meta.write_text(_jazzy(meta.read_text()))
+
+
+ROS_DISTRO = "jazzy"
+
+
+def _jazzy(metadata_yaml: str) -> str:
+    return metadata_yaml.replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}", 1)
 
 
 def metadata_json(value: dict) -> str:

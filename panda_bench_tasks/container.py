@@ -9,16 +9,15 @@ a standard ROS 2 parameter file with one section per node name
 (``--ros-args --params-file FILE``); the launcher writes it from the same
 parameters it gives the graph's processes, so both write the same bag.
 
-The sim's ``~/start`` and ``~/reset`` services run on the sim's companion node in a
-thread of their own, as in sim_node's own process (rclpy's events executor does
-not serve services). The process ends once the recorder has closed the bag.
+The sim's ``~/start`` and ``~/reset`` services and every node's parameter services
+are served by the same events executor. The process ends once the recorder has
+closed the bag.
 
 Usage: ``python -m panda_bench_tasks.container --ros-args --params-file FILE``.
 """
 from __future__ import annotations
 
 import sys
-import threading
 import time
 
 NODES = ("recorder_node", "sim_node", "controller_node", "task_node")
@@ -46,7 +45,7 @@ def parameters_from_command(command: list[str]) -> dict:
 
 def main(args=None) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     from panda_bench_controllers.node import ControllerNode
     from panda_bench_sim.config import ConfigError
@@ -59,8 +58,7 @@ def main(args=None) -> int:
     rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
     Stop.install()
     nodes = []
-    recorder = sim = thread = None
-    stopping = threading.Event()
+    recorder = sim = None
     try:
         # The recorder first: it is subscribed before anyone publishes.
         recorder = RecorderNode()
@@ -69,11 +67,6 @@ def main(args=None) -> int:
         nodes.append(sim)
         nodes.append(ControllerNode())
         nodes.append(TaskNode())
-        services = SingleThreadedExecutor()
-        services.add_node(sim.service_node)
-        thread = threading.Thread(target=spin_until_stopped, args=(services, lambda: False if stopping.is_set() else None),
-                                  daemon=True)
-        thread.start()
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
@@ -89,14 +82,10 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
-        stopping.set()
-        if thread is not None:
-            thread.join(timeout=1.0)
         if recorder is not None:
             recorder.close()
         if sim is not None:
             sim.plant.close()
-            sim.service_node.destroy_node()
         for node in nodes:
             try:
                 node.destroy_node()

@@ -207,12 +207,15 @@ class GraphRun:
                f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
                "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}", "-p", f"clock_rate:={float(s.clock_rate)!r}",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
-               "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3"]
+               "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3",
+               # and the nodes' own word that nothing they read or write can be lost any more
+               "-p", "required_ready:=[controller_node, task_node, recorder_node]"]
         ctl = [py, "-m", "panda_bench_controllers.node", "--ros-args", "-p", f"controller:={s.controller}",
                "-p", f"plant:={s.plant}", "-p", f"scenario:={scenario}",
                "-p", f"gains_file:={self.config['controller']['gains_file']}",
                "-p", "required_command_subscribers:=2"]
-        task = [py, "-m", "panda_bench_tasks.task_node", "--ros-args", "-p", f"task:={s.task}"]
+        task = [py, "-m", "panda_bench_tasks.task_node", "--ros-args", "-p", f"task:={s.task}",
+                "-p", "required_disturbance_subscribers:=2"]  # sim and recorder read the pushes
         rec = [py, "-m", "panda_bench_tasks.recorder", "--ros-args", "-p", f"output:={s.bag_path.resolve()}",
                "-p", f"controller:={s.controller}", "-p", f"config_file:={config_file}",
                # a run cut short (--duration) ends before the task's own task_finished event

@@ -4,8 +4,11 @@ Subscriptions are raw (serialized CDR bytes straight from DDS, no deserialising
 on the 1 kHz path); log time is the message's sim-time stamp. The bag closes
 cleanly when the run is over — the sim's ``run_finished`` says how many ticks
 there were, and the recorder waits until it holds all of them — or on
-SIGINT/SIGTERM. The run's configuration (a JSON file from the launcher) goes
-into the bag's metadata.
+SIGINT/SIGTERM (then with status failed). The run's configuration goes into the
+bag's metadata: a JSON file from the launcher (``config_file``), or, for a hand
+run (``ros2 run``, ``ros2 launch``), gathered from the parameters of every other
+node in the recorder's namespace once the graph is wired, in the launcher's layout
+(plus ``nodes``: each node's parameters as it reported them).
 """
 from __future__ import annotations
 
@@ -15,8 +18,9 @@ import time
 from pathlib import Path
 
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -24,29 +28,32 @@ from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
 from panda_bench_sim.config import ConfigError
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, run_node
+from panda_bench_sim.ros_io import (DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node,
+                                    use_sim_time_by_default, wall_timer)
 
 from .bag import GROUND_TRUTH, BagExistsError, RunBag, has_ground_truth, state_topic, string_from_cdr
 
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
           "effort_command": (JointState, STREAM_QOS), "reference_trajectory": (JointTrajectory, LATCHED_QOS),
-          "disturbance": (WrenchStamped, LATCHED_ALL_QOS), "events": (String, LATCHED_ALL_QOS),
+          "disturbance": (WrenchStamped, DISTURBANCE_QOS), "events": (String, LATCHED_ALL_QOS),
           "robot_description": (String, LATCHED_QOS)}
 
 
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder_node", **kwargs)
-        output = self.declare_parameter("output", "", ParameterDescriptor(
-            description="bag directory to create (must not exist)")).value
-        controller = self.declare_parameter("controller", "joint_position_controller", ParameterDescriptor(
-            description="controller whose <controller>/state topic is recorded")).value
-        config_file = self.declare_parameter("config_file", "", ParameterDescriptor(
-            description="JSON file with the run configuration for the bag metadata")).value
-        self.wait_for_task = self.declare_parameter("wait_for_task", True, ParameterDescriptor(
-            description="at the end of the run, also wait for the task node's task_finished event")).value
-        self.drain_timeout = self.declare_parameter("drain_timeout", 5.0, ParameterDescriptor(
-            description="wall-clock seconds to wait for outstanding messages after run_finished")).value
+        use_sim_time_by_default(self)
+        output = self.declare_parameter("output", "", descriptor(
+            "bag directory to create (must not exist)", read_only=True)).value
+        controller = self.declare_parameter("controller", "joint_position_controller", descriptor(
+            "controller whose <controller>/state topic is recorded", read_only=True)).value
+        config_file = self.declare_parameter("config_file", "", descriptor(
+            "JSON file with the run configuration for the bag metadata; empty = gathered from the other nodes' "
+            "parameters", read_only=True)).value
+        self.wait_for_task = self.declare_parameter("wait_for_task", True, descriptor(
+            "at the end of the run, also wait for the task node's task_finished event", read_only=True)).value
+        self.drain_timeout = self.declare_parameter("drain_timeout", 5.0, descriptor(
+            "wall-clock seconds to wait for outstanding messages after run_finished")).value
         if not output:
             raise ConfigError("recorder_node parameters", "output", "required: the bag directory to create")
         config = {}
@@ -58,22 +65,77 @@ class RecorderNode(Node):
         try:
             self.bag = RunBag(output, controller, config, namespace=self.get_namespace())
         except BagExistsError as exc:
-            raise ConfigError(output, "output", str(exc)) from None
-        self.bag.write_config_event()
+            raise ConfigError(output, "output", f"{exc}; set another output") from None
+        self.gather = not config_file
+        if not self.gather:
+            self.bag.write_config_event()
         topics = dict(_TYPES)
         self.ground_truth = has_ground_truth(config)
         if self.ground_truth:
             topics[GROUND_TRUTH] = (JointState, STREAM_QOS)
         topics[state_topic(controller)] = (Float64MultiArray, STREAM_QOS)
+        self.subscriptions_by_topic = {}
         for topic, (msg_type, qos) in topics.items():
             callback = self._on_event if topic == "events" else self._writer_for(topic)
-            self.create_subscription(msg_type, topic, callback, qos, raw=True)
+            self.subscriptions_by_topic[topic] = self.create_subscription(msg_type, topic, callback, qos, raw=True)
         self.expected: dict[str, int] | None = None
         self.task_finished = False
         self.finished_wall: float | None = None
         self.done = False
-        self.create_timer(0.05, self._check_done)
+        self.events_pub = None
+        self._gathering: dict[str, dict] = {}  # node → its parameters ({} until it answered)
+        self._to_ask: dict[str, tuple] = {}
+        wall_timer(self, 0.05, self._check_done)
+        self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
         self.get_logger().info(f"recording to {output}")
+
+    # -- wiring and the hand run's configuration ------------------------------------------------
+    # Streams whose first message must not be lost: the run waits for recorder_ready (the sim's required_ready).
+    _STREAMS = ("clock", "joint_states", "effort_command")
+
+    def _announce_ready(self) -> None:
+        if any(self.subscriptions_by_topic[t].get_publisher_count() < 1 for t in self._STREAMS):
+            return
+        self._ready_timer.cancel()
+        if self.events_pub is None:
+            self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
+        self.events_pub.publish(String(data=ev.make_event(self.get_name(), "recorder_ready", 0)))
+
+    def _gather_node_parameters(self) -> None:
+        """Ask every other node of this namespace for all its parameters (answers arrive asynchronously)."""
+        me = self.get_fully_qualified_name()
+        ns = self.get_namespace()
+        for name, node_ns in self.get_node_names_and_namespaces():
+            fqn = f"{node_ns.rstrip('/')}/{name}"
+            if node_ns != ns or fqn == me:
+                continue
+            self._gathering[fqn] = {}
+            self._to_ask[fqn] = (self.create_client(ListParameters, f"{fqn}/list_parameters"),
+                                 self.create_client(GetParameters, f"{fqn}/get_parameters"))
+        self._ask_timer = wall_timer(self, 0.05, self._ask_when_ready)
+
+    def _ask_when_ready(self) -> None:
+        # A request sent before the client has matched its service is lost: ask once each is ready.
+        for fqn, (lister, getter) in list(self._to_ask.items()):
+            if lister.service_is_ready() and getter.service_is_ready():
+                del self._to_ask[fqn]
+                future = lister.call_async(ListParameters.Request())
+                future.add_done_callback(lambda f, fqn=fqn, getter=getter: self._got_names(fqn, getter, f))
+        if not self._to_ask:
+            self._ask_timer.cancel()
+
+    def _got_names(self, fqn: str, getter, future) -> None:
+        names = sorted(future.result().result.names)
+        request = GetParameters.Request(names=names)
+        getter.call_async(request).add_done_callback(lambda f: self._got_values(fqn, names, f))
+
+    def _got_values(self, fqn: str, names, future) -> None:
+        values = [parameter_value_to_python(v) for v in future.result().values]
+        self._gathering[fqn] = {n: (list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v)
+                                for n, v in zip(names, values)}
+        if all(self._gathering.values()):
+            self.bag.set_config(config_from_node_parameters(self._gathering))
+            self.bag.write_config_event()
 
     def _writer_for(self, topic: str):
         write = self.bag.write
@@ -89,7 +151,9 @@ class RecorderNode(Node):
         self.bag.write("events", data)
         event = ev.parse_event(string_from_cdr(data))
         kind = event.get("event")
-        if kind == ev.RUN_FINISHED and event.get("source") == "sim":
+        if kind == ev.RUN_STARTED and event.get("source") == "sim" and self.gather and not self._gathering:
+            self._gather_node_parameters()  # the run is wired: every node of it is up and discovered
+        elif kind == ev.RUN_FINISHED and event.get("source") == "sim":
             self.bag.set_status(event)
             ticks = int(event.get("ticks", 0))
             self.expected = {"joint_states": ticks, "effort_command": ticks,
@@ -118,6 +182,9 @@ class RecorderNode(Node):
             self.done = True
 
     def close(self) -> None:
+        if self.gather and any(self._gathering.values()) and not all(self._gathering.values()):
+            answered = {fqn: p for fqn, p in self._gathering.items() if p}
+            self.bag.set_config(config_from_node_parameters(answered))  # some nodes never answered
         if self.bag.status is None:  # stopped (signal, launcher) before the sim said the run was over
             self.bag.set_status({"source": "recorder", "event": ev.RUN_FINISHED, "status": "failed",
                                  "reason": "recording stopped before the run finished"})
@@ -137,6 +204,46 @@ class RecorderNode(Node):
         deadline = time.monotonic() + 0.2
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
+
+
+def config_from_node_parameters(nodes: dict[str, dict]) -> dict:
+    """The launcher's run configuration (``prepare``) rebuilt from the nodes' parameters, plus ``nodes``.
+
+    A node that is not there (a user's own task or controller) leaves its part out; a configuration
+    the launcher would refuse is kept as parameters only, with the reason under ``config_error``.
+    """
+    from .launcher import RunSpec, prepare
+
+    def find(name: str) -> dict:
+        return next((p for fqn, p in nodes.items() if fqn.rsplit("/", 1)[-1] == name), {})
+
+    sim, ctl, task = find("sim_node"), find("controller_node"), find("task_node")
+    config: dict = {"source": "node parameters (gathered by recorder_node)"}
+    if ctl.get("controller") and task.get("task"):
+        stop = float(sim.get("stop_time") or 0.0)
+        spec = RunSpec(ctl["controller"], task["task"], plant=sim.get("plant", ctl.get("plant", "gaz2019")),
+                       duration=stop if stop > 0 else None, mode=sim.get("mode", "lockstep"),
+                       lockstep_timeout=float(sim.get("lockstep_timeout", 5.0)),
+                       gains_file=ctl.get("gains_file") or None, record=False)
+        for key in ("scenario", "seed"):  # sim_node parameters of scenario runs
+            if key in sim and hasattr(spec, key):
+                setattr(spec, key, sim[key])
+        try:
+            config.update(prepare(spec))
+        except ConfigError as exc:
+            config["config_error"] = str(exc)
+        else:
+            config["engine"] = "graph"
+            if sim.get("initial_pose"):
+                config["initial_pose"] = [float(v) for v in sim["initial_pose"]]
+            config["control_period_ns"] = int(round(float(sim.get("control_period", 0.001)) * 1e9))
+            config["physics_step_ns"] = int(round(float(sim.get("physics_step", 0.001)) * 1e9))
+            params = config["controller"]["params"]
+            for key in params:  # -p overrides and live values at the start win over the gain file
+                if key in ctl:
+                    params[key] = ctl[key]
+    config["nodes"] = nodes
+    return config
 
 
 def main(args=None) -> None:

@@ -7,7 +7,8 @@ they agree on every time and every force to the nanosecond and the bit.
 Timeline (every profile): the robot starts at rest at the first pose of the
 sequence (the sim's ``initial_pose``) and holds it for that entry's ``dwell``.
 Each further entry is then one *move* segment of ``move_time`` followed by one
-*hold* segment of ``dwell``. The task ends at the end of the last dwell.
+*hold* segment of ``dwell``. The task ends at the end of the last dwell, the reference's
+last point (so the reference alone tells a sim how long the run is).
 
 * ``quintic``: the reference moves over the whole move segment as a
   minimum-jerk quintic with zero velocity and acceleration at both ends.
@@ -180,6 +181,9 @@ def load_task(name_or_path: str | Path, urdf: str | Path | None = None) -> Task:
         starts.append(t)
         t += v.dwell_ns
     duration_ns = t
+    if times[-1] < duration_ns:  # the final hold as a point: the reference then says how long the task is
+        times.append(duration_ns)
+        points.append(poses[visits[-1].pose])
 
     t_s = np.array(times, dtype=np.int64) * 1e-9  # the receiver's (stamp + time_from_start) · 1e-9, exactly
     pts = np.array(points)

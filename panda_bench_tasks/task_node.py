@@ -1,9 +1,12 @@
 """``task_node``: a task file on topics (a thin adapter around :func:`panda_bench_tasks.task.load_task`).
 
 On start-up it publishes the whole reference on ``reference_trajectory``
-(latched) and every disturbance message on ``disturbance`` (latched, keep-all)
-with sim-time stamps, so the schedule exists before the sim takes its first
-step and a lockstep run stays deterministic. It then follows ``clock`` and
+(latched). Its disturbance messages (sim-time stamps) go out on ``disturbance``
+once ``required_disturbance_subscribers`` readers are matched (sim and
+recorder read that topic volatile, so a user's ``ros2 topic pub`` matches; a
+volatile reader gets nothing published before it matched), then
+``task_ready`` on ``events`` says how many there were, so the sim starts only
+with the whole schedule and a lockstep run stays deterministic. It then follows ``clock`` and
 publishes each ``events`` entry (segment starts, disturbance start/end, task
 finished) once sim time reaches it, stamped with the *scheduled* time, not the
 arrival time, so bags do not depend on the machine.
@@ -13,15 +16,14 @@ from __future__ import annotations
 import sys
 
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim import events as ev
-from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, run_node, trajectory_to_msg,
-                                    wrench_msg)
+from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, descriptor, run_node,
+                                    trajectory_to_msg, use_sim_time_by_default, wall_timer, wrench_msg)
 
 from .bag import ros_to_cdr
 from .task import check_task, load_task, task_events  # noqa: F401  (check_task: re-exported for the launcher)
@@ -32,17 +34,20 @@ __all__ = ["TaskNode", "check_task", "main"]
 class TaskNode(Node):
     def __init__(self, **kwargs):
         super().__init__("task_node", **kwargs)
-        self.declare_parameter("task", "pick_and_place", ParameterDescriptor(
-            description="task name (config/tasks/<name>.yaml) or path to a task YAML file"))
+        use_sim_time_by_default(self)
+        self.declare_parameter("task", "pick_and_place", descriptor(
+            "task name (config/tasks/<name>.yaml) or path to a task YAML file", read_only=True))
+        self.required_disturbance_subscribers = self.declare_parameter("required_disturbance_subscribers", 1, descriptor(
+            "publish the disturbances once disturbance has this many matched readers (sim, recorder)",
+            read_only=True)).value
         self.task = load_task(self.get_parameter("task").value)
         self.traj_pub = self.create_publisher(JointTrajectory, "reference_trajectory", LATCHED_QOS)
+        # Transient local so a late `ros2 topic echo --qos-durability transient_local` still sees the schedule.
         self.dist_pub = self.create_publisher(WrenchStamped, "disturbance", LATCHED_ALL_QOS)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         # Serialized with zero padding (bag.ros_to_cdr), the bytes the in-process engine records.
         self.traj_pub.publish(ros_to_cdr(trajectory_to_msg(self.task.trajectory, 0), "trajectory_msgs/msg/JointTrajectory"))
-        for w in self.task.disturbances:
-            self.dist_pub.publish(ros_to_cdr(wrench_msg(w.stamp_ns, w.link, w.force, w.torque),
-                                             "geometry_msgs/msg/WrenchStamped"))
+        self._ready_timer = wall_timer(self, 0.05, self._publish_schedule_when_matched)
         # Pre-serialised, in stamp order: the 1 kHz clock callback only compares one integer.
         self._events = [(e.stamp_ns, ev.make_event("task", e.event, e.stamp_ns, **e.fields))
                         for e in task_events(self.task)]
@@ -53,6 +58,17 @@ class TaskNode(Node):
         self.create_subscription(Clock, "clock", self._on_clock, STREAM_QOS)
         self.get_logger().info(f"task '{self.task.name}' ({self.task.profile}, {self.task.duration_s:g} s, "
                                f"{len(self.task.segments)} segments, {len(self.task.pushes)} disturbances) published")
+
+    def _publish_schedule_when_matched(self) -> None:
+        if self.dist_pub.get_subscription_count() < self.required_disturbance_subscribers:
+            return
+        self._ready_timer.cancel()
+        for w in self.task.disturbances:
+            self.dist_pub.publish(ros_to_cdr(wrench_msg(w.stamp_ns, w.link, w.force, w.torque),
+                                             "geometry_msgs/msg/WrenchStamped"))
+        self._msg.data = ev.make_event(self.get_name(), "task_ready", 0, task=self.task.name,
+                                       disturbances=len(self.task.disturbances), duration_s=self.task.duration_s)
+        self.events_pub.publish(self._msg)
 
     def _on_clock(self, msg: Clock) -> None:
         now = msg.clock.sec * NS_PER_S + msg.clock.nanosec

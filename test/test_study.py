@@ -65,7 +65,7 @@ GOOD = "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseed
     ("controllers: [aic]\ntasks: [robustness]\nseeds: []\n", "seeds", "non-empty list"),
     ("controllers: [aic]\ntasks: [robustness]\nseeds: [1, 1]\n", "seeds", "appears twice"),
     ("controllers: [aic]\ntasks: [robustness]\nseeds: [0, -3]\n", "seeds[1]", "non-negative"),
-    ("controllers: [aic]\ntasks: [no_such_task]\n", "tasks[0]", "unknown tasks name"),
+    ("controllers: [aic]\ntasks: [no_such_task]\n", "tasks[0]", "unknown task name"),
     ("controllers: []\ntasks: [robustness]\n", "controllers", "non-empty list"),
     ("controllers: [{controller: aic, gain: x.yaml}]\ntasks: [robustness]\n", "controllers[0].gain", "unknown key"),
     ("controllers: [aic, aic]\ntasks: [robustness]\n", "controllers", "appears twice"),

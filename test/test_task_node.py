@@ -9,7 +9,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim.events import make_event, parse_event
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, set_stamp, stamp_ns, trajectory_from_msg
+from panda_bench_sim.ros_io import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, set_stamp, stamp_ns, trajectory_from_msg
 from panda_bench_tasks.task import load_task, task_events
 from rosgraph import REPO
 
@@ -24,15 +24,21 @@ def test_task_node_latches_schedule_and_follows_clock(graph):
     for topic in ("reference_trajectory", "disturbance", "events"):
         _wait_for_publisher(graph, topic)
 
-    # Subscribing only now: transient_local durability must still deliver what was published at start-up.
-    trajs, wrenches, events = [], [], []
+    # Subscribing only now: transient_local durability must still deliver the reference published at
+    # start-up; the disturbances wait for a matched reader (required_disturbance_subscribers, default 1),
+    # then task_ready says how many there were.
+    trajs, wrenches, events, ready = [], [], [], []
     graph.node.create_subscription(JointTrajectory, "reference_trajectory", trajs.append, LATCHED_QOS)
-    graph.node.create_subscription(WrenchStamped, "disturbance", wrenches.append, LATCHED_ALL_QOS)
-    graph.node.create_subscription(String, "events", lambda m: events.append(m.data), LATCHED_ALL_QOS)
-    graph.spin_until(lambda: trajs and len(wrenches) == len(task.disturbances), what="latched trajectory and wrenches")
+    graph.node.create_subscription(WrenchStamped, "disturbance", wrenches.append, DISTURBANCE_QOS)
+    graph.node.create_subscription(String, "events", lambda m: (ready if "task_ready" in m.data else events).append(
+        m.data), LATCHED_ALL_QOS)
+    graph.spin_until(lambda: trajs and len(wrenches) == len(task.disturbances) and ready,
+                     what="latched trajectory, wrenches and task_ready")
+    assert parse_event(ready[0])["disturbances"] == len(task.disturbances) == 4
+    assert parse_event(ready[0])["source"] == "task_node"
 
     msg = trajs[0]
-    assert len(msg.points) == task.trajectory.times.size == 11
+    assert len(msg.points) == task.trajectory.times.size == 12
     back = trajectory_from_msg(msg)
     np.testing.assert_array_equal(back.times, task.trajectory.times)
     np.testing.assert_array_equal(back.positions, task.trajectory.positions)

@@ -284,7 +284,7 @@ def test_malformed_yaml_and_unknown_name(tmp_path):
     path = _write(tmp_path, text="poses: {initial: [0, 1\nsequence: [a, b]\n")
     with pytest.raises(ConfigError, match=r"task\.yaml: malformed YAML: line \d+"):
         load_task(path)
-    with pytest.raises(ConfigError, match="unknown tasks name; known: .*pick_and_place"):
+    with pytest.raises(ConfigError, match="unknown task name; known: .*pick_and_place"):
         load_task("no_such_task")
 
 
