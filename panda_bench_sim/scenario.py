@@ -449,8 +449,11 @@ class SensorRuntime:
         self._estimate = model.velocity_cutoff_hz is not None
         if self._estimate:
             # First-order low-pass, exact discretisation: y += a (x − y), a = 1 − exp(−2π f_c h).
-            self._alpha = 1.0 - math.exp(-2.0 * math.pi * model.velocity_cutoff_hz * control_period)
-            self._inv_h = 1.0 / control_period
+            alpha = 1.0 - math.exp(-2.0 * math.pi * model.velocity_cutoff_hz * control_period)
+            self._alpha_over_h = alpha / control_period
+            self._one_minus_alpha = 1.0 - alpha
+        if self._resolution is not None:
+            self._inv_resolution = 1.0 / self._resolution
         self._pos_rng = stream(seed, "position_noise")
         self._vel_rng = stream(seed, "velocity_noise")
         self._pos_block = self._vel_block = None
@@ -469,15 +472,20 @@ class SensorRuntime:
         """(measured q, measured q̇) for the true state; new arrays."""
         if self._k == NOISE_BLOCK:
             self._refill()
+        # In-place numpy on 7-vectors: each operation costs about a microsecond, so they are few.
         k = self._k
         self._k = k + 1
         qm = q + self._pos_block[k] if self._pos_std is not None else q.copy()
         if self._resolution is not None:
-            qm = np.round(qm / self._resolution) * self._resolution
+            np.rint(qm * self._inv_resolution, out=qm)
+            qm *= self._resolution
         if self._estimate:
             if self._q_prev is not None:  # the first sample has no predecessor: the arm starts at rest
-                self._v_filtered = self._v_filtered + self._alpha * ((qm - self._q_prev) * self._inv_h
-                                                                     - self._v_filtered)
+                # v ← v + a (Δq / h − v) = (1 − a) v + (a / h) Δq
+                step = qm - self._q_prev
+                step *= self._alpha_over_h
+                self._v_filtered *= self._one_minus_alpha
+                self._v_filtered += step
             self._q_prev = qm
             qdm = self._v_filtered.copy()
         else:

@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Cost of one physics step: bare ``pybullet.stepSimulation`` of the Panda vs ``PandaPlant.step()``.
+"""Cost of one physics step: bare ``pybullet.stepSimulation`` of the Panda vs ``PandaPlant.step()``;
+and of one whole plant tick (``set_effort``, ``step``, ``measure``) per scenario, so the scenario layer's
+per-tick cost shows as a ratio to the plant without one (``ideal`` must cost nothing).
 
 Usage: ``python test/perf/bench_physics.py [--steps N] [--json PATH]``. Prints a table with the
 machine and the configuration; ``main(argv)`` returns the same figures as a dict. No assertions:
@@ -90,6 +92,41 @@ def bench_plant(preset, steps: int, physics_step: float, gravity_compensation: b
         return _time_per_call(plant.step, steps)
 
 
+TICK_SCENARIOS = (None, "ideal", "sensor_noise", "delay", "mismatch", "realistic")
+TICK_ROUNDS = 7
+
+
+def bench_ticks(preset, steps: int, physics_step: float) -> dict:
+    """µs per control tick at 1 kHz — ``set_effort(g(q0))``, ``step()``, ``measure()`` — per scenario
+    (None: a plant built without one, the code path from before scenarios). The cases run interleaved,
+    ``TICK_ROUNDS`` rounds of ``steps / TICK_ROUNDS`` ticks each, and the fastest round counts: on a
+    loaded machine that is the figure least disturbed by other processes."""
+    from panda_bench_sim.scenario import load_scenario
+
+    plants, ticks = {}, {}
+    for name in TICK_SCENARIOS:
+        plant = PandaPlant(preset, physics_step, scenario=None if name is None else load_scenario(name), seed=1,
+                           control_period=physics_step)
+        plant.reset(READY_POSE)
+        hold = plant.gravity(READY_POSE)
+
+        def tick(plant=plant, hold=hold):
+            plant.set_effort(hold)
+            plant.step()
+            plant.measure()
+
+        plants[name], ticks[name] = plant, tick
+    best = dict.fromkeys(TICK_SCENARIOS, float("inf"))
+    try:
+        for _ in range(TICK_ROUNDS):
+            for name in TICK_SCENARIOS:
+                best[name] = min(best[name], _time_per_call(ticks[name], max(1, steps // TICK_ROUNDS)))
+    finally:
+        for plant in plants.values():
+            plant.close()
+    return {f"tick_{name or 'no_scenario'}": v for name, v in best.items()}
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="timed steps per case (default 20000)")
@@ -111,6 +148,7 @@ def main(argv=None) -> dict:
                                                                       wrench=True),
     }
     us = {name: fn() for name, fn in cases.items()}
+    us.update(bench_ticks(preset, args.steps, args.physics_step))
     result = {"machine": machine_facts(), "config": config, "us_per_step": us,
               "overhead_vs_bare": {k: v / us["bare_step_simulation"] for k, v in us.items()}}
 
@@ -119,9 +157,11 @@ def main(argv=None) -> dict:
           f"numpy {m['numpy']}")
     print(f"config:  plant {preset.name} (friction {'on' if config['friction'] else 'off'}, "
           f"{preset.effort_limit} clamp), physics step {args.physics_step * 1e3:g} ms, {args.steps} steps per case")
-    print(f"{'case':<42} {'µs/step':>9} {'× bare':>7} {'steps/s':>10}")
+    result["tick_vs_no_scenario"] = {k: v / us["tick_no_scenario"] for k, v in us.items() if k.startswith("tick_")}
+    print(f"{'case':<42} {'µs/step':>9} {'× bare':>7} {'steps/s':>10} {'× no scenario':>14}")
     for name, v in us.items():
-        print(f"{name:<42} {v:9.2f} {result['overhead_vs_bare'][name]:7.2f} {1e6 / v:10.0f}")
+        ratio = f"{result['tick_vs_no_scenario'][name]:14.3f}" if name in result["tick_vs_no_scenario"] else ""
+        print(f"{name:<42} {v:9.2f} {result['overhead_vs_bare'][name]:7.2f} {1e6 / v:10.0f} {ratio}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return result
