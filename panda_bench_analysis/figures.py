@@ -57,7 +57,8 @@ def _shade(ax, ra: RunAnalysis):
 
 def _title(ra: RunAnalysis) -> str:
     r = ra.run
-    return f"{_label(r.controller)} ({r.controller}) — task {r.task} — plant {r.plant} — run {r.name}"
+    scenario = "" if r.scenario == "ideal" else f" — scenario {r.scenario}"
+    return f"{_label(r.controller)} ({r.controller}) — task {r.task} — plant {r.plant}{scenario} — run {r.name}"
 
 
 def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
@@ -67,7 +68,8 @@ def fig_positions(ra: RunAnalysis, path: Path, dpi: float) -> Path:
     fig.subplots_adjust(**_GRID_MARGINS)
     for j, ax in enumerate(axes.flat[:7]):
         _plot(ax, r.t, r.q_ref[:, j], color="k", ls="--", lw=1.0, label="reference q_d")
-        _plot(ax, r.t, r.q[:, j], color="tab:blue", lw=1.2, label="measured q")
+        # r.q is the truth (ground_truth/joint_states) when the bag has it, else the measurement
+        _plot(ax, r.t, r.q[:, j], color="tab:blue", lw=1.2, label="true q" if r.truth else "measured q")
         for s in ra.segments:
             ax.axvline(s.t_start, color="0.8", lw=0.6, zorder=0)
         _shade(ax, ra)

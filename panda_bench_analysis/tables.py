@@ -91,10 +91,12 @@ def runs_table(suite: SuiteAnalysis) -> Table:
         mt = ra.metrics
         notes = "; ".join(mt["warnings"]) if mt["warnings"] else ""
         rows.append([ra.name, f"{_label(mt['controller'])} ({mt['controller']})", mt["task"], mt["plant"],
+                     f"{mt.get('scenario', 'ideal')} ({mt.get('seed', 0)})",
+                     "truth" if mt.get("state_source") == "ground_truth/joint_states" else "joint_states",
                      str(mt["engine"] or "—"), mt["status"] + (" (truncated)" if mt["truncated"] else ""),
                      fmt(mt["duration_s"], 4), str(mt["ticks"]), mt["reference_interpolation"], mt["push_baseline"],
                      notes])
-    return Table(["run", "controller", "task", "plant", "engine", "status", "duration (s)", "ticks",
+    return Table(["run", "controller", "task", "plant", "scenario (seed)", "accuracy on", "engine", "status", "duration (s)", "ticks",
                   "reference", "push baseline", "notes"], rows)
 
 
