@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import os
 import tempfile
 import xml.etree.ElementTree as ET
@@ -142,13 +143,19 @@ class _Friction:
     def __init__(self, phi: np.ndarray | None):
         self.enabled = phi is not None
         if self.enabled:
-            self._phi1 = phi[0].copy()
-            self._neg_phi2 = -phi[1]
-            self._shift = -phi[1] * phi[2]
-            self._offset = phi[0] / (1.0 + np.exp(-phi[1] * phi[2]))
+            # Python floats: on 7 values, math.exp and float arithmetic cost a fifth of numpy's ufunc calls.
+            shift = (-phi[1] * phi[2]).tolist()
+            # The offset with the same exp as the law itself, so τ_f(0) is exactly zero.
+            self._terms = [(p1, n2, sh, p1 / (1.0 + math.exp(sh)))
+                           for p1, n2, sh in zip(phi[0].tolist(), (-phi[1]).tolist(), shift)]
+
+    def floats(self, qd) -> list[float]:
+        """τ_f per joint for a sequence of 7 floats (the plant's hot path)."""
+        exp = math.exp
+        return [p1 / (1.0 + exp(n2 * v + sh)) - off for (p1, n2, sh, off), v in zip(self._terms, qd)]
 
     def __call__(self, qd: np.ndarray) -> np.ndarray:
-        return self._phi1 / (1.0 + np.exp(self._neg_phi2 * qd + self._shift)) - self._offset
+        return np.array(self.floats(np.asarray(qd, dtype=float).tolist()))
 
 
 def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple[str, ET.Element]:
@@ -398,6 +405,7 @@ class PandaPlant(_ModelQueries):
                                  for j in self._joints])
         self._qd_diverged = divergence_velocity_factor * QD_MAX
         self._qd_diverged_list = self._qd_diverged.tolist()
+        self._damping_list = preset.joint_damping.tolist()
         self._neg_tau_limit = -self.tau_limit
         self._friction = _Friction(preset.friction_phi)
         self._damping = preset.joint_damping if np.any(preset.joint_damping) else None
@@ -431,10 +439,13 @@ class PandaPlant(_ModelQueries):
 
     def _read(self, check: bool = True) -> None:
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
-        self._q = np.array([s[0] for s in states])
-        self._qd = np.array([s[1] for s in states])
-        # Divergence check on the Python floats (cheaper than numpy on 7 values); NaN fails `<`.
-        if check and not all(abs(s[1]) < lim and s[0] - s[0] == 0.0 for s, lim in zip(states, self._qd_diverged_list)):
+        q = [s[0] for s in states]
+        qd = self._qd_list = [s[1] for s in states]
+        self._q = np.array(q)
+        self._qd = np.array(qd)
+        # Divergence check on the Python floats (cheaper than numpy on 7 values): a NaN or inf position
+        # makes the sum non-finite, a NaN velocity fails `<`.
+        if check and not (math.isfinite(sum(q)) and all(map(operator.lt, map(abs, qd), self._qd_diverged_list))):
             self._diverged()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -502,14 +513,17 @@ class PandaPlant(_ModelQueries):
         for _ in range(n):
             if self.preset.effort_limit != "hard":
                 self._applied = self._clamp(self._command)  # the soft clamp depends on the state
-            tau = self._applied
+            # Motor torque minus the joint losses, on Python floats (same operations, same order, as the
+            # model's inverse_dynamics adds them, so a feedforward from the model cancels them exactly).
+            tau = self._applied.tolist()
+            qd = self._qd_list
             if self._friction.enabled:
-                tau = tau - self._friction(self._qd)
+                tau = [a - f for a, f in zip(tau, self._friction.floats(qd))]
             if self._damping is not None:
-                tau = tau - self._damping * self._qd
+                tau = [a - d * v for a, d, v in zip(tau, self._damping_list, qd)]
             if self.gravity_compensation:
-                tau = tau + self._bullet.inverse_dynamics(self._q, self._zeros, self._zeros)
-            pybullet.setJointMotorControlArray(body, self._joints, pybullet.TORQUE_CONTROL, forces=tau.tolist(),
+                tau = (np.array(tau) + self._bullet.inverse_dynamics(self._q, self._zeros, self._zeros)).tolist()
+            pybullet.setJointMotorControlArray(body, self._joints, pybullet.TORQUE_CONTROL, forces=tau,
                                                physicsClientId=c)
             if self._wrench_link is not None:
                 link = self._wrench_link

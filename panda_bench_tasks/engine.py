@@ -17,6 +17,7 @@ Order of one control tick k (t = k·period), exactly as the graph's message flow
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -30,11 +31,54 @@ from panda_bench_sim.config import clock_interval_steps
 from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset, robot_description
 from panda_bench_sim.panda import JOINT_NAMES
 
-from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_clock, encode_string,
+from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_string,
                   state_topic)
 from .task import load_task, task_events
 
 STATE_DECIMATION = 10  # as controller_node's default state_decimation
+BLOCK_TICKS = 1000  # ticks buffered before the 1 kHz topics go to the bag in one block
+
+
+class _Blocks:
+    """The 1 kHz topics, buffered in preallocated arrays and written in blocks: CDR encoding and MCAP
+    records in bulk (one numpy operation per topic and block, ``RunBag.write_block``), the same payloads
+    the per-message encoders give (test_bag_writer checks both paths byte for byte)."""
+
+    def __init__(self, bag: RunBag, state_name: str, state_labels, truth: bool, block: int = BLOCK_TICKS):
+        from panda_bench_sim.cdr import encode_clock_block
+
+        self.bag, self.state_name, self.block = bag, state_name, block
+        self._encode_clock = encode_clock_block
+        self.js = JointStateEncoder(JOINT_NAMES)
+        self.cmd = JointStateEncoder(JOINT_NAMES, ("effort",))
+        self.state = Float64MultiArrayEncoder(("stamp",) + tuple(state_labels))
+        n = len(JOINT_NAMES)
+        self.stamps = np.zeros(block, dtype=np.int64)
+        self.measured = np.zeros((3, block, n))  # q, q̇, applied effort as published on joint_states
+        self.truth = np.zeros((3, block, n)) if truth else None
+        self.effort = np.zeros((block, n))
+        self.state_rows = np.zeros((block // STATE_DECIMATION + 1, 1 + len(state_labels)))
+        self.state_stamps = np.zeros(len(self.state_rows), dtype=np.int64)
+        self.clock: list[int] = []
+        self.n_measured = self.n_effort = self.n_state = 0
+
+    def flush(self) -> None:
+        bag, n, m = self.bag, self.n_measured, self.n_effort
+        stamps = self.stamps
+        if self.truth is not None:
+            t = self.truth
+            bag.write_block("ground_truth/joint_states", stamps[:n], self.js.encode_block(stamps[:n], t[0, :n], t[1, :n],
+                                                                                          t[2, :n]))
+        q = self.measured
+        bag.write_block("joint_states", stamps[:n], self.js.encode_block(stamps[:n], q[0, :n], q[1, :n], q[2, :n]))
+        bag.write_block("effort_command", stamps[:m], self.cmd.encode_block(stamps[:m], self.effort[:m]))
+        k = self.n_state
+        bag.write_block(self.state_name, self.state_stamps[:k], self.state.encode_block(self.state_rows[:k]))
+        if self.clock:
+            clock = np.array(self.clock, dtype=np.int64)
+            bag.write_block("clock", clock, self._encode_clock(clock))
+        self.clock.clear()
+        self.n_measured = self.n_effort = self.n_state = 0
 
 
 def run_inprocess(spec, config: dict):
@@ -67,10 +111,7 @@ def run_inprocess(spec, config: dict):
     if recording:
         bag.write_config_event()
     write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
-    state_name = state_topic(spec.controller)
-    js_enc = JointStateEncoder(JOINT_NAMES)
-    cmd_enc = JointStateEncoder(JOINT_NAMES, ("effort",))
-    state_enc = Float64MultiArrayEncoder(("stamp",) + tuple(core.state_labels()))
+    blocks = _Blocks(bag, state_topic(spec.controller), core.state_labels(), truth) if recording else None
 
     def event(_source: str, _event: str, _stamp: int, **fields) -> None:
         write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
@@ -94,56 +135,84 @@ def run_inprocess(spec, config: dict):
     next_disturbance = 0
     event("sim", ev.RUN_STARTED, 0, mode=config["mode"], period_ns=period_ns, physics_ns=physics_ns, ticks=n_ticks,
           plant=preset.name)
-    write("clock", encode_clock(0), 0)
-    clock_messages = 1
 
     status, reason = "completed", ""
-    t_loop0 = time.monotonic()
+    t_loop0, cpu_loop0 = time.monotonic(), time.process_time()
     physics_steps = 0
     tick = 0
+    if recording:
+        blocks.clock.append(0)
+    clock_messages = 1
+    # The next scheduled task event and disturbance, as integers: the 1 kHz loop compares one number each.
+    next_task_ns = task_schedule[0].stamp_ns if task_schedule else sys.maxsize
+    next_disturbance_ns = schedule[0].stamp_ns if schedule else sys.maxsize
+    block = BLOCK_TICKS
     try:
         for tick in range(n_ticks):
             t_ns = tick * period_ns
             # Task events are published when /clock reaches them; the clock for t_ns went out last step.
-            while next_task_event < len(task_schedule) and task_schedule[next_task_event].stamp_ns <= t_ns:
-                te = task_schedule[next_task_event]
-                event("task", te.event, te.stamp_ns, **te.fields)
-                next_task_event += 1
+            if t_ns >= next_task_ns:
+                while next_task_event < len(task_schedule) and task_schedule[next_task_event].stamp_ns <= t_ns:
+                    te = task_schedule[next_task_event]
+                    event("task", te.event, te.stamp_ns, **te.fields)
+                    next_task_event += 1
+                next_task_ns = (task_schedule[next_task_event].stamp_ns if next_task_event < len(task_schedule)
+                                else sys.maxsize)
+            if recording:
+                i = blocks.n_measured
+                if i == block:
+                    blocks.flush()
+                    i = 0
+                blocks.stamps[i] = t_ns
+                if truth:
+                    blocks.truth[:, i] = plant.state()
             if truth:
-                if recording:
-                    write("ground_truth/joint_states", js_enc.encode(t_ns, *plant.state()), t_ns)
                 q, qd, tau_applied = plant.measure()
             else:
                 q, qd, tau_applied = plant.state()
             if recording:
-                write("joint_states", js_enc.encode(t_ns, q, qd, tau_applied), t_ns)
+                blocks.measured[0, i], blocks.measured[1, i], blocks.measured[2, i] = q, qd, tau_applied
+                blocks.n_measured = i + 1
             t = t_ns * 1e-9
             if not core.is_active:
                 core.activate(t, q, qd)
             tau = core.update(t, q, qd)
             if recording:
-                write("effort_command", cmd_enc.encode(t_ns, tau), t_ns)
-            if recording and (tick + 1) % STATE_DECIMATION == 1 % STATE_DECIMATION:
-                write(state_name, state_enc.encode(np.concatenate(([t], core.state_values()))), t_ns)
-            if not np.isfinite(tau).all():
+                blocks.effort[i] = tau
+                blocks.n_effort = i + 1
+                if (tick + 1) % STATE_DECIMATION == 1 % STATE_DECIMATION:
+                    k = blocks.n_state
+                    blocks.state_stamps[k] = t_ns
+                    row = blocks.state_rows[k]
+                    row[0] = t
+                    row[1:] = core.state_values()
+                    blocks.n_state = k + 1
+            try:
+                plant.set_effort(tau)  # checks the command (sim_node rejects a non-finite one the same way)
+            except ValueError:
+                if np.isfinite(tau).all():
+                    raise
                 bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(tau))]
-                raise _Failed(f"rejected effort_command at t = {t:.3f} s: NaN or infinite effort on {bad}")
-            plant.set_effort(tau)
+                raise _Failed(f"rejected effort_command at t = {t:.3f} s: NaN or infinite effort on {bad}") from None
             for _ in range(substeps):
                 now = physics_steps * physics_ns
-                while next_disturbance < len(schedule) and schedule[next_disturbance].stamp_ns <= now:
-                    w = schedule[next_disturbance]
-                    next_disturbance += 1
-                    plant.set_wrench(w.link, w.force, w.torque)
-                    kind = ev.DISTURBANCE_END if w.is_end else ev.DISTURBANCE_START
-                    event("sim", kind, now, link=w.link, force=list(w.force), torque=list(w.torque),
-                          scheduled_ns=w.stamp_ns)
+                if now >= next_disturbance_ns:
+                    while next_disturbance < len(schedule) and schedule[next_disturbance].stamp_ns <= now:
+                        w = schedule[next_disturbance]
+                        next_disturbance += 1
+                        plant.set_wrench(w.link, w.force, w.torque)
+                        kind = ev.DISTURBANCE_END if w.is_end else ev.DISTURBANCE_START
+                        event("sim", kind, now, link=w.link, force=list(w.force), torque=list(w.torque),
+                              scheduled_ns=w.stamp_ns)
+                    next_disturbance_ns = (schedule[next_disturbance].stamp_ns if next_disturbance < len(schedule)
+                                           else sys.maxsize)
                 plant.step()
                 physics_steps += 1
                 # /clock as sim_node publishes it: at its rate and after the run's last step
                 if physics_steps % clock_every == 0 or physics_steps == last_step:
                     clock_messages += 1
-                    write("clock", encode_clock(physics_steps * physics_ns), physics_steps * physics_ns)
+                    if recording:
+                        blocks.clock.append(physics_steps * physics_ns)
         tick = n_ticks
         end_ns = physics_steps * physics_ns
         while next_task_event < len(task_schedule) and task_schedule[next_task_event].stamp_ns <= end_ns:
@@ -154,14 +223,20 @@ def run_inprocess(spec, config: dict):
         status, reason = "failed", str(exc)
     except BaseException as exc:  # KeyboardInterrupt or a bug: the bag still closes, readable, marked failed
         status, reason = "failed", f"{type(exc).__name__}: {exc}"
+        if recording:
+            blocks.flush()
         _finish(bag, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps, clock_messages)
         raise
+    if recording:
+        blocks.flush()
     end_ns = physics_steps * physics_ns
-    loop_wall = time.monotonic() - t_loop0
+    loop_wall, loop_cpu = time.monotonic() - t_loop0, time.process_time() - cpu_loop0
     _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
     wall = time.monotonic() - t_wall0
-    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
-                     str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
+    result = RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
+                       str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
+    result.run_cpu_s = loop_cpu
+    return result
 
 
 def sim_pushes(draws) -> list:

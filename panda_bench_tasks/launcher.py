@@ -78,6 +78,7 @@ class RunResult:
     run_wall_s: float = 0.0  # wall time from the sim's start to the end of the run (no process start-up)
     scenario: str = "ideal"
     seed: int = 0
+    run_cpu_s: float = 0.0  # in-process engine: CPU time of the stepping (a figure less sensitive to machine load)
 
     @property
     def rtf(self) -> float:

@@ -14,7 +14,7 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     out = tmp_path / "perf.json"
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
-    for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis"):
+    for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
     engines = figures["b_engines"]["per_engine"]
@@ -27,3 +27,5 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
         assert row["runs"] == 2 and row["failed"] == 0 and row["wall_s"] > 0
     assert figures["d_recorder"]["dropped"] == 0
     assert figures["e_analysis"]["full_report_with_figures_s"] > 0
+    for row in figures["f_inprocess_profile"].values():
+        assert row["tick_us_recording"] > 0 and row["us_per_tick"]["stepSimulation (the ceiling)"] > 0

@@ -50,17 +50,18 @@ def machine_facts() -> dict:
             "numpy": np.__version__, "platform": platform.platform()}
 
 
-def _time_per_call(fn, steps: int) -> float:
-    """Mean µs per call of ``fn`` over ``steps`` calls, after a warm-up."""
+def _time_per_call(fn, steps: int, clock=time.perf_counter_ns) -> float:
+    """Mean µs per call of ``fn`` over ``steps`` calls, after a warm-up (wall clock; ``clock`` =
+    time.process_time_ns gives CPU time, less sensitive to other load on the machine)."""
     for _ in range(min(WARMUP, steps)):
         fn()
-    t0 = time.perf_counter_ns()
+    t0 = clock()
     for _ in range(steps):
         fn()
-    return (time.perf_counter_ns() - t0) / steps / 1e3
+    return (clock() - t0) / steps / 1e3
 
 
-def bench_bare(preset, steps: int, physics_step: float) -> float:
+def bench_bare(preset, steps: int, physics_step: float, clock=time.perf_counter_ns) -> float:
     """µs per bare stepSimulation: the Panda loaded as the plant loads it, motors disabled, no torques."""
     c = pybullet.connect(pybullet.DIRECT)
     try:
@@ -75,7 +76,7 @@ def bench_bare(preset, steps: int, physics_step: float) -> float:
                                            physicsClientId=c)
         for j, q in zip(joints, READY_POSE):
             pybullet.resetJointState(body, j, float(q), 0.0, physicsClientId=c)
-        return _time_per_call(lambda: pybullet.stepSimulation(physicsClientId=c), steps)
+        return _time_per_call(lambda: pybullet.stepSimulation(physicsClientId=c), steps, clock)
     finally:
         pybullet.disconnect(c)
 

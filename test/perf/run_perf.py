@@ -7,7 +7,8 @@
     inprocess with and without recording, composed and graph with the recorder on;
 (c) the suite's wall time with each engine (the paper study, ``panda-bench suite --engine E``);
 (d) recorder throughput and memory over a long sim-time run;
-(e) analysis time of a 60 s bag.
+(e) analysis time of a 60 s bag;
+(f) the in-process tick by part (CPU µs per tick; test/perf/profile_engine.py).
 
 Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
@@ -29,6 +30,7 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
         sys.path.insert(0, p)
 
 import bench_physics  # noqa: E402
+import profile_engine  # noqa: E402
 import bench_recorder  # noqa: E402
 
 from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
@@ -46,9 +48,10 @@ def _spec(controller: str, out: Path, duration: float, engine: str, record: bool
     return RunSpec(controller, TASK, out=out, duration=duration, engine=engine, record=record, quiet=True)
 
 
-def ceiling_rtf(steps: int = CEILING_STEPS) -> float:
-    """Real-time factor of bare stepSimulation at 1 ms physics, measured now."""
-    us = bench_physics.bench_bare(bench_physics.load_preset("gaz2019"), steps, 0.001)
+def ceiling_rtf(steps: int = CEILING_STEPS, clock=time.perf_counter_ns) -> float:
+    """Real-time factor of bare stepSimulation at 1 ms physics, measured now (wall clock, or CPU time
+    with ``clock=time.process_time_ns``)."""
+    us = bench_physics.bench_bare(bench_physics.load_preset("gaz2019"), steps, 0.001, clock)
     return 1e3 / us
 
 
@@ -61,11 +64,17 @@ def engine_rtf(engine: str, duration: float, out: Path, controllers, record: boo
     for controller in controllers:
         spec = _spec(controller, out / f"{engine}-{int(record)}", duration, engine, record)
         ceiling = ceiling_rtf()
+        ceiling_cpu = ceiling_rtf(clock=time.process_time_ns) if engine == "inprocess" else None
         result = run_one(spec)
         rtf = result.rtf_running
-        table[controller] = {"rtf": round(rtf, 2), "ceiling_rtf": round(ceiling, 1),
-                             "ratio_to_ceiling": round(rtf / ceiling, 3),
-                             "rtf_with_startup": round(result.rtf, 2), "status": result.status}
+        row = {"rtf": round(rtf, 2), "ceiling_rtf": round(ceiling, 1), "ratio_to_ceiling": round(rtf / ceiling, 3),
+               "rtf_with_startup": round(result.rtf, 2), "status": result.status}
+        if ceiling_cpu and result.run_cpu_s > 0:
+            # One process: the same ratio in CPU time, which other load on a shared machine disturbs less.
+            rtf_cpu = result.sim_time_s / result.run_cpu_s
+            row.update(rtf_cpu=round(rtf_cpu, 2), ceiling_rtf_cpu=round(ceiling_cpu, 1),
+                       ratio_to_ceiling_cpu=round(rtf_cpu / ceiling_cpu, 3))
+        table[controller] = row
     return table
 
 
@@ -141,6 +150,8 @@ def main(argv=None) -> dict:
                                              for e in suite_engines}}
         figures["d_recorder"] = bench_recorder.run_benchmark(2.0 if quick else 600.0)
         figures["e_analysis"] = analysis_time(1.0 if quick else 60.0, work)
+        figures["f_inprocess_profile"] = profile_engine.profile(0.2 if quick else 3.0, 200 if quick else 3000,
+                                                                controllers)
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -175,8 +186,10 @@ def _print_table(f: dict) -> None:
     print(f"  {'engine':24s} {'controller':28s} {'rtf':>7s} {'ceiling':>8s} {'ratio':>6s} {'with start-up':>14s}")
     for engine, rows in b["per_engine"].items():
         for c, row in rows.items():
+            cpu = (f"  CPU time: rtf {row['rtf_cpu']:.2f}, ceiling {row['ceiling_rtf_cpu']:.1f}, "
+                   f"ratio {row['ratio_to_ceiling_cpu']:.3f}") if "rtf_cpu" in row else ""
             print(f"  {engine:24s} {c:28s} {row['rtf']:7.2f} {row['ceiling_rtf']:8.1f} {row['ratio_to_ceiling']:6.3f} "
-                  f"{row['rtf_with_startup']:14.2f}  {row['status']}")
+                  f"{row['rtf_with_startup']:14.2f}  {row['status']}{cpu}")
     c = f["c_suite"]
     print(f"\n(c) suite wall time (paper study, sequential, sim seconds per run: {c['sim_seconds_per_run']})")
     for engine, row in c["per_engine"].items():
@@ -189,6 +202,8 @@ def _print_table(f: dict) -> None:
     e = f["e_analysis"]
     print(f"\n(e) analysis of a {e['bag_sim_seconds']} s bag: load + metrics {e['load_and_metrics_s']} s, "
           f"full report with figures {e['full_report_with_figures_s']} s")
+    print("\n(f) in-process tick by part, CPU µs per tick (test/perf/profile_engine.py)")
+    profile_engine.print_profile(f["f_inprocess_profile"])
 
 
 if __name__ == "__main__":
