@@ -7,6 +7,8 @@ SOURCES := pyproject.toml $(shell find panda_bench_sim panda_bench_controllers p
 # Each study in a folder of its own: bags are never overwritten, so a second run must not reuse one.
 OUT ?= results/$(shell date +%Y%m%d-%H%M%S)
 PYTEST_ARGS ?=
+# e.g. PERF_ARGS="--suite-duration 6" to time the suite with shorter runs (see test/perf/run_perf.py --help)
+PERF_ARGS ?=
 
 .PHONY: bench test perf install clean
 
@@ -17,7 +19,7 @@ test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 perf: $(STAMP)
-	$(PY) test/perf/run_perf.py
+	$(PY) test/perf/run_perf.py $(PERF_ARGS)
 
 install: $(STAMP)
 
