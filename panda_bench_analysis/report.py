@@ -31,7 +31,8 @@ from .analysis import DEFINITIONS, SuiteAnalysis, analyze_results, load_paramete
 from .bag import BagError, load_results
 from .figures import write_figures
 from .study_stats import comparison_tables, description_tables, figure_runs, study_stats
-from .tables import (PAPER_TABLE, Table, _jsonable, _label, comparison_table, controller_tables, fmt, jitter_table,
+from .tables import (PAPER_TABLE, Table, _jsonable, _label, comparison_table, controller_tables, fmt, gain_sets_table,
+                     jitter_table,
                      paper_comparison, paper_tables, push_table, runs_table, segment_table, write_machine_readable)
 
 __all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures", "paper_comparison"]
@@ -185,6 +186,12 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         if figs.get("comparison"):
             doc.fig(Figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
                                                "push response, one bar per task"))
+    gains_table = gain_sets_table(suite)
+    if gains_table is not None:
+        doc.h(3, "Hand-tuned vs tuned gains")
+        doc.p("Controllers that ran with more than one gain file (config/studies/tuned.yaml: the shipped gains "
+              "and the gains `panda-bench tune` found with the same budget and objective for every controller).")
+        doc.table(gains_table)
     doc.h(3, "4.1 Statistics over repeated runs (seeds)")
     if not st.repeated:
         doc.p("Every controller ran each task and scenario once (one seed): the numbers in this report are single "

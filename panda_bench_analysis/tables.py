@@ -151,6 +151,50 @@ def comparison_table(suite: SuiteAnalysis) -> Table:
                  "means over each controller's completed runs (worst value for maxima)")
 
 
+def gain_set(ra: RunAnalysis) -> str:
+    """Which gains a run used: ``shipped`` for a gain file of config/controllers, else the file's name."""
+    ctrl = ra.run.config.get("controller")
+    path = Path(ctrl.get("gains_file") or "") if isinstance(ctrl, dict) else Path("")
+    if not path.name:
+        return "unknown"
+    return "shipped" if path.parent.name == "controllers" else path.stem
+
+
+def gain_sets_table(suite: SuiteAnalysis) -> Table | None:
+    """Every controller that ran with more than one gain file (hand-tuned vs tuned): one row per gain set,
+    means over its completed runs, on the same tasks, scenarios and seeds. None when no controller did."""
+    groups: dict[tuple[str, str], list[RunAnalysis]] = {}
+    for ctrl, ras in suite.by_controller(completed_only=True).items():
+        for ra in ras:
+            groups.setdefault((ctrl, gain_set(ra)), []).append(ra)
+    several = {c for c, _ in groups if sum(1 for c2, _ in groups if c2 == c) > 1}
+    if not several:
+        return None
+    rows = []
+    for (ctrl, gs), ras in groups.items():
+        if ctrl not in several:
+            continue
+        s = [ra.metrics["summary"] for ra in ras]
+
+        def mean(key):
+            vals = [float(x[key]) for x in s if x[key] is not None and math.isfinite(float(x[key]))]
+            return sum(vals) / len(vals) if vals else math.nan
+
+        reached = sum(x["moves_reached"] for x in s)
+        moves = sum(x["moves"] for x in s)
+        pushes = sum(x["pushes"] for x in s)
+        rec = sum(x["pushes_recovered"] for x in s)
+        rows.append([f"{_label(ctrl)} ({ctrl})", gs, str(len(ras)), f"{reached}/{moves}",
+                     fmt(mean("time_to_reach_mean_s")), fmt(mean("rmse_rad")), fmt(mean("itae_rad_s2")),
+                     fmt(mean("steady_state_error_max_rad")), fmt(mean("tv_rate_Nm_s")), fmt(mean("hf_ratio")),
+                     f"{rec}/{pushes}" if pushes else "—", fmt(mean("peak_deviation_max_rad")),
+                     fmt(mean("recovery_time_mean_s"))])
+    return Table(["controller", "gains", "runs", "moves reached", "time to reach (s)", "RMSE (rad)", "ITAE (rad·s²)",
+                  "SSE max (rad)", "TV (N·m/s)", "HF ratio", "pushes recovered", "peak deviation (rad)",
+                  "recovery (s)"], rows,
+                 "hand-tuned (shipped) vs tuned gains: means over each gain set's completed runs")
+
+
 def paper_rows(suite: SuiteAnalysis, group) -> list[list[str]]:
     rows = []
     by = suite.by_controller(completed_only=True)

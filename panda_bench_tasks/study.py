@@ -80,7 +80,8 @@ def _relative_file(value: str, source: Path) -> Path | None:
     for candidate in ((source.parent / p) if not p.is_absolute() else p, p):
         if candidate.is_file():
             return candidate.resolve()
-    raise ConfigError(source, value, "file not found (relative paths are relative to the study file)")
+    raise ConfigError(source, value, "file not found (relative paths are relative to the study file, then to the "
+                                     "current folder)")
 
 
 def load_study(path: str | Path) -> Study:

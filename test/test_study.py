@@ -108,9 +108,25 @@ def test_the_paper_study_keeps_the_suites_run_names():
     assert study.scenarios == ["ideal"] and study.seeds == [0]
 
 
-def test_shipped_studies_load():
+def test_shipped_studies_load(tmp_path, monkeypatch):
+    import shutil
+
+    from panda_bench_controllers.gains import default_gains_file
+    from panda_bench_controllers.registry import CONTROLLERS
+
+    # tuned.yaml reads the files `panda-bench tune --out results/tuned` writes, relative to the current folder:
+    # without them it stops with one line naming the first missing file.
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError, match=r"tuned\.yaml: results/tuned/joint_position_controller\.tuned\.yaml: "
+                                          "file not found"):
+        load_study(REPO / "config/studies/tuned.yaml")
+    (tmp_path / "results/tuned").mkdir(parents=True)
+    for name in CONTROLLERS:
+        shutil.copy(default_gains_file(name), tmp_path / f"results/tuned/{name}.tuned.yaml")
     for path in sorted((REPO / "config/studies").glob("*.yaml")):
         assert load_study(path).size >= 1
+    tuned = load_study(REPO / "config/studies/tuned.yaml")
+    assert {c.controller for c in tuned.controllers} == set(CONTROLLERS) and len(tuned.controllers) == 2 * len(CONTROLLERS)
 
 
 # ---------------------------------------------------------------------------------- executors

@@ -131,6 +131,15 @@ def test_tuned_file_runs_in_controller_node_and_inprocess(tuned, inputs, tmp_pat
         assert recorded["params"]["p"] == tuned_params["p"]
     log = (tmp_path / "logs" / "graph" / "controller_node.log").read_text()
     assert "Traceback" not in log
+    # The report tells the gain sets apart: shipped vs tuned, for the same controller.
+    assert run_one(RunSpec("joint_position_controller", str(inputs / "short.yaml"), out=tmp_path, name="shipped",
+                           engine="inprocess", quiet=True)).status == "completed"
+    from panda_bench_analysis.analysis import analyze_results, load_parameters
+    from panda_bench_analysis.bag import load_results
+    from panda_bench_analysis.tables import gain_sets_table
+
+    table = gain_sets_table(analyze_results(load_results(tmp_path), load_parameters()))
+    assert sorted((r[1], r[2]) for r in table.rows) == [("joint_position_controller.tuned", "2"), ("shipped", "1")]
 
 
 def test_two_processes_share_one_sqlite_study(inputs, tmp_path):
