@@ -175,19 +175,20 @@ def wall_timer(node, period: float, callback):
 
 def parameter_error_line(exc) -> str:
     """One line for an rclpy ParameterException raised while a node declares its parameters."""
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    import re
 
-    name = exc.args[1] if len(exc.args) > 1 else "?"
-    if isinstance(exc, InvalidParameterTypeException):
-        text = str(exc.args[0])
-        got = text.split("' to '", 1)[1].split("' of type", 1)[0] if "' to '" in text else "?"
-        expected = text.rsplit("expecting type '", 1)[-1].rstrip("'").replace("Type.", "").lower()
-        hint = " (write it with a decimal point, e.g. 1.0)" if expected == "double" and got.lstrip("-").isdigit() else ""
-        return f"parameter '{name}': expected {expected}, got {got!r}{hint}"
-    if isinstance(exc, InvalidParameterValueException):
-        reason = str(exc.args[0]).split("Reason: ", 1)[-1]
-        return f"parameter '{name}': {reason}"
-    return f"parameter '{name}': {exc.args[0]}"
+    text = str(exc)
+    wrong_type = re.search(r"Trying to set parameter '(?P<name>[^']*)' to '(?P<value>.*)' of type '(?P<got>\w+)', "
+                           r"expecting type '(?:Type\.)?(?P<expected>\w+)'", text)
+    if wrong_type:
+        expected = wrong_type["expected"].lower().replace("_", " ")
+        hint = " (write it with a decimal point)" if expected == "double" and wrong_type["got"] == "INTEGER" else ""
+        return f"parameter '{wrong_type['name']}': expected {expected}, got {wrong_type['value']!r}{hint}"
+    bad_value = re.search(r"Invalid parameter value \((?P<value>.*)\) for parameter\. Reason: (?P<reason>.*): "
+                          r"(?P<name>[\w.]+)$", text)
+    if bad_value:
+        return f"parameter '{bad_value['name']}': {bad_value['reason']}"
+    return f"parameter: {text}"
 
 
 # -- running a node -------------------------------------------------------------------------------

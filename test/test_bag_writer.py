@@ -3,6 +3,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from panda_bench_sim.panda import JOINT_NAMES
@@ -123,3 +124,18 @@ def test_encoders_match_rclpy_messages():
     text = '{"event": "run_finished"}'
     assert deserialize_message(encode_string(text), String).data == text
     assert string_from_cdr(encode_string(text)) == text
+
+
+def test_bags_say_ros_distro_jazzy_and_keep_a_config_set_after_opening(tmp_path):
+    """A hand run's recorder learns the configuration after opening; metadata.yaml and the MCAP's
+    own metadata record both name the distro the run used."""
+    from panda_bench_tasks.bag import parse_metadata_json
+
+    bag = RunBag(tmp_path / "b", "mrac", {})
+    bag.set_config({"controller": {"name": "mrac"}, "nodes": {"/sim_node": {"plant": "gaz2019"}}})
+    bag.close()
+    meta = yaml.safe_load((tmp_path / "b" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["ros_distro"] == "jazzy"
+    assert parse_metadata_json(meta["custom_data"]["panda_bench"])["nodes"] == {"/sim_node": {"plant": "gaz2019"}}
+    mcap = (tmp_path / "b" / "b.mcap").read_bytes()
+    assert b"ros_distro: jazzy" in mcap and b"ros_distro: rosbags" not in mcap

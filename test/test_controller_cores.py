@@ -517,3 +517,57 @@ def test_parameters_declare_default_description_range_and_published_gains():
     for key in ("alpha1", "alpha2", "e01", "e02", "e11", "e12", "f01", "f02"):
         assert list(mrac[key].default) == [float(v) for v in MRAC_DEFAULTS[key]], key
     assert mrac["k1_sum"].default == "position_quirk"
+
+
+# ---------------------------------------------------------------------------- live parameters
+LIVE_GAIN = {"joint_position_controller": "p", "joint_velocity_controller": "k_pos", "aic": "k_mu", "mrac": "e01"}
+
+
+@pytest.mark.parametrize("name", sorted(LIVE_GAIN))
+def test_live_gain_change_keeps_the_run_state_and_changes_the_law(name):
+    """set_parameters while active: same state as an unchanged twin until the change, a new law after it."""
+    from panda_bench_controllers.gains import build_controller
+
+    gain = LIVE_GAIN[name]
+    live, _, _ = build_controller(name)
+    twin, _, _ = build_controller(name)
+    traj = quintic_move(0.0, 1.0, READY_POSE, P2_PLACE)
+    q, qd = READY_POSE.copy(), np.zeros(7)
+    for c in (live, twin):
+        c.set_reference(traj)
+        c.activate(0.0, q, qd)
+    for k in range(1, 200):  # both run the same history: integrators, beliefs, adaptive gains build up
+        q = q + 1e-4 * np.sin(np.arange(7) + k)
+        np.testing.assert_array_equal(live.update(k * 1e-3, q, qd), twin.update(k * 1e-3, q, qd))
+    def state(c):  # the run state; PID controllers keep theirs in the Pid too
+        out = {name: np.array(getattr(c, name)) for name in c.RUN_STATE}
+        if hasattr(c, "pid"):
+            out["integral"] = c.pid.integral
+        return out
+
+    assert live.RUN_STATE
+    before = state(live)
+    assert live.set_parameters({gain: live.params[gain]}) == {}  # the same value: nothing changes
+    old = np.array(live.params[gain], dtype=float)
+    changed = live.set_parameters({gain: (old * 2 + 1).tolist()})
+    assert list(changed) == [gain]
+    np.testing.assert_array_equal(changed[gain][0], old)
+    after = state(live)
+    for key, value in before.items():  # the state survived the re-build
+        np.testing.assert_array_equal(after[key], value, err_msg=key)
+    assert live.is_active
+    tau_live, tau_twin = live.update(0.2, q, qd), twin.update(0.2, q, qd)
+    assert not np.array_equal(tau_live, tau_twin)
+
+
+@pytest.mark.parametrize("value, words", [("abc", "expected a list of 7 numbers, got 'abc'"), ([1.0, 2.0], "got 2"),
+                                          (-1.0, "must be >= 0.0")])
+def test_live_gain_change_is_validated_and_refused_whole(value, words):
+    core = make_controller("joint_position_controller")
+    core.configure({})
+    core.activate(0.0, READY_POSE, np.zeros(7))
+    p = core.params["p"].copy()
+    with pytest.raises(ConfigError, match=words):
+        core.set_parameters({"d": [5.0] * 7, "p": value})
+    np.testing.assert_array_equal(core.params["p"], p)
+    np.testing.assert_array_equal(core.params["d"], make_controller("joint_position_controller").validate({})["d"])

@@ -116,7 +116,8 @@ SIMS = {
     "/main": ["stop_time:=0.3", "gravity_compensation:=true"],
     "/fast": ["stop_time:=0.2", "control_period:=0.002", "physics_step:=0.001"],
     "/push": ["stop_time:=0.3", "gravity_compensation:=true"],  # only for the disturbance tests
-    "/timeout": ["stop_time:=0.5", "lockstep_timeout:=0.5"],
+    # use_sim_time: the node clock stands still while the sim waits; the watchdog runs on wall time anyway
+    "/timeout": ["stop_time:=0.5", "lockstep_timeout:=0.5", "use_sim_time:=true"],
 }
 
 
@@ -413,3 +414,43 @@ def test_startup_errors_exit_2_with_one_line(graph):
         assert len(lines) == 1, (key, out)
         assert lines[0].startswith("sim_node: ") and all(w in lines[0] for w in cases[key][1]), lines
         assert "Traceback" not in out
+
+
+# ------------------------------------------------------------------------------------- strangers
+@pytest.mark.parametrize("sim", ["/main"], indirect=True)
+@pytest.mark.parametrize("kind", ["wrong_count", "nan"])
+def test_a_strangers_bad_command_is_rejected_and_the_run_goes_on(sim, kind):
+    """Another node publishing on effort_command: its malformed command is reported, the run completes."""
+    import rclpy
+
+    stranger = rclpy.create_node("stranger", context=sim.graph.context)
+    pub = stranger.create_publisher(JointState, f"{sim.ns}/effort_command", STREAM_QOS)
+    make, words = BAD_COMMANDS[kind]
+    try:
+        sim.graph.spin_until(lambda: sim.graph.node.count_publishers(f"{sim.ns}/effort_command") >= 2, 20,
+                             "the stranger's publisher")
+
+        def stray(n, stamp):
+            if n == 100:
+                pub.publish(make(0))  # stamped t = 0 while the run is at 0.099 s
+
+        sim.on_state = stray
+        done, events = sim.run()
+    finally:
+        stranger.destroy_node()
+    assert done["status"] == "completed" and done["ticks"] == 300, done
+    assert errors(events) == []
+    rejected = [e for e in events if e["event"] == "command_rejected"]
+    assert len(rejected) == 1 and all(w in rejected[0]["message"] for w in words), rejected
+    assert rejected[0]["stamp_ns"] >= 99 * MS  # sim time now, not the message's stamp
+    assert f"at t = {rejected[0]['t']:.3f} s" in rejected[0]["message"] and "stamped t = 0.000 s" in rejected[0]["message"]
+    assert sorted(rejected[0]["publishers"]) == ["/stranger", "/test_probe"]
+    np.testing.assert_array_equal([s[0] for s in sim.states], np.arange(300) * MS)
+
+
+def test_services_are_the_sim_nodes_own(sims):
+    graph = next(iter(sims.values())).graph
+    names = {f"{ns.rstrip('/')}/{n}" for n, ns in graph.node.get_node_names_and_namespaces()}
+    assert {"/main/sim_node", "/fast/sim_node"} <= names and not any(n.endswith("_services") for n in names)
+    services = dict(graph.node.get_service_names_and_types_by_node("sim_node", "/main"))
+    assert services["/main/sim_node/start"] == ["std_srvs/srv/Trigger"] and "/main/sim_node/reset" in services

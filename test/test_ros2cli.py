@@ -1,0 +1,267 @@
+"""The nodes as a ROS 2 user drives them, with the real ``ros2`` CLI: launch, param, topic pub, run.
+
+The CLI comes from ``build/ros2cli-venv`` (``.ci/run`` builds it with ``../shared/ros2cli/build.sh``)
+or from a ROS 2 installation (``ros2`` on PATH); this project's install prefix (the venv running
+the tests, a regular install) is put on ``AMENT_PREFIX_PATH`` so ``ros2`` finds its packages and the
+launch files under ``share/panda_bench_tasks/launch``. Without either CLI these tests say so and do
+not run. Runs are short: a few seconds of sim time each.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+from std_msgs.msg import String
+
+from panda_bench_sim import events as ev
+from panda_bench_sim.ros_io import LATCHED_ALL_QOS
+from panda_bench_tasks.bag import parse_metadata_json
+
+REPO = Path(__file__).resolve().parent.parent
+CLI_VENV = REPO / "build" / "ros2cli-venv"
+
+
+def _find_ros2() -> tuple[str | None, str]:
+    if (CLI_VENV / "bin" / "ros2").is_file():
+        return str(CLI_VENV / "bin" / "ros2"), ""
+    found = shutil.which("ros2")
+    if found:
+        return found, ""
+    return None, (f"no ros2 CLI: neither {CLI_VENV}/bin/ros2 (bash ../shared/ros2cli/build.sh {CLI_VENV}, as "
+                  ".ci/run does) nor a ROS 2 installation's ros2 on PATH")
+
+
+ROS2, WHY_NOT = _find_ros2()
+pytestmark = pytest.mark.skipif(ROS2 is None, reason=WHY_NOT)
+
+# hold 0.3 s, a 1.5 s move with a push in it, hold 0.3 s: 2.1 s of sim time
+SHORT_TASK = """
+description: ros2 CLI test task
+profile: quintic
+poses:
+  initial: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
+  place: [0.2, -0.5, 0.0, -2.2, 0.0, 1.7, 0.7853981633974483]
+sequence: [initial, place]
+move_time: 1.5
+dwell: 0.3
+disturbances:
+  - {link: panda_link7, start: 0.8, duration: 0.1, force: [0.0, 30.0, 0.0]}
+"""
+SHORT_TICKS = 2100
+
+
+def _long_task(dwell: float) -> str:
+    return SHORT_TASK.replace("dwell: 0.3", f"dwell: {dwell}")
+
+
+@pytest.fixture
+def cli(graph):
+    """The graph fixture's private domain, with the CLI on PATH and this install on AMENT_PREFIX_PATH."""
+    env = dict(graph.env)
+    env.pop("PYTHONPATH", None)  # the CLI's own interpreter; our nodes run from the install prefix
+    bin_dir = str(Path(ROS2).parent)
+    env["PATH"] = bin_dir + os.pathsep + env.get("PATH", "")
+    prefixes = [sys.prefix] + ([str(CLI_VENV)] if ROS2.startswith(str(CLI_VENV)) else [])
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join(prefixes + [p for p in env.get("AMENT_PREFIX_PATH", "").split(
+        os.pathsep) if p])
+    env.setdefault("ROS_DISTRO", "jazzy")
+    graph.cli_env = env
+    yield graph
+    ros2(graph, "daemon", "stop")  # in case a verb started one on this domain
+    for proc in getattr(graph, "launches", []):
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+
+
+_NOT_DISCOVERED = ("Node not found", "Wait for service timed out")
+
+
+def ros2(graph, *args, timeout: float = 60) -> subprocess.CompletedProcess:
+    """One CLI call; a node verb that runs before discovery has seen the node is retried, as a user would."""
+    deadline = time.monotonic() + 30
+    while True:
+        result = subprocess.run([ROS2, *args], env=graph.cli_env, capture_output=True, text=True, timeout=timeout)
+        if not any(w in result.stderr for w in _NOT_DISCOVERED) or time.monotonic() > deadline:
+            return result
+        time.sleep(0.5)
+
+
+def launch(graph, log: Path, *args) -> subprocess.Popen:
+    out = open(log, "w")
+    proc = subprocess.Popen([ROS2, "launch", "panda_bench_tasks", "bench.launch.py", *args], env=graph.cli_env,
+                            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    out.close()
+    graph.__dict__.setdefault("launches", []).append(proc)
+    return proc
+
+
+def listen(graph, topic: str) -> list[dict]:
+    events: list[dict] = []
+    graph.node.create_subscription(String, topic, lambda m: events.append(ev.parse_event(m.data)), LATCHED_ALL_QOS)
+    return events
+
+
+def seen(events, kind: str, source: str = "sim") -> list[dict]:
+    return [e for e in events if e.get("event") == kind and e.get("source") == source]
+
+
+def read_bag(path: Path) -> tuple[dict, dict]:
+    """(topic → [(log time, raw bytes, message)], metadata) of a closed bag."""
+    out: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, bytes(raw), reader.deserialize(raw, conn.msgtype)))
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return out, meta
+
+
+def bag_events(topics: dict, ns: str = "") -> list[dict]:
+    return [ev.parse_event(m.data) for _, _, m in topics[f"{ns}/events"]]
+
+
+def wait_exit(proc: subprocess.Popen, log: Path, timeout: float) -> None:
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"ros2 launch still running after {timeout} s: {log.read_text()[-3000:]}") from None
+
+
+def test_launch_file_runs_to_completion_with_the_bag_of_panda_bench_run(cli, tmp_path):
+    task = tmp_path / "short.yaml"
+    task.write_text(SHORT_TASK)
+    log = tmp_path / "launch.log"
+    proc = launch(cli, log, "controller:=mrac", f"task:={task}", f"output:={tmp_path / 'launched'}")
+    # and the same configuration through the launcher, meanwhile
+    pb = subprocess.run([sys.executable, "-m", "panda_bench_tasks.launcher", "run", "--controller", "mrac", "--task",
+                         str(task), "--out", str(tmp_path / "pb"), "--quiet"], cwd=REPO, env=dict(
+                             os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True, timeout=300)
+    assert pb.returncode == 0, pb.stdout + pb.stderr
+    wait_exit(proc, log, 240)  # no ~/start call: autostart once wired; the launch ends with the recorder
+    text = log.read_text()
+    assert "run completed at t = 2.100 s" in text, text[-3000:]
+    launched, meta = read_bag(tmp_path / "launched")
+    reference, _ = read_bag(tmp_path / "pb" / "mrac-short")
+    assert len(launched["/joint_states"]) == SHORT_TICKS
+    assert [r[:2] for r in launched["/joint_states"]] == [r[:2] for r in reference["/joint_states"]]  # byte-identical
+    assert [r[:2] for r in launched["/disturbance"]] == [r[:2] for r in reference["/disturbance"]]
+    status = parse_metadata_json(meta["custom_data"]["panda_bench_status"])
+    assert status["status"] == "completed"
+    assert meta["ros_distro"] == "jazzy"
+    config = parse_metadata_json(meta["custom_data"]["panda_bench"])  # gathered from the nodes' parameters
+    assert config["controller"]["name"] == "mrac" and config["task"]["name"] == "short"
+    assert config["plant"]["name"] == "gaz2019" and config["stop_time"] == pytest.approx(2.1)
+    assert {"/sim_node", "/controller_node", "/task_node"} <= set(config["nodes"])
+    assert config["nodes"]["/controller_node"]["controller"] == "mrac"
+    assert config["nodes"]["/sim_node"]["use_sim_time"] is True  # DESIGN.md: the nodes run with use_sim_time
+
+
+def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp_path):
+    task = tmp_path / "long.yaml"
+    task.write_text(_long_task(60.0))  # long enough for slow CLI calls; ended by Ctrl-C once they are done
+    events = listen(cli, "events")
+    log = tmp_path / "launch.log"
+    proc = launch(cli, log, "controller:=joint_position_controller", f"task:={task}", f"output:={tmp_path / 'bag'}")
+    cli.spin_until(lambda: seen(events, ev.RUN_STARTED), 120, "run_started")
+
+    half = "[300.0, 300.0, 300.0, 300.0, 125.0, 75.0, 25.0]"
+    applied = ros2(cli, "param", "set", "/controller_node", "p", half)
+    assert "Set parameter successful" in applied.stdout, applied.stdout + applied.stderr
+    bad = ros2(cli, "param", "set", "/controller_node", "d", "abc")
+    assert "Setting parameter failed: d: expected a list of 7 numbers, got 'abc'" in bad.stderr, bad.stderr
+    short = ros2(cli, "param", "set", "/controller_node", "d", "[1.0, 2.0]")
+    assert "Setting parameter failed: d: expected a list of 7 numbers, got 2" in short.stderr, short.stderr
+    for node, name, value in (("/controller_node", "controller", "aic"), ("/sim_node", "physics_step", "0.002"),
+                              ("/task_node", "task", "robustness")):
+        fixed = ros2(cli, "param", "set", node, name, value)
+        assert f"Setting parameter failed: Trying to set a read-only parameter: {name}" in fixed.stderr, fixed.stderr
+    push = ros2(cli, "topic", "pub", "--once", "-w", "2", "/disturbance", "geometry_msgs/msg/WrenchStamped",
+                "{header: {frame_id: panda_link7}, wrench: {force: {y: 5.0}}}")  # default QoS
+    assert push.returncode == 0, push.stdout + push.stderr
+    stray = ros2(cli, "topic", "pub", "--once", "-w", "2", "/effort_command", "sensor_msgs/msg/JointState",
+                 "{effort: [1.0, 2.0]}")
+    assert stray.returncode == 0, stray.stdout + stray.stderr
+    nodes = ros2(cli, "node", "list").stdout.split()
+    assert sorted(nodes) == ["/controller_node", "/recorder_node", "/sim_node", "/task_node", "/test_probe"], nodes
+    cli.spin_until(lambda: seen(events, "parameter_changed", "controller_node") and seen(events, "command_rejected")
+                   and [e for e in seen(events, ev.DISTURBANCE_START) if e["force"] == [0.0, 5.0, 0.0]], 30,
+                   "the gain change, the rejected command and the user's push")
+    assert not seen(events, ev.RUN_FINISHED), "the run went on: nothing ended it"
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    wait_exit(proc, log, 60)
+
+    topics, meta = read_bag(tmp_path / "bag")
+    events = bag_events(topics)
+    changed = [e for e in events if e["event"] == "parameter_changed"]
+    assert [(e["name"], e["new"]) for e in changed] == [("p", json.loads(half))]
+    assert changed[0]["old"] == [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0]
+    t_change = changed[0]["stamp_ns"]
+    labels = [d.label for d in topics["/joint_position_controller/state"][0][2].layout.dim]
+    p2, e2 = labels.index("p_term/panda_joint2"), labels.index("error/panda_joint2")
+    states = [(t, m.data) for t, _, m in topics["/joint_position_controller/state"]]
+    before = [d[p2] / d[e2] for t, d in states if t < t_change and abs(d[e2]) > 1e-9]
+    after = [d[p2] / d[e2] for t, d in states if t >= t_change and abs(d[e2]) > 1e-9]
+    assert before and after
+    np.testing.assert_allclose(before, 600.0)
+    np.testing.assert_allclose(after, 300.0)  # applied at the tick of the event, and from then on
+    assert len(topics["/disturbance"]) == 3  # the task's two (scheduled before the start) and the user's
+    user = [e for e in events if e["event"] == ev.DISTURBANCE_START and e["force"] == [0.0, 5.0, 0.0]]
+    assert len(user) == 1 and user[0]["source"] == "sim"
+    rejected = [e for e in events if e["event"] == "command_rejected"]
+    assert len(rejected) == 1 and "2 effort values" in rejected[0]["message"]
+    assert rejected[0]["stamp_ns"] > 0 and f"at t = {rejected[0]['t']:.3f} s" in rejected[0]["message"]
+    assert "/controller_node" in rejected[0]["publishers"] and len(rejected[0]["publishers"]) == 2
+    assert not [e for e in events if e["event"] == ev.ERROR]
+    stamps = [t for t, _, _ in topics["/joint_states"]]
+    assert stamps == [k * 1_000_000 for k in range(len(stamps))]  # the run went on past the stray command
+
+
+def test_sigint_leaves_a_failed_closed_bag_and_namespaces_keep_runs_apart(cli, tmp_path):
+    task = tmp_path / "long.yaml"
+    task.write_text(_long_task(10.0))
+    runs = {}
+    for ns in ("a", "b"):
+        events = listen(cli, f"/{ns}/events")
+        log = tmp_path / f"{ns}.log"
+        runs[ns] = (launch(cli, log, "controller:=aic", f"task:={task}", f"output:={tmp_path / ns}", f"namespace:={ns}"),
+                    events, log)
+    cli.spin_until(lambda: all(seen(e, ev.RUN_STARTED) for _, e, _ in runs.values()), 180, "both runs started")
+    time.sleep(1.0)
+    for proc, _, log in runs.values():
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C of the terminal: the launch and its nodes
+    for proc, _, log in runs.values():
+        wait_exit(proc, log, 60)
+    for ns in ("a", "b"):
+        topics, meta = read_bag(tmp_path / ns)
+        status = parse_metadata_json(meta["custom_data"]["panda_bench_status"])
+        assert status["status"] == "failed", status
+        assert all(topic.startswith(f"/{ns}/") for topic in topics), sorted(topics)
+        stamps = [t for t, _, _ in topics[f"/{ns}/joint_states"]]
+        assert stamps == [k * 1_000_000 for k in range(len(stamps))] and len(stamps) > 100  # one sim, no other's
+
+
+def test_ros2_run_startup_type_errors_are_one_line(cli):
+    cases = {("stop_time:=abc",): "parameter 'stop_time': expected double, got 'abc'",
+             ("physics_step:=1",): "parameter 'physics_step': expected double, got '1' (write it with a decimal point)",
+             ("physics_step:=5.0",): "parameter 'physics_step': Parameter physics_step out of range"}
+    for params, expected in cases.items():
+        args = ["run", "panda_bench_sim", "sim_node", "--ros-args"] + [a for p in params for a in ("-p", p)]
+        result = ros2(cli, *args)
+        lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+        assert result.returncode == 2 and len(lines) == 1, (result.returncode, result.stderr)
+        assert lines[0].startswith("sim_node: " + expected), lines
