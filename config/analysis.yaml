@@ -19,7 +19,7 @@ analysis:                     # how the analysis applies the metrics
   rise_high: 0.9              # ... to this one
   min_step_rad: 0.05          # relative metrics (rise, 2 % settling, overshoot) only for joints moving at least this, rad
   ee_link: panda_link8        # end-effector frame for the Cartesian metrics (the flange)
-  figure_dpi: 100             # resolution of the report's PNG figures
+  figure_dpi: 200             # resolution of the report's PNG figures (at least 200; SVG and PDF are vector)
 
 statistics:                   # intervals over repeated runs (a study's seeds), panda_bench_analysis/stats.py
   confidence: 0.95            # of every interval (bootstrap of means and paired differences, Wilson for rates)

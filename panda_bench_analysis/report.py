@@ -20,6 +20,7 @@ import argparse
 import base64
 import html
 import json
+import re
 import sys
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -32,40 +33,121 @@ from .bag import BagError, load_results
 from .figures import write_figures
 from .study_stats import comparison_tables, description_tables, figure_runs, study_stats
 from .tables import (PAPER_TABLE, Table, _jsonable, _label, comparison_table, controller_tables, fmt, gain_sets_table,
-                     jitter_table,
-                     paper_comparison, paper_tables, push_table, runs_table, segment_table, write_machine_readable)
+                     jitter_table, paper_comparison, paper_tables, push_table, runs_table, segment_table,
+                     summary_sentences, write_machine_readable)
 
 __all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures", "paper_comparison"]
 
 
 # ---------------------------------------------------------------------------------- document model
+# Widest table the page shows in one piece: more columns are split into parts (Table.parts) so that a
+# table fits a 1200 px window without horizontal scrolling (test_report checks it in Chromium).
+MAX_COLUMNS = 10
+PAGE_CSS = (
+    "body{font-family:sans-serif;max-width:1160px;margin:1.5em auto;padding:0 16px;line-height:1.4}"
+    "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em;max-width:100%}"
+    "th,td{border:1px solid #bbb;padding:3px 6px;text-align:left;vertical-align:top}"
+    "td{overflow-wrap:anywhere}th{background:#eee;overflow-wrap:break-word}"
+    "caption{caption-side:top;text-align:left;font-style:italic;padding:3px 0}"
+    "figure{margin:1em 0}figure img{max-width:100%;height:auto;display:block}"
+    "figcaption{font-style:italic;font-size:0.9em}"
+    ".summary{background:#f4f7fb;border-left:4px solid #4a78b0;padding:0.6em 1em;font-size:1.05em}"
+    "nav>ul{columns:2;column-gap:3em}nav>ul>li{break-inside:avoid}"
+    "math{font-size:1.05em}"
+)
+
+
 @dataclass
 class Figure:
+    """A figure of the report: ``path`` is the SVG embedded in the HTML; ``files`` every format written
+    (the Markdown links the PNG)."""
+
     path: Path
     caption: str
+    files: tuple[Path, ...] = ()
+
+    def file(self, suffix: str) -> Path:
+        return next((f for f in self.files if f.suffix == suffix), self.path)
+
+
+def slug(text: str) -> str:
+    """GitHub's heading anchor: lower case, punctuation dropped, spaces → hyphens (so report.md links work there)."""
+    out = "".join(c for c in text.lower() if c.isalnum() or c in " -_")
+    return out.replace(" ", "-")
+
+
+# Notation in the text is written as x_{k+1}, x_k, q_target: a one-letter symbol (Latin or Greek, optionally
+# with a dot) followed by a subscript. Parameter names (abs_band_rad) never match: their base is a word.
+_SUBSCRIPT = re.compile(r"(?<![\w\u0300-\u036f])([A-Za-z\u0370-\u03ff]\u0307?)_(\{[^{}]+\}|[A-Za-z0-9]+)")
+_UNICODE_SUB = str.maketrans("0123456789+−-=()aehijklmnoprstuvx", "₀₁₂₃₄₅₆₇₈₉₊₋₋₌₍₎ₐₑₕᵢⱼₖₗₘₙₒₚᵣₛₜᵤᵥₓ")
+
+
+def math_unicode(text: str) -> str:
+    """Subscripts as Unicode where every character has a subscript form (τₖ₊₁), else left as written."""
+    def sub(m):
+        base, idx = m.group(1), m.group(2).strip("{}").replace(" ", "")
+        conv = idx.translate(_UNICODE_SUB)
+        return base + conv if all(c != o for c, o in zip(conv, idx)) else m.group(0)
+
+    return _SUBSCRIPT.sub(sub, text)
+
+
+def math_html(escaped: str) -> str:
+    """Subscripted symbols of (HTML-escaped) text as inline MathML: <math><msub>…</msub></math>."""
+    def token(t: str) -> str:
+        if t.isdigit():
+            return f"<mn>{t}</mn>"
+        if t in "+−-=":
+            return f"<mo>{t}</mo>"
+        return f"<mi>{t}</mi>" if len(t) == 1 else f"<mtext>{t}</mtext>"
+
+    def sub(m):
+        base, idx = m.group(1), m.group(2).strip("{}").replace(" ", "")
+        parts = re.findall(r"\d+|[+−\-=]|[^\d+−\-=]+", idx)
+        inner = "".join(token(t) for t in parts)
+        if len(parts) > 1:
+            inner = f"<mrow>{inner}</mrow>"
+        return f"<math><msub><mi>{base}</mi>{inner}</msub></math>"
+
+    return _SUBSCRIPT.sub(sub, escaped)
 
 
 class Doc:
-    """A tiny block document rendered to both Markdown and self-contained HTML, so they never diverge."""
+    """A tiny block document rendered to both Markdown and self-contained HTML, so they never diverge.
+
+    ``contents()`` marks where the linked table of contents goes (every h2 and h3, filled in at rendering);
+    tables wider than :data:`MAX_COLUMNS` are split into parts.
+    """
 
     def __init__(self):
         self.blocks: list[tuple] = []
+        self._anchors: dict[str, int] = {}
 
     def h(self, level: int, text: str):
-        self.blocks.append(("h", level, text))
+        base = slug(text)
+        n = self._anchors.get(base, 0)
+        self._anchors[base] = n + 1
+        self.blocks.append(("h", level, text, base if n == 0 else f"{base}-{n}"))
 
-    def p(self, text: str):
-        self.blocks.append(("p", text))
+    def p(self, text: str, cls: str = ""):
+        self.blocks.append(("p", text, cls))
 
     def ul(self, items: list[str]):
         if items:
             self.blocks.append(("ul", items))
 
+    def contents(self):
+        self.blocks.append(("toc",))
+
     def table(self, t: Table):
-        self.blocks.append(("table", t))
+        for part in t.parts(MAX_COLUMNS):
+            self.blocks.append(("table", part))
 
     def fig(self, f: Figure):
         self.blocks.append(("fig", f))
+
+    def _headings(self, levels=(2, 3)):
+        return [(b[1], b[2], b[3]) for b in self.blocks if b[0] == "h" and b[1] in levels]
 
     def to_markdown(self, base: Path) -> str:
         out = []
@@ -74,43 +156,68 @@ class Doc:
             if kind == "h":
                 out.append("#" * b[1] + " " + b[2])
             elif kind == "p":
-                out.append(b[1])
+                out.append(math_unicode(b[1]))
             elif kind == "ul":
-                out.append("\n".join(f"- {i}" for i in b[1]))
+                out.append("\n".join(f"- {math_unicode(i)}" for i in b[1]))
+            elif kind == "toc":
+                out.append("\n".join(("  " if lvl == 3 else "") + f"- [{text}](#{anchor})"
+                                     for lvl, text, anchor in self._headings() if anchor != "contents"))
             elif kind == "table":
                 t: Table = b[1]
                 lines = []
                 if t.caption:
-                    lines.append(f"*{t.caption}*\n")
-                esc = [[c.replace("|", "\\|").replace("\n", " ") for c in r] for r in [t.headers] + t.rows]
+                    lines.append(f"*{math_unicode(t.caption)}*\n")
+                esc = [[math_unicode(c).replace("|", "\\|").replace("\n", " ") for c in r]
+                       for r in [t.headers] + t.rows]
                 lines.append("| " + " | ".join(esc[0]) + " |")
                 lines.append("|" + "|".join("---" for _ in t.headers) + "|")
                 lines += ["| " + " | ".join(r) + " |" for r in esc[1:]]
                 out.append("\n".join(lines))
             elif kind == "fig":
                 f: Figure = b[1]
-                out.append(f"![{f.caption}]({f.path.relative_to(base).as_posix()})\n\n*{f.caption}*")
+                png = f.file(".png").relative_to(base).as_posix()
+                extra = ", ".join(f"[{x.suffix[1:].upper()}]({x.relative_to(base).as_posix()})" for x in f.files
+                                  if x.suffix != ".png")
+                out.append(f"![{f.caption}]({png})\n\n*{math_unicode(f.caption)}*" + (f" ({extra})" if extra else ""))
         return "\n\n".join(out) + "\n"
 
     def to_html(self, title: str) -> str:
-        e = html.escape
-        out = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{e(title)}</title>",
-               "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;line-height:1.4}"
-               "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em}"
-               "th,td{border:1px solid #bbb;padding:3px 6px;text-align:left;vertical-align:top}"
-               "th{background:#eee}caption{caption-side:top;text-align:left;font-style:italic;padding:3px 0}"
-               "figure{margin:1em 0}img{max-width:100%}figcaption{font-style:italic;font-size:0.9em}"
-               "</style></head><body>"]
+        def e(text: str) -> str:
+            return math_html(html.escape(text))
+
+        out = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+               f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>{html.escape(title)}"
+               f"</title><style>{PAGE_CSS}</style></head><body>"]
         for b in self.blocks:
             kind = b[0]
             if kind == "h":
                 lvl = min(b[1], 6)
-                anchor = "".join(c if c.isalnum() else "-" for c in b[2].lower()).strip("-")
-                out.append(f"<h{lvl} id=\"{e(anchor)}\">{e(b[2])}</h{lvl}>")
+                out.append(f"<h{lvl} id=\"{html.escape(b[3])}\">{e(b[2])}</h{lvl}>")
             elif kind == "p":
-                out.append(f"<p>{e(b[1])}</p>")
+                cls = f" class=\"{b[2]}\"" if b[2] else ""
+                out.append(f"<p{cls}>{e(b[1])}</p>")
             elif kind == "ul":
                 out.append("<ul>" + "".join(f"<li>{e(i)}</li>" for i in b[1]) + "</ul>")
+            elif kind == "toc":
+                items, open_sub = [], False
+                for lvl, text, anchor in self._headings():
+                    if anchor == "contents":
+                        continue
+                    link = f"<a href=\"#{html.escape(anchor)}\">{e(text)}</a>"
+                    if lvl == 2:
+                        if open_sub:
+                            items.append("</ul></li>")
+                            open_sub = False
+                        elif items:
+                            items.append("</li>")
+                        items.append(f"<li>{link}")
+                    else:
+                        if not open_sub:
+                            items.append("<ul>")
+                            open_sub = True
+                        items.append(f"<li>{link}</li>")
+                items.append("</ul></li>" if open_sub else "</li>" if items else "")
+                out.append("<nav id=\"toc\"><ul>" + "".join(items) + "</ul></nav>")
             elif kind == "table":
                 t = b[1]
                 cap = f"<caption>{e(t.caption)}</caption>" if t.caption else ""
@@ -119,8 +226,9 @@ class Doc:
                 out.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
             elif kind == "fig":
                 f = b[1]
+                mime = "image/svg+xml" if f.path.suffix == ".svg" else "image/png"
                 data = base64.b64encode(f.path.read_bytes()).decode()
-                out.append(f"<figure><img alt=\"{e(f.caption)}\" src=\"data:image/png;base64,{data}\">"
+                out.append(f"<figure><img alt=\"{html.escape(f.caption)}\" src=\"data:{mime};base64,{data}\">"
                            f"<figcaption>{e(f.caption)}</figcaption></figure>")
         out.append("</body></html>\n")
         return "\n".join(out)
@@ -143,12 +251,10 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     doc.p(f"Results: {res.root.resolve()} — generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} "
           f"— {len(suite.runs)} run(s) analysed, {len(res.skipped) + len(suite.errors)} bag(s) skipped, "
           f"{len(suite.failed)} run(s) not completed. Parameters: {suite.params.source}.")
+    doc.p(" ".join(summary_sentences(suite)), cls="summary")
 
     doc.h(2, "Contents")
-    doc.ul(["1. Runs", "2. Skipped bags and failed runs", "3. Summary per controller", "4. Comparison across "
-            "controllers", "5. Robustness: the paper's Table 1 and Table 2", "6. Figures per run",
-            "7. Our results beside the paper", "8. Metric definitions and parameters", "9. Per-run details",
-            "10. Files"])
+    doc.contents()
 
     doc.h(2, "1. Runs")
     if suite.runs:
@@ -174,7 +280,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         doc.p("Every run completed.")
 
     doc.h(2, "3. Summary per controller")
-    doc.p("One table per controller, one row per run (task). Times to reach are means over the move segments that "
+    doc.p("One table per controller, one column per run (task). Times to reach are means over the move segments that "
           "reached their target; '—' means not reached, not applicable or no data.")
     for ctrl, t in controller_tables(suite):
         doc.h(3, f"{_label(ctrl)} ({ctrl})")
@@ -184,8 +290,10 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     if suite.runs:
         doc.table(comparison_table(suite))
         if figs.get("comparison"):
-            doc.fig(Figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
-                                               "push response, one bar per task"))
+            doc.fig(_figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
+                                                "push response, one bar per task; n/m above a bar: it rests on n of "
+                                                "m moves or pushes; a cross: no value (failed, not reached, no "
+                                                "pushes)"))
     gains_table = gain_sets_table(suite)
     if gains_table is not None:
         doc.h(3, "Hand-tuned vs tuned gains")
@@ -205,10 +313,10 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
               "Wilson score intervals. Completed runs only.")
         for t in description_tables(st):
             doc.table(t)
-        for (task, scen), path in figs.get("intervals", {}).items():
-            if path:
-                doc.fig(Figure(path, f"Task {task}, scenario {scen}: every seed's value per controller (box, dots) "
-                                     f"and the mean with its {b.confidence:.0%} bootstrap interval"))
+        for (task, scen), paths in figs.get("intervals", {}).items():
+            if paths:
+                doc.fig(_figure(paths, f"Task {task}, scenario {scen}: every seed's value per controller (box, dots) "
+                                       f"and the mean with its {b.confidence:.0%} bootstrap interval"))
         doc.h(3, "4.2 Pairwise comparisons on the same seeds")
         doc.p("Each pair of controllers on the seeds both ran (paired): mean difference A − B and matched-pairs "
               "rank-biserial correlation, each with a paired bootstrap interval, the Wilcoxon signed-rank test "
@@ -225,7 +333,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         doc.table(t)
     pt = push_table(suite)
     if pt.rows:
-        doc.table(Table(pt.headers, pt.rows, "every push in detail"))
+        doc.table(Table(pt.headers, pt.rows, "every push in detail", pt.keep))
 
     doc.h(2, "6. Figures per run")
     drawn = figure_runs(suite)
@@ -235,13 +343,19 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     for ra in drawn:
         f = figs[id(ra)]
         doc.h(3, f"{_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
-        doc.fig(Figure(f["positions"], f"{ra.name}: joint positions (blue) against the reference (dashed); grey "
-                                       "lines: goal segment starts; red: pushes; last panel: end-effector error"))
-        doc.fig(Figure(f["efforts"], f"{ra.name}: applied joint torque (orange) and commanded (grey) at the full "
-                                     "control rate; last panel: total variation per joint"))
+        doc.fig(_figure(f["positions"], f"{ra.name}: joint positions (solid) against the reference (dashed); "
+                                        "dash-dotted green lines: goal switches; red bands: pushes; last panel: "
+                                        "end-effector error"))
+        doc.fig(_figure(f["efforts"], f"{ra.name}: applied joint torque (orange band: its range at this zoom) and "
+                                      "commanded torque (thin black, on top) at the full control rate; last panel: "
+                                      "total variation per joint"))
         if f["disturbances"]:
-            doc.fig(Figure(f["disturbances"], f"{ra.name}: deviation from the undisturbed motion "
-                                              f"({ra.baseline_name}) around each push"))
+            doc.fig(_figure(f["disturbances"], f"{ra.name}: deviation from the undisturbed motion "
+                                               f"({ra.baseline_name}) around each push"))
+        if f.get("motion"):
+            doc.fig(_figure(f["motion"], f"{ra.name}: the arm around each push (side view, links from the "
+                                         "forward kinematics), the push arrow on its link and, in grey, the "
+                                         f"undisturbed motion ({ra.baseline_name})"))
 
     doc.h(2, "7. Our results beside the paper")
     doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Verdicts are computed from the numbers above "
@@ -269,7 +383,8 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         doc.table(jitter_table(ra))
 
     doc.h(2, "10. Files")
-    doc.ul([f"{p.name}" for p in files] + ["figures/ (PNG)", "report.md (this report, figures linked)",
+    doc.ul([f"{p.name}" for p in files] + ["figures/ (each figure as SVG, PDF and PNG)",
+                                            "report.md (this report, figures linked)",
                                             "report.html (self-contained)"])
 
     md = out / "report.md"
@@ -277,6 +392,11 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     page = out / "report.html"
     page.write_text(doc.to_html(title))
     return md, page
+
+
+def _figure(paths, caption: str) -> Figure:
+    """A report figure from the files :func:`write_figures` wrote (SVG first)."""
+    return Figure(paths[0], caption, tuple(paths))
 
 
 def analyze(results_dir, out_dir=None, params_path=None) -> Path:

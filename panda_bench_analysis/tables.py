@@ -79,9 +79,35 @@ def _jsonable(x):
 
 @dataclass
 class Table:
+    """Headers, rows of strings, a caption; ``keep`` leading columns identify a row (repeated when split)."""
+
     headers: list[str]
     rows: list[list[str]]
     caption: str = ""
+    keep: int = 1
+
+    def parts(self, max_columns: int) -> list["Table"]:
+        """The table as one or more tables of at most ``max_columns`` columns, each repeating the ``keep``
+        identifying columns, so a wide table reads on a 1200 px page without scrolling sideways."""
+        if len(self.headers) <= max_columns:
+            return [self]
+        keep = min(self.keep, max_columns - 1)
+        rest = list(range(keep, len(self.headers)))
+        per = max_columns - keep
+        n = -(-len(rest) // per)
+        per = -(-len(rest) // n)  # even parts: 8 + 8, not 13 + 3
+        out = []
+        for k in range(n):
+            cols = list(range(keep)) + rest[k * per:(k + 1) * per]
+            cap = f"{self.caption} ({k + 1}/{n})" if self.caption else f"({k + 1}/{n})"
+            out.append(Table([self.headers[c] for c in cols], [[r[c] for c in cols] for r in self.rows], cap, keep))
+        return out
+
+    def transposed(self, caption: str | None = None) -> "Table":
+        """Rows become columns: the first column's cells become the headers (for few rows of many metrics)."""
+        headers = [self.headers[0]] + [r[0] for r in self.rows]
+        rows = [[h] + [r[c] for r in self.rows] for c, h in enumerate(self.headers) if c > 0]
+        return Table(headers, rows, self.caption if caption is None else caption, 1)
 
 
 # ---------------------------------------------------------------------------------- tables
@@ -126,12 +152,13 @@ def _short(joint) -> str:
 
 
 def controller_tables(suite: SuiteAnalysis) -> list[tuple[str, Table]]:
+    """Per controller: one column per run (task), one row per metric (17 metrics by a few runs fit a page)."""
     out = []
     for ctrl, ras in suite.by_controller().items():
         rows = [[ra.run.task, ra.name, ra.metrics["status"]] + [f(ra.metrics["summary"]) for _, f in _SUMMARY_COLUMNS]
                 for ra in ras]
-        out.append((ctrl, Table(["task", "run", "status"] + [h for h, _ in _SUMMARY_COLUMNS], rows,
-                                f"{_label(ctrl)} ({ctrl}): one row per run")))
+        wide = Table(["task", "run", "status"] + [h for h, _ in _SUMMARY_COLUMNS], rows)
+        out.append((ctrl, wide.transposed(f"{_label(ctrl)} ({ctrl}): one column per run")))
     return out
 
 
@@ -145,10 +172,11 @@ def comparison_table(suite: SuiteAnalysis) -> Table:
                      fmt(s["saturation_ratio"]), fmt(s["effort_energy_N2m2s"]),
                      f"{s['pushes_recovered']}/{s['pushes']}" if s["pushes"] else "—",
                      fmt(s["response_time_mean_s"]), fmt(s["peak_deviation_max_rad"])])
-    return Table(["controller", "runs", "tasks", "moves reached", "time to reach (s)", "RMSE (rad)", "EE RMSE (mm)",
+    wide = Table(["controller", "runs", "tasks", "moves reached", "time to reach (s)", "RMSE (rad)", "EE RMSE (mm)",
                   "SSE max (rad)", "overshoot max (%)", "TV (N·m/s)", "HF ratio", "saturation", "∫τ² (N²m²s)",
-                  "pushes recovered", "response (s)", "peak deviation (rad)"], rows,
-                 "means over each controller's completed runs (worst value for maxima)")
+                  "pushes recovered", "response (s)", "peak deviation (rad)"], rows)
+    return wide.transposed("means over each controller's completed runs (worst value for maxima); one column per "
+                           "controller")
 
 
 def gain_set(ra: RunAnalysis) -> str:
@@ -236,7 +264,7 @@ def push_table(suite: SuiteAnalysis) -> Table:
                          ra.metrics["push_baseline"]])
     return Table(["controller / run", "push", "link", "force (N)", "onset (s)", "duration (s)",
                   "peak deviation (rad, joint)", "EE peak (mm)", "recovery (s)", "response (s)", "recovered",
-                  "EE recovery (s)", "IAE (rad·s)", "saturation", "TV in window (N·m/s)", "baseline"], rows)
+                  "EE recovery (s)", "IAE (rad·s)", "saturation", "TV in window (N·m/s)", "baseline"], rows, keep=2)
 
 
 def segment_table(ra: RunAnalysis) -> Table:
@@ -251,7 +279,7 @@ def segment_table(ra: RunAnalysis) -> Table:
     return Table(["#", "kind", "pose", "start (s)", "end (s)", "step (rad)", "time to reach (s)",
                   "EE time to reach (s)", "rise (s)", "settling rel (s)", "overshoot (%)", "SSE (rad)", "EE SSE (mm)",
                   "IAE (rad·s)", "ISE (rad²·s)", "ITAE (rad·s²)", "RMSE (rad)", "EE RMSE (mm)"], rows,
-                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: goal segments (all joints)")
+                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: goal segments (all joints)", keep=3)
 
 
 def jitter_table(ra: RunAnalysis) -> Table:
@@ -565,3 +593,56 @@ def write_machine_readable(suite: SuiteAnalysis, out: Path) -> list[Path]:
                 w.writerow([k] + r)
     files.append(p)
     return files
+
+
+# ---------------------------------------------------------------------------------- summary
+def summary_sentences(suite: SuiteAnalysis) -> list[str]:
+    """Three sentences with the study's numbers: accuracy and speed, jitter, robustness (completed runs)."""
+    cs = suite.controller_summary()
+    if not cs:
+        failed = len(suite.failed)
+        return ["No completed run could be analysed.", f"{failed} run(s) did not complete (section 2 says why).",
+                "There are no numbers to compare."]
+    tasks = sorted({t for s in cs.values() for t in s["tasks"]})
+    plants = sorted({ra.run.plant for ra in suite.runs})
+    band = suite.params.metrics.abs_band_rad
+    moves = sum(s["moves"] for s in cs.values())
+    reached = sum(s["moves_reached"] for s in cs.values())
+
+    def ranked(key):
+        vals = {c: s[key] for c, s in cs.items() if s[key] is not None and math.isfinite(s[key])}
+        return sorted(vals.items(), key=lambda kv: kv[1])
+
+    ttr = ranked("time_to_reach_mean_s")
+    completed = sum(s["runs"] for s in cs.values())
+    first = (f"{completed} completed runs of {len(cs)} controllers on {', '.join(tasks)} (plant {', '.join(plants)}) "
+             f"reached {reached} of {moves} poses within {fmt(band)} rad")
+    if len(ttr) >= 2:
+        first += (f"; fastest on average {_label(ttr[0][0])} ({fmt(ttr[0][1])} s to reach), slowest "
+                  f"{_label(ttr[-1][0])} ({fmt(ttr[-1][1])} s)")
+    never = [_label(c) for c, s in cs.items() if s["moves"] and not s["moves_reached"]]
+    if never:
+        first += f", and {', '.join(never)} reached none"
+    tv = ranked("tv_rate_Nm_s")
+    if len(tv) >= 2:
+        ratio = tv[-1][1] / tv[0][1] if tv[0][1] > 0 else math.inf
+        second = (f"The applied torque was smoothest with {_label(tv[0][0])} (total variation {fmt(tv[0][1])} N·m/s) "
+                  f"and jittered most with {_label(tv[-1][0])} ({fmt(tv[-1][1])} N·m/s, {fmt(ratio, 2)}× as much)")
+    elif tv:
+        second = f"The applied torque's total variation was {fmt(tv[0][1])} N·m/s ({_label(tv[0][0])})"
+    else:
+        second = "No torque jitter could be measured"
+    pushes = sum(s["pushes"] for s in cs.values())
+    recovered = sum(s["pushes_recovered"] for s in cs.values())
+    resp = ranked("response_time_mean_s")
+    if pushes:
+        third = (f"Of {pushes} pushes, {recovered} were recovered within {fmt(suite.params.metrics.recovery_timeout_s)}"
+                 f" s of their end")
+        if len(resp) >= 2:
+            third += (f"; the mean response was quickest with {_label(resp[0][0])} ({fmt(resp[0][1])} s) and slowest "
+                      f"with {_label(resp[-1][0])} ({fmt(resp[-1][1])} s)")
+    else:
+        third = "No run had pushes, so robustness was not measured"
+    if suite.failed:
+        third += f"; {len(suite.failed)} run(s) did not complete (section 2)"
+    return [first + ".", second + ".", third + "."]

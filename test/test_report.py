@@ -6,10 +6,12 @@ written to bags by ``test_bag.write_run_bag`` in the recorder's format.
 from __future__ import annotations
 
 import csv
+import html as html_lib
 import json
 import math
 import re
 import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -271,19 +273,25 @@ def test_report_contains_every_table_and_figure(report, results):
                   "Response times after the force"]:
         assert point in md
     assert "| abs_band_rad | 0.01 |" in md and "| recovery_timeout_s | 3.0 |" in md
-    # Figures: positions and efforts for every analysed run, disturbances for the pushed ones, comparison.
+    # Figures: positions and efforts for every analysed run, push responses and the arm's motion for the pushed
+    # ones, comparison; each as SVG (embedded), PDF and PNG at >= 200 dpi.
     figs = sorted(p.name for p in (out / "figures").iterdir())
-    expected = {"comparison.png"}
+    stems = {"comparison"}
     for run in ["position_push", "position_nopush", "effort_push", "position_failed"]:
-        expected |= {f"{run}_positions.png", f"{run}_efforts.png"}
-    expected |= {"position_push_disturbances.png", "effort_push_disturbances.png"}
-    assert set(figs) == expected
-    for name in figs:
-        data = (out / "figures" / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-        assert f"figures/{name}" in md
-    # Self-contained HTML: every figure embedded, nothing fetched from elsewhere.
-    assert html.count("data:image/png;base64,") == len(figs)
+        stems |= {f"{run}_positions", f"{run}_efforts"}
+    stems |= {f"{run}_{kind}" for run in ("position_push", "effort_push") for kind in ("disturbances", "motion")}
+    assert set(figs) == {f"{s}.{ext}" for s in stems for ext in ("svg", "pdf", "png")}
+    from PIL import Image
+
+    for stem in stems:
+        png = out / "figures" / f"{stem}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/{stem}.png" in md
+        with Image.open(png) as im:
+            assert min(im.info["dpi"]) >= 199.5 and im.size[0] >= 1500, (stem, im.info, im.size)
+        assert (out / "figures" / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-" and f"figures/{stem}.pdf" in md
+        assert b"<svg" in (out / "figures" / f"{stem}.svg").read_bytes()[:2000]
+    # Self-contained HTML: every figure embedded as SVG, nothing fetched from elsewhere.
+    assert html.count("data:image/svg+xml;base64,") == len(stems)
     assert not re.search(r'src="(?!data:)', html) and "<link" not in html
 
 
@@ -373,3 +381,114 @@ def test_paper_comparison_verdicts_follow_the_numbers(tmp_path):
     row = jitter_row(suite_with({"joint_effort_controller": 2.0, "joint_position_controller": 0.1,
                                  "joint_velocity_controller": 0.5}))
     assert row[2] == "disagrees" and "position worst ✗" in row[1] and "effort smoothest ✗" in row[1]
+
+
+# ---------------------------------------------------------------------------------- the page a reader sees
+def test_report_opens_with_a_three_sentence_summary_and_linked_contents(report):
+    out, page = report
+    md = (out / "report.md").read_text()
+    text = page.read_text()
+    summary = re.search(r'<p class="summary">(.*?)</p>', text, re.S).group(1)
+    sentences = [x for x in re.split(r"(?<=\.) (?=[A-Z0-9])", html_lib.unescape(summary)) if x]
+    assert len(sentences) == 3, sentences
+    # With the numbers: 3 completed runs of 2 controllers, moves reached, torque TV, pushes recovered.
+    assert sentences[0].startswith("3 completed runs of 2 controllers") and "N·m/s" in sentences[1]
+    assert re.search(r"Of 2 pushes, \d recovered|Of 2 pushes, \d were recovered", sentences[2])
+    assert "2 run(s) did not complete" in sentences[2]
+    assert text.index('class="summary"') < text.index('id="contents"') < text.index('id="1-runs"')
+    # Every h2/h3 is in the contents, linked by its anchor, in Markdown (GitHub anchors) and HTML.
+    anchors = re.findall(r'<h[23] id="([^"]+)"', text)
+    links = re.findall(r'<nav id="toc">(.*?)</nav>', text, re.S)[0]
+    assert sorted(re.findall(r'href="#([^"]+)"', links)) == sorted(a for a in anchors if a != "contents")
+    assert "- [1. Runs](#1-runs)" in md and "- [7. Our results beside the paper](#7-our-results-beside-the-paper)" in md
+
+
+def test_wide_tables_are_split_or_transposed_and_notation_is_rendered(report):
+    from panda_bench_analysis.report import MAX_COLUMNS
+
+    out, page = report
+    md = (out / "report.md").read_text()
+    text = page.read_text()
+    header_rows = [ln for ln in md.splitlines() if ln.startswith("|---")]
+    assert header_rows and max(ln.count("|") - 1 for ln in header_rows) <= MAX_COLUMNS
+    # Section 3: one column per run, the metrics as rows.
+    sec3 = md[md.index("## 3. Summary per controller"):md.index("## 4.")]
+    assert "| task | robustness_short |" in sec3  # effort: its one run
+    assert "| task | pick_place_short | pick_place_short | robustness_short |" in sec3  # position: three
+    assert "| pushes recovered | — | — | 1/1 |" in sec3
+    # Split tables repeat their key columns and say which part they are.
+    assert "every push in detail (1/2)" in md and "every push in detail (2/2)" in md
+    # Notation: no raw TeX-like subscripts; Unicode in Markdown, MathML in HTML.
+    assert "τ_{" not in md and "τ_{" not in text
+    assert "Σ\\|τₖ₊₁ − τₖ\\|" in md  # (| escaped in a Markdown table)
+    assert "<math><msub><mi>τ</mi><mrow><mi>k</mi><mo>+</mo><mn>1</mn></mrow></msub></math>" in text
+    assert "<math><msub><mi>q</mi><mtext>target</mtext></msub></math>" in text
+    assert "abs_band_rad" in text  # parameter names stay as they are
+
+
+def test_figures_mark_failed_runs_and_partial_values(report):
+    out, _ = report
+    figs = out / "figures"
+    # svg.fonttype 'none' keeps text as text: what a reader sees is searchable.
+    failed = (figs / "position_failed_positions.svg").read_text()
+    assert "RUN FAILED at t = 1.000 s: simulation diverged" in failed and "failed" in (
+        figs / "position_failed_efforts.svg").read_text()
+    assert "RUN FAILED" not in (figs / "position_push_positions.svg").read_text()
+    comparison = (figs / "comparison.svg").read_text()
+    assert "rests on n of m moves/pushes" in comparison and "no value (not reached / failed)" in comparison
+    motion = (figs / "position_push_motion.svg").read_text()
+    assert "push 1: 40 N on panda_link7" in motion and "push starts" in motion
+
+
+PROBE = """<script>
+window.addEventListener("load", () => {
+  const vw = document.documentElement.clientWidth;
+  const tooWide = [];
+  for (const el of document.querySelectorAll("table, figure, img, nav, p, ul, h1, h2, h3")) {
+    const r = el.getBoundingClientRect();
+    if (r.right > vw + 0.5 || r.left < -0.5 || el.scrollWidth > el.clientWidth + 1 && el.tagName !== "IMG") {
+      const label = (el.querySelector("caption") || {}).textContent || el.getAttribute("alt") || el.textContent;
+      tooWide.push(`${el.tagName} ${Math.round(r.width)}px ${String(label).slice(0, 80)}`);
+    }
+  }
+  const links = [...document.querySelectorAll("nav#toc a[href^='#']")];
+  const broken = links.map(a => a.getAttribute("href"))
+                      .filter(h => !document.getElementById(decodeURIComponent(h.slice(1))));
+  const imgs = [...document.images];
+  const out = document.createElement("pre");
+  out.id = "layout-probe";
+  out.textContent = JSON.stringify({
+    innerWidth: window.innerWidth, clientWidth: vw, scrollWidth: document.documentElement.scrollWidth,
+    tables: document.querySelectorAll("table").length, images: imgs.length,
+    unloaded: imgs.filter(i => !i.complete || i.naturalWidth === 0).length,
+    tooWide, links: links.length, headings: document.querySelectorAll("h2[id], h3[id]").length, broken});
+  document.body.appendChild(out);
+});
+</script>
+"""
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--hide-scrollbars"]
+
+
+def test_report_fits_a_1200px_window_in_chromium(report, tmp_path):
+    """The real browser: no table or figure wider than a 1200 px viewport, no sideways scrolling, every contents
+    link lands on its heading, every embedded figure decodes."""
+    exe = next((shutil.which(n) for n in ("chromium", "chromium-browser") if shutil.which(n)), None)
+    if exe is None:
+        pytest.skip("did not run: no chromium on PATH (Debian package 'chromium'; .ci/run installs it)")
+    out, page = report
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.read_text().replace("</body>", PROBE + "</body>"))
+    result = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,900",
+                             "--virtual-time-budget=30000", "--dump-dom", probe.as_uri()],
+                            capture_output=True, text=True, timeout=240)
+    found = re.search(r'<pre id="layout-probe">(.*?)</pre>', result.stdout, re.S)
+    assert found, f"no layout result from Chromium (exit {result.returncode}): {result.stderr[-2000:]}"
+    layout = json.loads(html_lib.unescape(found.group(1)))
+    assert layout["innerWidth"] == 1200
+    assert layout["tooWide"] == [], layout["tooWide"]
+    assert layout["scrollWidth"] <= layout["clientWidth"]
+    assert layout["images"] == len(list((out / "figures").glob("*.svg"))) and layout["unloaded"] == 0
+    assert layout["tables"] >= 15
+    assert layout["links"] == layout["headings"] - 1 >= 12 and layout["broken"] == []
