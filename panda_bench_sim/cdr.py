@@ -13,6 +13,7 @@ returns ``None`` and the node falls back to rclpy's full deserialisation.
 """
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -148,6 +149,46 @@ def encode_string(text: str) -> bytes:
     _cdr_string(buf, text)
     _align(buf, 4)
     return bytes(buf)
+
+
+class MultiArrayFirstValue:
+    """data[0] of std_msgs/Float64MultiArray payloads (NaN when data is empty), without deserialising.
+
+    The layout part before ``data`` is walked once per distinct layout and remembered, so a stream
+    with a fixed labelled layout (a controller's ``<controller>/state``) costs one bytes comparison and
+    one unpack per message.
+    """
+
+    _DOUBLE = struct.Struct("<d")
+
+    def __init__(self):
+        self._prefix: bytes | None = None
+        self._offset = 0
+
+    def __call__(self, data) -> float:
+        prefix = self._prefix
+        if prefix is None or len(data) < self._offset + 8 or data[:len(prefix)] != prefix:
+            offset, count = self._walk(data)
+            if count == 0:
+                return math.nan
+            self._prefix, self._offset = bytes(data[:offset]), offset
+        return self._DOUBLE.unpack_from(data, self._offset)[0]
+
+    @staticmethod
+    def _walk(data) -> tuple[int, int]:
+        """(byte offset of data[0], len(data)) of one payload; positions count from the encapsulation header."""
+        def aligned(pos: int, n: int) -> int:
+            return pos + (-(pos - 4)) % n
+
+        (dims,) = STRING_LEN.unpack_from(data, 4)
+        pos = 8
+        for _ in range(dims):
+            pos = aligned(pos, 4)
+            (n,) = STRING_LEN.unpack_from(data, pos)
+            pos = aligned(pos + 4 + n, 4) + 8  # label, size, stride
+        pos = aligned(pos, 4) + 4  # data_offset
+        (count,) = STRING_LEN.unpack_from(data, pos)
+        return aligned(pos + 4, 8), count
 
 
 class Float64MultiArrayEncoder:

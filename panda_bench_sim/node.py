@@ -527,7 +527,7 @@ class _SimRunner(SimNode):
         if self.mode == "lockstep":
             spin_until_stopped(executor)
         else:
-            spin_until_stopped(executor, lambda: min(self._free_run_step(), 0.01))
+            spin_until_stopped(executor, lambda: min(self._free_run_step(), 0.01), batch=False)
 
     def _free_run_step(self) -> float:
         with self._lock:

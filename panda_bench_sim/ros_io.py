@@ -229,13 +229,30 @@ class Stop:
         signal.signal(signal.SIGTERM, handler)
 
 
-def spin_until_stopped(executor, step=None, period: float = 0.05) -> None:
-    """Spin in short slices until a signal arrives (or ``step`` returns False); ``step`` runs between slices."""
+def spin_until_stopped(executor, step=None, period: float = 0.05, batch: bool = True) -> None:
+    """Spin in short slices until a signal arrives (or ``step`` returns False); ``step`` runs between slices.
+
+    With the events executor (and ``batch``) a slice handles every event of its ``timeout`` in C++
+    (spin_until_future_complete on a future that never completes) instead of returning to this loop
+    after each one: at 1 kHz that is several Python round trips per tick fewer. ``batch=False`` (the
+    free-running sim) returns after each event, so ``step`` runs as soon as possible.
+    """
+    batched = batch and hasattr(executor, "spin_until_future_complete") and type(executor).__name__ == "EventsExecutor"
+    never = _never_done() if batched else None
     while not Stop.requested and rclpy.ok():
         timeout = period if step is None else step()
         if timeout is False:
             return
-        executor.spin_once(timeout_sec=period if timeout is None else timeout)
+        if batched:
+            executor.spin_until_future_complete(never, timeout_sec=period if timeout is None else timeout)
+        else:
+            executor.spin_once(timeout_sec=period if timeout is None else timeout)
+
+
+def _never_done():
+    from rclpy.task import Future
+
+    return Future()
 
 
 def run_node(factory, name: str, args=None) -> int:

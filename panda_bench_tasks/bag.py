@@ -19,8 +19,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from panda_bench_sim import events as ev
 # The CDR encoders live beside the nodes that publish their bytes; re-exported for the bag's users.
-from panda_bench_sim.cdr import (Float64MultiArrayEncoder, JointStateEncoder, encode_clock, encode_string,  # noqa: F401
-                                 stamp_from_cdr, string_from_cdr)
+from panda_bench_sim.cdr import (Float64MultiArrayEncoder, JointStateEncoder, MultiArrayFirstValue,  # noqa: F401
+                                 encode_clock, encode_string, stamp_from_cdr, string_from_cdr)
 
 # Topic (relative name) → message type, as DESIGN.md's table.
 RUN_TOPICS: dict[str, str] = {
@@ -96,6 +96,7 @@ class RunBag:
             self.connections[topic] = conn
             self._stamp_first[topic] = msgtype in _STAMP_FIRST
         self.counts = dict.fromkeys(topics, 0)
+        self._state_stamp = MultiArrayFirstValue()
         self.status: dict | None = None
         self.closed = False
         self._config = config
@@ -115,9 +116,9 @@ class RunBag:
             return int(event.get("stamp_ns", 0))
         if topic == "robot_description":  # published once, before the run starts
             return 0
-        # <controller>/state: data[0] is the stamp in seconds (decimated topic, deserialising is cheap)
-        msg = TYPESTORE.deserialize_cdr(bytes(data), STATE_TYPE)
-        return int(round(msg.data[0] * 1e9)) if len(msg.data) else 0
+        # <controller>/state: data[0] is the stamp in seconds (deserialising it cost a millisecond a message)
+        stamp_s = self._state_stamp(data)
+        return 0 if stamp_s != stamp_s else int(round(stamp_s * 1e9))
 
     def write(self, topic: str, data: bytes | memoryview, log_time: int | None = None) -> int:
         """Write one CDR payload; returns the log time used (ns)."""

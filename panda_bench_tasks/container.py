@@ -13,10 +13,13 @@ The sim's ``~/start`` and ``~/reset`` services and every node's parameter servic
 are served by the same events executor. The process ends once the recorder has
 closed the bag.
 
-Usage: ``python -m panda_bench_tasks.container --ros-args --params-file FILE``.
+Usage: ``python -m panda_bench_tasks.container --ros-args --params-file FILE``. With
+``PANDA_BENCH_PROFILE=PATH`` in the environment the spinning runs under cProfile (CPU time) and the
+statistics go to PATH (test/perf/profile_composed.py reads them).
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -58,7 +61,7 @@ def main(args=None) -> int:
     rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
     Stop.install()
     nodes = []
-    recorder = sim = None
+    recorder = sim = profiler = None
     try:
         # The recorder first: it is subscribed before anyone publishes.
         recorder = RecorderNode()
@@ -70,6 +73,12 @@ def main(args=None) -> int:
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
+        profile_path = os.environ.get("PANDA_BENCH_PROFILE")
+        if profile_path:  # an engineer's view of where the time goes (test/perf/profile_composed.py)
+            import cProfile
+
+            profiler = cProfile.Profile(time.process_time)
+            profiler.enable()
         spin_until_stopped(executor, lambda: False if recorder.done else 0.1)
         # Stragglers (the last controller state) may still be in flight: take them, as recorder_node does.
         deadline = time.monotonic() + 0.2
@@ -82,6 +91,9 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
+        if profiler is not None:
+            profiler.disable()
+            profiler.dump_stats(profile_path)
         if recorder is not None:
             recorder.close()
         if sim is not None:

@@ -140,7 +140,7 @@ def prepare(spec: RunSpec) -> dict:
         "controller": {"name": spec.controller, "gains_file": str(gains_path), "params": gains},
         "task": {"name": task.name, "source": str(task.source), "text": task.text, "summary": task_summary(task)},
         "initial_pose": [float(v) for v in task.initial_pose],  # the task's; the scenario's offset is in draws
-        "stop_time": stop_time,
+        "stop_time": float(stop_time),  # a float parameter of sim_node, also for an integer --duration
         "control_period_ns": 1_000_000,
         "physics_step_ns": 1_000_000,
         "clock_rate_hz": float(spec.clock_rate),

@@ -87,6 +87,16 @@ def test_log_time_comes_from_the_message(tmp_path):
     assert bag.write("events", encode_string('{"stamp_ns": 77, "event": "e"}')) == 77
     state = Float64MultiArrayEncoder(("stamp", "x")).encode(np.array([2.5, 1.0]))
     assert bag.write("mrac/state", state) == 2_500_000_000
+    assert bag.write("mrac/state", Float64MultiArrayEncoder(("stamp", "x")).encode(np.array([2.75, 1.0]))) == 2_750_000_000
+    # Other layouts (read without deserialising): odd label lengths, a data offset, no data at all.
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    for labels, data, expected in ((["abcde", "xy"], [3.125, 1.0], 3_125_000_000), ([], [0.5], 500_000_000),
+                                   (["q"], [], 0)):
+        msg = Float64MultiArray(data=data)
+        msg.layout.dim = [MultiArrayDimension(label=label, size=1, stride=1) for label in labels]
+        msg.layout.data_offset = 3
+        assert bag.write("mrac/state", ros_to_cdr(msg, "std_msgs/msg/Float64MultiArray")) == expected, labels
     bag.close()
 
 
