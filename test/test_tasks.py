@@ -26,8 +26,11 @@ MOVE_ENDS = STARTS[2::2]
 KIN = Kinematics.from_urdf(data_dir("urdf") / "panda.urdf")
 
 
+BENCHMARK_TASKS = ("pick_and_place", "pick_and_place_step", "robustness")
+
+
 def test_the_three_tasks_of_the_issue_are_shipped():
-    assert {"pick_and_place", "pick_and_place_step", "robustness"} <= set(SHIPPED)
+    assert set(BENCHMARK_TASKS) <= set(SHIPPED)
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -36,7 +39,10 @@ def test_every_shipped_task_loads(name):
     path = TASK_DIR / f"{name}.yaml"
     assert task.name == name and task.source == str(path)
     assert task.text == path.read_text()
-    assert 25.0 <= task.duration_s <= 30.0  # room to settle (AIC, MRAC), yet a suite of minutes on two cores
+    if name in BENCHMARK_TASKS:  # room to settle (AIC, MRAC), yet a suite of minutes on two cores
+        assert 25.0 <= task.duration_s <= 30.0
+    else:  # short tasks for tuning objectives
+        assert 0.0 < task.duration_s <= 30.0
     np.testing.assert_array_equal(task.initial_pose, task.trajectory.sample(0.0)[0])
     json.dumps(task_summary(task))
     assert check_task(path).duration_ns == task.duration_ns  # by path as well as by name
