@@ -196,10 +196,11 @@ def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple
     return tmp, root
 
 
-def robot_description(preset: PlantPreset) -> str:
-    """The URDF of the plant in use (the preset's file, plus the payload link if it has one): what sim_node
-    publishes on ``robot_description`` and the bag records, so Foxglove and RViz draw the arm it simulated."""
-    path, _ = urdf_for_preset(preset)
+def robot_description(preset: PlantPreset, link_scales=None, payloads=()) -> str:
+    """The URDF of the plant in use (the preset's file, plus the payload link if it has one, and a scenario's
+    scaled links and payload, see :func:`urdf_for_preset`): what sim_node publishes on ``robot_description``
+    and the bag records, so Foxglove and RViz draw the arm it simulated."""
+    path, _ = urdf_for_preset(preset, link_scales, payloads)
     try:
         return Path(path).read_text()
     finally:
@@ -393,6 +394,7 @@ class PandaPlant(_ModelQueries):
         self.physics_step = physics_step
         self.gravity_compensation = gravity_compensation
         self._bullet = _Bullet(preset, physics_step, link_scales, payloads)
+        self._urdf_changes = (link_scales, payloads)
         self._client = self._bullet.client
         self._body = self._bullet.body
         self._joints = self._bullet.joints
@@ -451,6 +453,10 @@ class PandaPlant(_ModelQueries):
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The truth: (q, q̇, applied motor effort) as copies, joint order ``panda_joint1..7``."""
         return self._q.copy(), self._qd.copy(), self._applied.copy()
+
+    def robot_description(self) -> str:
+        """The URDF this plant loaded: the preset's, with a scenario's scaled links and payload."""
+        return robot_description(self.preset, *self._urdf_changes)
 
     def measure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The measurement of this control tick (the scenario's sensor model applied to the truth):

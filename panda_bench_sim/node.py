@@ -50,7 +50,7 @@ from . import events as ev
 from . import scenario as sc
 from .cdr import JointStateEncoder, encode_clock, encode_string
 from .config import ConfigError, clock_interval_steps
-from .core import PandaPlant, SimulationDiverged, load_preset, robot_description
+from .core import PandaPlant, SimulationDiverged, load_preset
 from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
 from .ros_io import (DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, descriptor, make_executor,
                      run_node, spin_until_stopped, stamp_ns, trajectory_from_msg, use_sim_time_by_default, wall_timer)
@@ -153,7 +153,7 @@ class SimNode(Node):
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         # The plant's URDF, latched, as robot_state_publisher offers it: RViz, Foxglove and the bag see the arm.
         self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
-        self.description_pub.publish(encode_string(robot_description(self.preset)))  # canonical CDR, as recorded
+        self.description_pub.publish(encode_string(self.plant.robot_description()))  # canonical CDR, as recorded
         self.create_subscription(JointState, "effort_command", self._on_command_raw, STREAM_QOS, raw=True)
         self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, DISTURBANCE_QOS)
         self.create_subscription(JointTrajectory, "reference_trajectory", self._on_reference, LATCHED_QOS)

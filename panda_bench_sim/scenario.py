@@ -54,7 +54,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -533,7 +532,3 @@ def scaled_losses(joint_damping: np.ndarray, friction_phi: np.ndarray | None, mi
     phi = friction_phi.copy()
     phi[0] = phi[0] * mismatch.friction_scale
     return damping, phi
-
-
-def scenario_path(name_or_path: str) -> Path:
-    return resolve_named("scenarios", name_or_path)

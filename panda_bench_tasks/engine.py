@@ -28,7 +28,7 @@ from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
 from panda_bench_sim import scenario as sc
 from panda_bench_sim.config import clock_interval_steps
-from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset, robot_description
+from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset
 from panda_bench_sim.panda import JOINT_NAMES
 
 from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_string,
@@ -117,7 +117,7 @@ def run_inprocess(spec, config: dict):
         write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
 
     # Before the start, as in the graph: the plant's URDF, the latched reference and disturbances, their receipts.
-    write("robot_description", encode_string(robot_description(preset)), 0)
+    write("robot_description", encode_string(plant.robot_description()), 0)
     write("reference_trajectory", ros_to_cdr(traj_msg, "trajectory_msgs/msg/JointTrajectory"), 0)
     event("controller_node", "reference_received", 0, controller=spec.controller, points=len(traj_msg.points))
     event("controller_node", "controller_ready", 0, controller=spec.controller)

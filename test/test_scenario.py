@@ -192,6 +192,9 @@ def test_payload_is_in_the_plant_and_in_the_model_only_when_known(tmp_path):
     np.testing.assert_allclose(nominal_model("gaz2019", known).gravity(READY_POSE), plant.gravity(READY_POSE),
                                atol=1e-12)
     assert np.abs(plant.gravity(READY_POSE) - ideal.gravity(READY_POSE)).max() > 0.5
+    # robot_description is the plant's URDF: the payload link is in it; an ideal plant's is the preset's file.
+    assert 'name="panda_scenario_payload"' in plant.robot_description()
+    assert PandaPlant(preset).robot_description() == preset.urdf_path.read_text()
 
 
 def test_gazebo_reference_inertia_of_links_3_and_5_survives_pybullet():

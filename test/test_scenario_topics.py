@@ -254,9 +254,10 @@ def test_same_seed_gives_the_same_bag_in_both_engines(realistic_bags):
 
     graph, engine = realistic_bags["graph", 3, "drawn"], realistic_bags["inprocess", 3, "drawn"]
     for topic in ("/joint_states", "/ground_truth/joint_states", "/effort_command", "/clock",
-                  "/joint_position_controller/state"):
+                  "/joint_position_controller/state", "/robot_description"):
         assert payloads(graph, topic) == payloads(engine, topic), topic
     assert len(payloads(graph, "/ground_truth/joint_states")) == 600
+    assert b"panda_link1" in payloads(graph, "/robot_description")[0][1]  # the plant's (mismatched) URDF
 
 
 def test_drawn_pushes_and_start_offset_are_applied_and_recorded(realistic_bags):
