@@ -18,7 +18,7 @@ from panda_bench_tasks.study import load_study, run_study, study_specs
 
 REPO = Path(__file__).resolve().parent.parent
 # Timing fields differ between any two executions; everything else in summary.json must not.
-WALL_CLOCK_FIELDS = {"wall_time_s", "run_wall_s", "real_time_factor", "real_time_factor_with_startup"}
+WALL_CLOCK_FIELDS = {"wall_time_s", "run_wall_s", "run_cpu_s", "real_time_factor", "real_time_factor_with_startup"}
 
 
 def write_study(tmp_path: Path, text: str, name: str = "study.yaml") -> Path:
