@@ -170,18 +170,30 @@ class Controller:
     """Base of all controller cores: lifecycle, parameter validation, reference bookkeeping.
 
     Subclasses set :attr:`name`, :attr:`PARAMETERS`, :attr:`COMMAND_INTERFACE`
-    and implement ``_on_configure``, ``_on_activate``, ``_compute`` and the
-    diagnostics pair ``_labels`` / ``state_values``.
+    (and :attr:`MODEL_METHODS` if they use the nominal model) and implement
+    ``_on_configure``, ``_on_activate``, ``_compute`` and the diagnostics pair
+    ``_labels`` / ``state_values``.
     """
 
     name: ClassVar[str] = ""
     PARAMETERS: ClassVar[dict[str, ParamSpec]] = {}
     #: What the values of ``<controller>/commands`` (:meth:`set_command`) mean.
     COMMAND_INTERFACE: ClassVar[str] = "position"
+    #: Methods of the nominal model (``panda_bench_sim.core.PandaModel``) the law calls, e.g.
+    #: ``("inverse_dynamics",)``; non-empty = the node and the engine hand the controller the nominal
+    #: model of the plant preset (never the plant itself).
+    MODEL_METHODS: ClassVar[tuple[str, ...]] = ()
+    #: The model is needed only to follow a trajectory (the effort controller forwards commands without).
+    MODEL_OPTIONAL: ClassVar[bool] = False
+    #: A plugin's own default gain file, relative to the directory of the class's module (built-ins
+    #: use config/controllers/<name>[.<plant>].yaml); None = the declared defaults.
+    GAINS_FILE: ClassVar[str | None] = None
 
     def __init__(self, model: Any = None):
-        if model is not None and not callable(getattr(model, "inverse_dynamics", None)):
-            raise TypeError(f"{self.name}: model must provide inverse_dynamics(q, qd, qdd)")
+        if model is not None:
+            for method in self.MODEL_METHODS or ("inverse_dynamics",):
+                if not callable(getattr(model, method, None)):
+                    raise TypeError(f"{self.name}: model must provide {method}(...)")
         self.model = model
         self._lifecycle = UNCONFIGURED
         self._source = "<params>"
@@ -220,6 +232,9 @@ class Controller:
         """Validate ``params`` (flat, unknown keys rejected) and build the law; → inactive."""
         if self._lifecycle == ACTIVE:
             raise RuntimeError(f"{self.name}: cannot configure while active; deactivate first")
+        if self.MODEL_METHODS and not self.MODEL_OPTIONAL and self.model is None:
+            raise ConfigError(source, "model", f"{self.name} needs the nominal model "
+                              f"({', '.join(self.MODEL_METHODS)}); build it with gains.build_controller")
         values = self.validate(params, source)
         self._source = source
         self.params = values
@@ -314,6 +329,18 @@ class Controller:
         cmd = self._command
         z = self._zeros
         return (self._hold_q if cmd is None else cmd), z, z, False
+
+    def _goal(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q_d, q̇_d, q̈_d)`` for model-based laws: a positions-only reference is a setpoint.
+
+        A step schedule's 1 ms ramp would give thousands of rad/s (and rad/s² at its ends) as
+        velocity and acceleration feedforward; the paper's goal switching means "go there", so a
+        positions-only trajectory, a command and the hold pose all have q̇_d = q̈_d = 0.
+        """
+        q_d, qd_d, qdd_d, velocity_given = self._position_goal(t)
+        if not velocity_given:
+            return q_d, self._zeros, self._zeros
+        return q_d, qd_d, qdd_d
 
     # ------------------------------------------------------------------ update
     def update(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:

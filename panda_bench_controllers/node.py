@@ -1,6 +1,7 @@
-"""``controller_node``: one executable for the five controllers, a thin adapter around a core.
+"""``controller_node``: one executable for every controller core (built-in or plugin), a thin adapter.
 
-``--ros-args -p controller:=aic`` picks the core; its gains come from
+``--ros-args -p controller:=aic`` picks the core (a built-in, an entry point of
+``panda_bench.controllers`` or ``package.module:ClassName``); its gains come from
 ``config/controllers/<controller>[.<plant>].yaml`` (or ``gains_file``) and any
 ``-p key:=value`` overrides them. Every ``joint_states`` is answered with one
 ``effort_command`` carrying the same stamp (lockstep). ``<controller>/state``
@@ -38,8 +39,8 @@ from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_i
 from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node, stamp_ns,
                                     trajectory_from_msg, use_sim_time_by_default, wall_timer)
 
-from .registry import CONTROLLERS
 from .gains import build_controller, default_gains_file, load_gains
+from .registry import available_controllers, resolve_controller
 
 
 def _declare(node: Node, name: str, default, description: str):
@@ -60,7 +61,8 @@ class ControllerNode(Node):
         super().__init__("controller_node", **kwargs)
         use_sim_time_by_default(self)
         name = self.declare_parameter("controller", "joint_position_controller", descriptor(
-            f"controller core: {', '.join(CONTROLLERS)}", read_only=True)).value
+            f"controller core: {', '.join(available_controllers())}, an entry point of panda_bench.controllers, "
+            "or package.module:ClassName; NAME.VARIANT picks a gain set", read_only=True)).value
         plant = self.declare_parameter("plant", "gaz2019", descriptor(
             "plant preset whose nominal model the effort controller uses; also picks the gain file",
             read_only=True)).value
@@ -75,29 +77,32 @@ class ControllerNode(Node):
         self.required_subscribers = self.declare_parameter("required_command_subscribers", 1, descriptor(
             "announce controller_ready on events once effort_command has this many matched "
             "subscriptions (and <controller>/state one fewer) and a reference has arrived", read_only=True)).value
-        if name not in CONTROLLERS:
-            raise ConfigError("controller_node parameters", "controller",
-                              f"unknown controller '{name}'; known: {', '.join(CONTROLLERS)}")
-        path = gains_file or str(default_gains_file(name, plant))
+        try:
+            ref = resolve_controller(name)
+        except ConfigError as exc:
+            raise ConfigError("controller_node parameters", "controller", f"'{name}': {exc.problem}") from None
+        path = gains_file or default_gains_file(name, plant)
         file_params = load_gains(path, name)
         overrides = {}
-        for key, spec in CONTROLLERS[name].PARAMETERS.items():
+        for key, spec in ref.cls.PARAMETERS.items():
             default = _param_default(file_params.get(key, spec.default))
             value = _declare(self, key, default, spec.description).value
             if _param_default(value) != default:  # only what -p (or a parameter file) really changed
                 overrides[key] = _param_default(value)
         self.core, self.params, source = build_controller(name, plant, path, overrides, scenario=scenario)
-        self.controller_name = name
-        self.get_logger().info(f"{name} on plant '{plant}', gains from {source}")
+        self.controller_name = ref.name  # the law's ROS name: <name>/state, <name>/commands
+        self.controller_label = ref.label
+        self.get_logger().info(f"{ref.label} ({ref.cls.__module__}.{ref.cls.__qualname__}) on plant '{plant}', "
+                               f"gains from {source}")
         self._pending: dict = {}  # validated gain changes, applied at the next tick
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.effort_pub = self.create_publisher(JointState, "effort_command", STREAM_QOS)
-        self.state_pub = self.create_publisher(Float64MultiArray, f"{name}/state", STREAM_QOS)
+        self.state_pub = self.create_publisher(Float64MultiArray, f"{ref.name}/state", STREAM_QOS)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joint_states_raw, STREAM_QOS, raw=True)
         self.create_subscription(JointTrajectory, "reference_trajectory", self._on_trajectory, LATCHED_QOS)
-        self.create_subscription(Float64MultiArray, f"{name}/commands", self._on_commands, 10)
+        self.create_subscription(Float64MultiArray, f"{ref.name}/commands", self._on_commands, 10)
 
         self._state_codec = JointStateEncoder(JOINT_NAMES)
         self._command_codec = JointStateEncoder(JOINT_NAMES, ("effort",))
@@ -139,7 +144,7 @@ class ControllerNode(Node):
             self._ready_timer.cancel()
 
     def event(self, event: str, stamp: int, **fields) -> None:
-        self._event.data = ev.make_event(self.get_name(), event, stamp, controller=self.controller_name, **fields)
+        self._event.data = ev.make_event(self.get_name(), event, stamp, controller=self.controller_label, **fields)
         self.events_pub.publish(self._event)
 
     def error_once(self, key: str, stamp: int, message: str) -> None:

@@ -99,19 +99,22 @@ def run_inprocess(spec, config: dict):
     scenario = sc.load_scenario(config["scenario"]["source"])
     plant = PandaPlant(preset, physics_ns * 1e-9, scenario=scenario, seed=config["seed"],
                        control_period=period_ns * 1e-9)
-    core, _, _ = build_controller(spec.controller, spec.plant, config["controller"]["gains_file"], scenario=scenario)
+    core, _, _ = build_controller(spec.controller, spec.plant, config["controller"]["gains_file"] or None,
+                                  scenario=scenario)
     traj_msg = trajectory_to_msg(task.trajectory)
     # The controller node samples the trajectory it rebuilt from the message; so does this loop.
     core.set_reference(trajectory_from_msg(traj_msg))
     plant.reset(sc.initial_pose(config["initial_pose"], plant.draws))
     truth = scenario.publishes_ground_truth
 
-    bag = RunBag(spec.bag_path, spec.controller, config) if spec.record else None
+    law = config["controller"]["law"]  # <law>/state, as controller_node names it
+    label = config["controller"]["name"]
+    bag = RunBag(spec.bag_path, law, config) if spec.record else None
     recording = bag is not None
     if recording:
         bag.write_config_event()
     write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
-    blocks = _Blocks(bag, state_topic(spec.controller), core.state_labels(), truth) if recording else None
+    blocks = _Blocks(bag, state_topic(law), core.state_labels(), truth) if recording else None
 
     def event(_source: str, _event: str, _stamp: int, **fields) -> None:
         write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
@@ -119,8 +122,8 @@ def run_inprocess(spec, config: dict):
     # Before the start, as in the graph: the plant's URDF, the latched reference and disturbances, their receipts.
     write("robot_description", encode_string(plant.robot_description()), 0)
     write("reference_trajectory", ros_to_cdr(traj_msg, "trajectory_msgs/msg/JointTrajectory"), 0)
-    event("controller_node", "reference_received", 0, controller=spec.controller, points=len(traj_msg.points))
-    event("controller_node", "controller_ready", 0, controller=spec.controller)
+    event("controller_node", "reference_received", 0, controller=label, points=len(traj_msg.points))
+    event("controller_node", "controller_ready", 0, controller=label)
     # The scenario's drawn pushes come first, as in sim_node (scheduled at its start, before any message).
     schedule = sim_pushes(plant.draws)
     for w in task.disturbances:
@@ -233,7 +236,7 @@ def run_inprocess(spec, config: dict):
     loop_wall, loop_cpu = time.monotonic() - t_loop0, time.process_time() - cpu_loop0
     _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
     wall = time.monotonic() - t_wall0
-    result = RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
+    result = RunResult(spec.run_name, label, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
                        str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
     result.run_cpu_s = loop_cpu
     return result

@@ -55,7 +55,7 @@ def make_executor(name: str, *, jobs: int | None = None, address: str | None = N
 def _failed(spec, reason: str):
     from .launcher import RunResult
 
-    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, "failed", reason,
+    return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "failed", reason,
                      str(spec.bag_path) if spec.bag_path.exists() else "", engine=spec.engine,
                      scenario=spec.scenario, seed=spec.seed)
 

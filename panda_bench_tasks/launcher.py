@@ -15,14 +15,17 @@ import signal
 import struct
 import subprocess
 import sys
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from panda_bench_sim.config import ConfigError
 
+EXTERNAL = "external"  # --controller external: a node the user started answers joint_states
 EXIT_CONFIG = 2
 ENGINES = ("graph", "composed", "inprocess")
+_ROS_NODE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 VERSION = "0.1.0"
 
 
@@ -42,6 +45,10 @@ class RunSpec:
     seed: int = 0
     scenario: str = "ideal"  # config/scenarios/<name>.yaml or a YAML path
     engine: str = "graph"
+    external_name: str | None = None   # --controller external: the user's node name
+    external_timeout: float = 60.0     # wall-clock seconds to wait for it
+    domain_id: int | None = None       # graph: ROS_DOMAIN_ID to run on (default: a free one, reserved)
+    label: str | None = None           # what bag and report call the controller (a study entry's label)
     record: bool = True
     quiet: bool = False
     clock_rate: float = 100.0  # Hz of /clock in sim time (0 = every physics step); every stamp carries sim time
@@ -56,7 +63,18 @@ class RunSpec:
             suffix += f"-{Path(self.scenario).stem}"
         if self.seed != 0:
             suffix += f"-s{self.seed}"
-        return f"{self.controller}-{Path(self.task).stem}{suffix}"
+        return f"{self.controller_label}-{Path(self.task).stem}{suffix}"
+
+    @property
+    def controller_label(self) -> str:
+        """What the bag and the report call the controller: name[.variant], or the external node's name."""
+        if self.label:
+            return self.label
+        if self.controller == EXTERNAL:
+            return self.external_name or EXTERNAL
+        from panda_bench_controllers.registry import resolve_controller
+
+        return resolve_controller(self.controller).label
 
     @property
     def bag_path(self) -> Path:
@@ -103,16 +121,44 @@ def prepare(spec: RunSpec) -> dict:
     Raises ConfigError (one line naming file, key and problem) for any bad input.
     """
     from panda_bench_controllers.gains import default_gains_file, load_gains
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import resolve_controller
     from panda_bench_sim import scenario as sc
     from panda_bench_sim.config import clock_interval_steps
     from panda_bench_sim.core import load_preset, urdf_for_preset
     from panda_bench_tasks.task import load_task, task_summary
 
-    if spec.controller not in CONTROLLERS:
-        raise ConfigError("--controller", spec.controller, f"unknown controller; known: {', '.join(CONTROLLERS)}")
     if spec.engine not in ENGINES:
         raise ConfigError("--engine", spec.engine, f"unknown engine; known: {', '.join(ENGINES)}")
+    if spec.domain_id is not None and not 0 <= spec.domain_id <= 232:
+        raise ConfigError("--domain-id", str(spec.domain_id), "must be a ROS_DOMAIN_ID in 0..232")
+    if spec.controller == EXTERNAL:
+        if not spec.external_name or not _ROS_NODE_NAME.fullmatch(spec.external_name):
+            raise ConfigError("--external-name", str(spec.external_name or ""), "--controller external needs "
+                              "the name of the user's node (letters, digits, '_'), e.g. --external-name my_ctl")
+        if spec.engine != "graph":
+            raise ConfigError("--engine", spec.engine, "--controller external runs only with --engine graph "
+                              "(the user's node is a separate process)")
+        if not spec.external_timeout > 0:
+            raise ConfigError("--external-timeout", str(spec.external_timeout), "must be a positive number of seconds")
+        if spec.gains_file:
+            raise ConfigError("--gains-file", spec.gains_file, "an external controller takes its own parameters")
+        controller = {"name": spec.external_name, "law": EXTERNAL, "spec": EXTERNAL, "gains_file": "",
+                      "params": {}, "external_node": spec.external_name}
+    else:
+        try:
+            ref = resolve_controller(spec.controller)
+        except ConfigError as exc:
+            raise ConfigError("--controller", spec.controller, exc.problem) from None
+        if spec.gains_file:
+            gains_path = Path(spec.gains_file)
+        else:
+            gains_path = default_gains_file(spec.controller, spec.plant)
+        gains = load_gains(gains_path, spec.controller)
+        controller = {"name": spec.controller_label, "law": ref.name, "spec": spec.controller,
+                      "class": f"{ref.cls.__module__}:{ref.cls.__qualname__}",
+                      "gains_file": "" if gains_path is None else str(gains_path), "params": gains}
+        if ref.variant:
+            controller["variant"] = ref.variant
     if spec.mode not in ("lockstep", "free_run"):
         raise ConfigError("--mode", spec.mode, "expected lockstep or free_run")
     preset = load_preset(spec.plant)
@@ -121,8 +167,6 @@ def prepare(spec: RunSpec) -> dict:
     seed = sc.check_seed(spec.seed)
     draws = sc.draw(scenario, seed)
     task = load_task(spec.task)
-    gains_path = Path(spec.gains_file) if spec.gains_file else default_gains_file(spec.controller, spec.plant)
-    gains = load_gains(gains_path, spec.controller)
     stop_time = task.duration_s if spec.duration is None else spec.duration
     if not stop_time > 0:
         raise ConfigError("--duration", str(spec.duration), "must be a positive number of seconds")
@@ -137,7 +181,7 @@ def prepare(spec: RunSpec) -> dict:
         "seed": seed,
         "scenario": sc.metadata(scenario, seed, draws),
         "plant": preset.as_dict(),
-        "controller": {"name": spec.controller, "gains_file": str(gains_path), "params": gains},
+        "controller": controller,
         "task": {"name": task.name, "source": str(task.source), "text": task.text, "summary": task_summary(task)},
         "initial_pose": [float(v) for v in task.initial_pose],  # the task's; the scenario's offset is in draws
         "stop_time": float(stop_time),  # a float parameter of sim_node, also for an integer --duration
@@ -188,6 +232,7 @@ class GraphRun:
 
     def __init__(self, spec: RunSpec, config: dict):
         self.spec, self.config = spec, config
+        self.external = spec.controller == EXTERNAL
         self.procs: dict[str, subprocess.Popen] = {}
         self.events: list[dict] = []
         self.finished: dict | None = None
@@ -213,15 +258,20 @@ class GraphRun:
                "-p", "required_ready:=[controller_node, task_node, recorder_node]"]
         ctl = [py, "-m", "panda_bench_controllers.node", "--ros-args", "-p", f"controller:={s.controller}",
                "-p", f"plant:={s.plant}", "-p", f"scenario:={scenario}",
-               "-p", f"gains_file:={self.config['controller']['gains_file']}",
                "-p", "required_command_subscribers:=2"]
+        if self.config["controller"]["gains_file"]:
+            ctl += ["-p", f"gains_file:={self.config['controller']['gains_file']}"]
+        if self.external:
+            ctl = None
         task = [py, "-m", "panda_bench_tasks.task_node", "--ros-args", "-p", f"task:={s.task}",
                 "-p", "required_disturbance_subscribers:=2"]  # sim and recorder read the pushes
         rec = [py, "-m", "panda_bench_tasks.recorder", "--ros-args", "-p", f"output:={s.bag_path.resolve()}",
-               "-p", f"controller:={s.controller}", "-p", f"config_file:={config_file}",
+               "-p", f"controller:={self.config['controller']['law'] if not self.external else s.external_name}",
+               "-p", f"config_file:={config_file}",
                # a run cut short (--duration) ends before the task's own task_finished event
                "-p", f"wait_for_task:={'true' if self.config['stop_time'] >= self.config['task']['summary']['duration_s'] else 'false'}"]
         commands = {"recorder_node": rec, "sim_node": sim, "controller_node": ctl, "task_node": task}
+        commands = {name: cmd for name, cmd in commands.items() if cmd is not None}
         if not self.composed:
             return commands
         # Composed: the same nodes with the same parameters, from one parameter file, in one process.
@@ -244,7 +294,13 @@ class GraphRun:
         from panda_bench_sim.ros_io import LATCHED_ALL_QOS, isolated_env, reserve_domain_id
 
         spec = self.spec
-        domain, lock = reserve_domain_id()
+        lock = None
+        if spec.domain_id is not None:
+            domain = spec.domain_id
+        elif self.external and os.environ.get("ROS_DOMAIN_ID", "").isdigit():
+            domain = int(os.environ["ROS_DOMAIN_ID"])  # the user's node runs in the user's environment
+        else:
+            domain, lock = reserve_domain_id()
         env = isolated_env(domain)
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parent.parent),
                                              env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
@@ -293,27 +349,49 @@ class GraphRun:
                         raise _Abort(f"timed out after {timeout:g} s waiting for {what}{unmet}")
                     executor.spin_once(timeout_sec=0.02)
 
+            own = "recorder" if self.external else "controller, recorder"
             checks = {
                 "sim_node/start service": lambda: start.service_is_ready(),
-                "joint_states subscribers (controller, recorder)": lambda: node.count_subscribers("joint_states") >= 2,
+                f"joint_states subscribers ({own})":
+                    lambda: node.count_subscribers("joint_states") >= (1 if self.external else 2),
                 "effort_command subscribers (sim, recorder)": lambda: node.count_subscribers("effort_command") >= 2,
-                "effort_command publisher (controller)": lambda: node.count_publishers("effort_command") >= 1,
-                "reference_trajectory subscribers (controller, recorder)":
-                    lambda: node.count_subscribers("reference_trajectory") >= 2,
+                f"reference_trajectory subscribers ({own})":
+                    lambda: node.count_subscribers("reference_trajectory") >= (1 if self.external else 2),
                 "reference_trajectory publisher (task)": lambda: node.count_publishers("reference_trajectory") >= 1,
                 "clock subscribers (task, recorder, launcher)": lambda: node.count_subscribers("clock") >= 3,
-                "controller ready (reference received, commands matched by sim and recorder)":
-                    lambda: self._seen("controller_node", "controller_ready"),
                 "disturbances scheduled by the sim":
                     lambda: self._count("sim", "disturbance_scheduled") >= self.config["disturbance_messages"],
             }
-            self._unmet = list(checks)
+            if not self.external:
+                checks["effort_command publisher (controller)"] = lambda: node.count_publishers("effort_command") >= 1
+                checks["controller ready (reference received, commands matched by sim and recorder)"] = \
+                    lambda: self._seen("controller_node", "controller_ready")
+            # The user's node: found by name, speaking the topic contract (DESIGN.md) by its endpoints.
+            ext = spec.external_name
+            external_checks = {
+                f"node '{ext}' publishing effort_command":
+                    lambda: ext in _node_names(node.get_publishers_info_by_topic("effort_command")),
+                f"node '{ext}' subscribed to joint_states":
+                    lambda: ext in _node_names(node.get_subscriptions_info_by_topic("joint_states")),
+            } if self.external else {}
 
-            def wired() -> bool:
+            def wired(checks=checks) -> bool:
                 self._unmet = [name for name, check in checks.items() if not check()]
                 return not self._unmet
 
-            spin_until(wired, 60.0, "the node graph to be wired (sim, controller, task, recorder)")
+            self._unmet = list(checks)
+            spin_until(wired, 60.0, "the node graph to be wired (sim, controller, task, recorder)"
+                       if not self.external else "the node graph to be wired (sim, task, recorder)")
+            if external_checks:
+                if not spec.quiet:
+                    print(f"{spec.run_name}: waiting up to {spec.external_timeout:g} s for the external controller "
+                          f"node '{spec.external_name}' (answers each joint_states with one effort_command of the "
+                          f"same stamp; ROS_DOMAIN_ID={domain}, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)",
+                          file=sys.stderr, flush=True)
+                self._unmet = list(external_checks)
+                spin_until(lambda: wired(external_checks), spec.external_timeout,
+                           f"the external controller node '{spec.external_name}' (start it on ROS_DOMAIN_ID="
+                           f"{domain} with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)")
             self._unmet = []
             # The sim refuses to start until its own publishers are matched; ask until it agrees.
             deadline = time.monotonic() + 30.0
@@ -365,6 +443,8 @@ class GraphRun:
         except _Abort as exc:
             progress.done()
             status, reason = "failed", str(exc)
+            if self.finished is None and "recorder_node exited" not in reason:
+                self._record_error(node, executor, reason)
         finally:
             self._stop_all()
             for sig, handler in previous.items():
@@ -372,13 +452,27 @@ class GraphRun:
             executor.shutdown()
             node.destroy_node()
             rclpy.shutdown(context=context)
-            lock.close()
+            if lock is not None:
+                lock.close()
         wall = time.monotonic() - t_start
         sim_time = self.sim_ns * 1e-9
         if status != "completed" and not reason:
             reason = "run did not complete"
-        return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
-                         str(spec.bag_path), sim_time, wall, spec.engine, run_wall)
+        return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, status,
+                         reason, str(spec.bag_path), sim_time, wall, spec.engine, run_wall)
+
+    def _record_error(self, node, executor, reason: str) -> None:
+        """Put why the run failed into the bag (events) before the nodes are stopped."""
+        from std_msgs.msg import String
+
+        from panda_bench_sim import events as ev
+        from panda_bench_sim.ros_io import LATCHED_ALL_QOS
+
+        pub = node.create_publisher(String, "events", LATCHED_ALL_QOS)
+        pub.publish(String(data=ev.make_event("launcher", ev.ERROR, self.sim_ns, message=reason)))
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
 
     def _on_signal(self, signum, frame) -> None:
         self._stop_requested = f"interrupted by {signal.Signals(signum).name}"
@@ -430,6 +524,10 @@ class GraphRun:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+
+
+def _node_names(infos) -> set[str]:
+    return {info.node_name for info in infos}
 
 
 class _Abort(Exception):
@@ -489,9 +587,12 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args) -> int:
+    if args.external_name and args.controller != EXTERNAL:
+        raise ConfigError("--external-name", args.external_name, "only with --controller external")
     spec = RunSpec(args.controller, args.task, args.plant, args.out, args.name, args.duration, args.mode,
                    args.lockstep_timeout, args.gains_file, seed=args.seed, scenario=args.scenario, engine=args.engine,
-                   quiet=args.quiet, clock_rate=args.clock_rate)
+                   quiet=args.quiet, clock_rate=args.clock_rate, external_name=args.external_name,
+                   external_timeout=args.external_timeout, domain_id=args.domain_id)
     result = run_one(spec)
     _print_results([result])
     return 0 if result.status == "completed" else 1
@@ -598,8 +699,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="panda-bench", description="Panda controller benchmark on ROS 2 Jazzy + PyBullet")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="one run: controller × task on a plant, recorded to a bag")
-    p.add_argument("--controller", required=True, help="joint_position_controller, joint_velocity_controller, "
-                   "joint_effort_controller, aic or mrac")
+    p.add_argument("--controller", required=True, help="a built-in (joint_position_controller, "
+                   "joint_velocity_controller, joint_effort_controller, computed_torque_controller, "
+                   "joint_impedance_controller, aic, mrac), NAME.VARIANT for a gain set "
+                   "(joint_effort_controller.open_loop), an entry point of panda_bench.controllers, "
+                   "package.module:ClassName, or 'external' for a node you start yourself")
+    p.add_argument("--external-name", default=None, help="with --controller external: the name of your node, "
+                   "which must answer each joint_states with one effort_command of the same stamp")
+    p.add_argument("--external-timeout", type=float, default=60.0, help="with --controller external: "
+                   "wall-clock seconds to wait for that node (default 60)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the graph (default: a free "
+                   "one; with --controller external, ROS_DOMAIN_ID of the environment if set)")
     p.add_argument("--task", required=True, help="task name (config/tasks/<name>.yaml) or YAML path")
     p.add_argument("--name", default=None, help="run (bag) name; default <controller>-<task>[-<plant>]")
     p.add_argument("--gains-file", default=None, help="ROS 2 parameter file with the controller's gains")

@@ -86,7 +86,7 @@ def _relative_file(value: str, source: Path) -> Path | None:
 
 def load_study(path: str | Path) -> Study:
     """Read and check a study file given by path or by name (``config/studies/<name>.yaml``)."""
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import CONTROLLERS, resolve_controller
 
     if Path(path).suffix in (".yaml", ".yml") and not Path(path).is_file():
         raise ConfigError(path, "", "file not found")
@@ -109,15 +109,19 @@ def load_study(path: str | Path) -> Study:
         if "controller" not in entry:
             raise ConfigError(source, key + ".controller", "missing")
         name = as_str(entry["controller"], source, key + ".controller")
-        if name not in CONTROLLERS:
-            raise ConfigError(source, key + ".controller", f"unknown controller '{name}'; known: {', '.join(CONTROLLERS)}")
+        try:  # a built-in, NAME.VARIANT, an entry point of panda_bench.controllers or package.module:ClassName
+            ref = resolve_controller(name)
+        except ConfigError as exc:
+            problem = (exc.problem.replace("unknown controller", f"unknown controller '{name}'", 1)
+                       if exc.problem.startswith("unknown controller") else f"'{name}': {exc.problem}")
+            raise ConfigError(source, key + ".controller", problem) from None
         gains = None
         if entry.get("gains") is not None:
             g = as_str(entry["gains"], source, key + ".gains")
             gains = str(_relative_file(g, source) or resolve_named("controllers", g))
         label = entry.get("label")
         if label is None:
-            label = name if gains is None or Path(gains).stem == name else Path(gains).stem
+            label = ref.label if gains is None or Path(gains).stem == ref.name else Path(gains).stem
         label = as_str(label, source, key + ".label")
         if not label or any(c in label for c in "/\\ ") or label.startswith("."):
             raise ConfigError(source, key + ".label", f"not usable in a run (folder) name: {label!r}")
@@ -188,13 +192,16 @@ def check_plant(value, source) -> str:
 def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario=None, seed=None) -> Study:
     """The study narrowed or changed from the command line (``suite --controllers/--tasks``, ``--plant``,
     ``--scenario`` and ``--seed``: every run on that one scenario / with that one seed)."""
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import resolve_controller
 
     if controllers:
+        entries = []
         for c in controllers:
-            if c not in CONTROLLERS:
-                raise ConfigError("--controllers", c, f"unknown controller; known: {', '.join(CONTROLLERS)}")
-        study = replace(study, controllers=[StudyController(c, None, c) for c in controllers])
+            try:
+                entries.append(StudyController(c, None, resolve_controller(c).label))
+            except ConfigError as exc:
+                raise ConfigError("--controllers", c, exc.problem) from None
+        study = replace(study, controllers=entries)
     if tasks:
         study = replace(study, tasks=list(tasks))
     if plant:
@@ -249,7 +256,7 @@ def study_specs(study: Study, out: Path, **options):
                 for c in study.controllers:
                     specs.append(RunSpec(c.controller, task, plant=study.plant, out=out, scenario=scenario, seed=seed,
                                          name=run_name(study, c, task, scenario, seed), gains_file=c.gains_file,
-                                         **options))
+                                         label=c.label, **options))
     return specs
 
 
@@ -421,6 +428,6 @@ def _result_from_bag(spec):
     config, status = read_bag_metadata(spec.bag_path)
     ticks = (status or {}).get("ticks", 0)
     sim = ticks * (config or {}).get("control_period_ns", 1_000_000) * 1e-9
-    return RunResult(spec.run_name, spec.controller, Path(spec.task).stem, Path(spec.plant).stem, "completed", "",
+    return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "completed", "",
                      str(spec.bag_path), sim, 0.0, (config or {}).get("engine", spec.engine), 0.0,
                      scenario=spec.scenario, seed=spec.seed)

@@ -26,12 +26,18 @@ WINDOW = 4.0        # the issue's criterion: within the band no later than 4 s a
 CASES = [
     # gaz2019: the issue's criterion (0.01 rad no later than 4 s) with the 0.5 s margin the aic and
     # mrac gain files document. Measured on P1-P2: position 0 / 1.18 s, velocity 0 / 1.80 s,
-    # effort 0 s, aic 2.29 / 3.16 s, mrac 1.51 / 2.62 s (quintic / step).
+    # effort (feedforward + PD) 0 / 0.83 s, computed torque 0 / 0.75 s, impedance 0 / 0.81 s,
+    # aic 2.29 / 3.16 s, mrac 1.51 / 2.62 s (quintic / step).
     ("joint_position_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
     ("joint_position_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
     ("joint_velocity_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
     ("joint_velocity_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
     ("joint_effort_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("joint_effort_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    ("computed_torque_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("computed_torque_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    ("joint_impedance_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
+    ("joint_impedance_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
     ("aic", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
     ("aic", "gaz2019", "step", 0.01, 3.5, WINDOW),
     ("mrac", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
@@ -42,12 +48,15 @@ CASES = [
     # tensor zeroed by PyBullet) is beyond the 1 kHz limit of D = 30 (max eig h M^-1 D = 3.2 > 2),
     # so joints 1 and 3 chatter at +-87 N·m. Measured on P1-P2: position 0.2 rad at 1.27 s (0.13
     # left at 4 s) / 0.5 rad at 1.78 s; velocity 0.2 rad at 2.90 s / 0.5 rad at 1.75 s (0.36 left);
-    # the open-loop effort controller holds 0.01 rad until 3.94 s after the move, then drifts.
+    # effort, computed torque and impedance: 0.01 rad at the move end (quintic; effort and impedance
+    # with the lowered damping of their gazebo_reference gain files).
     ("joint_position_controller", "gazebo_reference", "quintic", 0.2, 2.0, WINDOW),
     ("joint_position_controller", "gazebo_reference", "step", 0.5, 2.5, WINDOW),
     ("joint_velocity_controller", "gazebo_reference", "quintic", 0.2, 3.5, WINDOW),
     ("joint_velocity_controller", "gazebo_reference", "step", 0.5, 2.5, WINDOW),
-    ("joint_effort_controller", "gazebo_reference", "quintic", 0.01, 0.0, 3.5),
+    ("joint_effort_controller", "gazebo_reference", "quintic", 0.01, 0.0, WINDOW),
+    ("computed_torque_controller", "gazebo_reference", "quintic", 0.01, 0.0, WINDOW),
+    ("joint_impedance_controller", "gazebo_reference", "quintic", 0.01, 0.0, WINDOW),
     ("aic", "gazebo_reference", "quintic", 0.02, 3.5, WINDOW),
     ("aic", "gazebo_reference", "step", 0.05, 4.0, WINDOW),
     ("mrac", "gazebo_reference", "quintic", 0.1, 3.0, WINDOW),
@@ -55,30 +64,41 @@ CASES = [
 ]
 
 
-def pose_change(controller: str, plant_name: str, profile: str, until: float):
-    """Run P1 → P2 until ``until`` s after the move end; returns (t after the end, error, left limits, source)."""
+def closed_loop(controller: str, plant_name: str, q0, traj, n: int, pushes=()):
+    """Plant core + controller core from rest at ``q0`` for ``n`` ticks; ``pushes``: (tick, link, force).
+
+    Returns the positions after each tick (n, 7), whether they left the joint limits, and the gains' source.
+    """
     plant = PandaPlant(load_preset(plant_name))
+    pushes = {tick: (link, force) for tick, link, force in pushes}
     try:
         ctl, _, source = build_controller(controller, plant_name)
-        if profile == "quintic":
-            traj, t_end = quintic_move(T0, MOVE, P1_LEFT_BIN, P2_PLACE), T0 + MOVE
-        else:
-            traj, t_end = step_schedule([T0], [P2_PLACE], q_start=P1_LEFT_BIN), T0 + 0.001  # 1 ms ramp
-        plant.reset(P1_LEFT_BIN)
+        plant.reset(q0)
         ctl.set_reference(traj)
         q, qd, _ = plant.state()
         ctl.activate(0.0, q, qd)
-        n = int(round((t_end + until) / H))
         qs = np.empty((n, 7))
         for k in range(n):
+            if k in pushes:
+                plant.set_wrench(*pushes[k])
             plant.set_effort(ctl.update(k * H, q, qd))
             plant.step()
             q, qd, _ = plant.state()
             qs[k] = q
     finally:
         plant.close()
+    return qs, bool((qs < Q_MIN - 1e-3).any() or (qs > Q_MAX + 1e-3).any()), source
+
+
+def pose_change(controller: str, plant_name: str, profile: str, until: float):
+    """Run P1 → P2 until ``until`` s after the move end; returns (t after the end, error, left limits, source)."""
+    if profile == "quintic":
+        traj, t_end = quintic_move(T0, MOVE, P1_LEFT_BIN, P2_PLACE), T0 + MOVE
+    else:
+        traj, t_end = step_schedule([T0], [P2_PLACE], q_start=P1_LEFT_BIN), T0 + 0.001  # 1 ms ramp
+    n = int(round((t_end + until) / H))
+    qs, left_limits, source = closed_loop(controller, plant_name, P1_LEFT_BIN, traj, n)
     t_after = (np.arange(n) + 1) * H - t_end
-    left_limits = bool((qs < Q_MIN - 1e-3).any() or (qs > Q_MAX + 1e-3).any())
     return t_after, np.abs(qs - P2_PLACE).max(axis=1), left_limits, source
 
 
@@ -113,3 +133,38 @@ def test_gazebo_reference_gain_files_are_the_reference_code():
         defaults = ctl.validate({})
         changed = {k for k, v in ctl.params.items() if not np.array_equal(v, defaults[k])}
         assert changed == keys, controller
+
+
+# Pushes while holding P2, as the robustness task pushes: 40 N for 0.1 s on link 7 (then link 5),
+# against the direction of the next move. Every closed-loop baseline must be back within 0.01 rad
+# within 3 s of the push's end (the analysis' recovery timeout) and stay; the open-loop feedforward
+# (negative control) must not be.
+PUSHES = [("panda_link7", (0.0, 40.0, 0.0)), ("panda_link5", (0.0, 0.0, -40.0))]
+
+
+def held_under_push(controller: str, link: str, force, hold: float = 3.5):
+    """Hold P2, push 0.2-0.3 s, hold ``hold`` s; (t after the push's end, error, left limits)."""
+    t_push, t_end = 0.2, 0.3
+    n = int(round((t_end + hold) / H))
+    pushes = [(int(round(t_push / H)), link, force), (int(round(t_end / H)), link, (0.0, 0.0, 0.0))]
+    qs, left_limits, _ = closed_loop(controller, "gaz2019", P2_PLACE, quintic_move(0.0, 0.1, P2_PLACE, P2_PLACE),
+                                     n, pushes)
+    t_after = (np.arange(n) + 1) * H - t_end
+    return t_after, np.abs(qs - P2_PLACE).max(axis=1), left_limits
+
+
+@pytest.mark.parametrize("controller", ["joint_effort_controller", "computed_torque_controller",
+                                        "joint_impedance_controller"])
+@pytest.mark.parametrize("link, force", PUSHES, ids=[link for link, _ in PUSHES])
+def test_closed_loop_baselines_recover_from_pushes(controller, link, force):
+    t_after, err, left_limits = held_under_push(controller, link, force)
+    assert err[t_after < 0].max() > 1e-3, "the push did not move the arm: the test would prove nothing"
+    settled = err[t_after >= 3.0 - 1e-9]
+    assert settled.max() <= 0.01, f"{controller}: {settled.max():.4f} rad 3 s after the push on {link}"
+    assert not left_limits
+
+
+def test_open_loop_effort_is_a_negative_control():
+    # The same push: feedforward alone has nothing to bring the arm back.
+    t_after, err, _ = held_under_push("joint_effort_controller.open_loop", *PUSHES[0], hold=1.0)
+    assert err[t_after >= 0.9].min() > 0.01

@@ -6,10 +6,12 @@ import pytest
 
 from panda_bench_controllers.aic import ActiveInferenceController, aic_step
 from panda_bench_controllers.base import ParamSpec
+from panda_bench_controllers.computed_torque import ComputedTorqueController
 from panda_bench_controllers.effort import JointEffortController
+from panda_bench_controllers.impedance import JointImpedanceController
 from panda_bench_controllers.mrac import ModelReferenceAdaptiveController
 from panda_bench_controllers.pid_controllers import JointPositionController, JointVelocityController
-from panda_bench_controllers.registry import CONTROLLERS, make_controller
+from panda_bench_controllers.registry import CONTROLLERS, make_controller, resolve_controller
 from panda_bench_controllers.trajectory import Trajectory, quintic_move, step_schedule
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, Q_MAX, READY_POSE
@@ -31,6 +33,11 @@ class FakeModel:
     def inverse_dynamics(self, q, qd, qdd):
         self.calls.append((np.array(q), np.array(qd), np.array(qdd)))
         return self.m * qdd + self.b * qd + self.g * np.sin(q)
+
+    def rigid_body_inverse_dynamics(self, q, qd, qdd):
+        """Without the joint losses (b): what c(q, q̇) + g(q) means for the impedance law."""
+        self.calls.append((np.array(q), np.array(qd), np.array(qdd)))
+        return self.m * qdd + self.g * np.sin(q)
 
 
 # ---------------------------------------------------------------------------- AIC
@@ -440,6 +447,96 @@ def test_effort_controller_without_model():
         JointEffortController(model=object())
 
 
+def test_effort_controller_pd_on_the_trajectory_error():
+    model = FakeModel()
+    p, d = np.array([600, 600, 600, 600, 250, 150, 50.0]), np.array([30, 30, 30, 30, 10, 10, 5.0])
+    c = make_controller("joint_effort_controller", model=model)
+    c.configure({"feedforward": "continuous", "p": p.tolist(), "d": d.tolist()})
+    c.activate(0.0, Q0, QD0)
+    q, qd = Q0 + 0.01, QD0 * 0.5
+    tau = c.update(0.001, q, qd)  # holding the activation pose: gravity there + PD towards it
+    np.testing.assert_allclose(tau, FakeModel.g * np.sin(Q0) + p * (Q0 - q) - d * qd)
+    traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)
+    c.set_reference(traj)
+    tau = c.update(0.7, q, qd)
+    q_d, qd_d, qdd_d = traj.sample(0.7)
+    ff = FakeModel.m * qdd_d + FakeModel.b * qd_d + FakeModel.g * np.sin(q_d)
+    np.testing.assert_allclose(tau, ff + p * (q_d - q) + d * (qd_d - qd))
+    labels = c.state_labels()
+    values = dict(zip(labels, c.state_values()))
+    assert values["feedforward/panda_joint2"] == pytest.approx(ff[1])
+    assert values["error/panda_joint4"] == pytest.approx(q_d[3] - q[3])
+    # A positions-only (step) schedule is a setpoint: no ramp velocity or acceleration feedforward.
+    step = step_schedule([0.5], [P2_PLACE], q_start=Q0)
+    c.set_reference(step)
+    tau = c.update(0.5005, q, qd)  # inside the 1 ms ramp
+    q_d = step.sample(0.5005)[0]
+    np.testing.assert_allclose(tau, FakeModel.g * np.sin(q_d) + p * (q_d - q) - d * qd)
+    # forward command: the command and nothing else
+    c.set_command(np.arange(7.0))
+    np.testing.assert_array_equal(c.update(0.8, q, qd), np.arange(7.0))
+
+
+def test_computed_torque_law():
+    model = FakeModel()
+    c = ComputedTorqueController(model=model)
+    kp, kd = np.arange(1.0, 8.0) * 50, np.arange(1.0, 8.0) * 5
+    c.configure({"kp": kp.tolist(), "kd": kd.tolist()})
+    c.activate(0.0, Q0, QD0)
+    traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)
+    c.set_reference(traj)
+    q, qd = Q0 + 0.02, QD0
+    tau = c.update(0.9, q, qd)
+    q_d, qd_d, qdd_d = traj.sample(0.9)
+    a = qdd_d + kd * (qd_d - qd) + kp * (q_d - q)
+    # M(q) a + c(q, q̇) + g(q) (+ the model's losses) of the MEASURED state
+    np.testing.assert_allclose(tau, FakeModel.m * a + FakeModel.b * qd + FakeModel.g * np.sin(q))
+    np.testing.assert_allclose(model.calls[-1][0], q)
+    assert dict(zip(c.state_labels(), c.state_values()))["acceleration_command/panda_joint7"] == pytest.approx(a[6])
+    with pytest.raises(ConfigError, match="ct.yaml: model: computed_torque_controller needs the nominal model"):
+        ComputedTorqueController().configure({}, source="ct.yaml")
+
+
+def test_joint_impedance_law_with_franka_gains():
+    model = FakeModel()
+    c = JointImpedanceController(model=model)
+    c.configure({})
+    K = np.array([600, 600, 600, 600, 250, 150, 50.0])
+    D = np.array([30, 30, 30, 30, 10, 10, 5.0])
+    np.testing.assert_array_equal(c.params["stiffness"], K)  # Franka's published values, REFERENCE §5
+    np.testing.assert_array_equal(c.params["damping"], D)
+    c.activate(0.0, Q0, QD0)
+    traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)
+    c.set_reference(traj)
+    q, qd = Q0 - 0.03, QD0
+    tau = c.update(1.1, q, qd)
+    q_d, qd_d, _ = traj.sample(1.1)
+    # spring + damper + c(q, q̇) + g(q): rigid body at the measured state, no inertia feedforward, no friction
+    np.testing.assert_allclose(tau, K * (q_d - q) + D * (qd_d - qd) + FakeModel.g * np.sin(q))
+    np.testing.assert_array_equal(model.calls[-1][2], 0.0)
+
+
+def test_names_resolve_to_classes_variants_and_class_paths():
+    ref = resolve_controller("joint_effort_controller.open_loop")
+    assert (ref.cls, ref.variant, ref.label, ref.name) == (JointEffortController, "open_loop",
+                                                           "joint_effort_controller.open_loop",
+                                                           "joint_effort_controller")
+    ref = resolve_controller("panda_bench_controllers.aic:ActiveInferenceController")
+    assert ref.cls is ActiveInferenceController and ref.plugin and ref.label == "aic"
+    with pytest.raises(ConfigError, match="cannot import module 'no_such_pkg.mod': No module named 'no_such_pkg'"):
+        resolve_controller("no_such_pkg.mod:Ctl")
+    with pytest.raises(ConfigError, match="has no attribute 'Nope'"):
+        resolve_controller("panda_bench_controllers.aic:Nope")
+    with pytest.raises(ConfigError, match="is not a subclass of panda_bench_controllers.base.Controller"):
+        resolve_controller("panda_bench_controllers.aic:aic_step")
+    from panda_bench_controllers.gains import build_controller, default_gains_file
+    assert default_gains_file("joint_effort_controller.open_loop").name == "joint_effort_controller.open_loop.yaml"
+    with pytest.raises(ConfigError, match="no gain set 'fast'.*known: gazebo_reference, open_loop"):
+        default_gains_file("joint_effort_controller.fast")
+    core, params, _ = build_controller("joint_effort_controller.open_loop", model=FakeModel())
+    assert not np.any(core.params["p"]) and not np.any(core.params["d"])
+
+
 # ---------------------------------------------------------------------------- configuration
 @pytest.mark.parametrize("name, params, key, problem", [
     ("joint_position_controller", {"bogus": 1.0}, "bogus", "unknown key"),
@@ -458,10 +555,13 @@ def test_effort_controller_without_model():
     ("mrac", {"k1_sum": "textbook"}, "k1_sum", "expected one of position_quirk, velocity"),
     ("mrac", {"e01": [1.0] * 3}, "e01", "got 3"),
     ("mrac", {"omega": -2.0}, "omega", "must be > 0.0"),
-    ("joint_effort_controller", {"p": 1.0}, "p", "unknown key"),
+    ("joint_effort_controller", {"i": 1.0}, "i", "unknown key"),
+    ("joint_effort_controller", {"d": [1, 1, 1, 1, 1, 1, -1]}, "d[6]", "must be >= 0.0"),
+    ("computed_torque_controller", {"kp": -1.0}, "kp[0]", "must be >= 0.0"),
+    ("joint_impedance_controller", {"stiffness": [1.0] * 6}, "stiffness", "got 6"),
 ])
 def test_configure_errors_name_the_key(name, params, key, problem):
-    c = make_controller(name)
+    c = make_controller(name, model=FakeModel())
     with pytest.raises(ConfigError) as info:
         c.configure(params, source="gains.yaml")
     assert info.value.key == key
@@ -490,7 +590,8 @@ def test_unknown_controller():
 
 def test_parameters_declare_default_description_range_and_published_gains():
     assert set(CONTROLLERS) == {"joint_position_controller", "joint_velocity_controller",
-                                "joint_effort_controller", "aic", "mrac"}
+                                "joint_effort_controller", "computed_torque_controller",
+                                "joint_impedance_controller", "aic", "mrac"}
     for name, cls in CONTROLLERS.items():
         for key, spec in cls.PARAMETERS.items():
             assert isinstance(spec, ParamSpec) and len(spec) == 3

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 from panda_bench_controllers.gains import build_controller  # noqa: E402
 from panda_bench_controllers.trajectory import quintic_move, step_schedule  # noqa: E402
-from panda_bench_sim.core import PandaModel, PandaPlant, SimulationDiverged, load_preset  # noqa: E402
+from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset  # noqa: E402
 from panda_bench_sim.panda import P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, Q_MAX, Q_MIN  # noqa: E402
 
 POSES = {"P1": P1_LEFT_BIN, "P2": P2_PLACE, "P3": P3_RIGHT_BIN}
@@ -31,8 +31,7 @@ def run(controller: str, plant_name: str, q_from, q_to, profile: str, move: floa
         overrides=None):
     preset = load_preset(plant_name)
     plant = PandaPlant(preset)
-    model = PandaModel(preset) if controller == "joint_effort_controller" else None
-    ctl, _, _ = build_controller(controller, plant_name, overrides=overrides, model=model)
+    ctl, _, _ = build_controller(controller, plant_name, overrides=overrides)
     t0 = 0.5
     traj = quintic_move(t0, move, q_from, q_to) if profile == "quintic" else step_schedule([t0], [q_to], q_start=q_from)
     plant.reset(q_from)
@@ -79,8 +78,8 @@ def main(argv=None):
         for pair in args.pairs:
             a, b = pair.split("-")
             for profile in args.profiles:
-                if c == "joint_effort_controller" and profile == "step":
-                    continue  # open loop: not expected to follow steps (measured by the benchmark)
+                if c == "joint_effort_controller.open_loop":
+                    continue  # the negative control: not expected to hold (measured by the benchmark)
                 reach, final, viol, msg = run(c, args.plant, POSES[a], POSES[b], profile, overrides=overrides)
                 ok = np.isfinite(reach) and reach <= 4.0 and not viol
                 ok_all &= ok

@@ -1,0 +1,1 @@
+"""Example panda bench controller plugin (see pd.py)."""
