@@ -39,8 +39,9 @@ from . import metrics as m
 from . import stats
 from .bag import Disturbance, Results, RunData
 
-__all__ = ["AnalysisParameters", "load_parameters", "Segment", "RunAnalysis", "SuiteAnalysis", "goal_segments",
-           "analyze_run", "analyze_results", "find_baseline", "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS"]
+__all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
+           "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
+           "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
@@ -51,7 +52,13 @@ PAPER_LABELS = {
     "joint_velocity_controller": "velocity",
     "aic": "AIC",
     "mrac": "MRAC",
+    # beyond the paper: the model-based baselines and the negative control
+    "computed_torque_controller": "computed torque",
+    "joint_impedance_controller": "joint impedance",
+    "joint_effort_controller.open_loop": "effort open loop (negative control)",
 }
+# Controllers shown as negative controls: expected to fail, never compared as "the" controller.
+NEGATIVE_CONTROLS = ("joint_effort_controller.open_loop",)
 
 
 # ---------------------------------------------------------------------------------- parameters
@@ -161,7 +168,11 @@ UNITS = {
     "saturation_ratio": "1", "effort_energy_N2m2s": "N²·m²·s", "work_J": "J",
     "peak_deviation_rad": "rad", "recovery_time_s": "s", "response_time_s": "s", "peak_deviation_m": "m",
     "recovered": "bool", "cycle_time_s": "s",
+    "time_to_reach_after_reference_s": "s", "hp_rms_Nm": "N·m", "hp_tv_rate_Nm_s": "N·m/s",
+    "gravity_free_energy_N2m2s": "N²·m²·s", "recovery_50_s": "s", "recovery_90_s": "s",
 }
+# Fractions of the peak push deviation whose recovery is timed (band-independent robustness).
+RECOVERY_FRACTIONS = (0.5, 0.9)
 
 #: The scalar per-run metrics of a run's ``summary`` (name → unit): what a tuning objective may weight.
 #: Means are over moves (or pushes); maxima are the worst segment (or push); NaN where undefined
@@ -175,6 +186,9 @@ SUMMARY_METRICS = {
     "saturation_ratio": "1", "effort_energy_N2m2s": "N²·m²·s", "work_J": "J", "pushes_recovered": "1",
     "recovery_time_mean_s": "s", "response_time_mean_s": "s", "peak_deviation_max_rad": "rad",
     "ee_peak_deviation_max_m": "m",
+    "time_to_reach_after_reference_mean_s": "s", "hp_rms_Nm": "N·m", "hp_tv_rate_Nm_s": "N·m/s",
+    "gravity_free_energy_N2m2s": "N²·m²·s", "deviation_iae_mean_rad_s": "rad·s", "recovery_50_mean_s": "s",
+    "recovery_90_mean_s": "s",
 }
 
 DEFINITIONS = [
@@ -184,6 +198,10 @@ DEFINITIONS = [
     ("time to reach", "time from the segment start until max over joints |q_target − q| ≤ abs_band_rad and stays "
      "there until the segment ends (first sample after the last violation); per joint the same with that joint "
      "alone (= absolute-band settling time); end effector: ‖FK(q_target) − FK(q)‖ ≤ ee_band_m"),
+    ("time to reach after the reference", "the lag behind the reference: time from the reference's arrival at "
+     "the target (the end of a quintic move; the goal switch itself for a step schedule) until max over joints "
+     "|q_target − q| ≤ abs_band_rad and stays there until the segment ends; 0 when within the band by then. "
+     "On step tasks it equals the time to reach; on quintic tasks it measures the controller, not the move time"),
     ("rise time", "time for q to go from rise_low to rise_high of the step q_target − q(start), first crossings, "
      "linear interpolation; joints with |step| ≥ min_step_rad; segment value = slowest joint"),
     ("settling time (relative)", "time from the segment start until |q − q_target| ≤ rel_band·|step| holds to the "
@@ -200,11 +218,17 @@ DEFINITIONS = [
     ("jitter: RMS of τ̇", "sqrt(mean ((τ_{k+1} − τ_k)/Δt)²); all joints = worst joint"),
     ("jitter: high-frequency ratio", "share of the Welch PSD (welch_nperseg samples, Hann, mean removed) of the "
      "applied torque above hf_cutoff_hz; all joints = worst joint"),
+    ("jitter: high-pass RMS and total variation", "RMS and total variation rate of the applied torque after a "
+     "zero-phase Butterworth high-pass (highpass_order, cut-off hf_cutoff_hz, scipy.signal.sosfiltfilt): chatter "
+     "and ringing without the slow torque that follows the motion, so it does not grow with the motion itself; "
+     "all joints = worst joint (RMS), sum (total variation)"),
     ("jitter: dominant frequency", "largest Welch PSD peak at or above dominant_fmin_hz (parabolic refinement); "
      "reported for the joint with the highest high-frequency ratio"),
     ("saturation ratio", "fraction of samples with |τ| ≥ τ_max − saturation_tol (τ_max = 87/12 N·m); all joints = "
      "worst joint"),
     ("energy", "∫τ²dt (effort energy) and ∫|τ q̇|dt (mechanical work) of the applied torque; all joints = sum"),
+    ("energy above gravity", "∫(τ − g(q))²dt with g(q) the gravity torque of the measured pose from the plant "
+     "preset's model, so holding the arm up does not dominate; all joints = sum"),
     ("push deviation", "d(t) = q_base(t) − q(t), with q_base the same controller's undisturbed run of the same "
      "reference (when the results hold one), else q_d(t); end effector: ‖FK(q_base) − FK(q)‖"),
     ("peak deviation", "max |d| from push onset to the end of the recovery window (push end + recovery_timeout_s, "
@@ -213,7 +237,10 @@ DEFINITIONS = [
      "the window; not recovered (—) when the last sample of the window is outside"),
     ("response time", "the paper's Table 1/2 column: push duration + recovery time, i.e. from the onset of the "
      "force until the arm is back"),
-    ("disturbance IAE", "∫|d|dt over the window; all joints = sum"),
+    ("disturbance IAE (deviation IAE)", "∫|d|dt over the window; all joints = sum"),
+    ("recovery of 50 % / 90 % of the peak", "time from the push's end until max over joints |d| ≤ 0.5 (0.1) × "
+     "its peak in the window and stays there to the window's end: scales with the push's own effect, so it "
+     "does not depend on where a fixed band sits"),
     ("cycle time", "time from the first sample until the last goal segment's target is reached"),
 ]
 
@@ -356,6 +383,7 @@ def _segment_metrics(run: RunData, seg: Segment, ee: np.ndarray, ee_ref: np.ndar
     eligible = np.abs(step) >= p.min_step_rad
 
     ttr_j = m.time_to_reach(t, e_f, mp.abs_band_rad, seg.t_start)
+    t_arrive = _reference_arrival(run, seg)
     rise = np.where(eligible, m.rise_time(t, q, q0, seg.target, p.rise_low, p.rise_high), np.nan)
     settle = np.where(eligible, m.settling_time_relative(t, q, q0, seg.target, mp.rel_band, seg.t_start), np.nan)
     over = np.where(eligible, m.overshoot_percent(q, q0, seg.target), np.nan)
@@ -380,6 +408,8 @@ def _segment_metrics(run: RunData, seg: Segment, ee: np.ndarray, ee_ref: np.ndar
         "all": {
             "step_rad": float(np.max(np.abs(step))),
             "time_to_reach_s": m.time_to_reach_all(t, e_f, mp.abs_band_rad, seg.t_start),
+            "reference_arrival_s": t_arrive,
+            "time_to_reach_after_reference_s": m.time_to_reach_all(t, e_f, mp.abs_band_rad, t_arrive),
             "rise_time_s": _strict_max(rise[eligible]),
             "settling_time_rel_s": _strict_max(settle[eligible]),
             "overshoot_pct": _strict_max(over[eligible]),
@@ -396,6 +426,17 @@ def _segment_metrics(run: RunData, seg: Segment, ee: np.ndarray, ee_ref: np.ndar
     }
 
 
+def _reference_arrival(run: RunData, seg: Segment) -> float:
+    """When the reference arrives at the segment's target: a step schedule's goal switch (its segment start,
+    positions-only reference), a smooth reference's first sample from which it holds the target exactly."""
+    if not run.reference.has_velocities:
+        return seg.t_start
+    at = np.all(run.q_ref[seg.i0:seg.i1] == seg.target, axis=1)
+    off = np.flatnonzero(~at)
+    k = 0 if off.size == 0 else int(off[-1]) + 1
+    return float(run.t[seg.i0 + min(k, seg.i1 - seg.i0 - 1)])
+
+
 def _jitter_metrics(run: RunData, p: AnalysisParameters) -> dict:
     mp = p.metrics
     t, tau = run.t, run.tau
@@ -404,22 +445,49 @@ def _jitter_metrics(run: RunData, p: AnalysisParameters) -> dict:
     hf = m.high_frequency_ratio(t, tau, mp.hf_cutoff_hz, mp.welch_nperseg)
     dom = m.dominant_frequency(t, tau, mp.dominant_fmin_hz)
     sat = m.saturation_ratio(tau, TAU_MAX, mp.saturation_tol)
+    hp = m.highpass(t, tau, mp.hf_cutoff_hz, mp.highpass_order)
+    hp_rms = np.sqrt(np.mean(hp * hp, axis=0))
+    hp_tv = m.total_variation_rate(t, hp)
     worst_hf = _worst_joint(hf)
     return {
         "joint": {"tv_rate_Nm_s": _per_joint(tv), "rms_rate_Nm_s": _per_joint(rr), "hf_ratio": _per_joint(hf),
-                  "dominant_hz": _per_joint(dom), "saturation_ratio": _per_joint(sat)},
+                  "dominant_hz": _per_joint(dom), "saturation_ratio": _per_joint(sat),
+                  "hp_rms_Nm": _per_joint(hp_rms), "hp_tv_rate_Nm_s": _per_joint(hp_tv)},
         "all": {"tv_rate_Nm_s": float(np.sum(tv)), "tv_worst_joint": _worst_joint(tv),
                 "rms_rate_Nm_s": _nanmax(rr), "hf_ratio": _nanmax(hf), "hf_worst_joint": worst_hf,
                 "dominant_hz": (float(dom[JOINT_NAMES.index(worst_hf)]) if worst_hf else math.nan),
-                "saturation_ratio": _nanmax(sat)},
+                "saturation_ratio": _nanmax(sat), "hp_rms_Nm": _nanmax(hp_rms), "hp_rms_worst_joint":
+                _worst_joint(hp_rms), "hp_tv_rate_Nm_s": float(np.sum(hp_tv))},
     }
 
 
-def _energy_metrics(run: RunData) -> dict:
+@lru_cache(maxsize=4)
+def _gravity_model(plant: str):
+    from panda_bench_sim.core import PandaModel, load_preset
+
+    return PandaModel(load_preset(plant))
+
+
+def _gravity_torque(run: RunData) -> tuple[np.ndarray | None, str | None]:
+    """g(q) of every sample from the run's plant preset, or (None, why not)."""
+    plant = run.config.get("plant") if isinstance(run.config.get("plant"), dict) else {}
+    name = plant.get("name") or run.plant
+    try:
+        model = _gravity_model(str(name))
+    except Exception as exc:  # a preset of another machine: the other metrics still stand
+        return None, f"energy above gravity not computed: plant preset '{name}' not loadable here ({exc})"
+    return np.array([model.gravity(q) for q in run.q]), None
+
+
+def _energy_metrics(run: RunData, gravity: np.ndarray | None) -> dict:
     en = m.effort_energy(run.t, run.tau)
     wk = m.mechanical_work(run.t, run.tau, run.qd)
-    return {"joint": {"effort_energy_N2m2s": _per_joint(en), "work_J": _per_joint(wk)},
-            "all": {"effort_energy_N2m2s": float(np.sum(en)), "work_J": float(np.sum(wk))}}
+    gf = (m.effort_energy_about(run.t, run.tau, gravity) if gravity is not None
+          else np.full(N_JOINTS, np.nan))
+    return {"joint": {"effort_energy_N2m2s": _per_joint(en), "work_J": _per_joint(wk),
+                      "gravity_free_energy_N2m2s": _per_joint(gf)},
+            "all": {"effort_energy_N2m2s": float(np.sum(en)), "work_J": float(np.sum(wk)),
+                    "gravity_free_energy_N2m2s": float(np.sum(gf))}}
 
 
 def _tracking_metrics(run: RunData, ee: np.ndarray, ee_ref: np.ndarray) -> dict:
@@ -460,6 +528,8 @@ def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, floa
     rec_j = m.recovery_time(t, dev, t_off, mp.recovery_band_rad, timeout)
     rec = m.recovery_time_all(t, dev, t_off, mp.recovery_band_rad, timeout)
     diae = m.disturbance_iae(t, dev, d.t_on, t_end)
+    frac = {f"recovery_{round(100 * f)}_s": m.peak_recovery_time(t, dev, d.t_on, t_off, t_end, f)
+            for f in RECOVERY_FRACTIONS}
     mask = (t >= d.t_on) & (t <= t_end)
     sat = m.saturation_ratio(run.tau[mask], TAU_MAX, mp.saturation_tol) if mask.any() else np.full(N_JOINTS, np.nan)
     tv = (m.total_variation_rate(t[mask], run.tau[mask]) if mask.sum() > 1 else np.full(N_JOINTS, np.nan))
@@ -474,7 +544,7 @@ def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, floa
                   "tv_rate_Nm_s": _per_joint(tv)},
         "all": {"peak_deviation_rad": _nanmax(peak), "peak_joint": _worst_joint(peak), "recovery_time_s": rec,
                 "response_time_s": duration + rec if not math.isnan(rec) else math.nan,
-                "recovered": not math.isnan(rec), "iae_rad_s": float(np.sum(diae)),
+                "recovered": not math.isnan(rec), "iae_rad_s": float(np.sum(diae)), **frac,
                 "saturation_ratio": _nanmax(sat), "tv_rate_Nm_s": float(np.nansum(tv)) if np.isfinite(tv).any()
                 else math.nan},
         "ee": {"peak_deviation_m": ee_peak, "recovery_time_s": ee_rec, "recovered": not math.isnan(ee_rec)},
@@ -490,10 +560,13 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
     if last is not None and not math.isnan(last["all"]["time_to_reach_s"]):
         cycle = last["t_start"] + last["all"]["time_to_reach_s"] - float(run.t[0])
     rec = np.array([d["all"]["recovery_time_s"] for d in dist], dtype=float)
+    lag = [s["all"]["time_to_reach_after_reference_s"] for s in moves]
     resp = np.array([d["all"]["response_time_s"] for d in dist], dtype=float)
     return {
         "moves": len(moves), "moves_reached": reached,
         "time_to_reach_mean_s": _nanmean(ttr), "time_to_reach_max_s": _strict_max(ttr),
+        "time_to_reach_after_reference_mean_s": _nanmean(lag),
+        "time_to_reach_after_reference_max_s": _strict_max(lag),
         "ee_time_to_reach_mean_s": _nanmean([s["ee"]["time_to_reach_s"] for s in moves]),
         "rise_time_mean_s": _nanmean([s["all"]["rise_time_s"] for s in moves]),
         "settling_time_rel_mean_s": _nanmean([s["all"]["settling_time_rel_s"] for s in moves]),
@@ -510,6 +583,13 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
         "dominant_hz": jitter["all"]["dominant_hz"], "rms_rate_Nm_s": jitter["all"]["rms_rate_Nm_s"],
         "saturation_ratio": jitter["all"]["saturation_ratio"],
         "effort_energy_N2m2s": energy["all"]["effort_energy_N2m2s"], "work_J": energy["all"]["work_J"],
+        "gravity_free_energy_N2m2s": energy["all"]["gravity_free_energy_N2m2s"],
+        "hp_rms_Nm": jitter["all"]["hp_rms_Nm"], "hp_rms_worst_joint": jitter["all"]["hp_rms_worst_joint"],
+        "hp_tv_rate_Nm_s": jitter["all"]["hp_tv_rate_Nm_s"],
+        "deviation_iae_mean_rad_s": _nanmean([d["all"]["iae_rad_s"] for d in dist]),
+        "recovery_50_mean_s": _nanmean([d["all"]["recovery_50_s"] for d in dist]),
+        "recovery_90_mean_s": _nanmean([d["all"]["recovery_90_s"] for d in dist]),
+        "pushes_recovered_90": int(sum(math.isfinite(d["all"]["recovery_90_s"]) for d in dist)),
         "pushes": len(dist), "pushes_recovered": int(sum(d["all"]["recovered"] for d in dist)),
         "push_times_s": [d["t_on"] for d in dist],
         "recovery_time_mean_s": _nanmean(rec), "response_time_mean_s": _nanmean(resp),
@@ -533,7 +613,10 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
     targets = kin.positions_many(np.array([s.target for s in segments]).reshape(-1, N_JOINTS), link)
     segs = [_segment_metrics(run, s, ee, ee_ref, targets[k], params) for k, s in enumerate(segments)]
     jitter = _jitter_metrics(run, params)
-    energy = _energy_metrics(run)
+    gravity, note = _gravity_torque(run)
+    if note:
+        warn.append(note)
+    energy = _energy_metrics(run, gravity)
     tracking = _tracking_metrics(run, ee, ee_ref)
 
     if baseline is not None:
@@ -645,6 +728,12 @@ class SuiteAnalysis:
                                                   [x["recovery_time_mean_s"]]]),
                 "response_time_mean_s": _nanmean([v for x in s for v in x["response_times_s"]]),
                 "peak_deviation_max_rad": worst("peak_deviation_max_rad"),
+                "time_to_reach_after_reference_mean_s": mean("time_to_reach_after_reference_mean_s"),
+                "hp_rms_Nm": mean("hp_rms_Nm"), "hp_tv_rate_Nm_s": mean("hp_tv_rate_Nm_s"),
+                "gravity_free_energy_N2m2s": mean("gravity_free_energy_N2m2s"),
+                "deviation_iae_mean_rad_s": _nanmean([x["deviation_iae_mean_rad_s"] for x in s if x["pushes"]]),
+                "recovery_50_mean_s": _nanmean([x["recovery_50_mean_s"] for x in s if x["pushes"]]),
+                "recovery_90_mean_s": _nanmean([x["recovery_90_mean_s"] for x in s if x["pushes"]]),
             }
         return out
 

@@ -58,14 +58,19 @@ __all__ = [
     "total_variation_rate",
     "rms_rate",
     "high_frequency_ratio",
+    "highpass",
+    "highpass_rms",
+    "highpass_tv_rate",
     "dominant_frequency",
     "peak_deviation",
     "recovery_time",
     "recovery_time_all",
     "recovered",
+    "peak_recovery_time",
     "disturbance_iae",
     "saturation_ratio",
     "effort_energy",
+    "effort_energy_about",
     "mechanical_work",
     "period_jitter",
     "latency_stats",
@@ -95,7 +100,10 @@ class MetricParameters:
     steady_window_s : float
         Window at the end of a segment for the steady-state error, s (0.5).
     hf_cutoff_hz : float
-        Cutoff for :func:`high_frequency_ratio`, Hz (10.0).
+        Cutoff for :func:`high_frequency_ratio` and the high-pass jitter
+        (:func:`highpass_rms`, :func:`highpass_tv_rate`), Hz (10.0).
+    highpass_order : int
+        Order of the Butterworth high-pass of the jitter measures (4).
     welch_nperseg : int
         Welch segment length in samples (1024; clipped to the signal length).
     dominant_fmin_hz : float
@@ -113,6 +121,7 @@ class MetricParameters:
     ee_band_m: float = 0.001
     steady_window_s: float = 0.5
     hf_cutoff_hz: float = 10.0
+    highpass_order: int = 4
     welch_nperseg: int = 1024
     dominant_fmin_hz: float = 0.5
     recovery_band_rad: float = 0.01
@@ -729,6 +738,72 @@ def high_frequency_ratio(t, tau, cutoff_hz=10.0, nperseg=None):
     return _out(ratio, one_d)
 
 
+def highpass(t, tau, cutoff_hz=10.0, order=4):
+    """The signal above ``cutoff_hz``: zero-phase Butterworth high-pass.
+
+    :func:`scipy.signal.butter` (``order``, second-order sections) applied
+    forwards and backwards (:func:`scipy.signal.sosfiltfilt`, so the
+    effective magnitude response is the filter's squared), with
+    ``fs = 1 / median(diff(t))`` and an odd extension of ten cut-off periods at
+    both ends; the samples are treated as uniformly spaced.
+    Slow torque that follows the motion (gravity, inertia along a smooth
+    reference) is removed, chatter and ringing remain, so jitter measured on
+    it does not grow with the motion itself.
+
+    Returns
+    -------
+    ndarray, same shape as ``tau``
+        Filtered torque (unit of ``tau``); all NaN when there are too few
+        samples for the filter's padding or the cutoff is not below Nyquist.
+    """
+    t, x, one_d = _ts(t, tau, "tau")
+    cutoff_hz = _scalar(cutoff_hz, "cutoff_hz")
+    if not cutoff_hz > 0:
+        raise ValueError(f"cutoff_hz: must be > 0, got {cutoff_hz}")
+    order = int(order)
+    if order < 1:
+        raise ValueError(f"order: must be >= 1, got {order}")
+    fs = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else math.nan
+    sos = _sps.butter(order, cutoff_hz, btype="highpass", fs=fs, output="sos") if cutoff_hz < fs / 2 else None
+    min_pad = 3 * (2 * len(sos) + 1) if sos is not None else 0
+    if sos is None or t.size <= min_pad:
+        out = np.full_like(x, np.nan)
+    else:
+        # Odd extension of ten cut-off periods (or the whole signal) keeps the start/end transients of a
+        # signal that does not begin at rest out of the result.
+        padlen = max(min_pad, min(t.size - 1, int(round(10.0 * fs / cutoff_hz))))
+        out = _sps.sosfiltfilt(sos, x, axis=0, padlen=padlen)
+    return out[:, 0] if one_d else out
+
+
+def highpass_rms(t, tau, cutoff_hz=10.0, order=4):
+    """RMS of :func:`highpass` of the torque: jitter power above the cutoff, N·m.
+
+    ``sqrt(mean_k hp(τ)_k²)``.  A sinusoid of amplitude A well above the
+    cutoff gives ``A/√2``; one well below gives about 0.
+
+    Returns
+    -------
+    float or ndarray, shape (J,)
+        RMS in the unit of ``tau``; NaN when :func:`highpass` is undefined.
+    """
+    hp = np.asarray(highpass(t, tau, cutoff_hz, order))
+    hp2 = hp if hp.ndim == 2 else hp[:, None]
+    return _out(np.sqrt(np.mean(hp2 * hp2, axis=0)), hp.ndim == 1)
+
+
+def highpass_tv_rate(t, tau, cutoff_hz=10.0, order=4):
+    """:func:`total_variation_rate` of :func:`highpass` of the torque, N·m/s.
+
+    ``Σ|hp_{k+1} − hp_k| / (t[-1] − t[0])``.  A sinusoid A sin(2πft) above the
+    cutoff gives ``4 A f`` (four amplitudes per period); the motion's slow
+    torque contributes about nothing.
+    """
+    t_arr = _time(t)
+    hp = np.asarray(highpass(t_arr, tau, cutoff_hz, order))
+    return total_variation_rate(t_arr, hp)
+
+
 def dominant_frequency(t, tau, fmin=0.5, nperseg=None, nfft=None):
     """Frequency of the largest spectral peak above ``fmin``.
 
@@ -922,6 +997,38 @@ def recovered(t, e, t_off, band, timeout=None, all_joints=False):
     return ~np.isnan(r)
 
 
+def peak_recovery_time(t, e, t_on, t_off, t_end, fraction):
+    """Time from ``t_off`` until ``fraction`` of the peak deviation is recovered and stays so.
+
+    With ``D(t) = max_j |e_j(t)|`` (one deviation for all joints; a 1-D ``e``
+    is one joint) and ``P = max D`` over ``[t_on, t_end]``, the result is the
+    "band held until the end" time (module docstring) of ``D ≤ (1 − fraction)·P``
+    over ``[t_off, t_end]``, measured from ``t_off``.  The band scales with the
+    push's own effect, so the measure does not depend on where a fixed band
+    sits.  For ``D = P exp(−(t − t_off)/T)`` after ``t_off``: ``T ln 2`` for
+    fraction 0.5, ``T ln 10`` for 0.9.
+
+    Returns
+    -------
+    float
+        Time in s; 0 if already recovered at ``t_off``; NaN if not recovered
+        by ``t_end``, if the peak is 0, or if the window is empty.
+    """
+    t, e, _ = _ts(t, e, "e")
+    fraction = _scalar(fraction, "fraction")
+    if not 0 < fraction < 1:
+        raise ValueError(f"fraction: must be in (0, 1), got {fraction}")
+    t_on, t_off, t_end = (_scalar(v, n) for v, n in ((t_on, "t_on"), (t_off, "t_off"), (t_end, "t_end")))
+    d = np.max(np.abs(e), axis=1, keepdims=True)
+    in_window = (t >= t_on) & (t <= t_end)
+    if not in_window.any():
+        return math.nan
+    peak = float(np.max(d[in_window]))
+    if not peak > 0:
+        return math.nan
+    return _hold_time(t, d, np.array([(1.0 - fraction) * peak]), t_off, t_end)[0].item()
+
+
 def disturbance_iae(t, e, t_on, t_end):
     """IAE over the disturbance window, ``∫_{t_on}^{t_end} |e(t)| dt``.
 
@@ -998,6 +1105,21 @@ def effort_energy(t, tau):
     """
     t, tau, one_d = _ts(t, tau, "tau")
     return _out(np.trapezoid(tau * tau, t, axis=0), one_d)
+
+
+def effort_energy_about(t, tau, tau_ref):
+    """``∫(τ − τ_ref)² dt`` per joint, N²·m²·s (trapezoid rule).
+
+    With ``tau_ref = g(q)``, the gravity torque of the measured pose, this is
+    the effort spent beyond holding the arm up, so gravity does not dominate
+    the comparison (:func:`effort_energy` is the plain ``∫τ² dt``).
+    """
+    t, tau, one_d = _ts(t, tau, "tau")
+    _, ref, _ = _ts(t, tau_ref, "tau_ref")
+    if ref.shape != tau.shape:
+        raise ValueError(f"tau_ref: shape {ref.shape} does not match tau {tau.shape}")
+    d = tau - ref
+    return _out(np.trapezoid(d * d, t, axis=0), one_d)
 
 
 def mechanical_work(t, tau, qd):

@@ -33,8 +33,8 @@ from .bag import BagError, load_results
 from .figures import write_figures
 from .study_stats import comparison_tables, description_tables, figure_runs, study_stats
 from .tables import (PAPER_TABLE, Table, _jsonable, _label, comparison_table, controller_tables, fmt, gain_sets_table,
-                     jitter_table, paper_comparison, paper_tables, push_table, runs_table, segment_table,
-                     summary_sentences, write_machine_readable)
+                     jitter_table, paper_comparison, paper_tables, push_table, runs_table, schedule_table,
+                     segment_table, summary_sentences, write_machine_readable)
 
 __all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures", "paper_comparison"]
 
@@ -288,6 +288,13 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
 
     doc.h(2, "4. Comparison across controllers")
     if suite.runs:
+        doc.p("Both schedules side by side: on the smooth quintic schedule the time to reach is measured from "
+              "the move's end (the lag behind the reference), on the paper's step schedule from the goal switch; "
+              "jitter on the high-passed torque and energy above gravity, so the motion itself does not dominate; "
+              "robustness by peak deviation, deviation IAE and the time to recover 50 %/90 % of the peak, which do "
+              "not depend on where a fixed band sits. The open-loop effort feedforward is the NEGATIVE CONTROL: "
+              "it shows what feedback buys and is never 'the effort controller'.")
+        doc.table(schedule_table(suite))
         doc.table(comparison_table(suite))
         if figs.get("comparison"):
             doc.fig(_figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
@@ -358,13 +365,15 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
                                          f"undisturbed motion ({ra.baseline_name})"))
 
     doc.h(2, "7. Our results beside the paper")
-    doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Verdicts are computed from the numbers above "
-          "(completed runs only); 'why' names what differs between their setup and ours.")
+    doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Each verdict — reproduced, partly, not "
+          "reproduced or not testable here — is computed from the numbers above (completed runs only) and "
+          "carries the number it rests on; 'why' names what differs between their setup and ours (band, push "
+          "length, schedule).")
     if st.repeated:
         doc.p(f"With repeated runs each comparative claim is judged on its {st.settings.confidence:.0%} interval: "
               "paired differences between two controllers on the same task, scenario and seed (pooled over all "
-              "of them), Wilson intervals for rates, bootstrap intervals for the response times. 'agrees' only "
-              "where the interval excludes the other answer, 'disagrees' where it excludes the claim, "
+              "of them), Wilson intervals for rates, bootstrap intervals for the response times. 'reproduced' only "
+              "where the interval excludes the other answer, 'not reproduced' where it excludes the claim, "
               "'inconclusive' where it contains both.")
     else:
         doc.p("The runs are single samples (one seed each): the verdicts compare single numbers, without "

@@ -309,7 +309,9 @@ def judge(row: list[str], evidence: dict[str, Evidence], claim: str) -> list[str
     e = evidence.get(claim)
     if e is None:
         return row
-    return [row[0], f"{row[1]} — intervals: {e.text}", f"{e.verdict} (on the intervals)", row[3]]
+    word = {"agrees": "reproduced", "disagrees": "not reproduced", "cannot compare": "not testable here"}.get(
+        e.verdict, e.verdict)  # the report's vocabulary (issue 11); "partly" and "inconclusive" stay
+    return [row[0], f"{row[1]} — intervals: {e.text}", f"{word} (on the intervals)", row[3]]
 
 
 # ---------------------------------------------------------------------------------- report tables

@@ -19,7 +19,7 @@ import numpy as np
 
 from panda_bench_sim.panda import JOINT_NAMES
 
-from .analysis import PAPER_LABELS, UNITS, RunAnalysis, SuiteAnalysis
+from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, UNITS, RunAnalysis, SuiteAnalysis
 
 # REFERENCE.md §1, Tables 1 and 2 of Zhang & Liu 2021.
 PAPER_TABLE = {
@@ -223,6 +223,67 @@ def gain_sets_table(suite: SuiteAnalysis) -> Table | None:
                  "hand-tuned (shipped) vs tuned gains: means over each gain set's completed runs")
 
 
+def _schedule(ra: RunAnalysis) -> str:
+    """'pushes' for a run with disturbances, else its reference's schedule: 'step' (positions only) or 'quintic'."""
+    if ra.metrics["disturbances"]:
+        return "pushes"
+    return "step" if ra.run.reference.interpolation == "linear" else "quintic"
+
+
+def _agg(ras: list[RunAnalysis], key: str, how=np.nanmean) -> float:
+    v = [ra.metrics["summary"][key] for ra in ras]
+    v = [float(x) for x in v if isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)]
+    return float(how(v)) if v else math.nan
+
+
+def _reached(ras: list[RunAnalysis]) -> str:
+    if not ras:
+        return "—"
+    return f"{sum(ra.metrics['summary']['moves_reached'] for ra in ras)}/{sum(ra.metrics['summary']['moves'] for ra in ras)}"
+
+
+def schedule_comparison(suite: SuiteAnalysis) -> dict[str, dict[str, list[RunAnalysis]]]:
+    """Completed runs per controller and schedule ('quintic', 'step', 'pushes')."""
+    out: dict[str, dict[str, list[RunAnalysis]]] = {}
+    for ctrl, ras in suite.by_controller(completed_only=True).items():
+        groups: dict[str, list[RunAnalysis]] = {"quintic": [], "step": [], "pushes": []}
+        for ra in ras:
+            groups[_schedule(ra)].append(ra)
+        out[ctrl] = groups
+    return out
+
+
+def schedule_table(suite: SuiteAnalysis) -> Table:
+    """Every controller on both schedules and under pushes, with the measures that measure the controller."""
+    rows = []
+    for ctrl, g in schedule_comparison(suite).items():
+        q, st, pu = g["quintic"], g["step"], g["pushes"]
+        pushes = sum(ra.metrics["summary"]["pushes"] for ra in pu)
+        rec = sum(ra.metrics["summary"]["pushes_recovered"] for ra in pu)
+        name = f"{_label(ctrl)} ({ctrl})" + (" — NEGATIVE CONTROL" if ctrl in NEGATIVE_CONTROLS else "")
+        rows.append([
+            name,
+            _reached(q), fmt(_agg(q, "time_to_reach_after_reference_mean_s")), fmt(_agg(q, "hp_rms_Nm")),
+            fmt(_agg(q, "tv_rate_Nm_s")), fmt(_agg(q, "gravity_free_energy_N2m2s")),
+            _reached(st), fmt(_agg(st, "time_to_reach_mean_s")), fmt(_agg(st, "hp_rms_Nm")),
+            fmt(_agg(st, "tv_rate_Nm_s")), fmt(_agg(st, "gravity_free_energy_N2m2s")),
+            f"{rec}/{pushes}" if pushes else "—", fmt(_agg(pu, "peak_deviation_max_rad", np.nanmax)),
+            fmt(_agg(pu, "deviation_iae_mean_rad_s")), fmt(_agg(pu, "recovery_50_mean_s")),
+            fmt(_agg(pu, "recovery_90_mean_s")),
+        ])
+    return Table(["controller",
+                  "quintic: moves reached", "quintic: lag after the move end (s)", "quintic: HP jitter RMS (N·m)",
+                  "quintic: TV (N·m/s)", "quintic: ∫(τ−g)² (N²m²s)",
+                  "step: moves reached", "step: time to reach from the switch (s)", "step: HP jitter RMS (N·m)",
+                  "step: TV (N·m/s)", "step: ∫(τ−g)² (N²m²s)",
+                  "pushes recovered (band)", "peak deviation max (rad)", "deviation IAE (rad·s)",
+                  "50 % recovered after (s)", "90 % recovered after (s)"], rows,
+                 "every controller on the smooth (quintic) and the paper's step schedule, and under the pushes; "
+                 "means over completed runs (peak: worst). Lag = time to reach measured from the reference's "
+                 "arrival; HP jitter = RMS of the torque above the high-pass cut-off; 50 %/90 % = time after the "
+                 "push until the deviation is back to 50 %/10 % of its peak")
+
+
 def paper_rows(suite: SuiteAnalysis, group) -> list[list[str]]:
     rows = []
     by = suite.by_controller(completed_only=True)
@@ -308,19 +369,31 @@ def _mean(suite, ctrl, key) -> float:
     return float(np.mean(v)) if v else math.nan
 
 
-def paper_comparison(suite: SuiteAnalysis) -> Table:
-    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs): verdict and why.
+VERDICTS = ("reproduced", "partly", "not reproduced", "not testable here")
 
-    With repeated runs (several seeds) a comparative claim's verdict comes from its confidence interval
-    (:func:`.study_stats.claim_evidence`): "agrees" only where the interval excludes the other answer.
+
+def _verdict(hits: int, n: int) -> str:
+    """reproduced when every check holds, partly when some do, not reproduced when none; no check: not testable."""
+    if n == 0:
+        return "not testable here"
+    return "reproduced" if hits == n else "partly" if hits else "not reproduced"
+
+
+def paper_comparison(suite: SuiteAnalysis) -> Table:
+    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs).
+
+    Verdict: "reproduced", "partly", "not reproduced" or "not testable here", always with the number it
+    rests on; "why" says where the difference comes from our setup (band, push length, schedule). With
+    repeated runs (several seeds) a comparative claim's verdict comes from its confidence interval
+    (:func:`.study_stats.claim_evidence`): "reproduced" only where the interval excludes the other answer.
     """
     from .study_stats import claim_evidence, judge
 
     evidence = claim_evidence(suite)
     groups = suite.by_controller(completed_only=True)
+    sched = schedule_comparison(suite)
     present = set(groups)
     plants = sorted({ra.run.plant for ra in suite.runs})
-    profiles = sorted({ra.run.reference.interpolation for ra in suite.runs})
     plant_note = (f"plant preset {', '.join(plants)}"
                   + (" (Gaz et al. 2019 identified dynamics with friction, not the paper's Gazebo model)"
                      if "gaz2019" in plants else "")
@@ -328,99 +401,127 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                      if "gazebo_reference" in plants else ""))
     effort_note = ("effort here is the applied torque at the full 1 kHz rate; the paper's ROS 1 Gazebo "
                    "joint_states effort was the commanded torque, often at 50 Hz, which hides chattering")
+    band = suite.params.metrics.abs_band_rad
+    cutoff = suite.params.metrics.hf_cutoff_hz
     rows = []
 
     def missing(ctrls):
         gone = [c for c in ctrls if c not in present]
         return f"not in these results: {', '.join(_label(c) for c in gone)}" if gone else ""
 
+    def step_or_all(ctrl):
+        """The step-schedule runs (the paper's goal switching) when there are any, else every run."""
+        g = sched.get(ctrl, {})
+        return (g.get("step") or [], "step") if g.get("step") else (groups.get(ctrl, []), "all")
+
+    def mean_of(ras, key):
+        return _agg(ras, key)
+
     # 1. accuracy
-    reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in ras),
-                   sum(int(ra.metrics["summary"]["moves"]) for ra in ras)) for c, ras in groups.items()}
+    paper5 = [c for c in BASIC + ADVANCED if c in present]
+    reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in groups[c]),
+                   sum(int(ra.metrics["summary"]["moves"]) for ra in groups[c])) for c in paper5}
     ours = "; ".join(f"{_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
-    ok = bool(reached) and all(a == b for a, b in reached.values())
-    rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band: {ours}",
-                 "agrees" if ok else "partly: " + ", ".join(_label(c) for c, (a, b) in reached.items() if a < b)
-                 + " miss some poses",
-                 f"'reached' = every joint within {suite.params.metrics.abs_band_rad} rad of the target until the "
-                 "segment ends — a stricter, measured criterion than the paper's visual check; " + plant_note])
+    extra = [c for c in present if c not in paper5]
+    if extra:
+        ours += " (beyond the paper: " + "; ".join(f"{_label(c)} {_reached(groups[c])}" for c in groups
+                                                   if c in extra) + ")"
+    hits = sum(a == b and b > 0 for a, b in reached.values())
+    rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band, every task: "
+                 f"{ours}", _verdict(hits, len(reached)) + f" ({hits}/{len(reached)} reach every pose)",
+                 f"'reached' = every joint within {band} rad of the target until the segment ends — a stricter, "
+                 "measured criterion than the paper's visual check; the effort controller is the inverse-dynamics "
+                 "feedforward plus a joint PD, as the paper's setup fed its JointEffortController; the open-loop "
+                 "feedforward alone is the negative control and is not counted; " + plant_note])
     rows[-1] = judge(rows[-1], evidence, "accuracy")
 
-    # 2. basic controllers take the same time to reach
-    ttr = {c: _mean(suite, c, "time_to_reach_mean_s") for c in BASIC if c in present}
-    miss = missing(BASIC)
-    if len([v for v in ttr.values() if math.isfinite(v)]) >= 2:
-        vals = [v for v in ttr.values() if math.isfinite(v)]
+    # 2. basic controllers take the same time to reach (on the goal switching: it measures the controller)
+    ttr, used = {}, set()
+    for c in BASIC:
+        if c in present:
+            ras, which = step_or_all(c)
+            used.add(which)
+            ttr[c] = mean_of(ras, "time_to_reach_mean_s")
+    vals = [v for v in ttr.values() if math.isfinite(v)]
+    if len(vals) >= 2:
         spread = max(vals) - min(vals)
         same = spread <= max(0.2 * float(np.mean(vals)), 0.1)
         never = [_label(c) for c, v in ttr.items() if not math.isfinite(v)]
-        verdict = ("agrees" if same and not never else "partly" if same else "disagrees")
+        verdict = ("reproduced" if same and not never else "partly" if same else "not reproduced")
+        verdict += f" (spread {fmt(spread)} s)"
         ours = ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
         if never:
             ours += f"; {', '.join(never)} reached no pose within the band"
     else:
-        verdict, ours = "cannot compare", ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
-    if miss:
-        ours += f"; {miss}"
-    rows.append(["The three basic controllers take the same time to reach the poses", f"mean time to reach: {ours}",
-                 verdict, f"reference profile(s): {', '.join(profiles)} — with a smooth (quintic) reference the time "
-                 "to reach is set by the move time for any controller that tracks it, with steps it is each loop's "
-                 "bandwidth; same = spread ≤ 20 % of the mean (or 0.1 s)"])
+        verdict, ours = "not testable here", ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
+    if missing(BASIC):
+        ours += f"; {missing(BASIC)}"
+    rows.append(["The three basic controllers take the same time to reach the poses",
+                 f"mean time to reach ({'step schedule, from the goal switch' if used == {'step'} else 'all runs'}): "
+                 f"{ours}", verdict,
+                 "measured on the paper's goal switching (pick_and_place_step) where present: there it is each "
+                 "loop's bandwidth; on the smooth quintic schedule the move time sets it for any controller that "
+                 "tracks (see the lag after the move end in section 4); same = spread ≤ 20 % of the mean (or 0.1 s)"])
     rows[-1] = judge(rows[-1], evidence, "basic_same_time")
 
-    # 3. jitter of the basic controllers
+    # 3. jitter of the basic controllers, measured on the high-passed torque (does not grow with the motion)
+    hp = {c: _mean(suite, c, "hp_rms_Nm") for c in BASIC if c in present}
     tv = {c: _mean(suite, c, "tv_rate_Nm_s") for c in BASIC if c in present}
-    if len(tv) >= 2 and all(math.isfinite(v) for v in tv.values()):
-        order = sorted(tv, key=tv.get, reverse=True)
-        parts = []
-        if "joint_position_controller" in tv:
-            parts.append("position worst" + (" ✓" if order[0] == "joint_position_controller" else " ✗"))
-        if "joint_effort_controller" in tv:
-            parts.append("effort smoothest" + (" ✓" if order[-1] == "joint_effort_controller" else " ✗"))
-        all_joints = _all_joints_higher(suite, "joint_position_controller", "joint_effort_controller")
+    if len(hp) >= 2 and all(math.isfinite(v) for v in hp.values()):
+        order = sorted(hp, key=hp.get, reverse=True)
+        checks = []
+        if "joint_position_controller" in hp:
+            checks.append(("position worst", order[0] == "joint_position_controller"))
+        if "joint_effort_controller" in hp:
+            checks.append(("effort smoothest", order[-1] == "joint_effort_controller"))
+        all_joints = _all_joints_higher(suite, "joint_position_controller", "joint_effort_controller", "hp_rms_Nm")
         if all_joints is not None:
-            parts.append("position above effort on every joint" + (" ✓" if all_joints else " ✗"))
-        good = all("✓" in p for p in parts)
-        verdict = "agrees" if good else ("partly" if any("✓" in p for p in parts) else "disagrees")
-        ours = ("torque total variation: " + ", ".join(f"{_label(c)} {fmt(tv[c])} N·m/s" for c in order)
-                + "; HF ratio: " + ", ".join(f"{_label(c)} {fmt(_mean(suite, c, 'hf_ratio'))}" for c in order)
-                + " — " + "; ".join(parts))
+            checks.append(("position above effort on every joint", all_joints))
+        verdict = _verdict(sum(ok for _, ok in checks), len(checks))
+        verdict += " (" + "; ".join(f"{name} {'✓' if ok else '✗'}" for name, ok in checks) + ")"
+        ours = (f"high-pass (> {fmt(cutoff)} Hz) torque RMS: " + ", ".join(f"{_label(c)} {fmt(hp[c])} N·m"
+                                                                          for c in order)
+                + "; total variation: " + ", ".join(f"{_label(c)} {fmt(tv[c])} N·m/s" for c in order))
     else:
-        verdict, ours = "cannot compare", missing(BASIC) or "—"
+        verdict, ours = "not testable here", missing(BASIC) or "—"
     rows.append(["Position and velocity PID jitter visibly in effort (position worst, all joints, whole task); "
                  "the effort controller shows none", ours, verdict,
-                 effort_note + "; the effort controller is the open-loop inverse dynamics of a smooth reference, so "
-                 "its torque is smooth by construction; our plant has no sensor noise, so PID chatter can only come "
-                 "from the loop itself (derivative kicks, saturation), gains from config/controllers"])
+                 effort_note + "; jitter is ranked by the RMS of the high-passed torque, which the motion's own "
+                 "slow torque does not inflate (total variation beside it); our plant has no sensor noise, so "
+                 "chatter can only come from the loop itself (derivative kicks on steps, saturation)"])
     rows[-1] = judge(rows[-1], evidence, "basic_jitter")
 
     # 4. MRAC faster than AIC
-    a_t, m_t = _mean(suite, "aic", "time_to_reach_mean_s"), _mean(suite, "mrac", "time_to_reach_mean_s")
-    a_c, m_c = _mean(suite, "aic", "cycle_time_s"), _mean(suite, "mrac", "cycle_time_s")
+    a_r, a_w = step_or_all("aic")
+    m_r, m_w = step_or_all("mrac")
+    a_t, m_t = mean_of(a_r, "time_to_reach_mean_s"), mean_of(m_r, "time_to_reach_mean_s")
     if math.isfinite(a_t) and math.isfinite(m_t):
-        verdict = "agrees" if m_t < a_t else "disagrees"
-        ours = f"mean time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s; cycle time MRAC {fmt(m_c)} s, AIC {fmt(a_c)} s"
+        verdict = ("reproduced" if m_t < a_t else "not reproduced") + f" (MRAC {fmt(m_t)} s vs AIC {fmt(a_t)} s)"
+        ours = (f"mean time to reach ({'step schedule' if a_w == m_w == 'step' else 'all runs'}): MRAC {fmt(m_t)} s, "
+                f"AIC {fmt(a_t)} s")
     else:
-        verdict = "cannot compare"
+        verdict = "not testable here"
         ours = missing(ADVANCED) or f"time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s (not reached)"
     rows.append(["MRAC completes the cycle faster than AIC (about 20 s vs 30 s)", ours, verdict,
                  "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, REFERENCE §8), which "
-                 "alone gives 30 s vs 20 s; here every controller gets the same schedule, so the cycle time is fixed "
-                 "by the task and the time to reach each pose is the fair comparison"])
+                 "alone gives 30 s vs 20 s, so the cycle time itself is not testable here (every controller gets "
+                 "the same schedule); the time to reach each pose is the fair comparison"])
     rows[-1] = judge(rows[-1], evidence, "mrac_faster")
 
     # 5. MRAC jitters more than AIC, joint 2 worst
-    a_tv, m_tv = _mean(suite, "aic", "tv_rate_Nm_s"), _mean(suite, "mrac", "tv_rate_Nm_s")
-    worst = sorted({ra.metrics["summary"]["tv_worst_joint"] for ra in groups.get("mrac", [])
-                    if ra.metrics["summary"]["tv_worst_joint"]})
-    if math.isfinite(a_tv) and math.isfinite(m_tv):
-        more = m_tv > a_tv
+    a_hp, m_hp = _mean(suite, "aic", "hp_rms_Nm"), _mean(suite, "mrac", "hp_rms_Nm")
+    worst = sorted({ra.metrics["summary"]["hp_rms_worst_joint"] for ra in groups.get("mrac", [])
+                    if ra.metrics["summary"].get("hp_rms_worst_joint")})
+    if math.isfinite(a_hp) and math.isfinite(m_hp):
+        more = m_hp > a_hp
         j2 = worst == ["panda_joint2"]
-        verdict = "agrees" if more and j2 else ("partly" if more or j2 else "disagrees")
-        ours = (f"torque total variation MRAC {fmt(m_tv)} N·m/s vs AIC {fmt(a_tv)} N·m/s; MRAC's worst joint "
-                f"{', '.join(_short(w) for w in worst) or '—'}")
+        verdict = ("reproduced" if more and j2 else "partly" if more or j2 else "not reproduced")
+        verdict += f" (MRAC {fmt(m_hp)} vs AIC {fmt(a_hp)} N·m; worst {', '.join(_short(w) for w in worst) or '—'})"
+        ours = (f"high-pass torque RMS MRAC {fmt(m_hp)} N·m vs AIC {fmt(a_hp)} N·m (total variation MRAC "
+                f"{fmt(_mean(suite, 'mrac', 'tv_rate_Nm_s'))} vs AIC {fmt(_mean(suite, 'aic', 'tv_rate_Nm_s'))} "
+                f"N·m/s); MRAC's worst joint {', '.join(_short(w) for w in worst) or '—'}")
     else:
-        verdict, ours = "cannot compare", missing(ADVANCED) or "—"
+        verdict, ours = "not testable here", missing(ADVANCED) or "—"
     rows.append(["MRAC jitters much more than AIC (joint 2 worst)", ours, verdict,
                  effort_note + "; MRAC's adaptive gains grow with the running error sums (reference code's quirks "
                  "kept, REFERENCE §7), gains as in the reference code unless config/controllers says otherwise"])
@@ -435,11 +536,11 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     a_w, m_w = push_mean("aic", "tv_rate_Nm_s"), push_mean("mrac", "tv_rate_Nm_s")
     a_p, m_p = push_mean("aic", "peak_deviation_m", "ee"), push_mean("mrac", "peak_deviation_m", "ee")
     if math.isfinite(a_w) and math.isfinite(m_w):
-        verdict = "agrees" if a_w < m_w else "disagrees"
+        verdict = ("reproduced" if a_w < m_w else "not reproduced") + f" (AIC {fmt(a_w)} vs MRAC {fmt(m_w)} N·m/s)"
         ours = (f"torque total variation during the pushes: AIC {fmt(a_w)} N·m/s, MRAC {fmt(m_w)} N·m/s; "
                 f"EE peak deviation AIC {fmt(a_p, scale=1e3)} mm, MRAC {fmt(m_p, scale=1e3)} mm")
     else:
-        verdict = "cannot compare"
+        verdict = "not testable here"
         ours = missing(ADVANCED) or "no pushes recorded for AIC and MRAC"
     rows.append(["AIC reacts more smoothly to the force than MRAC", ours, verdict,
                  "'smoothly' measured as the torque's total variation in the push window; the push is the task's "
@@ -451,28 +552,31 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     for c, (_, paper) in PAPER_TABLE.items():
         if c not in present:
             continue
-        ours_c = _mean(suite, c, "response_time_mean_s")
-        if not math.isfinite(ours_c):
-            parts.append(f"{_label(c)} — (paper {paper})")
-            n += 1
-            continue
         n += 1
-        ratio = ours_c / paper
-        agree += 0.5 <= ratio <= 2.0
-        parts.append(f"{_label(c)} {fmt(ours_c, 2)} s (paper {paper} s)")
-    verdict = ("cannot compare" if n == 0 else "agrees" if agree == n else "partly" if agree else "disagrees")
+        ours_c = _mean(suite, c, "response_time_mean_s")
+        r90 = _mean(suite, c, "recovery_90_mean_s")
+        if not math.isfinite(ours_c):
+            parts.append(f"{_label(c)} — (paper {paper} s; 90 % of the peak recovered after {fmt(r90, 2)} s)")
+            continue
+        agree += 0.5 <= ours_c / paper <= 2.0
+        parts.append(f"{_label(c)} {fmt(ours_c, 2)} s (paper {paper} s; 90 % of the peak after {fmt(r90, 2)} s)")
+    verdict = _verdict(agree, n) + (f" ({agree}/{n} within a factor 2)" if n else "")
     against_ref = sorted({_label(c) for c, ras in groups.items() for ra in ras
                           if ra.metrics["disturbances"] and ra.baseline_name == "reference"})
     baseline_note = (f"; {', '.join(against_ref)}: no undisturbed run of the same reference in these results, so "
                      "the deviation is measured from the reference and the controller's own tracking lag counts "
                      "as deviation (run the same task without pushes, e.g. pick_and_place, to separate them)"
                      if against_ref else "")
+    push_s = sorted({round(d["duration_s"], 3) for ras in groups.values() for ra in ras
+                     for d in ra.metrics["disturbances"]})
     rows.append(["Response times after the force: effort 0.3, position 0.1, velocity 0.2, AIC 0.3, MRAC 0.1 s",
-                 "; ".join(parts) or "no pushes", verdict + (f" ({agree}/{n} within a factor 2)" if n else ""),
-                 "response = push duration + time until every joint is back within "
-                 f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion and stays; the paper read "
-                 "the time off plots of an instantaneous force of unknown size, so only the order of magnitude and "
-                 "the ranking are comparable; " + plant_note + baseline_note])
+                 "; ".join(parts) or "no pushes", verdict,
+                 f"our setup differs: response = push duration ({', '.join(fmt(v) for v in push_s) or '—'} s here, "
+                 "against the paper's instantaneous force of unknown size) + time until every joint is back within "
+                 f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion (a fixed band: a small push "
+                 "may never leave it, a large one takes longer for the same dynamics); the 90 %-of-peak recovery "
+                 "does not depend on the band; the paper read its times off plots, so only the order of magnitude "
+                 "and the ranking are comparable; " + plant_note + baseline_note])
     rows[-1] = judge(rows[-1], evidence, "response_times")
 
     # 8. force timing
@@ -481,7 +585,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     rows.append(["Forces at different times per controller (3 and 5 s, 3.7 and 5.7 s, ... 6.4 s)",
                  "push onsets in our runs: " + ("; ".join(" and ".join(fmt(t, 3) for t in ts) for ts in times)
                                                 or "none"),
-                 "differs by design" if times else "cannot compare",
+                 "not testable here (differs by design)",
                  "the task schedules the pushes (same links, times and forces for every controller), at the middle "
                  "of a move against its direction, so the response times are comparable across controllers"])
 
@@ -491,21 +595,21 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  "payload, more tasks",
                  "gains recorded with every run (metrics.json, controller_params)" + (f" for {', '.join(gains)}"
                                                                                       if gains else ""),
-                 "not a measurement",
+                 "not testable here (not a measurement)",
                  "our gains come from config/controllers, whose comments say which values are published (Franka's "
                  "PD gains, the AIC/MRAC reference code's) and which were tuned by hand here, with the check that "
                  "tuned them (tools/tune_check.py); the payload preset and further tasks run with the same analysis"])
     return Table(["paper (Zhang & Liu 2021)", "ours", "verdict", "why"], rows)
 
 
-def _all_joints_higher(suite: SuiteAnalysis, a: str, b: str) -> bool | None:
+def _all_joints_higher(suite: SuiteAnalysis, a: str, b: str, key: str = "tv_rate_Nm_s") -> bool | None:
     groups = suite.by_controller(completed_only=True)
     ra_a = groups.get(a, [])
     ra_b = groups.get(b, [])
     if not ra_a or not ra_b:
         return None
-    tv_a = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_a], axis=0)
-    tv_b = np.nanmean([[r.metrics["jitter"]["joint"]["tv_rate_Nm_s"][n] for n in JOINT_NAMES] for r in ra_b], axis=0)
+    tv_a = np.nanmean([[r.metrics["jitter"]["joint"][key][n] for n in JOINT_NAMES] for r in ra_a], axis=0)
+    tv_b = np.nanmean([[r.metrics["jitter"]["joint"][key][n] for n in JOINT_NAMES] for r in ra_b], axis=0)
     return bool(np.all(tv_a > tv_b))
 
 

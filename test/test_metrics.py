@@ -449,9 +449,76 @@ def test_metric_parameters():
     d = p.as_dict()
     assert d == {
         "abs_band_rad": 0.01, "rel_band": 0.02, "ee_band_m": 0.001,
-        "steady_window_s": 0.5, "hf_cutoff_hz": 10.0, "welch_nperseg": 1024,
+        "steady_window_s": 0.5, "hf_cutoff_hz": 10.0, "highpass_order": 4, "welch_nperseg": 1024,
         "dominant_fmin_hz": 0.5, "recovery_band_rad": 0.01,
         "recovery_timeout_s": 3.0, "saturation_tol": 1e-9,
     }
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.rel_band = 0.05
+
+
+# ---------------------------------------------------------------------------
+# Metrics that measure the controller (issue 11)
+# ---------------------------------------------------------------------------
+
+
+def test_time_to_reach_measured_from_the_reference_arrival():
+    # A quintic move ends at T_END; the error then decays as A exp(-(t - T_END)/TAU): the lag behind the
+    # reference is TAU ln(A / band), whatever the move time before it.
+    t_end, a, tau, band = 2.0, 0.2, 0.15, 0.01
+    t = grid(5.0, dt=1e-3)
+    e = np.where(t < t_end, a, a * np.exp(-(t - t_end) / tau))
+    lag = m.time_to_reach_all(t, e[:, None], band, t_end)
+    assert lag == pytest.approx(tau * math.log(a / band), abs=1e-3)
+    assert m.time_to_reach_all(t, e[:, None], band, 0.0) == pytest.approx(t_end + lag, abs=1e-3)
+    # within the band before the reference arrives: no lag (0), not a negative time
+    assert m.time_to_reach_all(t, np.full((t.size, 1), 0.001), band, t_end) == 0.0
+
+
+def test_highpass_jitter_ignores_the_slow_torque_of_the_motion():
+    t = grid(4.0, dt=1e-3)
+    slow = 30.0 * np.sin(2 * np.pi * 0.25 * t) + 10.0  # gravity and inertia along the motion
+    chatter = 0.5 * np.sin(2 * np.pi * 80.0 * t)
+    tau = np.column_stack([slow, slow + chatter])
+    rms = m.highpass_rms(t, tau, 10.0)
+    assert rms[0] == pytest.approx(0.0, abs=1e-3)              # the motion alone: no jitter
+    assert rms[1] == pytest.approx(0.5 / math.sqrt(2), rel=0.01)  # A/sqrt(2) of the chatter
+    tv = m.highpass_tv_rate(t, tau, 10.0)
+    assert tv[1] == pytest.approx(4 * 0.5 * 80.0, rel=0.02)     # four amplitudes per period
+    assert tv[0] < 0.01 * tv[1]
+    # the plain total variation grows with the motion: 4 * 30 * 0.25 = 30 N·m/s of pure motion
+    assert m.total_variation_rate(t, slow) == pytest.approx(30.0, rel=0.01)
+    assert math.isnan(m.highpass_rms(t[:10], tau[:10, 0], 10.0))  # too short for the filter
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        m.highpass(t, tau, 0.0)
+
+
+def test_energy_above_gravity():
+    t = grid(2.0, dt=1e-3)
+    g = 20.0 * np.cos(t)[:, None] * np.ones((1, 2))
+    tau = g + np.array([0.0, 3.0])
+    np.testing.assert_allclose(m.effort_energy_about(t, tau, g), [0.0, 9.0 * 2.0], atol=1e-9)
+    with pytest.raises(ValueError, match="tau_ref"):
+        m.effort_energy_about(t, tau, g[:, :1])
+
+
+def test_recovery_of_a_fraction_of_the_peak():
+    # Deviation rises linearly during the push [1, 1.1], then decays as P exp(-(t - 1.1)/T): 50 % is
+    # recovered after T ln 2, 90 % after T ln 10, wherever a fixed band would sit.
+    t = grid(4.0, dt=1e-3)
+    p, T, t_on, t_off = 0.05, 0.2, 1.0, 1.1
+    d = np.where(t < t_on, 0.0, np.where(t < t_off, p * (t - t_on) / (t_off - t_on),
+                                         p * np.exp(-(t - t_off) / T)))
+    dev = np.column_stack([d, -0.5 * d])  # the all-joints deviation is the largest |d_j|
+    assert m.peak_recovery_time(t, dev, t_on, t_off, 4.0, 0.5) == pytest.approx(T * math.log(2), abs=2e-3)
+    assert m.peak_recovery_time(t, dev, t_on, t_off, 4.0, 0.9) == pytest.approx(T * math.log(10), abs=2e-3)
+    # scale-free: ten times the push, the same times
+    assert m.peak_recovery_time(t, 10 * dev, t_on, t_off, 4.0, 0.9) == pytest.approx(T * math.log(10), abs=2e-3)
+    assert math.isnan(m.peak_recovery_time(t, dev, t_on, t_off, 1.3, 0.9))  # window ends first
+    assert math.isnan(m.peak_recovery_time(t, 0 * dev, t_on, t_off, 4.0, 0.5))  # no deviation, no peak
+    with pytest.raises(ValueError, match="fraction"):
+        m.peak_recovery_time(t, dev, t_on, t_off, 4.0, 1.0)
+    # peak deviation and deviation IAE of the same push: P, and P (t_off - t_on)/2 + P T (1 - e^-(2.9/T))
+    assert m.peak_deviation(t, dev, t_on, 4.0)[0] == pytest.approx(p, rel=1e-3)
+    iae = p * (t_off - t_on) / 2 + p * T * (1 - math.exp(-(4.0 - t_off) / T))
+    assert m.disturbance_iae(t, dev, t_on, 4.0)[0] == pytest.approx(iae, rel=1e-3)

@@ -307,7 +307,7 @@ def test_machine_readable_outputs(report):
         rows = list(csv.DictReader(f))
     keys = {(r["run"], r["scope"], r["metric"]) for r in rows}
     params = {r["metric"]: r["value"] for r in rows if r["scope"] == "parameter"}
-    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 19
+    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 20
     for metric in ["time_to_reach_s", "rise_time_s", "settling_time_rel_s", "overshoot_pct",
                    "steady_state_error_rad", "iae_rad_s", "ise_rad2_s", "itae_rad_s2", "rmse_rad"]:
         assert ("position_push", "segment", metric) in keys
@@ -376,11 +376,14 @@ def test_paper_comparison_verdicts_follow_the_numbers(tmp_path):
 
     row = jitter_row(suite_with({"joint_effort_controller": 0.0, "joint_position_controller": 1.0,
                                  "joint_velocity_controller": 0.5}))
-    assert row[2] == "agrees"
-    assert "position worst ✓" in row[1] and "effort smoothest ✓" in row[1] and "every joint ✓" in row[1]
+    assert row[2].startswith("reproduced (")
+    assert "position worst ✓" in row[2] and "effort smoothest ✓" in row[2] and "every joint ✓" in row[2]
+    assert "high-pass" in row[1] and "N·m" in row[1]  # the number behind the verdict
     row = jitter_row(suite_with({"joint_effort_controller": 2.0, "joint_position_controller": 0.1,
                                  "joint_velocity_controller": 0.5}))
-    assert row[2] == "disagrees" and "position worst ✗" in row[1] and "effort smoothest ✗" in row[1]
+    assert row[2].startswith("not reproduced") and "position worst ✗" in row[2] and "effort smoothest ✗" in row[2]
+    verdicts = [r[2].split(" (")[0] for r in paper_comparison(suite_with({"aic": 0.0})).rows]
+    assert set(verdicts) <= {"reproduced", "partly", "not reproduced", "not testable here"}
 
 
 # ---------------------------------------------------------------------------------- the page a reader sees
