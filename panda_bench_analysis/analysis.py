@@ -55,7 +55,7 @@ PAPER_LABELS = {
     # beyond the paper: the model-based baselines and the negative control
     "computed_torque_controller": "computed torque",
     "joint_impedance_controller": "joint impedance",
-    "joint_effort_controller.open_loop": "effort open loop (negative control)",
+    "joint_effort_controller.open_loop": "effort open loop",
 }
 # Controllers shown as negative controls: expected to fail, never compared as "the" controller.
 NEGATIVE_CONTROLS = ("joint_effort_controller.open_loop",)

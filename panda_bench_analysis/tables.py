@@ -57,7 +57,8 @@ def fmt(v, digits: int = 3, scale: float = 1.0) -> str:
 
 
 def _label(ctrl: str) -> str:
-    return PAPER_LABELS.get(ctrl, ctrl)
+    """The report's name of a controller; a negative control says so wherever it appears."""
+    return PAPER_LABELS.get(ctrl, ctrl) + (" — NEGATIVE CONTROL" if ctrl in NEGATIVE_CONTROLS else "")
 
 
 def _jsonable(x):
@@ -260,7 +261,7 @@ def schedule_table(suite: SuiteAnalysis) -> Table:
         q, st, pu = g["quintic"], g["step"], g["pushes"]
         pushes = sum(ra.metrics["summary"]["pushes"] for ra in pu)
         rec = sum(ra.metrics["summary"]["pushes_recovered"] for ra in pu)
-        name = f"{_label(ctrl)} ({ctrl})" + (" — NEGATIVE CONTROL" if ctrl in NEGATIVE_CONTROLS else "")
+        name = f"{_label(ctrl)} ({ctrl})"
         rows.append([
             name,
             _reached(q), fmt(_agg(q, "time_to_reach_after_reference_mean_s")), fmt(_agg(q, "hp_rms_Nm")),

@@ -495,3 +495,45 @@ def test_report_fits_a_1200px_window_in_chromium(report, tmp_path):
     assert layout["images"] == len(list((out / "figures").glob("*.svg"))) and layout["unloaded"] == 0
     assert layout["tables"] >= 15
     assert layout["links"] == layout["headings"] - 1 >= 12 and layout["broken"] == []
+
+
+def test_schedule_table_and_time_to_reach_after_the_reference(tmp_path):
+    """Quintic: the lag is measured from the move's end; step: from the goal switch; the negative control is
+    labelled; the gravity-free energy, HP jitter and 50/90 % recoveries are filled."""
+    from panda_bench_analysis.tables import schedule_table
+
+    move = (0.1, 0.3)
+    for ctrl in ("joint_effort_controller", "joint_effort_controller.open_loop"):
+        src = synthetic_run(n=800, push=False, move=move)
+        write_run_bag(tmp_path / f"{ctrl}-quintic", config=config_for(controller=ctrl), **src)
+        step = synthetic_run(n=800, push=False, move=move)
+        step["trajectory"] = step_schedule([move[0]], [GOAL], q_start=READY_POSE)
+        write_run_bag(tmp_path / f"{ctrl}-step", config=config_for(controller=ctrl), **step)
+        pushed = synthetic_run(n=800, push=True, move=move)
+        write_run_bag(tmp_path / f"{ctrl}-push", config=config_for(controller=ctrl), **pushed)
+    suite = analyze_results(load_results(tmp_path), PARAMS)
+    for ra in suite.runs:
+        moves = [s for s in ra.metrics["segments"] if s["kind"] == "move"]
+        assert moves, ra.name
+        for s in moves:
+            a = s["all"]
+            if ra.name.endswith("-step"):  # from the goal switch: the time to reach itself
+                assert a["reference_arrival_s"] == pytest.approx(s["t_start"])
+                assert a["time_to_reach_after_reference_s"] == a["time_to_reach_s"]
+            else:  # from the quintic move's end
+                assert a["reference_arrival_s"] == pytest.approx(move[0] + move[1], abs=1.5e-3)
+                # (0 when already within the band as the reference arrives, never negative)
+                assert a["time_to_reach_after_reference_s"] == pytest.approx(
+                    max(0.0, a["time_to_reach_s"] - (a["reference_arrival_s"] - s["t_start"])), abs=1e-9)
+        summary = ra.metrics["summary"]
+        assert math.isfinite(summary["hp_rms_Nm"]) and math.isfinite(summary["gravity_free_energy_N2m2s"])
+        if ra.name.endswith("-push"):
+            d = ra.metrics["disturbances"][0]["all"]
+            assert 0 < d["recovery_50_s"] < d["recovery_90_s"]
+    table = schedule_table(suite)
+    rows = {r[0]: r for r in table.rows}
+    assert "effort open loop — NEGATIVE CONTROL (joint_effort_controller.open_loop)" in rows
+    row = rows["effort (joint_effort_controller)"]
+    assert row[1] == "1/1" and row[6] == "1/1"  # one quintic and one step move
+    assert table.headers[2] == "quintic: lag after the move end (s)"
+    assert table.headers[7] == "step: time to reach from the switch (s)"
