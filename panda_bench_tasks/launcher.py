@@ -254,8 +254,10 @@ class GraphRun:
                "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}", "-p", f"clock_rate:={float(s.clock_rate)!r}",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
                "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3",
-               # and the nodes' own word that nothing they read or write can be lost any more
-               "-p", "required_ready:=[controller_node, task_node, recorder_node]"]
+               # and the nodes' own word that nothing they read or write can be lost any more (a user's
+               # external node says nothing: the launcher waits for its endpoints instead)
+               "-p", "required_ready:=[task_node, recorder_node]" if self.external
+               else "required_ready:=[controller_node, task_node, recorder_node]"]
         ctl = [py, "-m", "panda_bench_controllers.node", "--ros-args", "-p", f"controller:={s.controller}",
                "-p", f"plant:={s.plant}", "-p", f"scenario:={scenario}",
                "-p", "required_command_subscribers:=2"]
