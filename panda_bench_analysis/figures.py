@@ -10,6 +10,7 @@ span decades, and every failed run, unrecovered push or single-sample value mark
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from panda_bench_sim.panda import JOINT_NAMES, TAU_MAX
 from .analysis import RunAnalysis, SuiteAnalysis, _kinematics, _urdf_for
 from .tables import SHORT_JOINTS, _label, fmt
 
-FORMATS = ("svg", "pdf", "png")
+FORMATS = ("svg", "pdf", "png")  # every figure, in this order in what save() returns
 MIN_PNG_DPI = 200
 GOAL_STYLE = dict(color="tab:green", ls="-.", lw=0.9, alpha=0.9)
 PUSH_COLOR = "tab:red"
@@ -45,17 +46,15 @@ def save(fig, stem: Path, dpi: float) -> tuple[Path, ...]:
     """Write ``stem``.svg/.pdf/.png (PNG at ≥ 200 dpi); returns the paths, SVG first. No timestamps inside,
     so the same data give the same files."""
     plt = _pyplot()
-    # Lay out once, then freeze: constrained layout would otherwise be solved again for every format.
-    fig.canvas.draw()
+    png, svg, pdf = (stem.parent / f"{stem.name}.{ext}" for ext in ("png", "svg", "pdf"))
+    # The PNG first: its draw solves the constrained layout, which is then frozen so that the vector formats
+    # do not solve it again (three renders per figure, not four). zlib level 1: a tenth of the encoding time.
+    fig.savefig(png, dpi=max(dpi, MIN_PNG_DPI), pil_kwargs={"compress_level": 1})
     fig.set_layout_engine("none")
-    paths = []
-    for ext in FORMATS:
-        path = stem.parent / f"{stem.name}.{ext}"
-        meta = {"svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}.get(ext)
-        fig.savefig(path, dpi=max(dpi, MIN_PNG_DPI) if ext == "png" else 72, metadata=meta)
-        paths.append(path)
+    fig.savefig(svg, metadata={"Date": None})
+    fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None})
     plt.close(fig)
-    return tuple(paths)
+    return svg, pdf, png
 
 
 def _plot(ax, t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS, band: bool = True, **kw):
@@ -242,8 +241,8 @@ def fig_disturbances(ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, b
         _mark_failure([ax, ax2], ra)
         before = np.abs(dev[(r.t >= d["t_on"] - 0.05) & (r.t <= d["t_on"])])
         if before.size and before.max() > band_rad:  # e.g. a previous push was never recovered
-            ax.text(0.02, 0.04, f"already {before.max():.2g} rad off the undisturbed motion when pushed:\n"
-                    "not a recovery from this push alone", transform=ax.transAxes, ha="left", va="bottom",
+            ax.text(0.02, 0.04, f"already {before.max():.2g} rad off the undisturbed\nmotion when pushed: not a "
+                    "recovery\nfrom this push alone", transform=ax.transAxes, ha="left", va="bottom",
                     color=FAIL_COLOR, fontsize=8, fontweight="bold",
                     bbox=dict(facecolor="white", edgecolor=FAIL_COLOR, alpha=0.85, pad=2))
         ax.set_title(f"push {d['index'] + 1}: {d['force_norm_N']:.0f} N on {d['link']} at {d['t_on']:.3f} s\n"
@@ -478,38 +477,80 @@ def _push_warning(ra: RunAnalysis, by_name: dict[str, RunAnalysis]) -> str:
     return "WARNING: " + " and ".join(problems) + " — these deviations compare a falling arm, not a recovery"
 
 
+def _run_figures(job) -> dict:
+    """The four figures of one run (a worker process's job: picklable in and out)."""
+    ra, stem, dpi, band_rad, band_m, warning = job
+    return {
+        "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
+        "efforts": fig_efforts(ra, stem.parent / f"{stem.name}_efforts", dpi),
+        "disturbances": fig_disturbances(ra, stem.parent / f"{stem.name}_disturbances", dpi, band_rad, band_m,
+                                         warning),
+        "motion": fig_motion(ra, stem.parent / f"{stem.name}_motion", dpi),
+    }
+
+
+def figure_workers(n_runs: int) -> int:
+    """Processes for the per-run figures: one per available core (three formats per figure make drawing the
+    report's main cost), none beyond the work there is; 1 means drawing in this process.
+    ``PANDA_BENCH_FIGURE_WORKERS`` overrides the core count (e.g. 1 on a machine shared with other jobs)."""
+    env = os.environ.get("PANDA_BENCH_FIGURE_WORKERS", "")
+    if env.strip():
+        try:
+            return max(1, min(int(env), n_runs))
+        except ValueError:
+            raise ValueError(f"PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got {env!r}") from None
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, n_runs, 8))
+
+
 def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
     """All figures; returns {"comparison": paths|None, "intervals": {(task, scenario): paths},
     id(run analysis): {"positions", "efforts", "disturbances", "motion"}}, each a tuple of paths (SVG, PDF, PNG)
     or None — the per-run figures for :func:`.study_stats.figure_runs` only (one seed of each controller, task
-    and scenario in a study)."""
+    and scenario in a study). The per-run figures are drawn in worker processes (:func:`figure_workers`)
+    while this process draws the suite's."""
     from .study_stats import figure_runs, study_stats
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
-    out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison", dpi), "intervals": {}}
-    st = study_stats(suite)
-    if st.repeated:
-        for task, scen in st.groups:
-            out["intervals"][(task, scen)] = fig_intervals(st, (task, scen), fig_dir / _safe(f"intervals_{task}_{scen}"),
-                                                           dpi)
     by_name = {ra.name: ra for ra in suite.runs}
+    runs = figure_runs(suite)
     used: set[str] = set()
-    for ra in figure_runs(suite):
+    jobs = []
+    for ra in runs:
         stem = _safe(ra.name)
         k = 2
         while stem in used:
             stem = f"{_safe(ra.name)}_{k}"
             k += 1
         used.add(stem)
-        out[id(ra)] = {
-            "positions": fig_positions(ra, fig_dir / f"{stem}_positions", dpi),
-            "efforts": fig_efforts(ra, fig_dir / f"{stem}_efforts", dpi),
-            "disturbances": fig_disturbances(ra, fig_dir / f"{stem}_disturbances", dpi, mp.recovery_band_rad,
-                                             mp.ee_band_m, _push_warning(ra, by_name)),
-            "motion": fig_motion(ra, fig_dir / f"{stem}_motion", dpi),
-        }
+        jobs.append((ra, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
+    workers = figure_workers(len(jobs))
+    pool = None
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # forkserver: workers start clean (the caller may hold DDS threads, which fork would copy half-alive)
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+    try:
+        pending = pool.map(_run_figures, jobs) if pool is not None else None
+        out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison", dpi), "intervals": {}}
+        st = study_stats(suite)
+        if st.repeated:
+            for task, scen in st.groups:
+                out["intervals"][(task, scen)] = fig_intervals(st, (task, scen),
+                                                               fig_dir / _safe(f"intervals_{task}_{scen}"), dpi)
+        drawn = pending if pending is not None else map(_run_figures, jobs)
+        for ra, figs in zip(runs, drawn):
+            out[id(ra)] = figs
+    finally:
+        if pool is not None:
+            pool.shutdown()
     return out
 
 

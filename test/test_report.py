@@ -537,3 +537,17 @@ def test_schedule_table_and_time_to_reach_after_the_reference(tmp_path):
     assert row[1] == "1/1" and row[6] == "1/1"  # one quintic and one step move
     assert table.headers[2] == "quintic: lag after the move end (s)"
     assert table.headers[7] == "step: time to reach from the switch (s)"
+
+
+def test_figure_workers_follow_the_cores_and_the_override(monkeypatch):
+    from panda_bench_analysis.figures import figure_workers
+
+    monkeypatch.delenv("PANDA_BENCH_FIGURE_WORKERS", raising=False)
+    assert figure_workers(1) == 1 and 1 <= figure_workers(50) <= 8
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "1")
+    assert figure_workers(50) == 1
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "3")
+    assert figure_workers(2) == 2 and figure_workers(10) == 3
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "two")
+    with pytest.raises(ValueError, match="PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got 'two'"):
+        figure_workers(4)
