@@ -64,8 +64,8 @@ class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim_node", **kwargs)
         use_sim_time_by_default(self)
-        self.declare_parameter("plant", "gaz2019", descriptor("plant preset name (config/plant/<name>.yaml) or YAML path",
-                                                              **_FIXED))
+        self.declare_parameter("plant", "gaz2019", descriptor(
+            "plant preset name (config/plant/<name>.yaml) or YAML path", **_FIXED))
         self.declare_parameter("scenario", "ideal", descriptor(
             "scenario name (config/scenarios/<name>.yaml) or YAML path: sensors, actuation, mismatch, payload, pushes",
             **_FIXED))
@@ -80,7 +80,8 @@ class SimNode(Node):
         self.declare_parameter("mode", "lockstep", descriptor("lockstep (deterministic) or free_run (wall clock)",
                                                               **_FIXED))
         self.declare_parameter("lockstep_timeout", 5.0,
-                               descriptor("wall-clock seconds to wait for a command before the run fails", 0.01, 3600.0))
+                               descriptor("wall-clock seconds to wait for a command before the run fails", 0.01,
+                                          3600.0))
         self.declare_parameter("stop_time", 0.0, descriptor(
             "sim time at which the run ends, s; 0 = at the end of reference_trajectory (the task's length), "
             "never without one", 0.0, 1e7, **_FIXED))
@@ -180,8 +181,9 @@ class SimNode(Node):
         self._watchdog = wall_timer(self, 0.05, self._check_timeout)
         self._graph_poll = wall_timer(self, 1.0, self._poll_command_publishers)
         waits = "autostart once wired" if self.autostart else "paused until ~/start"
-        self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), {self.mode}, "
-                               f"control {self.period_ns / 1e6:g} ms, physics {self.physics_ns / 1e6:g} ms, {waits}")
+        self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), "
+                               f"{self.mode}, control {self.period_ns / 1e6:g} ms, physics {self.physics_ns / 1e6:g} ms, "
+                               f"{waits}")
 
     # -- run state ---------------------------------------------------------------------------
     def _reset_run(self) -> None:

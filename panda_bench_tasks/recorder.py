@@ -174,11 +174,17 @@ class RecorderNode(Node):
         if self.done or self.expected is None:
             return
         complete = not self.missing() and (self.task_finished or not self.wait_for_task)
+        # A hand run's configuration: the nodes' answers may still be on their way (slow discovery).
+        gathered = not self.gather or (self._gathering and all(self._gathering.values()))
         timed_out = time.monotonic() - self.finished_wall > self.drain_timeout
-        if complete or timed_out:
+        if (complete and gathered) or timed_out:
             if not complete:
                 self.get_logger().error(f"closing with messages missing after {self.drain_timeout:g} s: "
                                         f"{self.missing() or 'task_finished event'}")
+            elif not gathered:
+                silent = [fqn for fqn, params in self._gathering.items() if not params] or ["every node"]
+                self.get_logger().warning(f"no parameters from {', '.join(silent)} within {self.drain_timeout:g} s: "
+                                          "the bag's configuration lacks them")
             self.done = True
 
     def close(self) -> None:

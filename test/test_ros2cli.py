@@ -189,11 +189,12 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
                               ("/task_node", "task", "robustness")):
         fixed = ros2(cli, "param", "set", node, name, value)
         assert f"Setting parameter failed: Trying to set a read-only parameter: {name}" in fixed.stderr, fixed.stderr
-    push = ros2(cli, "topic", "pub", "--once", "-w", "2", "/disturbance", "geometry_msgs/msg/WrenchStamped",
-                "{header: {frame_id: panda_link7}, wrench: {force: {y: 5.0}}}")  # default QoS
+    once = ("topic", "pub", "--once", "-w", "2", "--keep-alive", "2")
+    push = ros2(cli, *once, "/disturbance", "geometry_msgs/msg/WrenchStamped",
+                "{header: {frame_id: panda_link7}, wrench: {force: {y: 5.0}}}")  # default QoS; kept alive for
+    # the reliable handshake (--once with its default 0.1 s can end before a loaded reader acknowledged)
     assert push.returncode == 0, push.stdout + push.stderr
-    stray = ros2(cli, "topic", "pub", "--once", "-w", "2", "/effort_command", "sensor_msgs/msg/JointState",
-                 "{effort: [1.0, 2.0]}")
+    stray = ros2(cli, *once, "/effort_command", "sensor_msgs/msg/JointState", "{effort: [1.0, 2.0]}")
     assert stray.returncode == 0, stray.stdout + stray.stderr
     nodes = ros2(cli, "node", "list").stdout.split()
     assert sorted(nodes) == ["/controller_node", "/recorder_node", "/sim_node", "/task_node", "/test_probe"], nodes
@@ -238,8 +239,8 @@ def test_sigint_leaves_a_failed_closed_bag_and_namespaces_keep_runs_apart(cli, t
     for ns in ("a", "b"):
         events = listen(cli, f"/{ns}/events")
         log = tmp_path / f"{ns}.log"
-        runs[ns] = (launch(cli, log, "controller:=aic", f"task:={task}", f"output:={tmp_path / ns}", f"namespace:={ns}"),
-                    events, log)
+        args = ("controller:=aic", f"task:={task}", f"output:={tmp_path / ns}", f"namespace:={ns}")
+        runs[ns] = (launch(cli, log, *args), events, log)
     cli.spin_until(lambda: all(seen(e, ev.RUN_STARTED) for _, e, _ in runs.values()), 180, "both runs started")
     time.sleep(1.0)
     for proc, _, log in runs.values():
