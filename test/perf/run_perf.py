@@ -121,6 +121,7 @@ def main(argv=None) -> dict:
                         help="sim seconds per suite run (default: each task's own length, as make bench)")
     parser.add_argument("--suite-engines", nargs="*", choices=ENGINES, default=None,
                         help="engines whose suite wall time is measured (default: all; none: skip)")
+    parser.add_argument("--skip-recorder", action="store_true", help="skip (d), the 600 s recorder benchmark")
     args = parser.parse_args(argv)
     quick = args.quick
     work = Path(tempfile.mkdtemp(prefix="panda_bench_perf_"))
@@ -148,7 +149,13 @@ def main(argv=None) -> dict:
                               "per_engine": {e: suite_wall_time(e, work, suite_duration,
                                                                 controllers[-1:] if quick else None)
                                              for e in suite_engines}}
-        figures["d_recorder"] = bench_recorder.run_benchmark(2.0 if quick else 600.0)
+        if args.skip_recorder:
+            figures["d_recorder"] = {"skipped": "--skip-recorder"}
+        else:
+            try:
+                figures["d_recorder"] = bench_recorder.run_benchmark(2.0 if quick else 600.0)
+            except Exception as exc:  # noqa: BLE001 - a failed benchmark is a figure too; the others still count
+                figures["d_recorder"] = {"error": f"{type(exc).__name__}: {exc}"}
         figures["e_analysis"] = analysis_time(1.0 if quick else 60.0, work)
         figures["f_inprocess_profile"] = profile_engine.profile(0.2 if quick else 3.0, 200 if quick else 3000,
                                                                 controllers)
@@ -196,9 +203,12 @@ def _print_table(f: dict) -> None:
         print(f"  {engine:12s} {row['runs']} runs, {row['sim_seconds']} s sim, wall {row['wall_s']} s, "
               f"failed {row['failed']}")
     d = f["d_recorder"]
-    print(f"\n(d) recorder: {d['sim_seconds']} s of 1 kHz sim, {d['messages']} messages, {d['messages_per_s']} msg/s, "
-          f"dropped {d['dropped']}, RSS first/last third {d['rss_mb_first_third_mean']}/{d['rss_mb_last_third_mean']} MB "
-          f"(peak {d['rss_mb_peak']} MB), bag {d['bag_mb']} MB")
+    if "messages" not in d:
+        print(f"\n(d) recorder: {d}")
+    else:
+        print(f"\n(d) recorder: {d['sim_seconds']} s of 1 kHz sim, {d['messages']} messages, {d['messages_per_s']} "
+              f"msg/s, dropped {d['dropped']}, RSS first/last third {d['rss_mb_first_third_mean']}/"
+              f"{d['rss_mb_last_third_mean']} MB (peak {d['rss_mb_peak']} MB), bag {d['bag_mb']} MB")
     e = f["e_analysis"]
     print(f"\n(e) analysis of a {e['bag_sim_seconds']} s bag: load + metrics {e['load_and_metrics_s']} s, "
           f"full report with figures {e['full_report_with_figures_s']} s")
