@@ -47,7 +47,7 @@ PAGE_CSS = (
     "body{font-family:sans-serif;max-width:1160px;margin:1.5em auto;padding:0 16px;line-height:1.4}"
     "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em;max-width:100%}"
     "th,td{border:1px solid #bbb;padding:3px 6px;text-align:left;vertical-align:top}"
-    "td{overflow-wrap:anywhere}th{background:#eee;overflow-wrap:break-word}"
+    "td,th{overflow-wrap:anywhere}th{background:#eee}"
     "caption{caption-side:top;text-align:left;font-style:italic;padding:3px 0}"
     "figure{margin:1em 0}figure img{max-width:100%;height:auto;display:block}"
     "figcaption{font-style:italic;font-size:0.9em}"
@@ -140,7 +140,7 @@ class Doc:
         self.blocks.append(("toc",))
 
     def table(self, t: Table):
-        for part in t.parts(MAX_COLUMNS):
+        for part in t.parts(min(t.max_columns or MAX_COLUMNS, MAX_COLUMNS)):
             self.blocks.append(("table", part))
 
     def fig(self, f: Figure):

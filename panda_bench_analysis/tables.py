@@ -86,6 +86,7 @@ class Table:
     rows: list[list[str]]
     caption: str = ""
     keep: int = 1
+    max_columns: int | None = None  # split beyond this many columns (None: the page's default)
 
     def parts(self, max_columns: int) -> list["Table"]:
         """The table as one or more tables of at most ``max_columns`` columns, each repeating the ``keep``
@@ -101,14 +102,16 @@ class Table:
         for k in range(n):
             cols = list(range(keep)) + rest[k * per:(k + 1) * per]
             cap = f"{self.caption} ({k + 1}/{n})" if self.caption else f"({k + 1}/{n})"
-            out.append(Table([self.headers[c] for c in cols], [[r[c] for c in cols] for r in self.rows], cap, keep))
+            out.append(Table([self.headers[c] for c in cols], [[r[c] for c in cols] for r in self.rows], cap, keep,
+                             self.max_columns))
         return out
 
-    def transposed(self, caption: str | None = None) -> "Table":
-        """Rows become columns: the first column's cells become the headers (for few rows of many metrics)."""
+    def transposed(self, caption: str | None = None, max_columns: int | None = 6) -> "Table":
+        """Rows become columns: the first column's cells become the headers (for few rows of many metrics).
+        Its columns are named by long cells (controller and run names), so it splits after ``max_columns``."""
         headers = [self.headers[0]] + [r[0] for r in self.rows]
         rows = [[h] + [r[c] for r in self.rows] for c, h in enumerate(self.headers) if c > 0]
-        return Table(headers, rows, self.caption if caption is None else caption, 1)
+        return Table(headers, rows, self.caption if caption is None else caption, 1, max_columns)
 
 
 # ---------------------------------------------------------------------------------- tables
