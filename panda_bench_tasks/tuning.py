@@ -58,6 +58,7 @@ OBJECTIVE_KEYS = {"description", "tasks", "scenarios", "plant", "training_seeds"
 PENALTY_KEYS = {"failed", "limit_violation", "undefined_metric"}
 HEARTBEAT_S = 20  # a RUNNING trial without a heartbeat for GRACE_S is failed and retried
 GRACE_S = 90
+PRUNER_STARTUP = 5  # trials the median pruner sees complete before it prunes
 
 
 # ---------------------------------------------------------------------------------- search space
@@ -569,7 +570,7 @@ def open_study(s: TuneSettings):
     import optuna
 
     _quiet_optuna()
-    pruner = optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=0) if s.pruning \
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=PRUNER_STARTUP, n_warmup_steps=0) if s.pruning \
         else optuna.pruners.NopPruner()
     study = None
     for attempt in range(5):
@@ -602,6 +603,12 @@ def open_study(s: TuneSettings):
             study.enqueue_trial(values, user_attrs={"start": True})
     optuna.storages.fail_stale_trials(study)
     return study
+
+
+def _finished(study) -> int:
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
 
 
 def _counted(study) -> int:
@@ -693,17 +700,32 @@ def run_trials(s: TuneSettings, study) -> dict:
             by_run[spec.run_name] = tr
         return tr
 
+    def next_trial_with_runs(checked_only: bool):
+        for tr in live.values():
+            if tr.pending and not tr.pruned and (tr.costs or not checked_only):
+                return tr
+        return None
+
     def runs():
+        # A free worker takes, in order: the next run of a trial that passed the pruner on a finished run;
+        # while the pruner still learns (its startup trials), any trial's next run; else the first run of a
+        # new trial, so a trial's later runs wait for its first result and the pruner can drop them; once
+        # the budget is asked for, whatever runs remain.
         while True:
-            for tr in list(live.values()):
-                if tr.pending and not tr.pruned:
-                    tr.in_flight += 1
-                    yield tr.pending.pop(0)
-                    break
-            else:
-                if _counted(study) >= s.trials:
+            tr = next_trial_with_runs(checked_only=True)
+            if tr is None and (not s.pruning or _finished(study) < PRUNER_STARTUP):
+                tr = next_trial_with_runs(checked_only=False)
+            if tr is None:
+                if _counted(study) < s.trials:
+                    tr = ask()
+                    if not tr.pending:  # rejected by the controller's validation: already told
+                        continue
+                else:
+                    tr = next_trial_with_runs(checked_only=False)
+                if tr is None:
                     return
-                ask()
+            tr.in_flight += 1
+            yield tr.pending.pop(0)
 
     def finish(tr: _Trial) -> None:
         live.pop(tr.trial.number, None)
