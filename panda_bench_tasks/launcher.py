@@ -661,13 +661,17 @@ def _print_results(results: list[RunResult]) -> None:
 
 def cmd_tune(args) -> int:
     """Optuna over the controller's search space (panda_bench_tasks.tuning); all input checked first."""
-    from .tuning import prepare_tuning, tune
+    from .tuning import TuningError, prepare_tuning, tune
 
     settings = prepare_tuning(args.controller, args.objective, args.trials, args.out, storage=args.storage,
                               study_name=args.study_name, sampler=args.sampler, seed=args.seed, jobs=args.jobs,
                               executor=args.executor, address=args.address, space=args.space, start=args.start,
                               pruning=not args.no_pruning, keep_bags=args.keep_bags, quiet=args.quiet)
-    r = tune(settings)
+    try:
+        r = tune(settings)
+    except TuningError as exc:
+        print(f"panda-bench tune: {exc}", file=sys.stderr)
+        return 1
     c = r["validation"]["costs"]
     print(f"tune {r['study_name']}: {r['trials']['complete']} complete + {r['trials']['pruned']} pruned trials "
           f"of {r['budget']}, best trial {r['best_trial']}, wall time {r['wall_time_s_this_invocation']:.1f} s here")

@@ -59,6 +59,11 @@ PENALTY_KEYS = {"failed", "limit_violation", "undefined_metric"}
 HEARTBEAT_S = 20  # a RUNNING trial without a heartbeat for GRACE_S is failed and retried
 GRACE_S = 90
 PRUNER_STARTUP = 5  # trials the median pruner sees complete before it prunes
+MAX_MACHINERY_FAILURES = 3  # trials whose runs failed without a bag before the tuner stops
+
+
+class TuningError(RuntimeError):
+    """The tuner cannot go on (runs keep failing outside the controller)."""
 
 
 # ---------------------------------------------------------------------------------- search space
@@ -457,6 +462,7 @@ class _Trial:
     costs: list = field(default_factory=list)
     runs: list = field(default_factory=list)
     pruned: bool = False
+    broken: str = ""   # a run failed without a bag: the machinery, not the gains (worker died, files missing)
 
 
 def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, storage: str | None = None,
@@ -702,7 +708,7 @@ def run_trials(s: TuneSettings, study) -> dict:
 
     def next_trial_with_runs(checked_only: bool):
         for tr in live.values():
-            if tr.pending and not tr.pruned and (tr.costs or not checked_only):
+            if tr.pending and not tr.pruned and not tr.broken and (tr.costs or not checked_only):
                 return tr
         return None
 
@@ -730,7 +736,18 @@ def run_trials(s: TuneSettings, study) -> dict:
     def finish(tr: _Trial) -> None:
         live.pop(tr.trial.number, None)
         tr.trial.set_user_attr("runs", tr.runs)
-        if tr.pruned:
+        if tr.broken:
+            # Not the controller's fault: the trial fails (it does not count towards the budget) and its
+            # parameters are run again; a run machinery that keeps failing stops the tuner.
+            stats["broken"] = stats.get("broken", 0) + 1
+            tr.trial.set_user_attr("run_machinery_failure", tr.broken)
+            study.tell(tr.trial, state=TrialState.FAIL)
+            if stats["broken"] > MAX_MACHINERY_FAILURES:
+                raise TuningError(f"{stats['broken']} trials failed outside the controller; last: {tr.broken}")
+            study.enqueue_trial(tr.trial.params, user_attrs={"retry_of": tr.trial.number,
+                                                             **({"start": True} if tr.trial.user_attrs.get("start")
+                                                                else {})})
+        elif tr.pruned:
             study.tell(tr.trial, state=TrialState.PRUNED)
         else:
             study.tell(tr.trial, float(np.mean(tr.costs)))
@@ -743,16 +760,18 @@ def run_trials(s: TuneSettings, study) -> dict:
         tr = by_run.pop(spec.run_name)
         tr.in_flight -= 1
         stats["runs"] += 1
+        if result.status != "completed" and not (result.bag and Path(result.bag).exists()):
+            tr.broken = tr.broken or f"{result.run}: {result.reason}"
         cost, info = run_cost(s.objective, result, params)
         tr.costs.append(cost)
         tr.runs.append(info)
         if not s.keep_bags and result.bag and Path(result.bag).is_dir():
             shutil.rmtree(result.bag, ignore_errors=True)
-        if not tr.pruned and tr.pending:
+        if not tr.pruned and not tr.broken and tr.pending:
             tr.trial.report(float(np.mean(tr.costs)), len(tr.costs) - 1)
             if tr.trial.should_prune():
                 tr.pruned = True
-        if tr.in_flight == 0 and (tr.pruned or not tr.pending):
+        if tr.in_flight == 0 and (tr.pruned or tr.broken or not tr.pending):
             finish(tr)
         progress.line(study, len(live))
 

@@ -223,3 +223,32 @@ def test_plugin_declares_its_space_on_the_class(monkeypatch):
     Plugin.TUNING = {"p": {"low": 10.0, "high": "x"}}
     with pytest.raises(Exception, match="parameters.p.high"):
         load_search_space("plugin_pid")
+
+
+def test_runs_failing_outside_the_controller_retry_then_stop(inputs, tmp_path, monkeypatch, capsys):
+    """A run that fails without a bag (worker died, files missing) fails its trial, not the gains: the same
+    parameters are asked again, and a machinery that keeps failing stops the tuner with one line."""
+    from panda_bench_tasks import executors
+    from panda_bench_tasks.launcher import RunResult
+
+    class BrokenExecutor:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return None
+
+        def run(self, specs, on_start, on_done, tick):
+            for spec in specs:
+                on_done(spec, RunResult(spec.run_name, spec.controller, "short", "gaz2019", "failed",
+                                        "worker process 1 exited with code 1 before reporting a result"))
+
+    monkeypatch.setattr(executors, "make_executor", lambda *a, **k: BrokenExecutor())
+    out = tmp_path / "out"
+    assert main(_args(inputs, out, 5)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "failed outside the controller" in err[0] and "worker process 1" in err[0]
+    trials = _trials(out / "tune.db")
+    assert [t.state.name for t in trials[:4]] == ["FAIL"] * 4
+    assert all(t.params == trials[0].params for t in trials[:4])  # the start, retried with the same parameters
+    assert not (out / "joint_position_controller.tuned.yaml").exists()
