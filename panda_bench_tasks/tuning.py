@@ -594,8 +594,12 @@ def open_study(s: TuneSettings):
                                   f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
             time.sleep(1.0 + attempt)
     attrs = study.user_attrs
-    identity = {"controller": s.controller, "objective": s.objective.as_dict(),
-                "space": [d.name for d in s.space.dimensions]}
+    # What the study is for, without paths: machines sharing a database install the files in other places.
+    objective = {k: v for k, v in s.objective.as_dict().items() if k != "source"}
+    objective["scenarios"] = [Path(x).stem for x in objective["scenarios"]]
+    identity = {"controller": s.controller, "objective": objective,
+                "space": [[d.name, None if d.choices else d.low, None if d.choices else d.high, d.log,
+                           list(d.choices or [])] for d in s.space.dimensions]}
     if "identity" in attrs:
         if attrs["identity"] != json.loads(json.dumps(identity)):
             raise ConfigError("--study-name", s.study_name, "this study in the storage was made for another "

@@ -113,6 +113,13 @@ def test_rerun_resumes_the_study(tuned, inputs):
     # The same command again: the budget is met, no trial is added.
     assert main(_args(inputs, out, 9)) == 0
     assert len(_trials(out / "tune.db")) == 9
+    # Another search space on the same study: one line, nothing run.
+    other = inputs / "other_space.yaml"
+    other.write_text(SPACE.replace("high: 30.0", "high: 20.0"))
+    args = _args(inputs, out, 12)
+    args[args.index("--space") + 1] = str(other)
+    assert main(args) == EXIT_CONFIG
+    assert len(_trials(out / "tune.db")) == 9
 
 
 def test_tuned_file_runs_in_controller_node_and_inprocess(tuned, inputs, tmp_path):
