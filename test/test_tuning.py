@@ -197,11 +197,11 @@ def test_shipped_spaces_and_objectives_load():
     from panda_bench_controllers.registry import CONTROLLERS
     from panda_bench_tasks.tuning import check_space_with_start, load_objective, load_search_space
 
-    # The paper's five controllers ship a space (the fair comparison tunes them all); any other controller
-    # with a shipped space file must load with it too.
+    # Every built-in controller ships a space (the fair comparison tunes them all); a controller added
+    # later must at least load with the one it ships.
     shipped = {p.stem for p in (REPO / "config/tuning").glob("*.yaml") if p.stem in CONTROLLERS}
-    assert {"joint_position_controller", "joint_velocity_controller", "joint_effort_controller", "aic",
-            "mrac"} <= shipped
+    assert {"joint_position_controller", "joint_velocity_controller", "joint_effort_controller",
+            "computed_torque_controller", "joint_impedance_controller", "aic", "mrac"} <= shipped
     for name in sorted(shipped):
         cls = CONTROLLERS[name]
         space = load_search_space(name)

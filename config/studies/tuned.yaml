@@ -13,6 +13,10 @@ controllers:
   - {controller: joint_velocity_controller, gains: results/tuned/joint_velocity_controller.tuned.yaml, label: joint_velocity_controller-tuned}
   - {controller: joint_effort_controller, label: joint_effort_controller}
   - {controller: joint_effort_controller, gains: results/tuned/joint_effort_controller.tuned.yaml, label: joint_effort_controller-tuned}
+  - {controller: computed_torque_controller, label: computed_torque_controller}
+  - {controller: computed_torque_controller, gains: results/tuned/computed_torque_controller.tuned.yaml, label: computed_torque_controller-tuned}
+  - {controller: joint_impedance_controller, label: joint_impedance_controller}
+  - {controller: joint_impedance_controller, gains: results/tuned/joint_impedance_controller.tuned.yaml, label: joint_impedance_controller-tuned}
   - {controller: aic, label: aic}
   - {controller: aic, gains: results/tuned/aic.tuned.yaml, label: aic-tuned}
   - {controller: mrac, label: mrac}
