@@ -82,6 +82,13 @@ def _spans_decades(values, factor: float = 30.0) -> bool:
     return v.size >= 2 and v.max() / v.min() > factor
 
 
+def _log_floor(ax, values, decades: float = 5.0):
+    """A log axis shows at most ``decades`` below the peak: round-off (1e-10 mm) is not a deviation."""
+    peak = float(np.nanmax(values))
+    if peak > 0:
+        ax.set_ylim(bottom=max(ax.get_ylim()[0], peak * 10.0 ** -decades))
+
+
 def _shade(ax, ra: RunAnalysis):
     for d in ra.run.disturbances:
         t_off = d.t_off if d.t_off is not None else ra.run.t[-1]
@@ -142,6 +149,7 @@ def fig_positions(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
     _shade(ax, ra)
     if _spans_decades(err[err > 0], 100.0):
         ax.set_yscale("log")
+        _log_floor(ax, err)
     ax.set_ylabel("end-effector error ‖p_d − p‖ (mm)")
     ax.grid(alpha=0.3)
     _mark_failure(axes.flat, ra)
@@ -227,6 +235,7 @@ def fig_disturbances(ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, b
         ax2.axhline(band_m * 1e3, color="k", ls=":", lw=0.8)
         if _spans_decades(ee_dev[mask][ee_dev[mask] > 0], 100.0):
             ax2.set_yscale("log")
+            _log_floor(ax2, ee_dev[mask])
         t_off = d["t_off"] if d["t_off"] is not None else r.t[-1]
         for a, scope in ((ax, "all"), (ax2, "ee")):
             a.axvspan(d["t_on"], max(t_off, d["t_on"] + 0.005), color=PUSH_COLOR, alpha=0.2, lw=0)
