@@ -29,6 +29,7 @@ disturbances:
 OBJECTIVE = """\
 description: test objective
 tasks: [short.yaml]
+scenarios: [realistic]  # noise and model mismatch drawn from the seed: held-out seeds are other plants
 training_seeds: [0]
 held_out_seeds: [1]
 cost: {itae_rad_s2: 10.0, steady_state_error_max_rad: 50.0, peak_deviation_max_rad: 10.0}
@@ -90,6 +91,7 @@ def test_tuned_gains_beat_poor_start_on_held_out_seeds(tuned):
     result = json.loads((out / "joint_position_controller.tuning.json").read_text())
     costs = result["validation"]["costs"]
     assert costs["tuned_held_out"] < costs["start_held_out"]
+    assert costs["start_held_out"] != costs["start_training"]  # the held-out seed is another plant
     assert costs["tuned_training"] <= costs["start_training"]
     # The enqueued start is trial 0: its study cost is the start's training cost, re-run in the validation.
     assert result["history"][0]["start"] and result["start_cost"] == pytest.approx(costs["start_training"])
@@ -175,6 +177,7 @@ def test_two_processes_share_one_sqlite_study(inputs, tmp_path):
      "parameters.antiwindup.choices: 'magic' is not an allowed value"),
     ({"objective": OBJECTIVE.replace("itae_rad_s2", "itae_typo")}, "cost.itae_typo: unknown metric"),
     ({"objective": OBJECTIVE.replace("held_out_seeds: [1]", "held_out_seeds: [0]")}, "held_out_seeds: seed 0"),
+    ({"objective": OBJECTIVE.replace("[realistic]", "[no_such_scenario]")}, "scenarios[0]: unknown scenario"),
 ])
 def test_bad_input_fails_with_one_line_before_any_trial(inputs, tmp_path, capsys, change, expected):
     space = tmp_path / "space.yaml"
