@@ -23,8 +23,11 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
         for row in rows.values():
             assert row["status"] == "completed" and row["rtf"] > 0 and row["ceiling_rtf"] > 0
             assert row["ratio_to_ceiling"] == pytest.approx(row["rtf"] / row["ceiling_rtf"], rel=0.05, abs=0.002)
+    from panda_bench_tasks.study import SUITE_STUDY, load_study
+
+    tasks = len(load_study(SUITE_STUDY).tasks)  # --quick: one controller on each of the paper study's tasks
     for row in figures["c_suite"]["per_engine"].values():
-        assert row["runs"] == 2 and row["failed"] == 0 and row["wall_s"] > 0
+        assert row["runs"] == tasks and row["failed"] == 0 and row["wall_s"] > 0
     assert figures["d_recorder"]["dropped"] == 0
     assert figures["e_analysis"]["full_report_with_figures_s"] > 0
     for row in figures["f_inprocess_profile"].values():
