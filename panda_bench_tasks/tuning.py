@@ -183,9 +183,9 @@ def _bound(value, source, key: str, n: int) -> list[float]:
 
 def parse_search_space(controller: str, entries: Any, source: str) -> SearchSpace:
     """Check a ``parameters`` mapping against the controller's declared parameters (names, kinds, ranges)."""
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import controller_class
 
-    cls = CONTROLLERS[controller]
+    cls = controller_class(controller)
     if not isinstance(entries, dict) or not entries:
         raise ConfigError(source, "parameters", "expected a non-empty mapping of parameter name → range")
     dims: list[Dimension] = []
@@ -256,9 +256,9 @@ def _check_in_declared(rng, lo: float, hi: float, source, where: str, name: str)
 
 def check_space_with_start(space: SearchSpace, start: dict) -> None:
     """Scaled dimensions: factor × start value must stay inside the declared range; the start must be usable."""
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import controller_class
 
-    cls = CONTROLLERS[space.controller]
+    cls = controller_class(space.controller)
     for dim in space.dimensions:
         if not dim.scale:
             continue
@@ -276,16 +276,15 @@ def check_space_with_start(space: SearchSpace, start: dict) -> None:
 
 def load_search_space(controller: str, path: str | None = None) -> SearchSpace:
     """``path``, else ``config/tuning/<controller>.yaml``, else the controller class's ``TUNING`` mapping."""
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import controller_class
 
-    if controller not in CONTROLLERS:
-        raise ConfigError("--controller", controller, f"unknown controller; known: {', '.join(CONTROLLERS)}")
+    controller_class(controller)  # unknown names fail here, with the registry's one line
     if path is None:
         shipped = data_dir("config") / "tuning" / f"{controller}.yaml"
         if shipped.is_file():
             path = str(shipped)
         else:
-            declared = getattr(CONTROLLERS[controller], "TUNING", None)
+            declared = getattr(controller_class(controller), "TUNING", None)
             if not declared:
                 raise ConfigError("--controller", controller, "no search space: neither config/tuning/"
                                   f"{controller}.yaml nor a TUNING mapping on the class; give one with --space")
@@ -472,12 +471,11 @@ def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, s
                    quiet: bool = False) -> TuneSettings:
     """Every input checked (ConfigError) before any trial or run."""
     from panda_bench_controllers.gains import default_gains_file, load_gains
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import controller_class
 
     from .executors import EXECUTORS
 
-    if controller not in CONTROLLERS:
-        raise ConfigError("--controller", controller, f"unknown controller; known: {', '.join(CONTROLLERS)}")
+    controller_class(controller)  # unknown names fail here, with the registry's one line
     if sampler not in SAMPLERS:
         raise ConfigError("--sampler", sampler, f"unknown sampler; known: {', '.join(SAMPLERS)}")
     if executor not in EXECUTORS:
@@ -492,7 +490,7 @@ def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, s
     if start and start_file.suffix not in (".yaml", ".yml"):
         start_file = resolve_named("controllers", start)
     raw_start = load_gains(start_file, controller)
-    typed = CONTROLLERS[controller].validate(raw_start, str(start_file))
+    typed = controller_class(controller).validate(raw_start, str(start_file))
     check_space_with_start(sp, typed)
     out = Path(out)
     url = storage or f"sqlite:///{(out / 'tune.db').resolve()}"
@@ -674,7 +672,7 @@ def run_trials(s: TuneSettings, study) -> dict:
 
     from .executors import make_executor
 
-    from panda_bench_controllers.registry import CONTROLLERS
+    from panda_bench_controllers.registry import controller_class
 
     params = load_parameters()
     trials_dir = s.out / "trials"
@@ -697,7 +695,7 @@ def run_trials(s: TuneSettings, study) -> dict:
         tr = _Trial(trial, gains_file, [])
         stats["asked"] += 1
         try:
-            CONTROLLERS[s.controller].validate(gains, str(gains_file))
+            controller_class(s.controller).validate(gains, str(gains_file))
         except ConfigError as exc:  # a combination the controller rejects (e.g. crossed clamps) costs a failure
             trial.set_user_attr("invalid", str(exc))
             study.tell(trial, s.objective.penalty_failed)

@@ -216,23 +216,40 @@ def test_shipped_spaces_and_objectives_load():
             load_objective(str(path))
 
 
-def test_plugin_declares_its_space_on_the_class(monkeypatch):
-    from panda_bench_controllers import registry
-    from panda_bench_controllers.pid_controllers import JointPositionController
+PLUGIN_MODULE = """\
+from panda_bench_controllers.pid_controllers import JointPositionController
+
+
+class Plugin(JointPositionController):
+    name = "plugin_pid"
+    TUNING = {"p": {"low": 10.0, "high": 100.0, "joints": [[1, 2], [3]]}}
+"""
+
+
+def test_plugin_declares_its_space_on_the_class(monkeypatch, tmp_path):
+    """A user's controller, named as package.module:ClassName, is tuned from the TUNING mapping on its class."""
+    from panda_bench_controllers.registry import controller_class
     from panda_bench_tasks.tuning import load_search_space
 
-    class Plugin(JointPositionController):
-        name = "plugin_pid"
-        TUNING = {"p": {"low": 10.0, "high": 100.0, "joints": [[1, 2], [3]]}}
-
-    monkeypatch.setitem(registry.CONTROLLERS, "plugin_pid", Plugin)
-    space = load_search_space("plugin_pid")
+    (tmp_path / "user_pid_plugin.py").write_text(PLUGIN_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    spec = "user_pid_plugin:Plugin"
+    plugin = controller_class(spec)
+    space = load_search_space(spec)
     assert [d.name for d in space.dimensions] == ["p[1-2]", "p[3]"]
-    params = space.apply(Plugin.validate({}), {"p[1-2]": 20.0, "p[3]": 30.0})
+    params = space.apply(plugin.validate({}), {"p[1-2]": 20.0, "p[3]": 30.0})
     assert params["p"][:4] == [20.0, 20.0, 30.0, 600.0]
-    Plugin.TUNING = {"p": {"low": 10.0, "high": "x"}}
+    monkeypatch.setattr(plugin, "TUNING", {"p": {"low": 10.0, "high": "x"}})
     with pytest.raises(Exception, match="parameters.p.high"):
-        load_search_space("plugin_pid")
+        load_search_space(spec)
+
+
+def test_unknown_controller_is_refused_by_the_registry():
+    from panda_bench_sim.config import ConfigError
+    from panda_bench_tasks.tuning import load_search_space
+
+    with pytest.raises(ConfigError, match="unknown controller"):
+        load_search_space("no_such_controller")
 
 
 def test_runs_failing_outside_the_controller_retry_then_stop(inputs, tmp_path, monkeypatch, capsys):
