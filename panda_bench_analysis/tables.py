@@ -706,7 +706,10 @@ def write_machine_readable(suite: SuiteAnalysis, out: Path) -> list[Path]:
 # ---------------------------------------------------------------------------------- summary
 def summary_sentences(suite: SuiteAnalysis) -> list[str]:
     """Three sentences with the study's numbers: accuracy and speed, jitter, robustness (completed runs)."""
-    cs = suite.controller_summary()
+    summary = suite.controller_summary()
+    # A negative control is expected to fail: it is never "the" smoothest or fastest, and its poses are its own clause.
+    cs = {c: s for c, s in summary.items() if c not in NEGATIVE_CONTROLS}
+    negatives = {c: s for c, s in summary.items() if c in NEGATIVE_CONTROLS}
     if not cs:
         failed = len(suite.failed)
         return ["No completed run could be analysed.", f"{failed} run(s) did not complete (section 2 says why).",
@@ -722,15 +725,18 @@ def summary_sentences(suite: SuiteAnalysis) -> list[str]:
         return sorted(vals.items(), key=lambda kv: kv[1])
 
     ttr = ranked("time_to_reach_mean_s")
-    completed = sum(s["runs"] for s in cs.values())
-    first = (f"{completed} completed runs of {len(cs)} controllers on {', '.join(tasks)} (plant {', '.join(plants)}) "
-             f"reached {reached} of {moves} poses within {fmt(band)} rad")
+    completed = sum(s["runs"] for s in summary.values())
+    first = (f"{completed} completed runs of {len(summary)} controllers on {', '.join(tasks)} (plant {', '.join(plants)}) "
+             + ("; apart from the negative control, they " if negatives else "")
+             + f"reached {reached} of {moves} poses within {fmt(band)} rad")
     if len(ttr) >= 2:
         first += (f"; fastest on average {_label(ttr[0][0])} ({fmt(ttr[0][1])} s to reach), slowest "
                   f"{_label(ttr[-1][0])} ({fmt(ttr[-1][1])} s)")
     never = [_label(c) for c, s in cs.items() if s["moves"] and not s["moves_reached"]]
     if never:
         first += f", and {', '.join(never)} reached none"
+    for c, s in negatives.items():
+        first += f"; the {_label(c)} reached {s['moves_reached']} of {s['moves']}, as a negative control should fail"
     tv = ranked("tv_rate_Nm_s")
     if len(tv) >= 2:
         ratio = tv[-1][1] / tv[0][1] if tv[0][1] > 0 else math.inf

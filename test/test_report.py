@@ -386,6 +386,24 @@ def test_paper_comparison_verdicts_follow_the_numbers(tmp_path):
     assert set(verdicts) <= {"reproduced", "partly", "not reproduced", "not testable here"}
 
 
+def test_summary_never_ranks_the_negative_control(tmp_path):
+    """The open-loop negative control has the smoothest torque by construction (it never reads the sensors):
+    the summary names it only in its own clause, never as the smoothest or fastest controller."""
+    from panda_bench_analysis.tables import summary_sentences
+
+    root = tmp_path / "runs"
+    for ctrl, amp in {"joint_effort_controller.open_loop": 0.0, "joint_position_controller": 1.0,
+                      "aic": 0.5}.items():
+        src = synthetic_run(n=600, push=False)
+        wave = 5.0 * np.sin(np.linspace(0, 3, 600)) + amp * (np.arange(600) % 2)
+        src["tau"] = np.repeat(wave[:, None], 7, axis=1)
+        write_run_bag(root / ctrl, config=config_for(controller=ctrl), **src)
+    first, second, _ = summary_sentences(analyze_results(load_results(root), PARAMS))
+    assert first.startswith("3 completed runs of 3 controllers") and "apart from the negative control" in first
+    assert "as a negative control should fail" in first
+    assert "smoothest with AIC" in second and "NEGATIVE CONTROL" not in second
+
+
 # ---------------------------------------------------------------------------------- the page a reader sees
 def test_report_opens_with_a_three_sentence_summary_and_linked_contents(report):
     out, page = report
