@@ -54,6 +54,9 @@ class RecorderNode(Node):
             "at the end of the run, also wait for the task node's task_finished event", read_only=True)).value
         self.drain_timeout = self.declare_parameter("drain_timeout", 5.0, descriptor(
             "wall-clock seconds to wait for outstanding messages after run_finished")).value
+        self.gather_timeout = self.declare_parameter("gather_timeout", 20.0, descriptor(
+            "hand runs: wall-clock seconds after run_finished to wait for the other nodes' parameters "
+            "(service discovery is slow on a loaded machine)")).value
         if not output:
             raise ConfigError("recorder_node parameters", "output", "required: the bag directory to create")
         config = {}
@@ -84,7 +87,8 @@ class RecorderNode(Node):
         self.done = False
         self.events_pub = None
         self._gathering: dict[str, dict] = {}  # node → its parameters ({} until it answered)
-        self._to_ask: dict[str, tuple] = {}
+        self._to_ask: dict[str, tuple] = {}  # node → its (list, get) parameter clients
+        self._asked: dict[str, float] = {}  # node → wall time of the last request
         wall_timer(self, 0.05, self._check_done)
         self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
         self.get_logger().info(f"recording to {output}")
@@ -115,13 +119,17 @@ class RecorderNode(Node):
         self._ask_timer = wall_timer(self, 0.05, self._ask_when_ready)
 
     def _ask_when_ready(self) -> None:
-        # A request sent before the client has matched its service is lost: ask once each is ready.
-        for fqn, (lister, getter) in list(self._to_ask.items()):
+        # A request sent before the client has matched its service is lost, and so may be the answer when
+        # the service's reply writer has not matched yet: ask once ready, again every second until answered.
+        now = time.monotonic()
+        for fqn, (lister, getter) in self._to_ask.items():
+            if self._gathering[fqn] or now - self._asked.get(fqn, -1e9) < 1.0:
+                continue
             if lister.service_is_ready() and getter.service_is_ready():
-                del self._to_ask[fqn]
+                self._asked[fqn] = now
                 future = lister.call_async(ListParameters.Request())
                 future.add_done_callback(lambda f, fqn=fqn, getter=getter: self._got_names(fqn, getter, f))
-        if not self._to_ask:
+        if all(self._gathering.values()):
             self._ask_timer.cancel()
 
     def _got_names(self, fqn: str, getter, future) -> None:
@@ -176,14 +184,15 @@ class RecorderNode(Node):
         complete = not self.missing() and (self.task_finished or not self.wait_for_task)
         # A hand run's configuration: the nodes' answers may still be on their way (slow discovery).
         gathered = not self.gather or (self._gathering and all(self._gathering.values()))
-        timed_out = time.monotonic() - self.finished_wall > self.drain_timeout
+        waited = time.monotonic() - self.finished_wall
+        timed_out = waited > self.drain_timeout and (gathered or waited > self.gather_timeout)
         if (complete and gathered) or timed_out:
             if not complete:
                 self.get_logger().error(f"closing with messages missing after {self.drain_timeout:g} s: "
                                         f"{self.missing() or 'task_finished event'}")
             elif not gathered:
                 silent = [fqn for fqn, params in self._gathering.items() if not params] or ["every node"]
-                self.get_logger().warning(f"no parameters from {', '.join(silent)} within {self.drain_timeout:g} s: "
+                self.get_logger().warning(f"no parameters from {', '.join(silent)} within {self.gather_timeout:g} s: "
                                           "the bag's configuration lacks them")
             self.done = True
 

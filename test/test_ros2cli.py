@@ -226,7 +226,8 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     rejected = [e for e in events if e["event"] == "command_rejected"]
     assert len(rejected) == 1 and "2 effort values" in rejected[0]["message"]
     assert rejected[0]["stamp_ns"] > 0 and f"at t = {rejected[0]['t']:.3f} s" in rejected[0]["message"]
-    assert "/controller_node" in rejected[0]["publishers"] and len(rejected[0]["publishers"]) == 2
+    # the CLI's node, by name once discovery has it (rmw says _NODE_NAME_UNKNOWN_ before), and the controller
+    assert "/controller_node" in rejected[0]["publishers"] and len(rejected[0]["publishers"]) >= 2
     assert not [e for e in events if e["event"] == ev.ERROR]
     stamps = [t for t, _, _ in topics["/joint_states"]]
     assert stamps == [k * 1_000_000 for k in range(len(stamps))]  # the run went on past the stray command
