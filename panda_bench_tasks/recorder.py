@@ -89,6 +89,7 @@ class RecorderNode(Node):
         self._gathering: dict[str, dict] = {}  # node → its parameters ({} until it answered)
         self._to_ask: dict[str, tuple] = {}  # node → its (list, get) parameter clients
         self._asked: dict[str, float] = {}  # node → wall time of the last request
+        self._all_known = False
         wall_timer(self, 0.05, self._check_done)
         self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
         self.get_logger().info(f"recording to {output}")
@@ -107,20 +108,34 @@ class RecorderNode(Node):
 
     def _gather_node_parameters(self) -> None:
         """Ask every other node of this namespace for all its parameters (answers arrive asynchronously)."""
-        me = self.get_fully_qualified_name()
-        ns = self.get_namespace()
+        self._ask_timer = wall_timer(self, 0.1, self._ask_when_ready)
+        self._ask_when_ready()
+
+    def _discover_nodes(self) -> None:
+        # The graph names a node only once its discovery info arrived, which may be after its topics
+        # matched: look again on every tick until the bag closes.
+        me, ns = self.get_fully_qualified_name(), self.get_namespace()
         for name, node_ns in self.get_node_names_and_namespaces():
             fqn = f"{node_ns.rstrip('/')}/{name}"
-            if node_ns != ns or fqn == me:
+            if node_ns != ns or fqn == me or fqn in self._to_ask:
                 continue
             self._gathering[fqn] = {}
             self._to_ask[fqn] = (self.create_client(ListParameters, f"{fqn}/list_parameters"),
                                  self.create_client(GetParameters, f"{fqn}/get_parameters"))
-        self._ask_timer = wall_timer(self, 0.05, self._ask_when_ready)
+
+    def _run_nodes_known(self) -> bool:
+        """The publishers of the run's own topics (sim, controller, task) are all named and asked."""
+        for topic in ("joint_states", "effort_command", "reference_trajectory"):
+            for info in self.get_publishers_info_by_topic(self.resolve_topic_name(topic)):
+                fqn = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                if fqn not in self._to_ask:
+                    return False
+        return True
 
     def _ask_when_ready(self) -> None:
         # A request sent before the client has matched its service is lost, and so may be the answer when
         # the service's reply writer has not matched yet: ask once ready, again every second until answered.
+        self._discover_nodes()
         now = time.monotonic()
         for fqn, (lister, getter) in self._to_ask.items():
             if self._gathering[fqn] or now - self._asked.get(fqn, -1e9) < 1.0:
@@ -129,8 +144,7 @@ class RecorderNode(Node):
                 self._asked[fqn] = now
                 future = lister.call_async(ListParameters.Request())
                 future.add_done_callback(lambda f, fqn=fqn, getter=getter: self._got_names(fqn, getter, f))
-        if all(self._gathering.values()):
-            self._ask_timer.cancel()
+        self._all_known = self._run_nodes_known()
 
     def _got_names(self, fqn: str, getter, future) -> None:
         names = sorted(future.result().result.names)
@@ -141,9 +155,8 @@ class RecorderNode(Node):
         values = [parameter_value_to_python(v) for v in future.result().values]
         self._gathering[fqn] = {n: (list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v)
                                 for n, v in zip(names, values)}
-        if all(self._gathering.values()):
-            self.bag.set_config(config_from_node_parameters(self._gathering))
-            self.bag.write_config_event()
+        answered = {fqn: p for fqn, p in self._gathering.items() if p}
+        self.bag.set_config(config_from_node_parameters(answered))  # the latest and fullest so far
 
     def _writer_for(self, topic: str):
         write = self.bag.write
@@ -183,7 +196,7 @@ class RecorderNode(Node):
             return
         complete = not self.missing() and (self.task_finished or not self.wait_for_task)
         # A hand run's configuration: the nodes' answers may still be on their way (slow discovery).
-        gathered = not self.gather or (self._gathering and all(self._gathering.values()))
+        gathered = not self.gather or (self._all_known and self._gathering and all(self._gathering.values()))
         waited = time.monotonic() - self.finished_wall
         timed_out = waited > self.drain_timeout and (gathered or waited > self.gather_timeout)
         if (complete and gathered) or timed_out:
@@ -197,9 +210,8 @@ class RecorderNode(Node):
             self.done = True
 
     def close(self) -> None:
-        if self.gather and any(self._gathering.values()) and not all(self._gathering.values()):
-            answered = {fqn: p for fqn, p in self._gathering.items() if p}
-            self.bag.set_config(config_from_node_parameters(answered))  # some nodes never answered
+        if self.gather and any(self._gathering.values()):
+            self.bag.write_config_event()  # what the nodes said, also as an event (the metadata has it already)
         if self.bag.status is None:  # stopped (signal, launcher) before the sim said the run was over
             self.bag.set_status({"source": "recorder", "event": ev.RUN_FINISHED, "status": "failed",
                                  "reason": "recording stopped before the run finished"})
