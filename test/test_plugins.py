@@ -137,8 +137,12 @@ import sys
 import numpy as np
 import rclpy
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+# The topic contract's QoS (README, "Add a controller"): reliable and keep-all, so no command is dropped
+# before the recorder has taken it (a keep-last-10 writer lost 15 of 700 on a quiet machine).
+CONTRACT_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 K = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
 D = np.array([30.0, 30.0, 30.0, 30.0, 10.0, 10.0, 5.0])
 
@@ -146,8 +150,8 @@ D = np.array([30.0, 30.0, 30.0, 30.0, 10.0, 10.0, 5.0])
 class UserController(Node):
     def __init__(self, name):
         super().__init__(name)
-        self.pub = self.create_publisher(JointState, "effort_command", 10)
-        self.create_subscription(JointState, "joint_states", self.on_state, 10)
+        self.pub = self.create_publisher(JointState, "effort_command", CONTRACT_QOS)
+        self.create_subscription(JointState, "joint_states", self.on_state, CONTRACT_QOS)
         self.hold = None
 
     def on_state(self, msg):
