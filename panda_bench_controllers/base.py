@@ -33,8 +33,12 @@ Efforts are never clamped here: the plant applies the Panda's limits (the
 PID's own optional ``u_clamp`` is the one exception, because it is part of the
 PID's anti-windup).
 
-Hot path: update() is numpy over the 7 joints with preallocated buffers; the
-returned effort is a new array the caller may keep.
+Hot path: a law's arithmetic is one compiled kernel (numba, ``cache=True``) over
+preallocated arrays, called from ``_compute``; the reference is sampled inside it
+with :func:`~panda_bench_controllers.trajectory.sample_into` on
+:meth:`Controller._reference_arrays`. The node and every engine call the same
+kernel, so they compute the same bits. The returned effort is a new array the
+caller may keep.
 """
 from __future__ import annotations
 
@@ -206,6 +210,7 @@ class Controller:
         self._zeros = np.zeros(N_JOINTS)  # read-only stand-in for "no velocity / acceleration"
         self._zeros.flags.writeable = False
         self._labels_cache: tuple[str, ...] | None = None
+        self._held: tuple[np.ndarray, Trajectory] | None = None  # (pose, its one-point trajectory)
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -329,6 +334,21 @@ class Controller:
         cmd = self._command
         z = self._zeros
         return (self._hold_q if cmd is None else cmd), z, z, False
+
+    def _reference_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """``(coef, times, segment, velocity_given)`` of what the law follows now, for ``sample_into`` in a
+        compiled kernel: the trajectory, or the command / hold pose as a one-point trajectory (a bare
+        position, so ``velocity_given`` is False), as :meth:`_position_goal` returns them."""
+        traj = self._trajectory
+        if traj is not None:
+            coef, times, segment = traj.kernel_arrays
+            return coef, times, segment, traj.velocities is not None
+        pose = self._hold_q if self._command is None else self._command
+        held = self._held
+        if held is None or held[0] is not pose:  # the hold pose and the command are replaced, never mutated
+            held = self._held = (pose, Trajectory.hold(pose))
+        coef, times, segment = held[1].kernel_arrays
+        return coef, times, segment, False
 
     def _goal(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_d, q̇_d, q̈_d)`` for model-based laws: a positions-only reference is a setpoint.

@@ -20,26 +20,53 @@ is finished, like JTC, which stops reporting the last point's velocity).
 Each segment's polynomial is turned into power-basis coefficients once, at
 construction, laid out as one ``(6, 3·n)`` matrix per segment holding the
 position, velocity and acceleration coefficients side by side. A sample is then
-a cached segment lookup, a 6-element power vector and one small matrix-vector
-product, which keeps :meth:`Trajectory.sample` at about a microsecond.
+a cached segment lookup and a sum over the six powers, compiled
+(:func:`sample_into`, numba): the controller laws call it from their own compiled
+kernels and :meth:`Trajectory.sample` calls the same function, so every caller
+gets the same bits.
 Times are absolute sim time in seconds (header stamp + time_from_start).
 """
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
+from numba import njit
 
 from panda_bench_sim.panda import JOINT_NAMES, joint_index
 
-__all__ = ["Trajectory", "step_schedule", "quintic_schedule", "quintic_move", "trajectory_from_msg"]
+__all__ = ["Trajectory", "step_schedule", "quintic_schedule", "quintic_move", "trajectory_from_msg", "sample_into"]
 
 _N_COEF = 6  # quintic: powers 0..5
-_HOLD_POWERS = np.zeros(_N_COEF)
-_HOLD_POWERS[0] = 1.0
-_HOLD_POWERS.flags.writeable = False
+
+
+@njit(cache=True)
+def sample_into(coef, times, segment, t, out):
+    """Write ``[q_d | q̇_d | q̈_d]`` at time ``t`` into ``out`` (3n,): the one sampling arithmetic.
+
+    ``coef`` (N+1, 6, 3n) are the stacked power-basis coefficients (index 0 = hold the first point,
+    k = segment k−1, N = hold the last point), ``times`` (N,) the point times, ``segment`` an int64
+    (1,) cache of the last index: increasing ``t`` finds its segment without a search.
+    """
+    n_t = times.shape[0]
+    k = segment[0]
+    if not ((k == 0 or times[k - 1] <= t) and (k == n_t or t < times[k])):
+        k = np.searchsorted(times, t, side="right")
+        segment[0] = k
+    m = out.shape[0]
+    if k == 0 or k == n_t:  # holds: only the constant term
+        for j in range(m):
+            out[j] = coef[k, 0, j]
+        return
+    s = t - times[k - 1]
+    s2 = s * s
+    s3 = s2 * s
+    s4 = s3 * s  # powers as sample_many forms them, so both give the same bits
+    s5 = s4 * s
+    for j in range(m):
+        out[j] = (coef[k, 0, j] + coef[k, 1, j] * s + coef[k, 2, j] * s2 + coef[k, 3, j] * s3
+                  + coef[k, 4, j] * s4 + coef[k, 5, j] * s5)
 
 
 def _segment_coefficients(times: np.ndarray, pos: np.ndarray, vel: np.ndarray | None,
@@ -131,11 +158,8 @@ class Trajectory:
     positions: np.ndarray
     velocities: np.ndarray | None = None
     accelerations: np.ndarray | None = None
-    _d: list = field(init=False, repr=False, compare=False)
     _d_all: np.ndarray = field(init=False, repr=False, compare=False)
-    _t_list: list = field(init=False, repr=False, compare=False)
-    _state: list = field(init=False, repr=False, compare=False)  # [cached index, lo, hi]
-    _buf: np.ndarray = field(init=False, repr=False, compare=False)
+    _segment: np.ndarray = field(init=False, repr=False, compare=False)  # int64 (1,): cached segment index
 
     def __post_init__(self):
         names = tuple(self.joint_names)
@@ -176,10 +200,7 @@ class Trajectory:
         set_(self, "velocities", vel)
         set_(self, "accelerations", acc)
         set_(self, "_d_all", d_all)
-        set_(self, "_d", list(d_all))
-        set_(self, "_t_list", times.tolist())
-        set_(self, "_state", [0, -np.inf, float(times[0])])
-        set_(self, "_buf", np.ones(_N_COEF))
+        set_(self, "_segment", np.zeros(1, dtype=np.int64))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -262,34 +283,21 @@ class Trajectory:
 
     # ------------------------------------------------------------------ sampling
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(q_d, q̇_d, q̈_d)`` at time ``t`` (s) — the 1 kHz hot path.
+        """``(q_d, q̇_d, q̈_d)`` at time ``t`` (s).
 
         Calls with increasing ``t`` hit the cached segment (or its successor)
         without a search; anything else falls back to a bisection. The three
         results are views of one freshly allocated array, owned by the caller.
         """
-        st = self._state
-        k = st[0]
-        if not (st[1] <= t < st[2]):
-            tl = self._t_list
-            k = bisect.bisect_right(tl, t)
-            st[0] = k
-            st[1] = tl[k - 1] if k > 0 else -np.inf
-            st[2] = tl[k] if k < len(tl) else np.inf
-        if 0 < k < len(self._t_list):
-            buf = self._buf
-            s = t - st[1]
-            s2 = s * s
-            buf[1] = s
-            buf[2] = s2
-            buf[3] = s2 * s
-            buf[4] = s2 * s2
-            buf[5] = s2 * s2 * s
-        else:
-            buf = _HOLD_POWERS  # holds: only the constant term
-        out = buf.dot(self._d[k])
         n = len(self.joint_names)
+        out = np.empty(3 * n)
+        sample_into(self._d_all, self.times, self._segment, float(t), out)
         return out[:n], out[n:2 * n], out[2 * n:]
+
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(coef, times, segment)``: what a compiled law passes to :func:`sample_into`."""
+        return self._d_all, self.times, self._segment
 
     def sample_many(self, ts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Q, QD, QDD)``, each (len(ts), n): :meth:`sample` vectorised over an array of times."""

@@ -181,6 +181,7 @@ def test_sample_equals_sample_many_in_any_order():
     Q, QD, QDD = traj.sample_many(ts)
     for k, t in enumerate(ts):  # random order first exercises the segment cache misses
         q, qd, qdd = traj.sample(float(t))
-        np.testing.assert_allclose(q, Q[k], rtol=1e-14, atol=1e-14)
-        np.testing.assert_allclose(qd, QD[k], rtol=1e-13, atol=1e-13)
-        np.testing.assert_allclose(qdd, QDD[k], rtol=1e-13, atol=1e-12)
+        # The compiled sampler and the vectorised one form the same sums in the same order: same bits.
+        np.testing.assert_array_equal(q, Q[k])
+        np.testing.assert_array_equal(qd, QD[k])
+        np.testing.assert_array_equal(qdd, QDD[k])
