@@ -21,6 +21,7 @@ import numpy as np
 
 from .config import (ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
                      resolve_named)
+from .dynamics import joint_losses_into, loss_terms, net_torques
 from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
 from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, scaled_losses
 
@@ -137,25 +138,18 @@ def friction_torque(phi: np.ndarray | None, qd: np.ndarray) -> np.ndarray:
 
 
 class _Friction:
-    """The friction law with its constants folded: the one arithmetic the plant, the model and
-    friction_torque share, so a model-based feedforward cancels the plant's friction to the last bit."""
+    """The friction law with its constants folded (:func:`~panda_bench_sim.dynamics.loss_terms`): the one
+    arithmetic the plant, the model and friction_torque share, so a model-based feedforward cancels the
+    plant's friction."""
 
     def __init__(self, phi: np.ndarray | None):
         self.enabled = phi is not None
-        if self.enabled:
-            # Python floats: on 7 values, math.exp and float arithmetic cost a fifth of numpy's ufunc calls.
-            shift = (-phi[1] * phi[2]).tolist()
-            # The offset with the same exp as the law itself, so τ_f(0) is exactly zero.
-            self._terms = [(p1, n2, sh, p1 / (1.0 + math.exp(sh)))
-                           for p1, n2, sh in zip(phi[0].tolist(), (-phi[1]).tolist(), shift)]
-
-    def floats(self, qd) -> list[float]:
-        """τ_f per joint for a sequence of 7 floats (the plant's hot path)."""
-        exp = math.exp
-        return [p1 / (1.0 + exp(n2 * v + sh)) - off for (p1, n2, sh, off), v in zip(self._terms, qd)]
+        self.terms = loss_terms(phi, np.zeros(N_JOINTS))
 
     def __call__(self, qd: np.ndarray) -> np.ndarray:
-        return np.array(self.floats(np.asarray(qd, dtype=float).tolist()))
+        out = np.empty(N_JOINTS)
+        joint_losses_into(self.terms, np.asarray(qd, dtype=float), out)  # damping row is zero here
+        return out
 
 
 def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple[str, ET.Element]:
@@ -407,10 +401,9 @@ class PandaPlant(_ModelQueries):
                                  for j in self._joints])
         self._qd_diverged = divergence_velocity_factor * QD_MAX
         self._qd_diverged_list = self._qd_diverged.tolist()
-        self._damping_list = preset.joint_damping.tolist()
         self._neg_tau_limit = -self.tau_limit
         self._friction = _Friction(preset.friction_phi)
-        self._damping = preset.joint_damping if np.any(preset.joint_damping) else None
+        self._losses = loss_terms(preset.friction_phi, preset.joint_damping)
         self._zeros = [0.0] * N_JOINTS
         self._command = np.zeros(N_JOINTS)
         self._applied = np.zeros(N_JOINTS)
@@ -442,7 +435,7 @@ class PandaPlant(_ModelQueries):
     def _read(self, check: bool = True) -> None:
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
         q = [s[0] for s in states]
-        qd = self._qd_list = [s[1] for s in states]
+        qd = [s[1] for s in states]
         self._q = np.array(q)
         self._qd = np.array(qd)
         # Divergence check on the Python floats (cheaper than numpy on 7 values): a NaN or inf position
@@ -519,14 +512,8 @@ class PandaPlant(_ModelQueries):
         for _ in range(n):
             if self.preset.effort_limit != "hard":
                 self._applied = self._clamp(self._command)  # the soft clamp depends on the state
-            # Motor torque minus the joint losses, on Python floats (same operations, same order, as the
-            # model's inverse_dynamics adds them, so a feedforward from the model cancels them exactly).
-            tau = self._applied.tolist()
-            qd = self._qd_list
-            if self._friction.enabled:
-                tau = [a - f for a, f in zip(tau, self._friction.floats(qd))]
-            if self._damping is not None:
-                tau = [a - d * v for a, d, v in zip(tau, self._damping_list, qd)]
+            # Motor torque minus the joint losses (compiled; the model adds them with the same arithmetic).
+            tau = net_torques(self._losses, self._applied, self._qd)
             if self.gravity_compensation:
                 tau = (np.array(tau) + self._bullet.inverse_dynamics(self._q, self._zeros, self._zeros)).tolist()
             pybullet.setJointMotorControlArray(body, self._joints, pybullet.TORQUE_CONTROL, forces=tau,
