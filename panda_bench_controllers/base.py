@@ -335,20 +335,20 @@ class Controller:
         z = self._zeros
         return (self._hold_q if cmd is None else cmd), z, z, False
 
-    def _reference_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """``(coef, times, segment, velocity_given)`` of what the law follows now, for ``sample_into`` in a
+    def _reference_arrays(self) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``(coef, ktimes, velocity_given)`` of what the law follows now, for ``sample_into`` in a
         compiled kernel: the trajectory, or the command / hold pose as a one-point trajectory (a bare
         position, so ``velocity_given`` is False), as :meth:`_position_goal` returns them."""
         traj = self._trajectory
         if traj is not None:
-            coef, times, segment = traj.kernel_arrays
-            return coef, times, segment, traj.velocities is not None
+            coef, ktimes = traj.kernel_arrays
+            return coef, ktimes, traj.velocities is not None
         pose = self._hold_q if self._command is None else self._command
         held = self._held
         if held is None or held[0] is not pose:  # the hold pose and the command are replaced, never mutated
             held = self._held = (pose, Trajectory.hold(pose))
-        coef, times, segment = held[1].kernel_arrays
-        return coef, times, segment, False
+        coef, ktimes = held[1].kernel_arrays
+        return coef, ktimes, False
 
     def _goal(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_d, q̇_d, q̈_d)`` for model-based laws: a positions-only reference is a setpoint.

@@ -3,8 +3,10 @@
 The three PID-based controllers (position, velocity and — through the benchmark
 engine — any user PID) share this class so that "what the integral does when the
 output saturates" is written once. Each gain may be a scalar or a per-joint
-vector; every operation is a numpy ufunc over the joints, so one ``compute`` at
-1 kHz costs a handful of microseconds and there is no per-joint Python loop.
+vector. The arithmetic is one compiled function, :func:`pid_update` (numba), over
+the gains and state packed in two arrays (:attr:`Pid.gains`, :attr:`Pid.state`):
+:meth:`Pid.compute` calls it, and so do the controllers' own compiled laws, so
+both give the same bits.
 
 Anti-windup strategies (REFERENCE.md §5), ``i_term`` being the integral
 *contribution* to the output (gain already applied, as control_toolbox stores it):
@@ -38,14 +40,91 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from panda_bench_sim.panda import N_JOINTS
 
-__all__ = ["Pid", "ANTIWINDUP_STRATEGIES"]
+__all__ = ["Pid", "ANTIWINDUP_STRATEGIES", "pid_update"]
 
 ANTIWINDUP_STRATEGIES: tuple[str, ...] = ("none", "legacy", "back_calculation", "conditional_integration")
 
 _INF = math.inf
+
+# Rows of Pid.block: the gains, the state, and one row of flags (as floats: one array to pass).
+G_P, G_I, G_D, G_I_MIN, G_I_MAX, G_U_MIN, G_U_MAX, G_INV_TT = range(8)
+S_I_ACC, S_E_PREV, S_P_TERM, S_I_TERM, S_D_TERM, S_U, S_U_UNSAT = range(8, 15)
+FLAGS = 15  # [strategy code, output clamp set, any integral gain, previous error valid, 0, ...]
+F_MODE, F_CLAMP_U, F_ANY_I, F_HAVE_PREV = range(4)
+BLOCK_ROWS = 16
+_MODE_CODE = {"none": 0, "legacy": 1, "back_calculation": 2, "conditional_integration": 3}
+
+
+@njit(cache=True)
+def pid_update(block, e, dt, e_dot, use_e_dot, out):
+    """One PID step for every joint (``dt`` > 0): ``out`` = the clamped command; the state rows updated.
+
+    ``block`` (16, n) rows: 0–7 the gains p, i, d, i_clamp_min, i_clamp_max, u_clamp_min, u_clamp_max,
+    1/T_t; 8–14 the state: integral accumulator, previous error, p_term, i_term, d_term, command,
+    unclamped command; 15 the flags: strategy code (none 0, legacy 1, back_calculation 2,
+    conditional_integration 3), output clamp set, any integral gain, previous error valid. ``e_dot`` is
+    used when ``use_e_dot``, else the finite difference of the error. Clamps keep NaN (as
+    np.minimum/np.maximum do).
+    """
+    gains = block[0:8]
+    state = block[8:15]
+    mode = int(block[15, 0])
+    clamp_u = block[15, 1] != 0.0
+    any_i = block[15, 2] != 0.0
+    have_prev = block[15, 3] != 0.0
+    for j in range(e.shape[0]):
+        ej = e[j]
+        state[2, j] = gains[0, j] * ej
+        if use_e_dot:
+            state[4, j] = gains[2, j] * e_dot[j]
+        elif have_prev:
+            state[4, j] = ((ej - state[1, j]) * gains[2, j]) / dt  # d ė with ė ≈ (e − e_prev)/dt
+        else:
+            state[4, j] = 0.0
+        state[1, j] = ej
+        if not any_i:
+            # No integral gain on any joint: the accumulator stays 0 whatever the strategy.
+            u = state[2, j] + state[4, j]
+            if clamp_u:
+                u = gains[6, j] if u > gains[6, j] else u
+                u = gains[5, j] if u < gains[5, j] else u
+            state[5, j] = u
+            out[j] = u
+            continue
+        if mode == 1:
+            # ROS 1: integrate first, clamp only the contribution to the output.
+            state[0, j] += (gains[1, j] * ej) * dt
+            it = state[0, j]
+            it = gains[4, j] if it > gains[4, j] else it
+            it = gains[3, j] if it < gains[3, j] else it
+        else:
+            # control_toolbox >= 5: the command uses the integral up to the previous tick.
+            it = state[0, j]
+        state[3, j] = it
+        u = (state[2, j] + it) + state[4, j]
+        m = mode
+        if clamp_u:
+            state[6, j] = u
+            u = gains[6, j] if u > gains[6, j] else u
+            u = gains[5, j] if u < gains[5, j] else u
+        elif m != 1:
+            m = 0  # never saturated: back_calculation and conditional_integration reduce to none
+        state[5, j] = u
+        if m == 0:
+            state[0, j] += (gains[1, j] * ej) * dt
+        elif m == 2:
+            # i_term += dt (i e + (u_sat − u_unsat)/T_t); 1/T_t is 0 where i == 0.
+            state[0, j] += ((u - state[6, j]) * gains[7, j] + gains[1, j] * ej) * dt
+        elif m == 3:
+            # Integrate unless saturated AND the error pushes the raw output further out.
+            if not (u != state[6, j] and ej * state[6, j] > 0.0):
+                state[0, j] += (gains[1, j] * ej) * dt
+        out[j] = u
+    block[15, 3] = 1.0
 
 
 def _gain_vector(value, n: int, name: str) -> np.ndarray:
@@ -71,17 +150,19 @@ class Pid:
     joints with i = 0 never integrate, so their T_t is irrelevant.
 
     The returned command is a fresh array owned by the caller; the object's own
-    state lives in preallocated buffers updated in place.
+    state lives in one preallocated array updated in place, :attr:`block` (rows documented
+    at :func:`pid_update`; ``block=`` gives it a caller's buffer of shape (16, n)); the named
+    attributes (``p``, ``_i_acc``, ...) are views of its rows.
     """
 
     __slots__ = ("n", "p", "i", "d", "i_clamp_min", "i_clamp_max", "u_clamp_min", "u_clamp_max",
                  "antiwindup", "tracking_time_constant", "_inv_tt", "_has_i", "_clamp_u",
-                 "_i_acc", "_e_prev", "_have_prev", "_p_term", "_i_term", "_d_term", "_u",
-                 "_u_unsat", "_tmp", "_any_i")
+                 "_i_acc", "_e_prev", "_p_term", "_i_term", "_d_term", "_u",
+                 "_u_unsat", "_any_i", "block", "_no_e_dot")
 
     def __init__(self, p=0.0, i=0.0, d=0.0, *, n: int = N_JOINTS,
                  i_clamp_min=-_INF, i_clamp_max=_INF, u_clamp_min=-_INF, u_clamp_max=_INF,
-                 antiwindup: str = "legacy", tracking_time_constant=0.0):
+                 antiwindup: str = "legacy", tracking_time_constant=0.0, block: np.ndarray | None = None):
         if antiwindup not in ANTIWINDUP_STRATEGIES:
             raise ValueError(f"Pid: antiwindup must be one of {', '.join(ANTIWINDUP_STRATEGIES)}, got {antiwindup!r}")
         self.n = int(n)
@@ -109,15 +190,21 @@ class Pid:
         self.tracking_time_constant = tt
         self._inv_tt = inv_tt
         self._clamp_u = bool(np.isfinite(self.u_clamp_min).any() or np.isfinite(self.u_clamp_max).any())
-        self._i_acc = np.zeros(n)
-        self._e_prev = np.zeros(n)
-        self._have_prev = False
-        self._p_term = np.zeros(n)
-        self._i_term = np.zeros(n)
-        self._d_term = np.zeros(n)
-        self._u = np.zeros(n)
-        self._u_unsat = np.zeros(n)
-        self._tmp = np.zeros(n)
+        if block is None:
+            block = np.zeros((BLOCK_ROWS, n))
+        elif block.shape != (BLOCK_ROWS, n) or block.dtype != np.float64 or not block.flags.c_contiguous:
+            raise ValueError(f"Pid: block must be a C-contiguous float64 array of shape ({BLOCK_ROWS}, {n})")
+        self.block = g = block
+        g[:S_I_ACC] = (self.p, self.i, self.d, self.i_clamp_min, self.i_clamp_max, self.u_clamp_min,
+                       self.u_clamp_max, inv_tt)
+        self.p, self.i, self.d = g[G_P], g[G_I], g[G_D]
+        self.i_clamp_min, self.i_clamp_max, self.u_clamp_min, self.u_clamp_max = g[G_I_MIN:G_U_MAX + 1]
+        self._inv_tt = g[G_INV_TT]
+        (self._i_acc, self._e_prev, self._p_term, self._i_term, self._d_term, self._u,
+         self._u_unsat) = g[S_I_ACC:FLAGS]
+        g[S_I_ACC:] = 0.0
+        g[FLAGS, :4] = (_MODE_CODE[antiwindup], self._clamp_u, self._any_i, 0.0)
+        self._no_e_dot = np.zeros(n)
 
     @classmethod
     def ros1(cls, p=0.0, i=0.0, d=0.0, *, i_clamp_min=0.0, i_clamp_max=0.0, n: int = N_JOINTS) -> "Pid":
@@ -129,23 +216,21 @@ class Pid:
         """
         return cls(p, i, d, n=n, i_clamp_min=i_clamp_min, i_clamp_max=i_clamp_max, antiwindup="legacy")
 
+    @property
+    def _have_prev(self) -> bool:
+        """A previous error exists (the finite-difference derivative is defined)."""
+        return bool(self.block[FLAGS, F_HAVE_PREV])
+
     def reset(self) -> None:
         """Forget the integral, the previous error and the last terms (as on controller activation)."""
-        self._i_acc.fill(0.0)
-        self._e_prev.fill(0.0)
-        self._have_prev = False
-        self._p_term.fill(0.0)
-        self._i_term.fill(0.0)
-        self._d_term.fill(0.0)
-        self._u.fill(0.0)
-        self._u_unsat.fill(0.0)
+        self.block[S_I_ACC:FLAGS] = 0.0
+        self.block[FLAGS, F_HAVE_PREV] = 0.0
 
     def copy_state_from(self, other: "Pid") -> None:
         """Take over ``other``'s integral, previous error and last terms: a re-tuned PID carries on
         where the old one was (control_toolbox's setGains keeps the integrator too)."""
-        for name in ("_i_acc", "_e_prev", "_p_term", "_i_term", "_d_term", "_u", "_u_unsat"):
-            np.copyto(getattr(self, name), getattr(other, name))
-        self._have_prev = other._have_prev
+        self.block[S_I_ACC:FLAGS] = other.block[S_I_ACC:FLAGS]
+        self.block[FLAGS, F_HAVE_PREV] = other.block[FLAGS, F_HAVE_PREV]
 
     def compute(self, e: np.ndarray, dt: float, e_dot: np.ndarray | None = None) -> np.ndarray:
         """Command for error ``e`` after a period ``dt`` (s); ``e_dot`` if known, else a finite difference.
@@ -161,71 +246,12 @@ class Pid:
                 return self._u.copy()
             raise ValueError(f"Pid.compute: dt must be positive, got {dt}")
         e = np.asarray(e, dtype=float)
-        p_term, i_term, d_term, u, tmp = self._p_term, self._i_term, self._d_term, self._u, self._tmp
-
-        np.multiply(self.p, e, out=p_term)
-        if e_dot is not None:
-            np.multiply(self.d, e_dot, out=d_term)
-        elif self._have_prev:
-            # ė ≈ (e − e_prev)/dt, then d_term = d ė
-            np.subtract(e, self._e_prev, out=tmp)
-            tmp *= self.d
-            np.divide(tmp, dt, out=d_term)
+        out = np.empty(self.n)
+        if e_dot is None:
+            pid_update(self.block, e, float(dt), self._no_e_dot, False, out)
         else:
-            d_term.fill(0.0)
-        self._e_prev[:] = e
-        self._have_prev = True
-
-        if not self._any_i:
-            # No integral gain on any joint: the accumulator stays 0 whatever the strategy.
-            np.add(p_term, d_term, out=u)
-            if self._clamp_u:
-                np.minimum(u, self.u_clamp_max, out=u)
-                np.maximum(u, self.u_clamp_min, out=u)
-            return u.copy()
-
-        mode = self.antiwindup
-        acc = self._i_acc
-        if mode == "legacy":
-            # ROS 1: integrate first, clamp only the contribution to the output.
-            np.multiply(self.i, e, out=tmp)
-            tmp *= dt
-            acc += tmp
-            np.minimum(acc, self.i_clamp_max, out=i_term)
-            np.maximum(i_term, self.i_clamp_min, out=i_term)
-        else:
-            # control_toolbox >= 5: the command uses the integral up to the previous tick.
-            i_term[:] = acc
-
-        np.add(p_term, i_term, out=u)
-        u += d_term
-        u_unsat = self._u_unsat
-        if self._clamp_u:
-            u_unsat[:] = u
-            np.minimum(u, self.u_clamp_max, out=u)
-            np.maximum(u, self.u_clamp_min, out=u)
-        elif mode != "legacy":
-            mode = "none"  # never saturated: back_calculation and conditional_integration reduce to none
-
-        if mode == "none":
-            np.multiply(self.i, e, out=tmp)
-            tmp *= dt
-            acc += tmp
-        elif mode == "back_calculation":
-            # i_term += dt (i e + (u_sat − u_unsat)/T_t); _inv_tt is 0 where i == 0.
-            np.subtract(u, u_unsat, out=tmp)
-            tmp *= self._inv_tt
-            tmp += self.i * e
-            tmp *= dt
-            acc += tmp
-        elif mode == "conditional_integration":
-            # Integrate unless saturated AND the error pushes the raw output further out.
-            saturated = (u != u_unsat) & (e * u_unsat > 0.0)
-            np.multiply(self.i, e, out=tmp)
-            tmp *= dt
-            tmp[saturated] = 0.0
-            acc += tmp
-        return u.copy()
+            pid_update(self.block, e, float(dt), np.asarray(e_dot, dtype=float), True, out)
+        return out
 
     def terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of ``(p_term, i_term, d_term)`` that formed the last command (diagnostics)."""

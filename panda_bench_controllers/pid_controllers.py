@@ -2,13 +2,56 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from panda_bench_sim.panda import N_JOINTS, Q_MAX, Q_MIN
 
 from .base import ANY, INF, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
-from .pid import ANTIWINDUP_STRATEGIES, Pid
+from .pid import ANTIWINDUP_STRATEGIES, BLOCK_ROWS, Pid, pid_update
+from .trajectory import sample_into
 
 __all__ = ["JointPositionController", "JointVelocityController"]
+
+# Rows of the laws' work array: target (setpoint), error, error rate, the sampled reference
+# (q_d, q̇_d, q̈_d: one contiguous block for sample_into), joint limits, the velocity law's k_pos,
+# then the PID's own block (pid.py): one array for the compiled call.
+W_TARGET, W_E, W_E_DOT, W_Q_D, W_QD_D, W_QDD_D, W_Q_MAX, W_Q_MIN, W_K_POS, W_PID = range(10)
+
+
+@njit(cache=True)
+def _position_law(t, dt, q, qd, coef, ktimes, velocity_given, work):
+    """τ = PID(clamp(q_d, limits) − q), derivative q̇_d − q̇ when the reference carries velocities."""
+    n = q.shape[0]
+    sample_into(coef, ktimes, t, work[3:6].reshape(3 * n))
+    for j in range(n):
+        x = work[3, j]
+        x = work[6, j] if x > work[6, j] else x  # target clamped to the joint limits (np.minimum, np.maximum)
+        x = work[7, j] if x < work[7, j] else x
+        work[0, j] = x
+        work[1, j] = x - q[j]
+        if velocity_given:
+            work[2, j] = work[4, j] - qd[j]
+    out = np.empty(n)
+    pid_update(work[9:], work[1], dt, work[2], velocity_given, out)
+    return out
+
+
+@njit(cache=True)
+def _velocity_law(t, dt, q, qd, coef, ktimes, direct, work):
+    """v_cmd = q̇_d + k_pos (clamp(q_d) − q) (or the commanded velocity when ``direct``), τ = PID(v_cmd − q̇)."""
+    n = q.shape[0]
+    if not direct:
+        sample_into(coef, ktimes, t, work[3:6].reshape(3 * n))
+        for j in range(n):
+            x = work[3, j]
+            x = work[6, j] if x > work[6, j] else x
+            x = work[7, j] if x < work[7, j] else x
+            work[0, j] = work[8, j] * (x - q[j]) + work[4, j]
+    for j in range(n):
+        work[1, j] = work[0, j] - qd[j]
+    out = np.empty(n)
+    pid_update(work[9:], work[1], dt, work[2], False, out)
+    return out
 
 
 def _pid_parameters(p, d, description: str) -> dict[str, ParamSpec]:
@@ -51,12 +94,13 @@ class _PidController(Controller):
 
     def _on_configure(self, v: dict) -> None:
         self._period = v["period"]
+        self._work = np.zeros((W_PID + BLOCK_ROWS, N_JOINTS))
         self.pid = Pid(v["p"], v["i"], v["d"], i_clamp_min=v["i_clamp_min"], i_clamp_max=v["i_clamp_max"],
                        u_clamp_min=v["u_clamp_min"], u_clamp_max=v["u_clamp_max"],
-                       antiwindup=v["antiwindup"], tracking_time_constant=v["tracking_time_constant"])
-        self._e = np.zeros(N_JOINTS)
-        self._e_dot = np.zeros(N_JOINTS)
-        self._target = np.zeros(N_JOINTS)
+                       antiwindup=v["antiwindup"], tracking_time_constant=v["tracking_time_constant"],
+                       block=self._work[W_PID:])
+        self._work[W_Q_MAX], self._work[W_Q_MIN] = Q_MAX, Q_MIN
+        self._target, self._e, self._e_dot = self._work[W_TARGET], self._work[W_E], self._work[W_E_DOT]
 
     def _on_activate(self, t, q, qd) -> None:
         self.pid.reset()
@@ -88,16 +132,8 @@ class JointPositionController(_PidController):
 
     def _compute(self, t, q, qd):
         dt = self._dt(t)
-        q_d, qd_d, _, velocity_given = self._position_goal(t)
-        target, e = self._target, self._e
-        # Target clamped to the joint limits, as ROS 1 enforceJointLimits does.
-        np.minimum(q_d, Q_MAX, out=target)
-        np.maximum(target, Q_MIN, out=target)
-        np.subtract(target, q, out=e)
-        if velocity_given:
-            np.subtract(qd_d, qd, out=self._e_dot)
-            return self.pid.compute(e, dt, self._e_dot)
-        return self.pid.compute(e, dt)
+        coef, ktimes, velocity_given = self._reference_arrays()
+        return _position_law(t, dt, q, qd, coef, ktimes, velocity_given, self._work)
 
 
 class JointVelocityController(_PidController):
@@ -120,18 +156,12 @@ class JointVelocityController(_PidController):
     def _on_configure(self, v: dict) -> None:
         super()._on_configure(v)
         self._k_pos = v["k_pos"]
+        self._work[W_K_POS] = v["k_pos"]
 
     def _compute(self, t, q, qd):
         dt = self._dt(t)
-        target, e = self._target, self._e
-        if self._command is not None and self._trajectory is None:
-            target[:] = self._command  # v_cmd given directly
-        else:
-            q_d, qd_d, _, _ = self._position_goal(t)
-            np.minimum(q_d, Q_MAX, out=e)
-            np.maximum(e, Q_MIN, out=e)
-            e -= q
-            np.multiply(self._k_pos, e, out=target)
-            target += qd_d
-        np.subtract(target, qd, out=e)
-        return self.pid.compute(e, dt)
+        coef, ktimes, _ = self._reference_arrays()
+        direct = self._command is not None and self._trajectory is None  # v_cmd given directly
+        if direct:
+            self._target[:] = self._command
+        return _velocity_law(t, dt, q, qd, coef, ktimes, direct, self._work)

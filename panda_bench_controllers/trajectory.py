@@ -42,18 +42,20 @@ _N_COEF = 6  # quintic: powers 0..5
 
 
 @njit(cache=True)
-def sample_into(coef, times, segment, t, out):
+def sample_into(coef, ktimes, t, out):
     """Write ``[q_d | q̇_d | q̈_d]`` at time ``t`` into ``out`` (3n,): the one sampling arithmetic.
 
     ``coef`` (N+1, 6, 3n) are the stacked power-basis coefficients (index 0 = hold the first point,
-    k = segment k−1, N = hold the last point), ``times`` (N,) the point times, ``segment`` an int64
-    (1,) cache of the last index: increasing ``t`` finds its segment without a search.
+    k = segment k−1, N = hold the last point); ``ktimes`` (N+1,) is the cached index of the last
+    segment used (a float: increasing ``t`` finds its segment without a search) followed by the N
+    point times. Two arrays, because a compiled call costs about 0.1 µs per array argument.
     """
-    n_t = times.shape[0]
-    k = segment[0]
+    n_t = ktimes.shape[0] - 1
+    times = ktimes[1:]
+    k = int(ktimes[0])
     if not ((k == 0 or times[k - 1] <= t) and (k == n_t or t < times[k])):
         k = np.searchsorted(times, t, side="right")
-        segment[0] = k
+        ktimes[0] = k
     m = out.shape[0]
     if k == 0 or k == n_t:  # holds: only the constant term
         for j in range(m):
@@ -159,7 +161,7 @@ class Trajectory:
     velocities: np.ndarray | None = None
     accelerations: np.ndarray | None = None
     _d_all: np.ndarray = field(init=False, repr=False, compare=False)
-    _segment: np.ndarray = field(init=False, repr=False, compare=False)  # int64 (1,): cached segment index
+    _ktimes: np.ndarray = field(init=False, repr=False, compare=False)  # [cached segment index, times...]
 
     def __post_init__(self):
         names = tuple(self.joint_names)
@@ -191,8 +193,7 @@ class Trajectory:
         hold_first[0, 0] = pos[0]
         hold_last = np.zeros((1, _N_COEF, n))
         hold_last[0, 0] = pos[-1]
-        d_all = _stacked(np.concatenate([hold_first, coef, hold_last]))
-        d_all.flags.writeable = False
+        d_all = _stacked(np.concatenate([hold_first, coef, hold_last]))  # writeable: cheaper to pass to kernels
         set_ = object.__setattr__
         set_(self, "joint_names", names)
         set_(self, "times", times)
@@ -200,7 +201,7 @@ class Trajectory:
         set_(self, "velocities", vel)
         set_(self, "accelerations", acc)
         set_(self, "_d_all", d_all)
-        set_(self, "_segment", np.zeros(1, dtype=np.int64))
+        set_(self, "_ktimes", np.concatenate([[0.0], times]))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -291,13 +292,13 @@ class Trajectory:
         """
         n = len(self.joint_names)
         out = np.empty(3 * n)
-        sample_into(self._d_all, self.times, self._segment, float(t), out)
+        sample_into(self._d_all, self._ktimes, float(t), out)
         return out[:n], out[n:2 * n], out[2 * n:]
 
     @property
-    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(coef, times, segment)``: what a compiled law passes to :func:`sample_into`."""
-        return self._d_all, self.times, self._segment
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(coef, ktimes)``: what a compiled law passes to :func:`sample_into` (private, writeable buffers)."""
+        return self._d_all, self._ktimes
 
     def sample_many(self, ts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Q, QD, QDD)``, each (len(ts), n): :meth:`sample` vectorised over an array of times."""
