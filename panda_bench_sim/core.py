@@ -21,7 +21,8 @@ import numpy as np
 
 from .config import (ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
                      resolve_named)
-from .dynamics import joint_losses_into, loss_terms, net_torques
+from .dynamics import (GRAVITY, inverse_dynamics_into, joint_losses_into, loss_terms, mass_matrix_into,
+                       net_torques, rigid_body_into, rigid_body_model)
 from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
 from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, scaled_losses
 
@@ -43,7 +44,6 @@ def _import_pybullet():
 pybullet = _import_pybullet()
 
 
-GRAVITY = 9.81
 EFFORT_LIMITS = ("hard", "gazebo_soft")
 
 
@@ -243,7 +243,7 @@ class _Bullet:
         c = self.client
         pybullet.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         pybullet.setTimeStep(physics_step, physicsClientId=c)
-        path, _ = urdf_for_preset(preset, link_scales, payloads)
+        path, self.root = urdf_for_preset(preset, link_scales, payloads)  # root: the XML PyBullet loaded
         try:
             self.body = pybullet.loadURDF(path, useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
                                           physicsClientId=c)
@@ -332,14 +332,68 @@ class PandaModel(_ModelQueries):
 
     ``inverse_dynamics`` includes the preset's joint damping and friction, so an
     open-loop feedforward from it reproduces the plant exactly in the absence of
-    disturbances. It runs on a PyBullet client of its own. ``payload`` (a scenario's payload with
-    ``known: true``) is part of what the controller knows; a scenario's mismatch never is.
+    disturbances. ``payload`` (a scenario's payload with ``known: true``) is part of what the
+    controller knows; a scenario's mismatch never is.
+
+    The joint-space queries are compiled rigid-body dynamics (:mod:`~panda_bench_sim.dynamics`:
+    Newton–Euler, composite rigid bodies) of the very URDF a PyBullet client of its own loads, with
+    PyBullet's own reading of the inertia tensors: they agree with PyBullet's calculateInverseDynamics
+    and calculateMassMatrix to about 1e-14 relative (test_dynamics) at a fifth of their cost, and
+    controller kernels call :func:`~panda_bench_sim.dynamics.inverse_dynamics_into` on
+    :attr:`kernel_arrays` from their own compiled code. ``link_dynamics`` stays PyBullet's.
     """
 
     def __init__(self, preset: PlantPreset, payload=None):
         self.preset = preset
         self._bullet = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
         self._friction = _Friction(preset.friction_phi)
+        model = rigid_body_model(self._bullet.root, loss_terms(preset.friction_phi, preset.joint_damping),
+                                 str(preset.urdf_path), GRAVITY)
+        model.flags.writeable = False
+        self._model = model
+        self._zeros = np.zeros(N_JOINTS)
+        self._zeros.flags.writeable = False
+
+    @property
+    def kernel_arrays(self) -> np.ndarray:
+        """The model as one read-only (MODEL_ROWS, 7) float64 array (layout in panda_bench_sim.dynamics),
+        what a compiled law passes to ``inverse_dynamics_into``."""
+        return self._model
+
+    @staticmethod
+    def _joint_vector(x, what: str) -> np.ndarray:
+        # The kernels index 7 values without bounds checks: a wrong length must fail here, by name.
+        x = np.asarray(x, dtype=float)
+        if x.shape != (N_JOINTS,):
+            raise ValueError(f"{what}: expected {N_JOINTS} joint values, got shape {x.shape}")
+        return x if x.flags.c_contiguous else np.ascontiguousarray(x)
+
+    def gravity(self, q) -> np.ndarray:
+        """g(q), N·m."""
+        out = np.empty(N_JOINTS)
+        rigid_body_into(self._model, self._joint_vector(q, "q"), self._zeros, self._zeros, True, out)
+        return out
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """M(q), 7×7 kg·m²."""
+        out = np.empty((N_JOINTS, N_JOINTS))
+        mass_matrix_into(self._model, self._joint_vector(q, "q"), out)
+        return out
+
+    def rigid_body_inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        """M(q) q̈ + c(q, q̇) + g(q), without joint losses."""
+        out = np.empty(N_JOINTS)
+        inverse_dynamics_into(self._model, self._joint_vector(q, "q"), self._joint_vector(qd, "qd"),
+                              self._joint_vector(qdd, "qdd"), out, False)
+        return out
+
+    def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        """Motor torque that produces q̈ at (q, q̇) on this plant: (rigid body + damping·q̇) + friction(q̇),
+        the friction with the plant's own arithmetic, so a feedforward cancels it to the last bit."""
+        out = np.empty(N_JOINTS)
+        inverse_dynamics_into(self._model, self._joint_vector(q, "q"), self._joint_vector(qd, "qd"),
+                              self._joint_vector(qdd, "qdd"), out, True)
+        return out
 
     def close(self):
         self._bullet.close()

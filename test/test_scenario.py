@@ -174,8 +174,11 @@ def test_mismatch_plant_masses_are_the_drawn_ones_and_the_model_is_nominal():
         assert model.link_dynamics(link)[0] == m0  # the controllers' model keeps the published mass
     q = READY_POSE
     assert not np.allclose(plant.gravity(q), model.gravity(q), atol=0.05)
-    np.testing.assert_array_equal(model.gravity(q), nominal.gravity(q))
-    for p in (plant, nominal, model):
+    ideal_model = nominal_model("gaz2019")
+    np.testing.assert_array_equal(model.gravity(q), ideal_model.gravity(q))  # exactly the ideal run's model
+    # ... which is PyBullet's nominal arm to rounding (compiled Newton–Euler against calculateInverseDynamics)
+    np.testing.assert_allclose(model.gravity(q), nominal.gravity(q), rtol=0, atol=1e-12)
+    for p in (plant, nominal, model, ideal_model):
         p.close()
 
 
