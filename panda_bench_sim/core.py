@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import operator
 import os
 import tempfile
 import xml.etree.ElementTree as ET
@@ -18,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .config import (ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
                      resolve_named)
@@ -45,6 +45,37 @@ pybullet = _import_pybullet()
 
 
 EFFORT_LIMITS = ("hard", "gazebo_soft")
+
+
+@njit(cache=True)
+def read_state(q_read, qd_read, q, qd, qd_diverged, check):
+    """Copy PyBullet's joint positions and velocities (two 7-tuples) into ``q``, ``qd``; False when
+    ``check`` and the state diverged: a non-finite position (the sum, formed as Python's sum forms it,
+    is not finite) or a velocity not below its divergence bound (NaN fails ``<``)."""
+    total = 0.0
+    ok = True
+    for j in range(q.shape[0]):
+        q[j] = q_read[j]
+        qd[j] = qd_read[j]
+        total += q_read[j]
+        if not abs(qd_read[j]) < qd_diverged[j]:
+            ok = False
+    return not check or (ok and np.isfinite(total))
+
+
+@njit(cache=True)
+def clamp_hard_into(tau, limit, out):
+    """``out`` = τ clipped to ±limit per joint (np.minimum(np.maximum(τ, −limit), limit)); False if τ has a
+    NaN or infinite value (then ``out`` is not written)."""
+    for j in range(tau.shape[0]):
+        if not np.isfinite(tau[j]):
+            return False
+    for j in range(tau.shape[0]):
+        x = tau[j]
+        lo = -limit[j]
+        x = lo if x < lo else x
+        out[j] = limit[j] if x > limit[j] else x
+    return True
 
 
 class SimulationDiverged(RuntimeError):
@@ -454,8 +485,6 @@ class PandaPlant(_ModelQueries):
         self.q_upper = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[9]
                                  for j in self._joints])
         self._qd_diverged = divergence_velocity_factor * QD_MAX
-        self._qd_diverged_list = self._qd_diverged.tolist()
-        self._neg_tau_limit = -self.tau_limit
         self._friction = _Friction(preset.friction_phi)
         self._losses = loss_terms(preset.friction_phi, preset.joint_damping)
         self._zeros = [0.0] * N_JOINTS
@@ -488,13 +517,10 @@ class PandaPlant(_ModelQueries):
 
     def _read(self, check: bool = True) -> None:
         states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
-        q = [s[0] for s in states]
-        qd = [s[1] for s in states]
-        self._q = np.array(q)
-        self._qd = np.array(qd)
-        # Divergence check on the Python floats (cheaper than numpy on 7 values): a NaN or inf position
-        # makes the sum non-finite, a NaN velocity fails `<`.
-        if check and not (math.isfinite(sum(q)) and all(map(operator.lt, map(abs, qd), self._qd_diverged_list))):
+        # Fresh arrays every step: callers may keep the ones they were given.
+        self._q, self._qd = np.empty(N_JOINTS), np.empty(N_JOINTS)
+        if not read_state(tuple([s[0] for s in states]), tuple([s[1] for s in states]), self._q, self._qd,
+                          self._qd_diverged, check):
             self._diverged()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -520,6 +546,12 @@ class PandaPlant(_ModelQueries):
         tau = np.array(tau, dtype=float)  # a copy: the caller may reuse its array
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"effort command must have {N_JOINTS} values, got shape {tau.shape}")
+        if self._actuation is None and self.preset.effort_limit == "hard":
+            applied = np.empty(N_JOINTS)
+            if not clamp_hard_into(tau, self.tau_limit, applied):  # the in-process engine's fast path clamps so too
+                raise ValueError("effort command contains NaN or infinite values")
+            self._command, self._applied = tau, applied
+            return applied
         if not np.isfinite(tau).all():
             raise ValueError("effort command contains NaN or infinite values")
         if self._actuation is not None:  # delay, torque noise, torque-rate limit (once per control tick)
@@ -531,7 +563,9 @@ class PandaPlant(_ModelQueries):
     def _clamp(self, tau: np.ndarray) -> np.ndarray:
         lim = self.tau_limit
         if self.preset.effort_limit == "hard":
-            return np.minimum(np.maximum(tau, self._neg_tau_limit), lim)  # np.clip, at a third of the cost
+            out = np.empty(N_JOINTS)
+            clamp_hard_into(tau, lim, out)  # finite here (set_effort checked), as the fast path clamps
+            return out
         # Gazebo's soft limits (REFERENCE §4): the allowed effort range shrinks near the position limits.
         kp, kv = self.preset.k_position, self.preset.k_velocity
         v_lo = np.clip(-kp * (self._q - self.q_lower), -QD_MAX, QD_MAX)

@@ -44,6 +44,105 @@ _STAMP_FIRST = {"rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajec
 _MCAP_MESSAGE = struct.Struct("<BQHIQQ")
 _MCAP_CHUNK_BYTES = 2**20  # rosbags' chunk size
 
+
+def _index_bytes(entries) -> tuple[int, bytes]:
+    """(count, little-endian uint64 pairs) of a chunk's message index for one channel: ``entries`` holds
+    (log time, offset) tuples from single writes and (k, 2) uint64 arrays from block writes, in order."""
+    import numpy as np
+
+    parts, pending, count = [], [], 0
+    for entry in entries:
+        if isinstance(entry, tuple):
+            pending.append(entry)
+            continue
+        if pending:
+            parts.append(np.array(pending, dtype="<u8").tobytes())
+            count += len(pending)
+            pending = []
+        parts.append(entry.astype("<u8", copy=False).tobytes())
+        count += len(entry)
+    if pending:
+        parts.append(np.array(pending, dtype="<u8").tobytes())
+        count += len(pending)
+    return count, b"".join(parts)
+
+
+class _ChunkBuffer:
+    """The pending chunk's bytes as a list of parts (``write``, ``tell``, ``getvalue`` as BytesIO): a 1 MiB
+    BytesIO grows by reallocating and copying, and the chunk was copied twice more on closing; the parts
+    go to the file as they are. A part is kept, not copied: writers hand over buffers they never reuse."""
+
+    __slots__ = ("parts", "size")
+
+    def __init__(self):
+        self.parts: list = []
+        self.size = 0
+
+    def write(self, data) -> int:
+        self.parts.append(data)
+        n = len(data) if not isinstance(data, memoryview) else data.nbytes
+        self.size += n
+        return n
+
+    def tell(self) -> int:
+        return self.size
+
+    def getvalue(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def _new_chunk(chunk_type):
+    from collections import defaultdict
+
+    return chunk_type(2**63 - 1, 0, _ChunkBuffer(), defaultdict(list))
+
+
+def _close_chunk(st) -> None:
+    """rosbags' ``McapStorage.close_chunk`` for a :class:`_ChunkBuffer` chunk, with the message index packed
+    by numpy (it wrote two uint64 per message through BytesIO, about 1 µs a message): the same bytes
+    (test_bag_writer checks the file against rosbags' own)."""
+    from io import BytesIO
+
+    from rosbags.rosbag2.storage_mcap import write_string, write_uint16, write_uint32, write_uint64
+
+    chunk = st.chunk
+    data = chunk.bio
+    uncompressed = data.tell()
+    compression = st.compression.encode()
+    if st.compression or not isinstance(data, _ChunkBuffer):
+        body = [st.compressor(data.getvalue())]
+    else:
+        body = data.parts  # rosbags' compressor for "none" is the identity
+    compressed_size = sum(len(p) if not isinstance(p, memoryview) else p.nbytes for p in body)
+    header = struct.pack("<QQQI", chunk.message_start_time, chunk.message_end_time, uncompressed, 0)
+    header += struct.pack("<I", len(compression)) + compression + struct.pack("<Q", compressed_size)
+    bio = st.bio
+    chunk_start = bio.tell()
+    bio.write(struct.pack("<BQ", 0x06, len(header) + compressed_size) + header)
+    for part in body:
+        bio.write(part)
+    chunk_end = bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, bio.tell()))
+        count, index = _index_bytes(msgs)
+        bio.write(struct.pack("<BQHI", 0x07, 6 + len(index), cid, count * 16) + index)
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk_start)
+    write_uint64(rec, chunk_end - chunk_start)
+    write_uint32(rec, len(offsets) * 10)
+    for cid, offset in offsets:
+        write_uint16(rec, cid)
+        write_uint64(rec, offset)
+    write_uint64(rec, bio.tell() - chunk_end)
+    write_string(rec, st.compression)
+    write_uint64(rec, compressed_size)
+    write_uint64(rec, uncompressed)
+    st.chunks.append(rec)
+    st.chunk = _new_chunk(type(chunk))
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -104,9 +203,16 @@ class RunBag:
         # rosbags' McapWriter.write builds each record through a dozen small BytesIO writes; at 3 kHz
         # of messages that is the recorder's main cost. The fast path below writes the identical
         # record in one pack (test_bag_writer checks the files are byte-identical).
-        fast = all(hasattr(storage, a) for a in ("chunk", "channel_stats", "close_chunk", "message_start_time")) and all(
+        fast = all(hasattr(storage, a) for a in ("chunk", "channel_stats", "close_chunk", "message_start_time",
+                                                 "compressor", "compression", "chunks", "bio")) and all(
             hasattr(self._writer, a) for a in ("min_timestamp", "max_timestamp", "counts"))
         self._storage = storage if fast else None
+        if fast:
+            import types
+
+            storage.close_chunk = types.MethodType(_close_chunk, storage)
+            if storage.chunk.bio.tell() == 0:
+                storage.chunk = _new_chunk(type(storage.chunk))
 
     def log_time(self, topic: str, data: bytes | memoryview) -> int:
         if self._stamp_first[topic]:
@@ -142,8 +248,7 @@ class RunBag:
                 chunk.message_end_time = log_time
             bio = chunk.bio
             chunk.msgs[cid].append((log_time, bio.tell()))
-            bio.write(_MCAP_MESSAGE.pack(0x05, 22 + len(data), cid, 0, log_time, log_time))
-            bio.write(data)
+            bio.write(_MCAP_MESSAGE.pack(0x05, 22 + len(data), cid, 0, log_time, log_time) + bytes(data))
             self._writer.counts[cid] += 1
             if bio.tell() > _MCAP_CHUNK_BYTES:
                 st.close_chunk()
@@ -169,19 +274,17 @@ class RunBag:
             return
         size = payloads.shape[1]
         record = _MCAP_MESSAGE.size + size
-        rec = np.empty(n, dtype=np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                                          ("log_time", "<u8"), ("publish_time", "<u8"), ("data", "u1", (size,))]))
-        rec["op"] = 0x05
-        rec["length"] = 22 + size
         cid = self.connections[topic].id
-        rec["channel"] = cid
-        rec["sequence"] = 0
-        rec["log_time"] = log_times
-        rec["publish_time"] = log_times
-        rec["data"] = payloads
-        raw = rec.view(np.uint8)
-        times = log_times.tolist()
-        lo, hi = min(times), max(times)
+        # Records as rows of one uint8 array: the fixed header bytes, the two log-time columns, the payload
+        # (plain memory copies; a structured dtype with a byte-array field copied byte by byte).
+        raw = np.empty((n, record), dtype=np.uint8)
+        raw[:, :_MCAP_MESSAGE.size] = np.frombuffer(_MCAP_MESSAGE.pack(0x05, 22 + size, cid, 0, 0, 0), dtype=np.uint8)
+        stamp_bytes = log_times.astype("<u8").view(np.uint8).reshape(n, 8)
+        raw[:, 15:23] = stamp_bytes  # log_time
+        raw[:, 23:31] = stamp_bytes  # publish_time
+        raw[:, _MCAP_MESSAGE.size:] = payloads
+        raw = raw.reshape(-1)
+        lo, hi = int(log_times.min()), int(log_times.max())
         if lo < st.message_start_time:
             st.message_start_time = self._writer.min_timestamp = lo
         if hi > st.message_end_time:
@@ -192,11 +295,14 @@ class RunBag:
             start = chunk.bio.tell()
             # As write(): the record that takes the chunk past its size limit is the chunk's last one.
             k = min(n - i, max(0, _MCAP_CHUNK_BYTES - start) // record + 1)
-            part = times[i:i + k]
-            chunk.message_start_time = min(chunk.message_start_time, min(part))
-            chunk.message_end_time = max(chunk.message_end_time, max(part))
-            chunk.msgs[cid].extend(zip(part, range(start, start + k * record, record)))
-            chunk.bio.write(raw[i * record:(i + k) * record].data)
+            part = log_times[i:i + k]
+            chunk.message_start_time = min(chunk.message_start_time, int(part.min()))
+            chunk.message_end_time = max(chunk.message_end_time, int(part.max()))
+            index = np.empty((k, 2), dtype=np.uint64)
+            index[:, 0] = log_times[i:i + k]
+            index[:, 1] = np.arange(start, start + k * record, record)
+            chunk.msgs[cid].append(index)  # one entry for k messages: _close_chunk packs it
+            chunk.bio.write(raw[i * record:(i + k) * record].data)  # raw is this call's own array
             i += k
             if chunk.bio.tell() > _MCAP_CHUNK_BYTES:
                 st.close_chunk()

@@ -17,18 +17,22 @@ Order of one control tick k (t = k·period), exactly as the graph's message flow
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import pybullet
+from numba import njit
 
 from panda_bench_controllers.gains import build_controller
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
 from panda_bench_sim import scenario as sc
 from panda_bench_sim.config import clock_interval_steps
-from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset
+from panda_bench_sim.core import PandaPlant, SimulationDiverged, clamp_hard_into, load_preset, read_state
+from panda_bench_sim.dynamics import net_torques
 from panda_bench_sim.panda import JOINT_NAMES
 
 from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_string,
@@ -54,9 +58,9 @@ class _Blocks:
         self.state = Float64MultiArrayEncoder(("stamp",) + tuple(state_labels))
         n = len(JOINT_NAMES)
         self.stamps = np.zeros(block, dtype=np.int64)
-        self.measured = np.zeros((3, block, n))  # q, q̇, applied effort as published on joint_states
+        # Per tick: q, q̇, applied effort as published on joint_states, and the effort command.
+        self.rows = np.zeros((block, 4, n))
         self.truth = np.zeros((3, block, n)) if truth else None
-        self.effort = np.zeros((block, n))
         self.state_rows = np.zeros((block // STATE_DECIMATION + 1, 1 + len(state_labels)))
         self.state_stamps = np.zeros(len(self.state_rows), dtype=np.int64)
         self.clock: list[int] = []
@@ -69,9 +73,9 @@ class _Blocks:
             t = self.truth
             bag.write_block("ground_truth/joint_states", stamps[:n], self.js.encode_block(stamps[:n], t[0, :n], t[1, :n],
                                                                                           t[2, :n]))
-        q = self.measured
-        bag.write_block("joint_states", stamps[:n], self.js.encode_block(stamps[:n], q[0, :n], q[1, :n], q[2, :n]))
-        bag.write_block("effort_command", stamps[:m], self.cmd.encode_block(stamps[:m], self.effort[:m]))
+        r = self.rows
+        bag.write_block("joint_states", stamps[:n], self.js.encode_block(stamps[:n], r[:n, 0], r[:n, 1], r[:n, 2]))
+        bag.write_block("effort_command", stamps[:m], self.cmd.encode_block(stamps[:m], r[:m, 3]))
         k = self.n_state
         bag.write_block(self.state_name, self.state_stamps[:k], self.state.encode_block(self.state_rows[:k]))
         if self.clock:
@@ -79,6 +83,105 @@ class _Blocks:
             bag.write_block("clock", clock, self._encode_clock(clock))
         self.clock.clear()
         self.n_measured = self.n_effort = self.n_state = 0
+
+
+@njit(cache=True)
+def _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps):
+    """One tick's bookkeeping after the controller: the measurement and the command into the block at
+    row ``i``, the command clamped (as ``PandaPlant.set_effort``) into the applied-effort row, and the
+    torques for PyBullet (as ``PandaPlant.step``). ``(False, zeros)`` when the command is not finite.
+    ``plant_rows``: applied effort, effort limit, then the five rows of the joint losses."""
+    stamps[i] = t_ns
+    applied = plant_rows[0]
+    for j in range(q.shape[0]):
+        rows[i, 0, j] = q[j]
+        rows[i, 1, j] = qd[j]
+        rows[i, 2, j] = applied[j]
+        rows[i, 3, j] = tau[j]
+    if not clamp_hard_into(tau, plant_rows[1], applied):
+        return False, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return True, net_torques(plant_rows[2:7], applied, qd)
+
+
+@njit(cache=True)
+def _read_measurement(q_read, qd_read, q, qd, qd_diverged):
+    """The state after the step (:func:`read_state`, checked for divergence) into fresh ``q``, ``q̇``."""
+    return read_state(q_read, qd_read, q, qd, qd_diverged, True)
+
+
+class _FastTicks:
+    """Ticks of a run without events, held wrenches or block flushes, in one compiled call per tick
+    around the controller: what sim_node, controller_node and the recorder do, with the same kernels
+    (the clamp, the losses, the state read, the controller's law), so the bag is the same bit for bit.
+
+    Only for the plant the sim node steps the plain way: exact sensors and actuation (no scenario
+    noise, delay or rate limit), the hard effort clamp, no gravity compensation, one physics step per
+    control tick, and with recording on (the studies' case). The general loop does everything else.
+    """
+
+    def __init__(self, plant: PandaPlant, core, blocks: _Blocks):
+        self.plant, self.core, self.blocks = plant, core, blocks
+        self.plant_rows = np.zeros((7, len(JOINT_NAMES)))
+        self.plant_rows[1] = plant.tau_limit
+        self.plant_rows[2:7] = plant._losses
+
+    @classmethod
+    def for_run(cls, plant: PandaPlant, core, blocks, substeps: int, truth: bool):
+        plain = (plant._sensors is None and plant._actuation is None and plant.preset.effort_limit == "hard"
+                 and not plant.gravity_compensation and substeps == 1 and not truth)
+        return cls(plant, core, blocks) if plain and blocks is not None else None
+
+    def run(self, start: int, stop: int, period_ns: int) -> None:
+        """Ticks ``start`` .. ``stop`` − 1; the plant holds the state after the last one."""
+        plant, core, blocks = self.plant, self.core, self.blocks
+        # Active built-in laws: update() adds nothing to _compute() but bookkeeping for set_reference,
+        # which no engine tick calls. A plugin may override update(): it gets update().
+        builtin = type(core).__module__.startswith("panda_bench_controllers.")
+        compute = core._compute if builtin else core.update
+        c, body, joints = plant._client, plant._body, plant._joints
+        get_states, set_torques, step = pybullet.getJointStates, pybullet.setJointMotorControlArray, pybullet.stepSimulation
+        torque_control = pybullet.TORQUE_CONTROL
+        plant_rows, rows, stamps = self.plant_rows, blocks.rows, blocks.stamps
+        plant_rows[0] = plant._applied
+        qd_diverged = plant._qd_diverged
+        state_rows, state_stamps, state_values = blocks.state_rows, blocks.state_stamps, core.state_values
+        q, qd = plant._q, plant._qd
+        i = blocks.n_measured
+        n_state = blocks.n_state
+        tau = None
+        steps = plant.steps
+        try:
+            for tick in range(start, stop):
+                t_ns = tick * period_ns
+                t = t_ns * 1e-9
+                tau = compute(t, q, qd)
+                if tick % STATE_DECIMATION == 0:  # <controller>/state, decimated as controller_node does
+                    state_stamps[n_state] = t_ns
+                    row = state_rows[n_state]
+                    row[0] = t
+                    row[1:] = state_values()
+                    n_state += 1
+                ok, torques = _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
+                i += 1
+                if not ok:
+                    bad = [JOINT_NAMES[j] for j in np.flatnonzero(~np.isfinite(tau))]
+                    raise _Failed(f"rejected effort_command at t = {t:.3f} s: NaN or infinite effort on {bad}")
+                set_torques(body, joints, torque_control, forces=torques, physicsClientId=c)
+                step(physicsClientId=c)
+                steps += 1
+                states = get_states(body, joints, physicsClientId=c)
+                q, qd = np.empty(7), np.empty(7)  # fresh every tick, as the node decodes them: a law may keep them
+                if not _read_measurement(tuple([s[0] for s in states]), tuple([s[1] for s in states]), q, qd,
+                                         qd_diverged):
+                    plant._q, plant._qd, plant.steps = q, qd, steps
+                    plant._diverged()
+        finally:
+            blocks.n_measured = blocks.n_effort = i
+            blocks.n_state = n_state
+            plant._q, plant._qd, plant.steps = q, qd, steps
+            plant._applied = plant_rows[0].copy()
+            if tau is not None:
+                plant._command = np.array(tau, dtype=float)
 
 
 def run_inprocess(spec, config: dict):
@@ -150,8 +253,29 @@ def run_inprocess(spec, config: dict):
     next_task_ns = task_schedule[0].stamp_ns if task_schedule else sys.maxsize
     next_disturbance_ns = schedule[0].stamp_ns if schedule else sys.maxsize
     block = BLOCK_TICKS
+    fast = _FastTicks.for_run(plant, core, blocks, substeps, truth) if os.environ.get("PANDA_BENCH_FAST_TICKS", "1") != "0" else None
     try:
-        for tick in range(n_ticks):
+        tick = 0
+        while tick < n_ticks:
+            if fast is not None and core.is_active and plant._wrench_link is None:
+                # Compiled ticks up to the next task event, disturbance or full block (the general path
+                # below handles those ticks, as it does every tick of the runs the fast path cannot run).
+                stop = min(n_ticks, -(-next_task_ns // period_ns), -(-next_disturbance_ns // physics_ns))
+                if recording:
+                    if blocks.n_measured == block:
+                        blocks.flush()
+                    stop = min(stop, tick + block - blocks.n_measured)
+                if stop > tick:
+                    fast.run(tick, stop, period_ns)
+                    first = (tick // clock_every + 1) * clock_every  # /clock stamps of physics steps tick+1..stop
+                    stamps = list(range(first, stop + 1, clock_every))
+                    if stop == last_step and (not stamps or stamps[-1] != last_step):
+                        stamps.append(last_step)
+                    clock_messages += len(stamps)
+                    if recording:
+                        blocks.clock.extend(s_ * physics_ns for s_ in stamps)
+                    physics_steps = tick = stop
+                    continue
             t_ns = tick * period_ns
             # Task events are published when /clock reaches them; the clock for t_ns went out last step.
             if t_ns >= next_task_ns:
@@ -174,14 +298,14 @@ def run_inprocess(spec, config: dict):
             else:
                 q, qd, tau_applied = plant.state()
             if recording:
-                blocks.measured[0, i], blocks.measured[1, i], blocks.measured[2, i] = q, qd, tau_applied
+                blocks.rows[i, 0], blocks.rows[i, 1], blocks.rows[i, 2] = q, qd, tau_applied
                 blocks.n_measured = i + 1
             t = t_ns * 1e-9
             if not core.is_active:
                 core.activate(t, q, qd)
             tau = core.update(t, q, qd)
             if recording:
-                blocks.effort[i] = tau
+                blocks.rows[i, 3] = tau
                 blocks.n_effort = i + 1
                 if (tick + 1) % STATE_DECIMATION == 1 % STATE_DECIMATION:
                     k = blocks.n_state
@@ -216,7 +340,7 @@ def run_inprocess(spec, config: dict):
                     clock_messages += 1
                     if recording:
                         blocks.clock.append(physics_steps * physics_ns)
-        tick = n_ticks
+            tick += 1
         end_ns = physics_steps * physics_ns
         while next_task_event < len(task_schedule) and task_schedule[next_task_event].stamp_ns <= end_ns:
             te = task_schedule[next_task_event]

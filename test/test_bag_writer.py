@@ -26,6 +26,7 @@ def test_fast_path_writes_the_same_file_as_rosbags(tmp_path):
     fast = RunBag(tmp_path / "fast" / "run", "aic", {"a": 1})
     slow = RunBag(tmp_path / "slow" / "run", "aic", {"a": 1})
     slow._storage = None  # rosbags' own Writer.write
+    del slow._writer.storage.close_chunk  # and rosbags' own close_chunk (RunBag packs the message index)
     for bag in (fast, slow):
         for topic, data in _messages(n):
             bag.write(topic, data)
@@ -57,6 +58,7 @@ def test_block_writes_are_the_records_of_single_writes(tmp_path):
     state = Float64MultiArrayEncoder(labels)
     rows = rng.normal(size=(n, 3))
     one, block = RunBag(tmp_path / "one" / "run", "aic", {}), RunBag(tmp_path / "block" / "run", "aic", {})
+    del one._writer.storage.close_chunk  # single writes indexed by rosbags' own close_chunk
     for lo in range(0, n, 700):
         hi = min(n, lo + 700)
         for k in range(lo, hi):
