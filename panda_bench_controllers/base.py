@@ -47,14 +47,17 @@ import math
 from typing import Any, ClassVar, Mapping, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from panda_bench_sim.config import ConfigError, as_float, as_str, as_vector, check_keys
+from panda_bench_sim.dynamics import MODEL_ROWS
 from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
 
-from .trajectory import Trajectory
+from .trajectory import Trajectory, sample_into
 
 __all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", "POSITIVE", "ANY", "PERIOD",
-           "joint_vector", "per_joint", "check_measurement", "check_order", "compile_linear"]
+           "joint_vector", "per_joint", "check_measurement", "check_order", "compile_linear", "model_work",
+           "goal_into"]
 
 INF = math.inf
 
@@ -292,7 +295,6 @@ class Controller:
             self._command = None
             if self._last_q is not None:
                 self._hold_q = self._last_q.copy()
-            self._on_hold_changed()
             return
         if tuple(trajectory.joint_names) != JOINT_NAMES:
             raise ValueError(f"{self.name}: trajectory joints {list(trajectory.joint_names)} are not in "
@@ -401,9 +403,6 @@ class Controller:
     def _on_activate(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
         raise NotImplementedError
 
-    def _on_hold_changed(self) -> None:
-        """Hook: the hold pose changed (effort controller caches its hold torque)."""
-
     def _compute(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
@@ -446,3 +445,33 @@ def compile_linear(step, n_in: int, n: int = N_JOINTS) -> np.ndarray:
         cols.append(np.concatenate([np.broadcast_to(b, (n,)) for b in step(*z.reshape(n_in, n))]))
     return np.ascontiguousarray(np.array(cols).T)
 
+
+
+def model_work(model: Any, law_rows: int) -> tuple[np.ndarray, bool]:
+    """The work array of a model-based law and whether its compiled kernel applies.
+
+    A nominal model with ``kernel_arrays`` (``panda_bench_sim.core.PandaModel``) has its rows copied to
+    the top of one float64 (MODEL_ROWS + ``law_rows``, 7) array, so the kernel gets model, gains and
+    state as one argument and calls ``inverse_dynamics_into`` on ``work[:MODEL_ROWS]`` itself. Any other
+    model (a test's decoupled one, a user's own object with the methods of ``MODEL_METHODS``) has no such
+    arrays: the law then runs its Python arithmetic on the same rows, calling the model's methods.
+    """
+    arrays = getattr(model, "kernel_arrays", None)
+    work = np.zeros((MODEL_ROWS + law_rows, N_JOINTS))
+    if arrays is None:
+        return work, False
+    work[:MODEL_ROWS] = arrays
+    return work, True
+
+
+@njit(cache=True)
+def goal_into(coef, ktimes, t, velocity_given, ref):
+    """:meth:`Controller._goal` for compiled laws: ``ref`` (3, n) = q_d, q̇_d, q̈_d at ``t`` from
+    :meth:`Controller._reference_arrays`; without ``velocity_given`` (a step schedule, a command, the hold
+    pose) the reference is a setpoint, q̇_d = q̈_d = 0."""
+    n = ref.shape[1]
+    sample_into(coef, ktimes, t, ref.reshape(3 * n))
+    if not velocity_given:
+        for j in range(n):
+            ref[1, j] = 0.0
+            ref[2, j] = 0.0

@@ -2,12 +2,33 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NONNEG, Controller, ParamSpec, joint_vector, per_joint
+from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
 
 __all__ = ["ComputedTorqueController"]
+
+# Rows of the law's work array below the model's: the gains, the last tick's error and commanded
+# acceleration (state_values), the reference sampled at t (q_d, q̇_d, q̈_d).
+W_KP, W_KD, W_E, W_A = range(MODEL_ROWS, MODEL_ROWS + 4)
+W_REF = MODEL_ROWS + 4
+W_ROWS = 7
+
+
+@njit(cache=True)
+def _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, work):
+    """τ = ID(q, q̇, a), a = q̈_d + K_d (q̇_d − q̇) + K_p (q_d − q); a setpoint has q̇_d = q̈_d = 0."""
+    n = q.shape[0]
+    goal_into(coef, ktimes, t, velocity_given, work[W_REF:W_REF + 3])
+    for j in range(n):
+        e = work[W_REF, j] - q[j]
+        work[W_E, j] = e
+        work[W_A, j] = (work[W_REF + 2, j] + work[W_KD, j] * (work[W_REF + 1, j] - qd[j])) + work[W_KP, j] * e
+    out = np.empty(n)
+    inverse_dynamics_into(work[:MODEL_ROWS], q, qd, work[W_A], out, True)
+    return out
 
 
 class ComputedTorqueController(Controller):
@@ -34,23 +55,32 @@ class ComputedTorqueController(Controller):
                         NONNEG),
     }
 
+    # The last tick's error and commanded acceleration (state_values), kept across a gain change.
+    RUN_STATE = ("_outputs",)
+
     def _on_configure(self, v: dict) -> None:
-        self._kp, self._kd = v["kp"], v["kd"]
-        self._e = np.zeros(N_JOINTS)
-        self._a = np.zeros(N_JOINTS)
+        self._work, self._compiled = model_work(self.model, W_ROWS)
+        w = self._work
+        w[W_KP], w[W_KD] = v["kp"], v["kd"]
+        self._kp, self._kd = w[W_KP], w[W_KD]
+        self._outputs = w[W_E:W_A + 1]
+        self._e, self._a = w[W_E], w[W_A]
 
     def _on_activate(self, t, q, qd) -> None:
-        self._e.fill(0.0)
-        self._a.fill(0.0)
+        self._outputs.fill(0.0)
 
     def _compute(self, t, q, qd):
+        if self._compiled:  # one compiled call: sampling, law, inverse dynamics
+            coef, ktimes, velocity_given = self._reference_arrays()
+            return _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, self._work)
+        # A model with only the method (a test's, a user's): the same operations in Python.
         q_d, qd_d, qdd_d = self._goal(t)
         np.subtract(q_d, q, out=self._e)
-        self._a = qdd_d + self._kd * (qd_d - qd) + self._kp * self._e
+        self._a[:] = (qdd_d + self._kd * (qd_d - qd)) + self._kp * self._e
         return np.array(self.model.inverse_dynamics(q, qd, self._a), dtype=float)
 
     def _labels(self) -> list[str]:
         return per_joint("error") + per_joint("acceleration_command")
 
     def state_values(self) -> np.ndarray:
-        return np.concatenate((self._e, self._a))
+        return self._outputs.reshape(-1).copy()  # error, acceleration_command rows

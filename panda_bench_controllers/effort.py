@@ -4,14 +4,66 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
+from numba import njit
 
 from panda_bench_sim.config import ConfigError
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NONNEG, PERIOD, Controller, ParamSpec, joint_vector, per_joint
-from .trajectory import Trajectory
+from .base import NONNEG, PERIOD, Controller, ParamSpec, joint_vector, model_work, per_joint
+from .trajectory import Trajectory, sample_into
 
 __all__ = ["JointEffortController"]
+
+# Rows of the law's work array below the model's: the PD gains, the last tick's effort, feedforward and
+# error (state_values), the reference's velocity and acceleration as fed forward, and the reference
+# sampled at t, t − h and t + h (three rows each: q_d, q̇_d, q̈_d, as sample_into writes them).
+W_P, W_D, W_TAU, W_FF, W_E, W_QD_D, W_QDD_D = range(MODEL_ROWS, MODEL_ROWS + 7)
+W_NOW, W_PREV, W_NEXT = MODEL_ROWS + 7, MODEL_ROWS + 10, MODEL_ROWS + 13
+W_ROWS = 16
+# What the law does this tick: forward the command; the inverse dynamics of a pose at rest (the hold
+# pose, a step schedule's setpoint); of the reference with finite-difference or analytic derivatives.
+FORWARD, SETPOINT, DISCRETE, CONTINUOUS = range(4)
+
+
+@njit(cache=True)
+def _effort_law(t, h, q, qd, coef, ktimes, mode, feedback, work):
+    """τ = ID(q_d, q̇_d, q̈_d) (+ p ⊙ (q_d − q) + d ⊙ (q̇_d − q̇) with ``feedback``), or the command."""
+    n = q.shape[0]
+    now = work[W_NOW:W_NOW + 3].reshape(3 * n)
+    sample_into(coef, ktimes, t, now)
+    out = np.empty(n)
+    if mode == FORWARD:  # the command, as a held one-point trajectory
+        for j in range(n):
+            work[W_FF, j] = now[j]
+            work[W_TAU, j] = now[j]
+            out[j] = now[j]
+        return out
+    q_d, qd_d, qdd_d = work[W_NOW], work[W_QD_D], work[W_QDD_D]
+    if mode == SETPOINT:
+        for j in range(n):
+            qd_d[j] = 0.0
+            qdd_d[j] = 0.0
+    elif mode == DISCRETE:
+        prev = work[W_PREV:W_PREV + 3].reshape(3 * n)
+        nxt = work[W_NEXT:W_NEXT + 3].reshape(3 * n)
+        sample_into(coef, ktimes, t - h, prev)
+        sample_into(coef, ktimes, t + h, nxt)
+        for j in range(n):
+            qd_d[j] = (q_d[j] - prev[j]) / h
+            qdd_d[j] = (nxt[j] - 2.0 * q_d[j] + prev[j]) / (h * h)
+    else:
+        for j in range(n):
+            qd_d[j] = work[W_NOW + 1, j]
+            qdd_d[j] = work[W_NOW + 2, j]
+    ff = work[W_FF]
+    inverse_dynamics_into(work[:MODEL_ROWS], q_d, qd_d, qdd_d, ff, True)
+    for j in range(n):
+        e = q_d[j] - q[j]
+        work[W_E, j] = e
+        tau = ff[j] + (work[W_P, j] * e + work[W_D, j] * (qd_d[j] - qd[j])) if feedback else ff[j]
+        work[W_TAU, j] = tau
+        out[j] = tau
+    return out
 
 
 class JointEffortController(Controller):
@@ -42,7 +94,11 @@ class JointEffortController(Controller):
 
     ``model`` is any object with ``inverse_dynamics(q, qd, qdd) -> (7,)``
     (``panda_bench_sim.core.PandaModel``). Following a trajectory without one
-    is a ConfigError.
+    is a ConfigError. Two paths compute the law: with a PandaModel's compiled
+    arrays one compiled call samples the reference, runs the inverse dynamics
+    and the PD (:func:`_effort_law`, the 1 kHz path of every engine); a model
+    that has only the method (a test's decoupled arm, a user's own model) runs
+    the same operations in Python, so both agree to the model's rounding.
     """
 
     name = "joint_effort_controller"
@@ -65,29 +121,24 @@ class JointEffortController(Controller):
             raise ConfigError(self._source, "model", f"{self.name} needs a dynamics model with "
                               "inverse_dynamics(q, qd, qdd) to follow a trajectory reference")
 
-    RUN_STATE = ("_tau", "_hold_tau")
+    # The last tick's effort, feedforward and error (what state_values reports), kept across a gain change.
+    RUN_STATE = ("_outputs",)
 
     def _on_configure(self, v: dict) -> None:
         self._require_model()
-        self._hold_tau = np.zeros(N_JOINTS)
         self._discrete = v["feedforward"] == "discrete"
         self._h = v["period"]
-        self._p, self._d = v["p"], v["d"]
-        self._feedback = bool(np.any(self._p) or np.any(self._d))
-        self._ff = np.zeros(N_JOINTS)
-        self._fb = np.zeros(N_JOINTS)
-        self._e = np.zeros(N_JOINTS)
+        self._feedback = bool(np.any(v["p"]) or np.any(v["d"]))
+        self._work, self._compiled = model_work(self.model, W_ROWS)
+        w = self._work
+        w[W_P], w[W_D] = v["p"], v["d"]
+        self._p, self._d = w[W_P], w[W_D]
+        self._outputs = w[W_TAU:W_E + 1]
+        self._tau, self._ff, self._e = w[W_TAU], w[W_FF], w[W_E]
 
     def _on_activate(self, t, q, qd) -> None:
         self._require_model()
-        self._on_hold_changed()
-        for a in (self._ff, self._fb, self._e):
-            a.fill(0.0)
-
-    def _on_hold_changed(self) -> None:
-        if self.model is not None and hasattr(self, "_hold_tau"):
-            self._hold_tau = np.array(self.model.inverse_dynamics(self._hold_q, self._zeros, self._zeros),
-                                      dtype=float)
+        self._outputs.fill(0.0)
 
     def set_reference(self, trajectory: Trajectory | None) -> None:
         if trajectory is not None and self.model is None:
@@ -95,37 +146,55 @@ class JointEffortController(Controller):
                               "inverse_dynamics(q, qd, qdd) to follow a trajectory reference")
         super().set_reference(trajectory)
 
-    def _compute(self, t, q, qd):
+    def _mode(self) -> int:
         traj = self._trajectory
-        if traj is None and self._command is not None:
-            self._ff = self._command.copy()
-            self._fb.fill(0.0)
-            return self._ff.copy()
         if traj is None:
-            q_d, qd_d = self._hold_q, self._zeros
-            self._ff = self._hold_tau.copy()
-        elif traj.velocities is None:  # a setpoint schedule
-            q_d, qd_d = traj.sample(t)[0], self._zeros
-            self._ff = np.array(self.model.inverse_dynamics(q_d, self._zeros, self._zeros), dtype=float)
+            return FORWARD if self._command is not None else SETPOINT
+        if traj.velocities is None:  # a step schedule
+            return SETPOINT
+        return DISCRETE if self._discrete else CONTINUOUS
+
+    def _compute(self, t, q, qd):
+        if self._compiled:
+            coef, ktimes, _ = self._reference_arrays()
+            return _effort_law(t, self._h, q, qd, coef, ktimes, self._mode(), self._feedback, self._work)
+        return self._compute_python(t, q, qd, self._mode())
+
+    def _compute_python(self, t, q, qd, mode):
+        """The law of :func:`_effort_law` with the model's ``inverse_dynamics`` method, for a model without
+        compiled arrays (same operations in the same order, so the same results to the model's rounding)."""
+        if mode == FORWARD:
+            self._ff[:] = self._command
+            self._tau[:] = self._command
+            return self._command.copy()
+        zeros = self._zeros
+        traj = self._trajectory
+        if traj is None:
+            q_d, qd_d, qdd_d = self._hold_q, zeros, zeros
+        elif mode == SETPOINT:
+            q_d, qd_d, qdd_d = traj.sample(t)[0], zeros, zeros
+        elif mode == DISCRETE:
+            h = self._h
+            q_prev = traj.sample(t - h)[0]
+            q_d = traj.sample(t)[0]
+            q_next = traj.sample(t + h)[0]
+            qd_d = (q_d - q_prev) / h
+            qdd_d = (q_next - 2.0 * q_d + q_prev) / (h * h)
         else:
-            if self._discrete:
-                h = self._h
-                q_prev = traj.sample(t - h)[0]
-                q_d = traj.sample(t)[0]
-                q_next = traj.sample(t + h)[0]
-                qd_d = (q_d - q_prev) / h
-                qdd_d = (q_next - 2.0 * q_d + q_prev) / (h * h)
-            else:
-                q_d, qd_d, qdd_d = traj.sample(t)
-            self._ff = np.array(self.model.inverse_dynamics(q_d, qd_d, qdd_d), dtype=float)
+            q_d, qd_d, qdd_d = traj.sample(t)
+        if self.model is None:  # holding without a model: nothing to feed forward
+            self._ff.fill(0.0)
+        else:
+            self._ff[:] = self.model.inverse_dynamics(q_d, qd_d, qdd_d)
         np.subtract(q_d, q, out=self._e)
         if self._feedback:
-            self._fb = self._p * self._e + self._d * (qd_d - qd)
-            return self._ff + self._fb
-        return self._ff.copy()
+            self._tau[:] = self._ff + (self._p * self._e + self._d * (qd_d - qd))
+        else:
+            self._tau[:] = self._ff
+        return self._tau.copy()
 
     def _labels(self) -> list[str]:
         return per_joint("effort") + per_joint("feedforward") + per_joint("error")
 
     def state_values(self) -> np.ndarray:
-        return np.concatenate((self._ff + self._fb, self._ff, self._e))
+        return self._outputs.reshape(-1).copy()  # effort, feedforward, error rows

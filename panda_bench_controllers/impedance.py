@@ -2,12 +2,37 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NONNEG, Controller, ParamSpec, joint_vector, per_joint
+from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
 
 __all__ = ["JointImpedanceController"]
+
+# Rows of the law's work array below the model's: stiffness, damping, the last tick's error, spring,
+# damper and Coriolis + gravity torques (state_values), a zero row (q̈ of c + g), the reference at t.
+W_K, W_D, W_E, W_SPRING, W_DAMPER, W_CG, W_ZERO = range(MODEL_ROWS, MODEL_ROWS + 7)
+W_REF = MODEL_ROWS + 7
+W_ROWS = 10
+
+
+@njit(cache=True)
+def _impedance_law(t, q, qd, coef, ktimes, velocity_given, work):
+    """τ = (K (q_d − q) + D (q̇_d − q̇)) + c(q, q̇) + g(q); a setpoint has q̇_d = 0."""
+    n = q.shape[0]
+    goal_into(coef, ktimes, t, velocity_given, work[W_REF:W_REF + 3])
+    inverse_dynamics_into(work[:MODEL_ROWS], q, qd, work[W_ZERO], work[W_CG], False)
+    out = np.empty(n)
+    for j in range(n):
+        e = work[W_REF, j] - q[j]
+        spring = work[W_K, j] * e
+        damper = work[W_D, j] * (work[W_REF + 1, j] - qd[j])
+        work[W_E, j] = e
+        work[W_SPRING, j] = spring
+        work[W_DAMPER, j] = damper
+        out[j] = (spring + damper) + work[W_CG, j]
+    return out
 
 
 class JointImpedanceController(Controller):
@@ -32,27 +57,34 @@ class JointImpedanceController(Controller):
                              "joint damping D, N·m·s/rad (Franka's published values)", NONNEG),
     }
 
+    # The last tick's error, spring, damper and c + g torques (state_values), kept across a gain change.
+    RUN_STATE = ("_outputs",)
+
     def _on_configure(self, v: dict) -> None:
-        self._k, self._d = v["stiffness"], v["damping"]
-        self._e = np.zeros(N_JOINTS)
-        self._spring = np.zeros(N_JOINTS)
-        self._damper = np.zeros(N_JOINTS)
-        self._cg = np.zeros(N_JOINTS)
+        self._work, self._compiled = model_work(self.model, W_ROWS)
+        w = self._work
+        w[W_K], w[W_D] = v["stiffness"], v["damping"]
+        self._k, self._d = w[W_K], w[W_D]
+        self._outputs = w[W_E:W_CG + 1]
+        self._e, self._spring, self._damper, self._cg = w[W_E], w[W_SPRING], w[W_DAMPER], w[W_CG]
 
     def _on_activate(self, t, q, qd) -> None:
-        for a in (self._e, self._spring, self._damper, self._cg):
-            a.fill(0.0)
+        self._outputs.fill(0.0)
 
     def _compute(self, t, q, qd):
+        if self._compiled:  # one compiled call: sampling, law, Coriolis and gravity
+            coef, ktimes, velocity_given = self._reference_arrays()
+            return _impedance_law(t, q, qd, coef, ktimes, velocity_given, self._work)
+        # A model with only the method (a test's, a user's): the same operations in Python.
         q_d, qd_d, _ = self._goal(t)
         np.subtract(q_d, q, out=self._e)
-        self._spring = self._k * self._e
-        self._damper = self._d * (qd_d - qd)
-        self._cg = np.array(self.model.rigid_body_inverse_dynamics(q, qd, self._zeros), dtype=float)
-        return self._spring + self._damper + self._cg
+        np.multiply(self._k, self._e, out=self._spring)
+        np.multiply(self._d, qd_d - qd, out=self._damper)
+        self._cg[:] = self.model.rigid_body_inverse_dynamics(q, qd, self._zeros)
+        return (self._spring + self._damper) + self._cg
 
     def _labels(self) -> list[str]:
         return per_joint("error") + per_joint("spring") + per_joint("damper") + per_joint("coriolis_gravity")
 
     def state_values(self) -> np.ndarray:
-        return np.concatenate((self._e, self._spring, self._damper, self._cg))
+        return self._outputs.reshape(-1).copy()  # error, spring, damper, coriolis_gravity rows

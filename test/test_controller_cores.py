@@ -516,6 +516,133 @@ def test_joint_impedance_law_with_franka_gains():
     np.testing.assert_array_equal(model.calls[-1][2], 0.0)
 
 
+# ---------------------------------------------------------------------------- compiled model-based laws
+# With the nominal PandaModel the three model-based laws run as one compiled call each; with a model that
+# has only methods they run the same operations in Python. Both must give the hand arithmetic, and the
+# same bits as each other.
+class MethodsOnly:
+    """The nominal model through its methods alone (no kernel_arrays): what a user's own model offers."""
+
+    def __init__(self, model):
+        self._model = model
+
+    def inverse_dynamics(self, q, qd, qdd):
+        return self._model.inverse_dynamics(q, qd, qdd)
+
+    def rigid_body_inverse_dynamics(self, q, qd, qdd):
+        return self._model.rigid_body_inverse_dynamics(q, qd, qdd)
+
+
+@pytest.fixture(scope="module")
+def panda_model():
+    from panda_bench_sim.core import nominal_model
+
+    model = nominal_model("gaz2019")
+    yield model
+    model.close()
+
+
+def _compiled(name, model, overrides=None):
+    from panda_bench_controllers.gains import build_controller
+
+    core, _, _ = build_controller(name, model=model, overrides=overrides)
+    assert core._compiled == hasattr(model, "kernel_arrays")
+    return core
+
+
+def test_compiled_effort_law_by_hand(panda_model):
+    ID = panda_model.inverse_dynamics
+    c = _compiled("joint_effort_controller", panda_model)  # the shipped PD gains
+    p, d = c.params["p"], c.params["d"]
+    assert np.all(p > 0) and np.all(d > 0)
+    c.activate(0.0, Q0, QD0)
+    q, qd = Q0 + 0.01, QD0 * 0.5
+    tol = dict(rtol=0, atol=1e-12)
+    # holding the activation pose: its inverse dynamics at rest + the PD towards it
+    np.testing.assert_allclose(c.update(0.001, q, qd), ID(Q0, np.zeros(7), np.zeros(7)) + p * (Q0 - q) - d * qd,
+                               **tol)
+    traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)
+    c.set_reference(traj)
+    h = 0.001
+    for t in (0.3, 0.7, 1.9):
+        tau = c.update(t, q, qd)
+        q_prev, q_d, q_next = (traj.sample(t + dt)[0] for dt in (-h, 0.0, h))
+        qd_fd, qdd_fd = (q_d - q_prev) / h, (q_next - 2 * q_d + q_prev) / h**2
+        ff = ID(q_d, qd_fd, qdd_fd)
+        np.testing.assert_allclose(tau, ff + p * (q_d - q) + d * (qd_fd - qd), **tol)
+        values = dict(zip(c.state_labels(), c.state_values()))
+        assert values["feedforward/panda_joint2"] == pytest.approx(ff[1], abs=1e-12)
+        assert values["error/panda_joint4"] == pytest.approx(q_d[3] - q[3], abs=1e-15)
+        assert values["effort/panda_joint6"] == tau[5]
+    step = step_schedule([2.5], [P2_PLACE], q_start=P1_LEFT_BIN)
+    c.set_reference(step)  # a setpoint schedule: no ramp feedforward, ė = −q̇
+    q_d = step.sample(2.5005)[0]
+    np.testing.assert_allclose(c.update(2.5005, q, qd), ID(q_d, np.zeros(7), np.zeros(7)) + p * (q_d - q) - d * qd,
+                               **tol)
+    c.set_command(np.arange(7.0))
+    np.testing.assert_array_equal(c.update(2.6, q, qd), np.arange(7.0))
+    assert dict(zip(c.state_labels(), c.state_values()))["effort/panda_joint7"] == 6.0
+    cont = _compiled("joint_effort_controller", panda_model, {"feedforward": "continuous", "p": 0.0, "d": 0.0})
+    cont.activate(0.0, Q0, QD0)
+    cont.set_reference(traj)
+    np.testing.assert_array_equal(cont.update(0.8, q, qd), ID(*traj.sample(0.8)))  # open loop: ID alone, exactly
+
+
+def test_compiled_computed_torque_and_impedance_laws_by_hand(panda_model):
+    traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)
+    q, qd = Q0 + 0.02, QD0
+    q_d, qd_d, qdd_d = traj.sample(0.9)
+    ct = _compiled("computed_torque_controller", panda_model, {"kp": (np.arange(1.0, 8.0) * 50).tolist()})
+    kp, kd = ct.params["kp"], ct.params["kd"]
+    ct.activate(0.0, Q0, QD0)
+    ct.set_reference(traj)
+    a = qdd_d + kd * (qd_d - qd) + kp * (q_d - q)
+    np.testing.assert_allclose(ct.update(0.9, q, qd), panda_model.inverse_dynamics(q, qd, a), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ct.state_values(), np.concatenate((q_d - q, a)), rtol=0, atol=1e-12)
+    ct.set_command(P2_PLACE)  # a position setpoint: q̇_d = q̈_d = 0
+    a = kd * -qd + kp * (P2_PLACE - q)
+    np.testing.assert_allclose(ct.update(1.0, q, qd), panda_model.inverse_dynamics(q, qd, a), rtol=0, atol=1e-12)
+
+    imp = _compiled("joint_impedance_controller", panda_model)
+    K, D = imp.params["stiffness"], imp.params["damping"]
+    imp.activate(0.0, Q0, QD0)
+    imp.set_reference(traj)
+    cg = panda_model.rigid_body_inverse_dynamics(q, qd, np.zeros(7))
+    assert np.abs(cg - panda_model.gravity(q)).max() > 1e-3  # Coriolis terms are in it, friction is not
+    np.testing.assert_allclose(imp.update(0.9, q, qd), K * (q_d - q) + D * (qd_d - qd) + cg, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(imp.state_values(), np.concatenate((q_d - q, K * (q_d - q), D * (qd_d - qd), cg)),
+                               rtol=0, atol=1e-12)
+    imp.set_reference(None)  # hold the last measured pose, at rest
+    np.testing.assert_allclose(imp.update(1.0, q + 0.01, qd), -K * 0.01 - D * qd
+                               + panda_model.rigid_body_inverse_dynamics(q + 0.01, qd, np.zeros(7)), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("joint_effort_controller", {}), ("joint_effort_controller", {"feedforward": "continuous"}),
+    ("joint_effort_controller.open_loop", {}), ("computed_torque_controller", {}), ("joint_impedance_controller", {})])
+def test_compiled_law_gives_the_python_paths_bits(panda_model, name, overrides):
+    """Every reference mode in turn (hold, quintic, step schedule, command, hold again), noisy states."""
+    compiled, python = _compiled(name, panda_model, overrides), _compiled(name, MethodsOnly(panda_model), overrides)
+    rng = np.random.default_rng(5)
+    switches = {100: quintic_move(0.2, 1.0, P1_LEFT_BIN, P2_PLACE),
+                1500: step_schedule([1.6], [P1_LEFT_BIN], q_start=P2_PLACE), 2000: "command", 2500: None}
+    for c in (compiled, python):
+        c.activate(0.0, P1_LEFT_BIN, np.zeros(7))
+    for k in range(3000):
+        if k in switches:
+            for c in (compiled, python):
+                if switches[k] == "command":
+                    c.set_command(P2_PLACE if c.COMMAND_INTERFACE == "position" else np.arange(7.0))
+                else:
+                    c.set_reference(switches[k])
+        q, qd = P1_LEFT_BIN + rng.normal(0, 0.01, 7), rng.normal(0, 0.1, 7)
+        tau = compiled.update(k * 1e-3, q, qd)
+        np.testing.assert_array_equal(tau, python.update(k * 1e-3, q, qd), err_msg=f"tick {k}")
+        if k % 10 == 0:
+            np.testing.assert_array_equal(compiled.state_values(), python.state_values(), err_msg=f"tick {k}")
+    assert np.abs(tau).max() > 1.0
+
+
 def test_names_resolve_to_classes_variants_and_class_paths():
     ref = resolve_controller("joint_effort_controller.open_loop")
     assert (ref.cls, ref.variant, ref.label, ref.name) == (JointEffortController, "open_loop",
@@ -621,7 +748,8 @@ def test_parameters_declare_default_description_range_and_published_gains():
 
 
 # ---------------------------------------------------------------------------- live parameters
-LIVE_GAIN = {"joint_position_controller": "p", "joint_velocity_controller": "k_pos", "aic": "k_mu", "mrac": "e01"}
+LIVE_GAIN = {"joint_position_controller": "p", "joint_velocity_controller": "k_pos", "aic": "k_mu", "mrac": "e01",
+             "joint_effort_controller": "p", "computed_torque_controller": "kp", "joint_impedance_controller": "stiffness"}
 
 
 @pytest.mark.parametrize("name", sorted(LIVE_GAIN))
