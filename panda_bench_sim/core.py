@@ -322,7 +322,8 @@ class _Bullet:
 
 
 class _ModelQueries:
-    """Model queries answered from a loaded URDF; shared by the model and the plant."""
+    """Model queries answered by PyBullet from the loaded URDF: the plant's (the model answers the
+    joint-space ones with its compiled dynamics instead)."""
 
     preset: PlantPreset
     _bullet: _Bullet
@@ -377,9 +378,13 @@ class PandaModel(_ModelQueries):
     def __init__(self, preset: PlantPreset, payload=None):
         self.preset = preset
         self._bullet = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
-        self._friction = _Friction(preset.friction_phi)
-        model = rigid_body_model(self._bullet.root, loss_terms(preset.friction_phi, preset.joint_damping),
-                                 str(preset.urdf_path), GRAVITY)
+        source = str(preset.urdf_path)
+        try:
+            model = rigid_body_model(self._bullet.root, loss_terms(preset.friction_phi, preset.joint_damping),
+                                     source, GRAVITY)
+        except ValueError as exc:  # names the URDF, the joint or link: one line for the user
+            self._bullet.close()
+            raise ConfigError(source, "", str(exc).removeprefix(f"{source}: ")) from None
         model.flags.writeable = False
         self._model = model
         self._zeros = np.zeros(N_JOINTS)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from panda_bench_sim.config import data_dir
+from panda_bench_sim.config import ConfigError, data_dir
 from panda_bench_sim.core import PandaModel, friction_torque, load_preset
 from panda_bench_sim.dynamics import (MODEL_ROWS, inverse_dynamics_into, loss_terms, mass_matrix_into,
                                       rigid_body_model)
@@ -87,10 +87,14 @@ def test_known_payload_is_in_the_model():
 
 
 def _reshaped_urdf(tmp_path):
-    """The gaz2019 URDF with joint 3 turning about −z, joint 5 about a tilted axis, and a fixed link with
-    mass and a rotated inertial between joints 4 and 5: fixed-link merging and axis folding."""
+    """The gaz2019 URDF with joint 3 turning about −z, joint 5 about a tilted axis, a fixed link with mass
+    and a rotated inertial between joints 4 and 5 (fixed-link merging, axis folding), link 3's tensor
+    made impossible (izz > ixx + iyy) and link 6 without <inertial> (PyBullet's readings of both)."""
     preset = load_preset("gaz2019")
     root = ET.parse(preset.urdf_path).getroot()
+    links = {link.get("name"): link for link in root.iter("link")}
+    links["panda_link3"].find("inertial/inertia").set("izz", "0.5")
+    links["panda_link6"].remove(links["panda_link6"].find("inertial"))
     joints = {j.get("name"): j for j in root.iter("joint")}
     joints["panda_joint3"].find("axis").set("xyz", "0 0 -1")
     joints["panda_joint5"].find("axis").set("xyz", "0.3 -0.4 0.866")
@@ -136,7 +140,16 @@ def test_pybullet_reading_of_inertia_tensors():
 
 
 def test_bad_urdf_and_bad_input_name_what_is_wrong(tmp_path):
-    root = ET.parse(load_preset("gaz2019").urdf_path).getroot()
+    preset = load_preset("gaz2019")
+    root = ET.parse(preset.urdf_path).getroot()
+    ET.SubElement(root.find("link"), "inertial")  # a second, empty inertial on the base: ignored
+    bad = next(link for link in root.iter("link") if link.get("name") == "panda_link2")
+    bad.find("inertial/mass").set("value", "heavy")
+    path = tmp_path / "bad.urdf"
+    path.write_text(ET.tostring(root, encoding="unicode"))
+    with pytest.raises(ConfigError, match=f"^{path}: link panda_link2: inertial needs <mass value=...>"):
+        PandaModel(dataclasses.replace(preset, urdf_path=path))
+    root = ET.parse(preset.urdf_path).getroot()
     finger = ET.SubElement(root, "joint", name="finger", type="prismatic")
     ET.SubElement(finger, "parent", link="panda_link8")
     ET.SubElement(finger, "child", link="panda_link8")
