@@ -2,31 +2,44 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import (NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, compile_linear, joint_vector,
-                   per_joint)
+from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector, per_joint
+from .trajectory import sample_into
 
-__all__ = ["ActiveInferenceController", "aic_step"]
+__all__ = ["ActiveInferenceController", "aic_step", "aic_errors"]
 
 
-def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, *, sigma_q, sigma_qdot, sigma_mu, sigma_mudot, k_mu, k_a, h,
-             beta=1.0):
-    """One AIC tick written literally from REFERENCE.md §6; returns the new ``(μ, μ', μ'', u)``.
+@register_jitable
+def aic_errors(mu, mu_p, mu_pp, q, qd, mu_d, beta=1.0):
+    """``(q − μ, q̇ − μ', μ' + β(μ − μ_d), μ'' + β μ')``: the sensory and state prediction errors.
 
-    Vectorised over joints (arguments are arrays or scalars). All right-hand
-    sides use the old beliefs, then explicit Euler; the action uses the new
-    μ, μ'. :class:`ActiveInferenceController` compiles this function into a
-    matrix once, so this is the single statement of the law.
-
-    ``beta`` is the attractor rate of the generative model (see the class
-    docstring); ``beta = 1`` is the reference code exactly.
+    Arrays or scalars (numpy in Python, scalars inside the compiled tick).
     """
     e_q = q - mu                      # sensory prediction error, position
     e_qd = qd - mu_p                  # sensory prediction error, velocity
     e_mu = mu_p + beta * (mu - mu_d)  # state prediction error, first order: μ' − f(μ)
     e_mud = mu_pp + beta * mu_p       # state prediction error, second order: μ'' − (∂f/∂μ) μ'
+    return e_q, e_qd, e_mu, e_mud
+
+
+@register_jitable
+def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, sigma_q, sigma_qdot, sigma_mu, sigma_mudot, k_mu, k_a, h,
+             beta=1.0):
+    """One AIC tick written literally from REFERENCE.md §6; returns the new ``(μ, μ', μ'', u)``.
+
+    The single statement of the law: vectorised over joints when called from Python with arrays,
+    and the per-joint arithmetic of the compiled tick (:func:`aic_tick`), which calls it with
+    scalars. All right-hand sides use the old beliefs, then explicit Euler; the action uses the new
+    μ, μ'.
+
+    ``beta`` is the attractor rate of the generative model (see the class
+    docstring); ``beta = 1`` is the reference code exactly.
+    """
+    e_q, e_qd, e_mu, e_mud = aic_errors(mu, mu_p, mu_pp, q, qd, mu_d, beta)
     d_mu = mu_p - k_mu * (-e_q / sigma_q + beta * e_mu / sigma_mu)
     d_mu_p = mu_pp - k_mu * (-e_qd / sigma_qdot + e_mu / sigma_mu + beta * e_mud / sigma_mudot)
     d_mu_pp = -k_mu * e_mud / sigma_mudot
@@ -35,6 +48,45 @@ def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, *, sigma_q, sigma_qdot, sigma_mu, 
     mu_pp = mu_pp + h * d_mu_pp
     u = u - h * k_a * ((qd - mu_p) / sigma_qdot + (q - mu) / sigma_q)
     return mu, mu_p, mu_pp, u
+
+
+# One float64 buffer per controller: the run state (beliefs, action, diagnostics; RUN_STATE), then the
+# parameter rows. One array argument for the compiled tick: numba's dispatch costs about 50 ns per array.
+# [FREE_ENERGY, END_DIAGNOSTICS) is state_values() as it is; F and the prediction errors are those of
+# the beliefs before the last step, μ, μ', μ'', u after it.
+_N = N_JOINTS
+FREE_ENERGY = 0
+MU, MU_P, MU_PP, MU_D, E_Q, E_QDOT, U = (1 + k * _N for k in range(7))
+END_DIAGNOSTICS = 1 + 7 * _N
+E_MU, E_MUDOT = END_DIAGNOSTICS, END_DIAGNOSTICS + _N
+REF = END_DIAGNOSTICS + 2 * _N  # scratch: [q_d | q̇_d | q̈_d] of the reference at this tick
+N_STATE = REF + 3 * _N
+# Parameter rows (per joint; scalars repeated on every joint), each at N_STATE + row·n.
+PARAMETER_ROWS = ("sigma_q", "sigma_qdot", "sigma_mu", "sigma_mudot", "beta", "k_mu", "k_a", "period")
+SIGMA_Q, SIGMA_QDOT, SIGMA_MU, SIGMA_MUDOT, BETA, K_MU, K_A, H = (N_STATE + k * _N for k in range(8))
+N_BUFFER = N_STATE + len(PARAMETER_ROWS) * _N
+
+
+@njit(cache=True)
+def aic_tick(buf, coef, ktimes, t, q, qd):
+    """One AIC tick: sample μ_d, record F and the errors of the old beliefs, step μ, μ', μ'', u in ``buf``.
+
+    ``buf`` is the buffer laid out above; τ of this tick is ``buf[U:U + n]``.
+    """
+    n = q.shape[0]
+    sample_into(coef, ktimes, t, buf[REF:REF + 3 * n])
+    free_energy = 0.0
+    for j in range(n):
+        mu, mu_p, mu_pp, u = buf[MU + j], buf[MU_P + j], buf[MU_PP + j], buf[U + j]
+        mu_d, beta = buf[REF + j], buf[BETA + j]
+        s_q, s_qd, s_mu, s_mud = buf[SIGMA_Q + j], buf[SIGMA_QDOT + j], buf[SIGMA_MU + j], buf[SIGMA_MUDOT + j]
+        e_q, e_qd, e_mu, e_mud = aic_errors(mu, mu_p, mu_pp, q[j], qd[j], mu_d, beta)
+        free_energy += e_q * e_q / s_q + e_qd * e_qd / s_qd + e_mu * e_mu / s_mu + e_mud * e_mud / s_mud
+        mu, mu_p, mu_pp, u = aic_step(mu, mu_p, mu_pp, u, q[j], qd[j], mu_d, s_q, s_qd, s_mu, s_mud,
+                                      buf[K_MU + j], buf[K_A + j], buf[H + j], beta)
+        buf[MU + j], buf[MU_P + j], buf[MU_PP + j], buf[U + j] = mu, mu_p, mu_pp, u
+        buf[MU_D + j], buf[E_Q + j], buf[E_QDOT + j], buf[E_MU + j], buf[E_MUDOT + j] = mu_d, e_q, e_qd, e_mu, e_mud
+    buf[FREE_ENERGY] = free_energy
 
 
 class ActiveInferenceController(Controller):
@@ -73,15 +125,13 @@ class ActiveInferenceController(Controller):
     The action's gradient (through the sensory errors only) does not involve
     β. ``beta = 1`` is the reference code exactly (REFERENCE.md §6).
 
-    Why a matrix: the tick is linear in ``z = [μ, μ', μ'', u, q, q̇, μ_d]``
-    (49 numbers), so :func:`aic_step` — the literal equations — is compiled at
-    configure time into one (28, 49) matrix and a tick is a single
-    matrix-vector product (same arithmetic up to rounding; ~20 numpy calls
-    fewer on the 1 kHz path).
+    Hot path: one compiled call per tick (:func:`aic_tick`, numba) samples the reference, evaluates
+    :func:`aic_step` joint by joint and keeps beliefs, action and diagnostics in one run-state vector
+    (``RUN_STATE``), so a live gain change keeps the beliefs.
 
     Diagnostics: the free energy F (no ½, as published) and the prediction
     errors are those of the beliefs *before* this tick's step — the quantity
-    this tick descends.
+    this tick descends. The tick writes them, so :meth:`state_values` is a copy.
     """
 
     name = "aic"
@@ -99,76 +149,61 @@ class ActiveInferenceController(Controller):
                           "(1 = reference code)", POSITIVE),
     }
 
-    RUN_STATE = ("_z", "_z_prev")
+    RUN_STATE = ("_st",)
 
     def _on_configure(self, v: dict) -> None:
         self._period = v["period"]
-        self._beta = v["beta"]
-        self._sig = np.stack((v["sigma_q"], v["sigma_qdot"], v["sigma_mu"], v["sigma_mudot"]))
-        gains = dict(sigma_q=v["sigma_q"], sigma_qdot=v["sigma_qdot"], sigma_mu=v["sigma_mu"],
-                     sigma_mudot=v["sigma_mudot"], k_mu=v["k_mu"], k_a=v["k_a"], h=v["period"], beta=v["beta"])
-        self._A = compile_linear(lambda *z: aic_step(*z, **gains), 7)
-        n = N_JOINTS
-        # z = [μ, μ', μ'', u, q, q̇, μ_d]; two buffers: the current one and the previous tick's
-        # (pre-step beliefs + inputs), kept for the diagnostics.
-        self._z = np.zeros(7 * n)
-        self._z_prev = np.zeros(7 * n)
+        self._buf = np.zeros(N_BUFFER)
+        self._st = self._buf[:N_STATE]  # RUN_STATE: a view, restored in place by set_parameters
+        rows = self._buf[N_STATE:].reshape(len(PARAMETER_ROWS), N_JOINTS)
+        for row, key in zip(rows, PARAMETER_ROWS):
+            row[:] = v[key]
+        self._tau = self._view(U)
+
+    def _view(self, offset: int) -> np.ndarray:
+        return self._st[offset:offset + N_JOINTS]
 
     # Copies of the current beliefs and action.
-    mu = property(lambda self: self._z[0:N_JOINTS].copy(), doc="belief μ")
-    mu_p = property(lambda self: self._z[N_JOINTS:2 * N_JOINTS].copy(), doc="belief μ'")
-    mu_pp = property(lambda self: self._z[2 * N_JOINTS:3 * N_JOINTS].copy(), doc="belief μ''")
-    u = property(lambda self: self._z[3 * N_JOINTS:4 * N_JOINTS].copy(), doc="action u (= τ of the last tick)")
+    mu = property(lambda self: self._view(MU).copy(), doc="belief μ")
+    mu_p = property(lambda self: self._view(MU_P).copy(), doc="belief μ'")
+    mu_pp = property(lambda self: self._view(MU_PP).copy(), doc="belief μ''")
+    u = property(lambda self: self._view(U).copy(), doc="action u (= τ of the last tick)")
 
     def set_beliefs(self, mu=None, mu_p=None, mu_pp=None, u=None) -> None:
         """Overwrite beliefs and/or the action (warm start, tests); call after :meth:`activate`."""
         if not self.is_active:
             raise RuntimeError(f"{self.name}: set_beliefs() needs an active controller (activate() resets them)")
-        n = N_JOINTS
-        for k, value in enumerate((mu, mu_p, mu_pp, u)):
+        for offset, value, what in ((MU, mu, "mu"), (MU_P, mu_p, "mu_p"), (MU_PP, mu_pp, "mu_pp"), (U, u, "u")):
             if value is not None:
-                self._z[k * n:(k + 1) * n] = check_measurement(value, ("mu", "mu_p", "mu_pp", "u")[k])
+                self._view(offset)[:] = check_measurement(value, what)
 
     def _on_activate(self, t, q, qd) -> None:
-        n = N_JOINTS
-        for z in (self._z, self._z_prev):
-            z.fill(0.0)
-            z[0:n] = q          # μ = q
-            z[n:2 * n] = qd     # μ' = q̇ (μ'' = 0, u = 0)
-            z[4 * n:5 * n] = q
-            z[5 * n:6 * n] = qd
-            z[6 * n:] = q
+        st = self._st
+        st.fill(0.0)       # μ'' = 0, u = 0, F and the prediction errors 0
+        st[MU:MU + N_JOINTS] = q          # μ = q
+        st[MU_P:MU_P + N_JOINTS] = qd     # μ' = q̇
+        st[MU_D:MU_D + N_JOINTS] = q      # the hold pose
 
     def _compute(self, t, q, qd):
-        mu_d, _, _, _ = self._position_goal(t)
-        z, z_next = self._z, self._z_prev
-        z[28:35] = q
-        z[35:42] = qd
-        z[42:49] = mu_d
-        # [μ, μ', μ'', u] ← A z  (aic_step on the old beliefs); written into the other buffer.
-        self._A.dot(z, out=z_next[:28])
-        self._z, self._z_prev = z_next, z
-        return z_next[21:28].copy()
+        coef, ktimes, _ = self._reference_arrays()
+        aic_tick(self._buf, coef, ktimes, t, q, qd)
+        return self._tau.copy()
 
     def prediction_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(q − μ, q̇ − μ', μ' + β(μ − μ_d), μ'' + β μ')`` of the last tick, before its step."""
-        mu, mu_p, mu_pp, _, q, qd, mu_d = self._z_prev.reshape(7, N_JOINTS)
-        beta = self._beta
-        return q - mu, qd - mu_p, mu_p + beta * (mu - mu_d), mu_pp + beta * mu_p
+        return tuple(self._view(k).copy() for k in (E_Q, E_QDOT, E_MU, E_MUDOT))
 
     def free_energy(self) -> float:
         """F = |q − μ|²/σ_q + |q̇ − μ'|²/σ_q' + |μ' + β(μ − μ_d)|²/σ_μ + |μ'' + β μ'|²/σ_μ'.
 
         Of the pre-step beliefs (no ½, as published); β = 1 is the reference code's F.
         """
-        e = np.stack(self.prediction_errors())
-        return float(np.sum(e * e / self._sig))
+        return float(self._st[FREE_ENERGY])
 
     def _labels(self) -> list[str]:
+        # The order of the run-state vector's diagnostics block (FREE_ENERGY ... U).
         return (["free_energy"] + per_joint("mu") + per_joint("mu_p") + per_joint("mu_pp")
                 + per_joint("mu_d") + per_joint("e_q") + per_joint("e_qdot") + per_joint("u"))
 
     def state_values(self) -> np.ndarray:
-        e_q, e_qd, _, _ = self.prediction_errors()
-        z = self._z
-        return np.concatenate(([self.free_energy()], z[0:21], self._z_prev[42:49], e_q, e_qd, z[21:28]))
+        return self._st[:END_DIAGNOSTICS].copy()

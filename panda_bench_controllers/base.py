@@ -56,8 +56,7 @@ from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
 from .trajectory import Trajectory, sample_into
 
 __all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", "POSITIVE", "ANY", "PERIOD",
-           "joint_vector", "per_joint", "check_measurement", "check_order", "compile_linear", "model_work",
-           "goal_into"]
+           "joint_vector", "per_joint", "check_measurement", "check_order", "model_work", "goal_into"]
 
 INF = math.inf
 
@@ -425,26 +424,6 @@ def check_measurement(x, what: str) -> np.ndarray:
 
 def per_joint(prefix: str) -> list[str]:
     return [f"{prefix}/{j}" for j in JOINT_NAMES]
-
-
-
-def compile_linear(step, n_in: int, n: int = N_JOINTS) -> np.ndarray:
-    """Matrix A with ``concat(step(*blocks(z))) == A @ z`` for a step that is linear in its inputs.
-
-    ``z`` is ``n_in`` blocks of ``n`` joints; column c of A is the step's
-    response to the unit vector e_c. Only valid for steps without constant
-    terms (checked: the response to z = 0 must be 0).
-    """
-    z = np.zeros(n_in * n)
-    if any(np.any(b != 0) for b in step(*z.reshape(n_in, n))):
-        raise ValueError("step is not linear (non-zero response to zero input)")
-    cols = []
-    for c in range(n_in * n):
-        z[:] = 0.0
-        z[c] = 1.0
-        cols.append(np.concatenate([np.broadcast_to(b, (n,)) for b in step(*z.reshape(n_in, n))]))
-    return np.ascontiguousarray(np.array(cols).T)
-
 
 
 def model_work(model: Any, law_rows: int) -> tuple[np.ndarray, bool]:

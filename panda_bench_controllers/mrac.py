@@ -1,28 +1,99 @@
 """Model Reference Adaptive Controller, decentralised, as in the AIC paper's reference code (REFERENCE.md §7)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, compile_linear, joint_vector, per_joint
+from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, per_joint
+from .trajectory import sample_into
 
-__all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "K1_SUMS"]
+__all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "mrac_tick", "K1_SUMS"]
 
 
 K1_SUMS = ("position_quirk", "velocity")
 
 
-def mrac_signals(q, qd, q_r, x, *, p2, p3, alpha1, alpha2, h):
+@register_jitable
+def mrac_signals(q, qd, q_r, x, p2, p3, alpha1, alpha2, h):
     """The linear part of an MRAC tick, literally: returns ``(q_e, f, x_new)``.
 
     ``q_e = p2 (q_r − q) + p3 (0 − q̇)``; ``f = α1 q_e + α2 x`` with the x of
-    BEFORE this tick; ``x_new = x + h q_e``.
+    BEFORE this tick; ``x_new = x + h q_e``. Arrays or scalars (numpy in Python,
+    one joint at a time inside :func:`mrac_tick`).
     """
     q_e = p2 * (q_r - q) + p3 * (0.0 - qd)
     f = alpha1 * q_e + alpha2 * x
     x_new = x + h * q_e
     return q_e, f, x_new
+
+
+# One float64 buffer per controller: the run state (RUN_STATE), then the parameter rows; one array
+# argument for the compiled tick (numba's dispatch costs about 50 ns per array).
+# [Q_E, END_DIAGNOSTICS) is state_values() as it is. Matrices are (n, n), row-major.
+_N = N_JOINTS
+_NN = _N * _N
+Q_E, F, X, K0_DIAG, K1_DIAG, Q0_DIAG = (k * _N for k in range(6))
+NORMS = 6 * _N                   # ‖K0‖, ‖K1‖, ‖Q0‖ (Frobenius)
+END_DIAGNOSTICS = NORMS + 3
+S_Q, S_QD, S_QR = (END_DIAGNOSTICS + k * _NN for k in range(3))  # Σ_{j<k} on entry to tick k, Σ_{j≤k} after it
+K0, K1, Q0 = (END_DIAGNOSTICS + k * _NN for k in range(3, 6))     # the gains of the last tick
+TAU = END_DIAGNOSTICS + 6 * _NN
+REF = TAU + _N                   # scratch: [q_r | q̇_d | q̈_d] of the reference at this tick
+N_STATE = REF + 3 * _N
+# Parameter rows (per joint; scalars repeated on every joint), each at N_STATE + row·n. quirk: 1.0 for
+# k1_sum = position_quirk, 0.0 for velocity.
+PARAMETER_ROWS = ("alpha1", "alpha2", "e01", "e02", "e11", "e12", "f01", "f02", "p2", "p3", "period", "quirk")
+ALPHA1, ALPHA2, E01, E02, E11, E12, F01, F02, P2, P3, H, QUIRK = (N_STATE + k * _N for k in range(12))
+N_BUFFER = N_STATE + len(PARAMETER_ROWS) * _N
+
+
+@njit(cache=True)
+def mrac_tick(buf, coef, ktimes, t, q, qd):
+    """One MRAC tick on ``buf`` (laid out above): the class docstring's steps, element by element.
+
+    τ of this tick is ``buf[TAU:TAU + n]``.
+    """
+    n = q.shape[0]
+    sample_into(coef, ktimes, t, buf[REF:REF + 3 * n])
+    quirk = buf[QUIRK] != 0.0
+    for i in range(n):
+        q_e, f, x_new = mrac_signals(q[i], qd[i], buf[REF + i], buf[X + i], buf[P2 + i], buf[P3 + i],
+                                     buf[ALPHA1 + i], buf[ALPHA2 + i], buf[H + i])
+        buf[Q_E + i], buf[F + i], buf[X + i] = q_e, f, x_new
+    sq0 = sq1 = sq2 = 0.0
+    for i in range(n):
+        q_e = buf[Q_E + i]
+        e01, e02, e11, e12 = buf[E01 + i], buf[E02 + i], buf[E11 + i], buf[E12 + i]
+        f01, f02 = buf[F01 + i], buf[F02 + i]
+        acc = 0.0
+        for j in range(n):
+            ij = i * n + j
+            q_j, qd_j, qr_j = q[j], qd[j], buf[REF + j]
+            s_q = buf[S_Q + ij]
+            s_q_new = s_q + q_e * q_j
+            k0 = e01 * q_e * q_j + e02 * s_q
+            if quirk:
+                k1 = e11 * q_e * qd_j + e12 * s_q_new   # Σ_{j≤k} q_e qᵀ: the reference code's sum
+            else:
+                k1 = e11 * q_e * qd_j + e12 * buf[S_QD + ij]
+            k0r = f01 * q_e * qr_j + f02 * buf[S_QR + ij]
+            acc += k0 * q_j + k1 * qd_j + k0r * qr_j
+            buf[K0 + ij], buf[K1 + ij], buf[Q0 + ij] = k0, k1, k0r
+            sq0 += k0 * k0
+            sq1 += k1 * k1
+            sq2 += k0r * k0r
+            buf[S_Q + ij] = s_q_new
+            buf[S_QD + ij] += q_e * qd_j
+            buf[S_QR + ij] += q_e * qr_j
+        buf[TAU + i] = acc + buf[F + i]
+        ii = i * n + i
+        buf[K0_DIAG + i], buf[K1_DIAG + i], buf[Q0_DIAG + i] = buf[K0 + ii], buf[K1 + ii], buf[Q0 + ii]
+    buf[NORMS], buf[NORMS + 1], buf[NORMS + 2] = math.sqrt(sq0), math.sqrt(sq1), math.sqrt(sq2)
 
 
 class ModelReferenceAdaptiveController(Controller):
@@ -42,22 +113,17 @@ class ModelReferenceAdaptiveController(Controller):
         τ   = K0 q + K1 q̇ + Q0 q_r + f
         S_q ← S_q + q_e qᵀ,  S_q̇ ← S_q̇ + q_e q̇ᵀ,  S_qr ← S_qr + q_e q_rᵀ   # now Σ_{j≤k}
 
-    The sums are plain sums over ticks (no h). E.., F.. are diagonal, applied
-    as elementwise row scalings. How the hot path computes this:
+    The sums are plain sums over ticks (no h). E.., F.. are diagonal: row i of
+    K0 is e01_i q_e,i qᵀ + e02_i (S_q)_i, and so on; τ_i = Σ_j (K0_ij q_j +
+    K1_ij q̇_j + Q0_ij q_r,j) + f_i, summed over j in order.
 
-    * ``(q_e, f, x_new)`` is linear in ``v = [q, q̇, q_r, x]``: :func:`mrac_signals`
-      is compiled once into a (21, 28) matrix.
-    * The three sums live side by side in one (7, 21) array
-      ``U = [S_q | S_v | S_qr]`` (S_v = S_q̇, or a second copy of S_q for
-      the quirk) and the signals in ``w = [q; q̇; q_r]``; τ is evaluated
-      without forming K0/K1/Q0, using (q_e vᵀ) v = q_e (v·v)::
-
-          τ = (G ⊙ U) w + q_e ⊙ (e01 |q|² + e11 |q̇|² + f01 |q_r|² [+ e12 (q·q̇)]) + f
-
-      with G = [e02 | e12 | f02] the blocks' row scalings and the bracket
-      the quirk's tick-k term of S_q⁺ q̇.
-
-    :meth:`gains` forms K0, K1, Q0 explicitly (diagnostics, tests).
+    Hot path: one compiled call per tick (:func:`mrac_tick`, numba) samples the
+    reference and evaluates these steps element by element (:func:`mrac_signals`
+    for the linear part) in one run-state buffer (``RUN_STATE``: x, the three
+    sums, the last gains and the diagnostics, so a live gain change keeps the
+    adaptation). The tick also writes the diagnostics (q_e, f, x, the diagonals
+    and Frobenius norms of K0, K1, Q0), so :meth:`state_values` is a copy and
+    :meth:`gains` returns the matrices the tick used.
     """
 
     name = "mrac"
@@ -79,99 +145,47 @@ class ModelReferenceAdaptiveController(Controller):
                             "this tick) or velocity (textbook: Σ_{j<k} q_e q̇ᵀ)", K1_SUMS),
     }
 
-    RUN_STATE = ("_v", "_sig", "_w2", "_U", "_P")
+    RUN_STATE = ("_st",)
 
     def _on_configure(self, v: dict) -> None:
-        h, w, z = v["period"], v["omega"], v["zeta"]
-        n = N_JOINTS
-        self._period = h
+        w, z = v["omega"], v["zeta"]
+        self._period = v["period"]
         self.p2 = 1.0 / (2.0 * w**2)
         self.p3 = 1.0 / (4.0 * z * w) + 1.0 / (4.0 * z * w**3)
-        self._quirk = v["k1_sum"] == "position_quirk"
-        self._e01, self._e02, self._e11, self._e12 = v["e01"], v["e02"], v["e11"], v["e12"]
-        self._f01, self._f02 = v["f01"], v["f02"]
-        sig = dict(p2=self.p2, p3=self.p3, alpha1=v["alpha1"], alpha2=v["alpha2"], h=h)
-        self._L = compile_linear(lambda *z: mrac_signals(*z, **sig), 4)
-        ones = np.ones(n)
-        # G (7, 21): row scalings E02, E12, F02 of the three sum blocks of U.
-        self._G = np.hstack([np.outer(g, ones) for g in (self._e02, self._e12, self._f02)])
-        # H (7, 28): H [w ⊙ w; q ⊙ q̇] = e01 |q|² + e11 |q̇|² + f01 |q_r|² (+ e12 q·q̇ for the quirk).
-        blocks = [self._e01, self._e11, self._f01, self._e12 if self._quirk else 0.0 * ones]
-        self._H = np.hstack([np.outer(g, ones) for g in blocks])
-        self._v = np.zeros(4 * n)        # [q, q̇, q_r, x]; w = v[:21]
-        self._sig = np.zeros(3 * n)      # [q_e, f, x_new]
-        self._w2 = np.zeros(4 * n)       # [w ⊙ w, q ⊙ q̇]
-        self._U = np.zeros((n, 3 * n))   # [S_q | S_v | S_qr], Σ_{j<k} on entry to a tick
-        self._P = np.zeros((n, 3 * n))   # this tick's products q_e [q; v; q_r]ᵀ
-        self._GU = np.zeros((n, 3 * n))
-        self._tmp = np.zeros(n)
-        # Persistent views into the buffers (creating a view costs as much as a small ufunc).
-        vv, sg = self._v, self._sig
-        self._vq, self._vqd, self._vqr, self._vx, self._w = vv[:n], vv[n:2 * n], vv[2 * n:3 * n], vv[3 * n:], vv[:3 * n]
-        self._qe, self._f, self._x_new = sg[:n], sg[n:2 * n], sg[2 * n:]
-        self._qe_col = sg[:n].reshape(n, 1)
-        self._w2a, self._w2b = self._w2[:3 * n], self._w2[3 * n:]
-        self._P_q, self._P_v = self._P[:, :n], self._P[:, n:2 * n]
+        values = dict(v, p2=self.p2, p3=self.p3, quirk=1.0 if v["k1_sum"] == "position_quirk" else 0.0)
+        self._buf = np.zeros(N_BUFFER)
+        self._st = self._buf[:N_STATE]  # RUN_STATE: a view, restored in place by set_parameters
+        rows = self._buf[N_STATE:].reshape(len(PARAMETER_ROWS), N_JOINTS)
+        for row, key in zip(rows, PARAMETER_ROWS):
+            row[:] = values[key]
+        self._tau = self._st[TAU:TAU + N_JOINTS]
 
-    q_e = property(lambda self: self._sig[:N_JOINTS].copy(), doc="weighted error q_e of the last tick")
-    f = property(lambda self: self._sig[N_JOINTS:2 * N_JOINTS].copy(), doc="auxiliary signal f of the last tick")
-    x = property(lambda self: self._v[3 * N_JOINTS:].copy(), doc="integral x of q_e, after the last tick")
+    def _vector(self, offset: int) -> np.ndarray:
+        return self._st[offset:offset + N_JOINTS].copy()
+
+    def _matrix(self, offset: int) -> np.ndarray:
+        return self._st[offset:offset + N_JOINTS * N_JOINTS].reshape(N_JOINTS, N_JOINTS).copy()
+
+    q_e = property(lambda self: self._vector(Q_E), doc="weighted error q_e of the last tick")
+    f = property(lambda self: self._vector(F), doc="auxiliary signal f of the last tick")
+    x = property(lambda self: self._vector(X), doc="integral x of q_e, after the last tick")
 
     def _on_activate(self, t, q, qd) -> None:
-        for a in (self._v, self._sig, self._w2, self._U, self._P):
-            a.fill(0.0)
+        self._st.fill(0.0)
 
     def _compute(self, t, q, qd):
-        q_r, _, _, _ = self._position_goal(t)
-        U, P, tmp, w = self._U, self._P, self._tmp, self._w
-        self._vq[:] = q
-        self._vqd[:] = qd
-        self._vqr[:] = q_r
-        # [q_e, f, x_new] = mrac_signals(q, q̇, q_r, x): f uses x BEFORE this tick's update ...
-        self._L.dot(self._v, out=self._sig)
-        # ... then x ← x + h q_e
-        self._vx[:] = self._x_new
-        # Summed parts with Σ_{j<k} (U not yet updated): e02 S_q q + e12 S_v q̇ + f02 S_qr q_r
-        np.multiply(self._G, U, out=self._GU)
-        tau = self._GU.dot(w)
-        # Proportional parts: (E01 q_e qᵀ) q + (E11 q_e q̇ᵀ) q̇ + (F01 q_e q_rᵀ) q_r [+ quirk tick-k term]
-        np.multiply(w, w, out=self._w2a)
-        np.multiply(q, qd, out=self._w2b)
-        self._H.dot(self._w2, out=tmp)
-        tmp *= self._qe
-        tau += tmp
-        tau += self._f
-        # Now include tick k in the sums: U += q_e [q; v; q_r]ᵀ with v = q (quirk) or q̇ (velocity).
-        np.multiply(self._qe_col, w, out=P)
-        if self._quirk:
-            self._P_v[...] = self._P_q
-        U += P
-        return tau
+        coef, ktimes, _ = self._reference_arrays()
+        mrac_tick(self._buf, coef, ktimes, t, q, qd)
+        return self._tau.copy()
 
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(K0, K1, Q0)`` of the last update, formed explicitly (diagnostics, tests).
-
-        After :meth:`update` the sums already include tick k, so the tick-k
-        products ``P`` are subtracted to recover Σ_{j<k}.
-        """
-        n = N_JOINTS
-        P, U, qe, w = self._P, self._U, self.q_e, self._v
-        e01, e02, e11, e12 = (a[:, None] for a in (self._e01, self._e02, self._e11, self._e12))
-        f01, f02 = self._f01[:, None], self._f02[:, None]
-        P_q, P_qd, P_qr = np.outer(qe, w[:n]), np.outer(qe, w[n:2 * n]), np.outer(qe, w[2 * n:3 * n])
-        K0 = e01 * P_q + e02 * (U[:, :n] - P[:, :n])
-        if self._quirk:
-            K1 = e11 * P_qd + e12 * U[:, :n]                      # Σ_{j≤k} q_e qᵀ
-        else:
-            K1 = e11 * P_qd + e12 * (U[:, n:2 * n] - P[:, n:2 * n])  # Σ_{j<k} q_e q̇ᵀ
-        Q0 = f01 * P_qr + f02 * (U[:, 2 * n:] - P[:, 2 * n:])
-        return K0, K1, Q0
+        """``(K0, K1, Q0)`` of the last update: the matrices its τ was computed with (diagnostics, tests)."""
+        return self._matrix(K0), self._matrix(K1), self._matrix(Q0)
 
     def _labels(self) -> list[str]:
+        # The order of the run-state buffer's diagnostics block (Q_E ... NORMS).
         return (per_joint("q_e") + per_joint("f") + per_joint("x") + per_joint("K0_diag")
                 + per_joint("K1_diag") + per_joint("Q0_diag") + ["K0_norm", "K1_norm", "Q0_norm"])
 
     def state_values(self) -> np.ndarray:
-        K0, K1, Q0 = self.gains()
-        return np.concatenate((self.q_e, self.f, self.x, np.diag(K0), np.diag(K1), np.diag(Q0),
-                               [np.linalg.norm(K0), np.linalg.norm(K1), np.linalg.norm(Q0)]))
+        return self._st[:END_DIAGNOSTICS].copy()

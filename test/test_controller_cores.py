@@ -196,6 +196,48 @@ def test_aic_belief_update_descends_the_generalised_free_energy():
         np.testing.assert_allclose(grad, 0.5 * fd, rtol=1e-5, atol=1e-6, err_msg=("mu", "mu_p", "mu_pp")[b])
 
 
+def test_aic_compiled_tick_equals_the_numpy_law_over_random_ticks():
+    """The compiled tick (reference sampling, aic_step per joint, F, diagnostics) against aic_step on arrays."""
+    p = AIC_BETA_PARAMS
+    gains = dict(sigma_q=np.asarray(p["sigma_q"]), sigma_qdot=np.asarray(p["sigma_qdot"]),
+                 sigma_mu=np.asarray(p["sigma_mu"]), sigma_mudot=np.full(7, p["sigma_mudot"]), k_mu=p["k_mu"],
+                 k_a=p["k_a"], h=p["period"], beta=np.asarray(p["beta"]))
+    sig = np.stack([gains[k] for k in ("sigma_q", "sigma_qdot", "sigma_mu", "sigma_mudot")])
+    c = ActiveInferenceController()
+    c.configure(p)
+    rng = np.random.default_rng(5)
+    q, qd = Q0.copy(), QD0.copy()
+    c.activate(0.0, q, qd)
+    traj = quintic_move(0.05, 0.2, Q0, P1_LEFT_BIN)
+    c.set_reference(traj)
+    mu, mu_p, mu_pp, u = Q0.copy(), QD0.copy(), np.zeros(7), np.zeros(7)
+    for k in range(1, 400):
+        t = 0.001 * k
+        q = q + rng.normal(0, 0.01, 7)
+        qd = rng.normal(0, 0.5, 7)
+        if k == 150:  # a live gain change keeps the beliefs; the law goes on with the new k_a
+            c.set_parameters({"k_a": 250.0})
+            gains["k_a"] = 250.0
+        if k == 300:
+            c.set_command(P2_PLACE)
+        mu_d = P2_PLACE if k >= 300 else traj.sample(t)[0]
+        errors = np.stack([q - mu, qd - mu_p, mu_p + gains["beta"] * (mu - mu_d), mu_pp + gains["beta"] * mu_p])
+        mu, mu_p, mu_pp, u = aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, **gains)
+        tau = c.update(t, q, qd)
+        for key, want in (("mu", mu), ("mu_p", mu_p), ("mu_pp", mu_pp), ("u", u)):
+            np.testing.assert_allclose(getattr(c, key), want, rtol=1e-12, atol=1e-12, err_msg=f"{key}, tick {k}")
+        np.testing.assert_array_equal(tau, c.u)
+        assert c.free_energy() == pytest.approx(float(np.sum(errors * errors / sig)), rel=1e-12, abs=1e-15)
+        for got, want in zip(c.prediction_errors(), errors):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    values = dict(zip(c.state_labels(), c.state_values()))
+    assert values["free_energy"] == c.free_energy()
+    assert values["mu_d/panda_joint4"] == P2_PLACE[3] and values["u/panda_joint7"] == tau[6]
+    assert values["e_qdot/panda_joint2"] == c.prediction_errors()[1][1]
+    tau[:] = 0.0  # the returned effort is the caller's: the controller's state is not touched
+    assert np.any(c.u != 0.0)
+
+
 # ---------------------------------------------------------------------------- MRAC
 MRAC_DEFAULTS = dict(alpha1=[40, 200, 40, 200, 200, 200, 40], alpha2=[4.0] * 7, e01=[20, 40, 20, 40, 20, 40, 20],
                      e02=[2, 4, 2, 4, 2, 4, 2], e11=[10, 20, 10, 20, 10, 20, 10], e12=[1, 2, 1, 2, 1, 2, 1],
@@ -257,6 +299,56 @@ def test_mrac_ticks_match_hand_computation(k1_sum, n_ticks):
     np.testing.assert_allclose(c.x, e_x, rtol=1e-12, atol=1e-16)
     q, qd, qr = MRAC_TICKS[n_ticks - 1]
     np.testing.assert_allclose(tau, K0 @ q + K1 @ qd + Qr0 @ qr + c.f, rtol=1e-10, atol=1e-10)
+
+
+def mrac_numpy_tick(state, q, qd, qr, quirk, p):
+    """One tick of REFERENCE.md §7 vectorised with numpy outer products; ``state`` (x and the three sums)
+    is updated. Returns τ, K0, K1, Q0, q_e, f and the new x."""
+    g = {k: np.asarray(v, dtype=float) for k, v in p.items()}
+    col = {k: g[k][:, None] for k in ("e01", "e02", "e11", "e12", "f01", "f02")}
+    x, S_q, S_qd, S_qr = state["x"], state["S_q"], state["S_qd"], state["S_qr"]
+    qe = g["p2"] * (qr - q) + g["p3"] * (0.0 - qd)
+    f = g["alpha1"] * qe + g["alpha2"] * x
+    x = x + g["h"] * qe
+    P_q, P_qd, P_qr = np.outer(qe, q), np.outer(qe, qd), np.outer(qe, qr)
+    K0 = col["e01"] * P_q + col["e02"] * S_q
+    K1 = col["e11"] * P_qd + col["e12"] * ((S_q + P_q) if quirk else S_qd)
+    Q0 = col["f01"] * P_qr + col["f02"] * S_qr
+    state.update(x=x, S_q=S_q + P_q, S_qd=S_qd + P_qd, S_qr=S_qr + P_qr)
+    return K0 @ q + K1 @ qd + Q0 @ qr + f, K0, K1, Q0, qe, f, x
+
+
+@pytest.mark.parametrize("k1_sum", ["position_quirk", "velocity"])
+def test_mrac_compiled_tick_equals_the_numpy_law_over_random_ticks(k1_sum):
+    """The compiled tick against the law with numpy matrices: τ, gains, diagnostics, over 300 random ticks."""
+    rng = np.random.default_rng(13)
+    traj = quintic_move(0.02, 0.2, Q0, P1_LEFT_BIN)
+    p = dict(MRAC_DEFAULTS)
+    c = ModelReferenceAdaptiveController()
+    c.configure({"k1_sum": k1_sum})
+    c.activate(0.0, Q0, QD0)
+    c.set_reference(traj)
+    state = dict(x=np.zeros(7), S_q=np.zeros((7, 7)), S_qd=np.zeros((7, 7)), S_qr=np.zeros((7, 7)))
+    for k in range(1, 301):
+        t = 0.001 * k
+        q, qd = Q0 + rng.normal(0, 0.05, 7), rng.normal(0, 0.5, 7)
+        if k == 120:  # a live gain change keeps x and the sums; the law goes on with the new e11
+            c.set_parameters({"e11": 3.0})
+            p["e11"] = [3.0] * 7
+        tau = c.update(t, q, qd)
+        e_tau, e_K0, e_K1, e_Q0, e_qe, e_f, e_x = mrac_numpy_tick(state, q, qd, traj.sample(t)[0],
+                                                                  k1_sum == "position_quirk", p)
+        np.testing.assert_allclose(tau, e_tau, rtol=1e-12, atol=1e-12 * np.abs(e_tau).max(), err_msg=f"tick {k}")
+        for got, want in zip(c.gains(), (e_K0, e_K1, e_Q0)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max(), err_msg=f"tick {k}")
+        for got, want in ((c.q_e, e_qe), (c.f, e_f), (c.x, e_x)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15, err_msg=f"tick {k}")
+    values = dict(zip(c.state_labels(), c.state_values()))
+    K0, K1, Qr0 = c.gains()
+    for name, m in (("K0", K0), ("K1", K1), ("Q0", Qr0)):
+        assert values[f"{name}_norm"] == pytest.approx(np.linalg.norm(m), rel=1e-12)
+        np.testing.assert_array_equal([values[f"{name}_diag/{j}"] for j in JOINT_NAMES], np.diag(m))
+    np.testing.assert_array_equal([values[f"x/{j}"] for j in JOINT_NAMES], c.x)
 
 
 def test_mrac_k1_quirk_versus_velocity_sum():

@@ -32,3 +32,17 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     assert figures["e_analysis"]["full_report_with_figures_s"] > 0
     for row in figures["f_inprocess_profile"].values():
         assert row["tick_us_recording"] > 0 and row["us_per_tick"]["stepSimulation (the ceiling)"] > 0
+
+
+def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):
+    import bench_laws
+
+    out = tmp_path / "laws.json"
+    figures = bench_laws.main(["--calls", "60", "--controllers", *bench_laws.LAWS, "joint_position_controller",
+                               "--json", str(out)])
+    assert json.loads(out.read_text()) == figures
+    assert set(figures["laws"]) == {*bench_laws.LAWS, "joint_position_controller"}
+    for row in figures["laws"].values():
+        assert row["update_us"] > 0 and row["state_values_us"] > 0
+    printed = capsys.readouterr().out
+    assert all(name in printed for name in figures["laws"]) and "bare stepSimulation" in printed

@@ -1,0 +1,97 @@
+#!/usr/bin/env python3
+"""CPU µs per controller ``update()`` and per ``state_values()``, each law on its own.
+
+Each controller is built as the engine builds it (``gains.build_controller`` on the ``gaz2019``
+plant), follows the pick_and_place reference (as ``profile_engine.py`` does) from the ready pose,
+and is called in a tight loop timed with ``time.process_time_ns`` (CPU time, which other load on a
+shared machine disturbs less than wall time). The first calls (numba compilation, caches) are not
+timed. A bare ``stepSimulation`` of the Panda is timed in the same run, so the figures can be read
+as fractions of the physics ceiling on any machine.
+
+Usage: ``python test/perf/bench_laws.py [--calls N] [--controllers NAME ...] [--json PATH]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+
+from bench_physics import machine_facts  # noqa: E402
+from profile_engine import TASK, plant_parts  # noqa: E402  (importing it puts the checkout on sys.path)
+from profile_engine import _cpu_us as cpu_us  # noqa: E402
+
+#: The laws timed by default (registry name → what it is); any registry name is accepted on the command line.
+LAWS = {
+    "aic": "Active Inference Controller",
+    "mrac": "Model Reference Adaptive Controller",
+}
+
+
+def following_reference(controller: str):
+    """A configured, active controller following the pick_and_place reference from the ready pose."""
+    from panda_bench_controllers.gains import build_controller
+    from panda_bench_controllers.trajectory import trajectory_from_msg
+    from panda_bench_sim.panda import READY_POSE
+    from panda_bench_sim.ros_io import trajectory_to_msg
+    from panda_bench_tasks.task import load_task
+
+    core, _, _ = build_controller(controller, "gaz2019", None)
+    core.set_reference(trajectory_from_msg(trajectory_to_msg(load_task(TASK).trajectory)))
+    core.activate(0.0, READY_POSE.copy(), np.zeros(7))
+    return core
+
+
+def law_costs(controller: str, calls: int) -> dict:
+    """µs CPU per ``update()`` (a 1 kHz tick of the pick_and_place reference) and per ``state_values()``."""
+    from panda_bench_sim.panda import READY_POSE
+
+    core = following_reference(controller)
+    q, qd = READY_POSE.copy(), np.zeros(7)
+    tick = [0]
+
+    def update():
+        tick[0] += 1
+        core.update(tick[0] * 1e-3, q, qd)
+
+    return {"update_us": round(cpu_us(update, calls), 3),
+            "state_values_us": round(cpu_us(core.state_values, max(calls // 10, 50)), 3)}
+
+
+def bench(controllers, calls: int) -> dict:
+    ceiling = plant_parts(calls)["stepSimulation (the ceiling)"]
+    return {"machine": machine_facts(), "calls": calls, "bare_step_simulation_us": round(ceiling, 3),
+            "laws": {name: law_costs(name, calls) for name in controllers}}
+
+
+def print_bench(result: dict) -> None:
+    ceiling = result["bare_step_simulation_us"]
+    print(f"CPU: {result['machine']['cpu']}; {result['calls']} calls of update() each, CPU time")
+    print(f"bare stepSimulation: {ceiling:.2f} µs CPU per step")
+    print(f"{'controller':28s} {'update µs':>10s} {'/ step':>7s} {'state_values µs':>16s} {'/ 10 ticks':>11s}")
+    for name, row in result["laws"].items():
+        print(f"{name:28s} {row['update_us']:10.2f} {row['update_us'] / ceiling:7.3f} "
+              f"{row['state_values_us']:16.2f} {row['state_values_us'] / 10:11.2f}")
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--calls", type=int, default=20000, help="timed calls of update() (default 20000; "
+                        "state_values() gets a tenth)")
+    parser.add_argument("--controllers", nargs="+", default=list(LAWS), metavar="NAME",
+                        help=f"controllers to time (default: {' '.join(LAWS)})")
+    parser.add_argument("--json", metavar="PATH", help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    result = bench(args.controllers, args.calls)
+    print_bench(result)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
