@@ -351,6 +351,13 @@ class Controller:
         coef, ktimes = held[1].kernel_arrays
         return coef, ktimes, False
 
+    def compiled_law(self) -> tuple[Any, tuple] | None:
+        """``(law, args)`` when the law is one compiled function ``law(t, q, qd, coef, ktimes, work, model)``
+        (``args`` = the last four) that does exactly what :meth:`update` does on the active controller while
+        its reference stays as it is: the in-process engine calls it from its own compiled tick, the node
+        through :meth:`update`, so both compute the same bits. None: a Python law (plugins)."""
+        return None
+
     def _goal(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_d, q̇_d, q̈_d)`` for model-based laws: a positions-only reference is a setpoint.
 

@@ -14,14 +14,28 @@ __all__ = ["JointPositionController", "JointVelocityController"]
 
 # Rows of the laws' work array: target (setpoint), error, error rate, the sampled reference
 # (q_d, q̇_d, q̈_d: one contiguous block for sample_into), joint limits, the velocity law's k_pos,
-# then the PID's own block (pid.py): one array for the compiled call.
-W_TARGET, W_E, W_E_DOT, W_Q_D, W_QD_D, W_QDD_D, W_Q_MAX, W_Q_MIN, W_K_POS, W_PID = range(10)
+# the previous update's time (column 0), the flags [period, reference carries velocities, velocity
+# command given directly], then the PID's own block (pid.py): one array for the compiled call.
+(W_TARGET, W_E, W_E_DOT, W_Q_D, W_QD_D, W_QDD_D, W_Q_MAX, W_Q_MIN, W_K_POS, W_T_PREV, W_FLAGS,
+ W_PID) = range(12)
+NO_MODEL = np.zeros((1, N_JOINTS))  # the model argument of the compiled law signature (base.compiled_law)
+NO_MODEL.flags.writeable = False
+
+
+@njit(cache=True, inline="always")
+def _period(t, work):
+    """Measured period since the previous update; the nominal one when not positive (as Controller._dt)."""
+    dt = t - work[W_T_PREV, 0]
+    work[W_T_PREV, 0] = t
+    return dt if dt > 0.0 else work[W_FLAGS, 0]
 
 
 @njit(cache=True)
-def _position_law(t, dt, q, qd, coef, ktimes, velocity_given, work):
+def position_law(t, q, qd, coef, ktimes, work, model):
     """τ = PID(clamp(q_d, limits) − q), derivative q̇_d − q̇ when the reference carries velocities."""
     n = q.shape[0]
+    dt = _period(t, work)
+    velocity_given = work[W_FLAGS, 1] != 0.0
     sample_into(coef, ktimes, t, work[3:6].reshape(3 * n))
     for j in range(n):
         x = work[3, j]
@@ -32,15 +46,17 @@ def _position_law(t, dt, q, qd, coef, ktimes, velocity_given, work):
         if velocity_given:
             work[2, j] = work[4, j] - qd[j]
     out = np.empty(n)
-    pid_update(work[9:], work[1], dt, work[2], velocity_given, out)
+    pid_update(work[W_PID:], work[1], dt, work[2], velocity_given, out)
     return out
 
 
 @njit(cache=True)
-def _velocity_law(t, dt, q, qd, coef, ktimes, direct, work):
-    """v_cmd = q̇_d + k_pos (clamp(q_d) − q) (or the commanded velocity when ``direct``), τ = PID(v_cmd − q̇)."""
+def velocity_law(t, q, qd, coef, ktimes, work, model):
+    """v_cmd = q̇_d + k_pos (clamp(q_d) − q) (or the commanded velocity, set in the target row, when given
+    directly), τ = PID(v_cmd − q̇)."""
     n = q.shape[0]
-    if not direct:
+    dt = _period(t, work)
+    if work[W_FLAGS, 2] == 0.0:
         sample_into(coef, ktimes, t, work[3:6].reshape(3 * n))
         for j in range(n):
             x = work[3, j]
@@ -50,7 +66,7 @@ def _velocity_law(t, dt, q, qd, coef, ktimes, direct, work):
     for j in range(n):
         work[1, j] = work[0, j] - qd[j]
     out = np.empty(n)
-    pid_update(work[9:], work[1], dt, work[2], False, out)
+    pid_update(work[W_PID:], work[1], dt, work[2], False, out)
     return out
 
 
@@ -83,7 +99,7 @@ class _PidController(Controller):
         check_order(values, source, "i_clamp_min", "i_clamp_max")
         check_order(values, source, "u_clamp_min", "u_clamp_max")
 
-    RUN_STATE = ("_e", "_e_dot", "_target")
+    RUN_STATE = ("_e", "_e_dot", "_target", "_t_prev_row")
 
     def set_parameters(self, changes, source: str = "<live parameters>") -> dict[str, tuple]:
         old = self.pid
@@ -100,12 +116,29 @@ class _PidController(Controller):
                        antiwindup=v["antiwindup"], tracking_time_constant=v["tracking_time_constant"],
                        block=self._work[W_PID:])
         self._work[W_Q_MAX], self._work[W_Q_MIN] = Q_MAX, Q_MIN
+        self._work[W_FLAGS, 0] = v["period"]
         self._target, self._e, self._e_dot = self._work[W_TARGET], self._work[W_E], self._work[W_E_DOT]
+        self._t_prev_row = self._work[W_T_PREV]
 
     def _on_activate(self, t, q, qd) -> None:
         self.pid.reset()
         self._e.fill(0.0)
         self._target[:] = q
+        self._work[W_T_PREV, 0] = t
+
+    def compiled_law(self):
+        coef, ktimes, velocity_given = self._reference_arrays()
+        work = self._work
+        work[W_FLAGS, 1] = velocity_given
+        direct = self._command is not None and self._trajectory is None
+        if direct:
+            self._target[:] = self._command  # a velocity command is v_cmd itself (velocity law)
+        work[W_FLAGS, 2] = direct
+        return self._LAW, (coef, ktimes, work, NO_MODEL)
+
+    def _compute(self, t, q, qd):
+        law, (coef, ktimes, work, model) = self.compiled_law()
+        return law(t, q, qd, coef, ktimes, work, model)
 
     def _labels(self) -> list[str]:
         return (per_joint("setpoint") + per_joint("error") + per_joint("p_term")
@@ -130,10 +163,7 @@ class JointPositionController(_PidController):
     PARAMETERS = _pid_parameters((600, 600, 600, 600, 250, 150, 50), (30, 30, 30, 30, 10, 10, 5),
                                  "N·m/rad; Franka move_to_start K")
 
-    def _compute(self, t, q, qd):
-        dt = self._dt(t)
-        coef, ktimes, velocity_given = self._reference_arrays()
-        return _position_law(t, dt, q, qd, coef, ktimes, velocity_given, self._work)
+    _LAW = staticmethod(position_law)
 
 
 class JointVelocityController(_PidController):
@@ -158,10 +188,4 @@ class JointVelocityController(_PidController):
         self._k_pos = v["k_pos"]
         self._work[W_K_POS] = v["k_pos"]
 
-    def _compute(self, t, q, qd):
-        dt = self._dt(t)
-        coef, ktimes, _ = self._reference_arrays()
-        direct = self._command is not None and self._trajectory is None  # v_cmd given directly
-        if direct:
-            self._target[:] = self._command
-        return _velocity_law(t, dt, q, qd, coef, ktimes, direct, self._work)
+    _LAW = staticmethod(velocity_law)

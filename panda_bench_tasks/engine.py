@@ -17,7 +17,6 @@ Order of one control tick k (t = k·period), exactly as the graph's message flow
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ import pybullet
 from numba import njit
 
 from panda_bench_controllers.gains import build_controller
+from panda_bench_controllers.pid_controllers import position_law, velocity_law
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
 from panda_bench_sim import scenario as sc
@@ -103,85 +103,125 @@ def _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps):
     return True, net_torques(plant_rows[2:7], applied, qd)
 
 
+# The compiled laws the engine's own tick calls (Controller.compiled_law), by number: a compiled call
+# cannot take a function as an argument at a useful cost (a dispatcher argument costs microseconds).
+_LAWS = (position_law, velocity_law)
+
+
 @njit(cache=True)
-def _read_measurement(q_read, qd_read, q, qd, qd_diverged):
-    """The state after the step (:func:`read_state`, checked for divergence) into fresh ``q``, ``q̇``."""
-    return read_state(q_read, qd_read, q, qd, qd_diverged, True)
+def _compiled_tick(law_id, i, t_ns, q_read, qd_read, coef, ktimes, work, model, plant_rows, rows, stamps):
+    """A whole tick between PyBullet's state read and its torque write, in one compiled call: the read
+    checked for divergence (:func:`read_state`; into ``plant_rows`` rows 7, 8), the controller's law,
+    then :func:`_record_and_command`. Returns (0, torques), (1, _) when the state diverged (nothing
+    recorded), (2, _) when the command is not finite (row ``i`` recorded, as the general loop does)."""
+    n = plant_rows.shape[1]
+    q = np.empty(n)
+    qd = np.empty(n)
+    ok = read_state(q_read, qd_read, q, qd, plant_rows[9], True)
+    for j in range(n):
+        plant_rows[7, j] = q[j]
+        plant_rows[8, j] = qd[j]
+    if not ok:
+        return 1, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    t = t_ns * 1e-9
+    if law_id == 0:
+        tau = position_law(t, q, qd, coef, ktimes, work, model)
+    else:
+        tau = velocity_law(t, q, qd, coef, ktimes, work, model)
+    for j in range(n):
+        plant_rows[10, j] = tau[j]
+    ok, torques = _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
+    return (0 if ok else 2), torques
 
 
 class _FastTicks:
-    """Ticks of a run without events, held wrenches or block flushes, in one compiled call per tick
-    around the controller: what sim_node, controller_node and the recorder do, with the same kernels
-    (the clamp, the losses, the state read, the controller's law), so the bag is the same bit for bit.
+    """Ticks of a run without events, held wrenches or block flushes, in one compiled call per tick:
+    what sim_node, controller_node and the recorder do, with the same kernels (the state read, the
+    controller's law, the clamp, the losses), so the bag is the same bit for bit.
 
-    Only for the plant the sim node steps the plain way: exact sensors and actuation (no scenario
-    noise, delay or rate limit), the hard effort clamp, no gravity compensation, one physics step per
-    control tick, and with recording on (the studies' case). The general loop does everything else.
+    Only for a built-in compiled law (Controller.compiled_law in ``_LAWS``) on the plant the sim node
+    steps the plain way: exact sensors and actuation (no scenario noise, delay or rate limit), the hard
+    effort clamp, no gravity compensation, one physics step per control tick, and with recording on
+    (the studies' case). The general loop does everything else (plugins, scenarios, pushes).
     """
 
     def __init__(self, plant: PandaPlant, core, blocks: _Blocks):
         self.plant, self.core, self.blocks = plant, core, blocks
-        self.plant_rows = np.zeros((7, len(JOINT_NAMES)))
+        # applied effort, effort limit, the 5 loss rows, q, q̇, divergence bound, the last command
+        self.plant_rows = np.zeros((11, len(JOINT_NAMES)))
         self.plant_rows[1] = plant.tau_limit
         self.plant_rows[2:7] = plant._losses
+        self.plant_rows[9] = plant._qd_diverged
 
     @classmethod
     def for_run(cls, plant: PandaPlant, core, blocks, substeps: int, truth: bool):
         plain = (plant._sensors is None and plant._actuation is None and plant.preset.effort_limit == "hard"
                  and not plant.gravity_compensation and substeps == 1 and not truth)
-        return cls(plant, core, blocks) if plain and blocks is not None else None
+        compiled = core.compiled_law()
+        if plain and blocks is not None and compiled is not None and compiled[0] in _LAWS:
+            return cls(plant, core, blocks)
+        return None
 
     def run(self, start: int, stop: int, period_ns: int) -> None:
-        """Ticks ``start`` .. ``stop`` − 1; the plant holds the state after the last one."""
+        """Ticks ``start`` .. ``stop`` − 1, one compiled call a tick around PyBullet's three; the plant holds
+        the state after the last one. On a failure, ``steps_done`` and ``next_tick`` say how far it got, as
+        the general loop counts (the failing tick is ``next_tick``)."""
         plant, core, blocks = self.plant, self.core, self.blocks
-        # Active built-in laws: update() adds nothing to _compute() but bookkeeping for set_reference,
-        # which no engine tick calls. A plugin may override update(): it gets update().
-        builtin = type(core).__module__.startswith("panda_bench_controllers.")
-        compute = core._compute if builtin else core.update
+        law, (coef, ktimes, work, model) = core.compiled_law()
+        law_id = _LAWS.index(law)
         c, body, joints = plant._client, plant._body, plant._joints
         get_states, set_torques, step = pybullet.getJointStates, pybullet.setJointMotorControlArray, pybullet.stepSimulation
         torque_control = pybullet.TORQUE_CONTROL
         plant_rows, rows, stamps = self.plant_rows, blocks.rows, blocks.stamps
         plant_rows[0] = plant._applied
-        qd_diverged = plant._qd_diverged
         state_rows, state_stamps, state_values = blocks.state_rows, blocks.state_stamps, core.state_values
-        q, qd = plant._q, plant._qd
-        i = blocks.n_measured
-        n_state = blocks.n_state
-        tau = None
-        steps = plant.steps
+        tick_kernel = _compiled_tick
+        q_read, qd_read = tuple(plant._q.tolist()), tuple(plant._qd.tolist())
+        i, n_state, steps = blocks.n_measured, blocks.n_state, plant.steps
+        self.steps_done, self.next_tick = steps, start  # what has been done, should this raise
+        ran = False
         try:
             for tick in range(start, stop):
                 t_ns = tick * period_ns
-                t = t_ns * 1e-9
-                tau = compute(t, q, qd)
+                status, torques = tick_kernel(law_id, i, t_ns, q_read, qd_read, coef, ktimes, work, model,
+                                              plant_rows, rows, stamps)
+                if status == 1:  # the previous tick's step diverged: as the general loop, that tick failed
+                    self.steps_done, self.next_tick = steps - 1, tick - 1
+                    plant._q, plant._qd, plant.steps = plant_rows[7].copy(), plant_rows[8].copy(), steps
+                    plant._diverged()
+                ran = True
+                i += 1
                 if tick % STATE_DECIMATION == 0:  # <controller>/state, decimated as controller_node does
                     state_stamps[n_state] = t_ns
                     row = state_rows[n_state]
-                    row[0] = t
+                    row[0] = t_ns * 1e-9
                     row[1:] = state_values()
                     n_state += 1
-                ok, torques = _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
-                i += 1
-                if not ok:
+                if status == 2:
+                    self.steps_done, self.next_tick = steps, tick
+                    tau = plant_rows[10]
                     bad = [JOINT_NAMES[j] for j in np.flatnonzero(~np.isfinite(tau))]
-                    raise _Failed(f"rejected effort_command at t = {t:.3f} s: NaN or infinite effort on {bad}")
+                    raise _Failed(f"rejected effort_command at t = {t_ns * 1e-9:.3f} s: NaN or infinite effort on {bad}")
                 set_torques(body, joints, torque_control, forces=torques, physicsClientId=c)
                 step(physicsClientId=c)
                 steps += 1
                 states = get_states(body, joints, physicsClientId=c)
-                q, qd = np.empty(7), np.empty(7)  # fresh every tick, as the node decodes them: a law may keep them
-                if not _read_measurement(tuple([s[0] for s in states]), tuple([s[1] for s in states]), q, qd,
-                                         qd_diverged):
-                    plant._q, plant._qd, plant.steps = q, qd, steps
-                    plant._diverged()
+                q_read, qd_read = tuple([s[0] for s in states]), tuple([s[1] for s in states])
+            q, qd = np.empty(7), np.empty(7)
+            ok = read_state(q_read, qd_read, q, qd, plant._qd_diverged, True)
+            plant_rows[7], plant_rows[8] = q, qd
+            if not ok:
+                self.steps_done, self.next_tick = steps - 1, stop - 1
+                plant._q, plant._qd, plant.steps = q, qd, steps
+                plant._diverged()
+            self.steps_done, self.next_tick = steps, stop
         finally:
             blocks.n_measured = blocks.n_effort = i
             blocks.n_state = n_state
-            plant._q, plant._qd, plant.steps = q, qd, steps
+            plant._q, plant._qd, plant.steps = plant_rows[7].copy(), plant_rows[8].copy(), steps
             plant._applied = plant_rows[0].copy()
-            if tau is not None:
-                plant._command = np.array(tau, dtype=float)
+            if ran:
+                plant._command = plant_rows[10].copy()
 
 
 def run_inprocess(spec, config: dict):
@@ -217,7 +257,7 @@ def run_inprocess(spec, config: dict):
     if recording:
         bag.write_config_event()
     write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
-    blocks = _Blocks(bag, state_topic(law), core.state_labels(), truth) if recording else None
+    blocks = _Blocks(bag, state_topic(law), core.state_labels(), truth, BLOCK_TICKS) if recording else None
 
     def event(_source: str, _event: str, _stamp: int, **fields) -> None:
         write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
@@ -253,7 +293,7 @@ def run_inprocess(spec, config: dict):
     next_task_ns = task_schedule[0].stamp_ns if task_schedule else sys.maxsize
     next_disturbance_ns = schedule[0].stamp_ns if schedule else sys.maxsize
     block = BLOCK_TICKS
-    fast = _FastTicks.for_run(plant, core, blocks, substeps, truth) if os.environ.get("PANDA_BENCH_FAST_TICKS", "1") != "0" else None
+    fast = _FastTicks.for_run(plant, core, blocks, substeps, truth)
     try:
         tick = 0
         while tick < n_ticks:
@@ -266,15 +306,18 @@ def run_inprocess(spec, config: dict):
                         blocks.flush()
                     stop = min(stop, tick + block - blocks.n_measured)
                 if stop > tick:
-                    fast.run(tick, stop, period_ns)
-                    first = (tick // clock_every + 1) * clock_every  # /clock stamps of physics steps tick+1..stop
-                    stamps = list(range(first, stop + 1, clock_every))
-                    if stop == last_step and (not stamps or stamps[-1] != last_step):
-                        stamps.append(last_step)
-                    clock_messages += len(stamps)
-                    if recording:
-                        blocks.clock.extend(s_ * physics_ns for s_ in stamps)
-                    physics_steps = tick = stop
+                    try:
+                        fast.run(tick, stop, period_ns)
+                    finally:  # also when the run fails inside the segment: the counts the general loop keeps
+                        done = fast.steps_done
+                        first = (physics_steps // clock_every + 1) * clock_every
+                        stamps = list(range(first, done + 1, clock_every))  # /clock of physics steps ..done
+                        if physics_steps < last_step <= done and (not stamps or stamps[-1] != last_step):
+                            stamps.append(last_step)
+                        clock_messages += len(stamps)
+                        if recording:
+                            blocks.clock.extend(s_ * physics_ns for s_ in stamps)
+                        physics_steps, tick = done, fast.next_tick
                     continue
             t_ns = tick * period_ns
             # Task events are published when /clock reaches them; the clock for t_ns went out last step.
