@@ -7,7 +7,7 @@ from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector, per_joint
+from .base import NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector, per_joint
 from .trajectory import sample_into
 
 __all__ = ["ActiveInferenceController", "aic_step", "aic_errors"]
@@ -87,6 +87,14 @@ def aic_tick(buf, coef, ktimes, t, q, qd):
         buf[MU + j], buf[MU_P + j], buf[MU_PP + j], buf[U + j] = mu, mu_p, mu_pp, u
         buf[MU_D + j], buf[E_Q + j], buf[E_QDOT + j], buf[E_MU + j], buf[E_MUDOT + j] = mu_d, e_q, e_qd, e_mu, e_mud
     buf[FREE_ENERGY] = free_energy
+
+
+@njit(cache=True)
+def aic_law(t, q, qd, coef, ktimes, work, model):
+    """:func:`aic_tick` in the signature of Controller.compiled_law: ``work`` is the buffer as one row."""
+    buf = work[0]
+    aic_tick(buf, coef, ktimes, t, q, qd)
+    return buf[U:U + q.shape[0]].copy()
 
 
 class ActiveInferenceController(Controller):
@@ -183,6 +191,10 @@ class ActiveInferenceController(Controller):
         st[MU:MU + N_JOINTS] = q          # μ = q
         st[MU_P:MU_P + N_JOINTS] = qd     # μ' = q̇
         st[MU_D:MU_D + N_JOINTS] = q      # the hold pose
+
+    def compiled_law(self):
+        coef, ktimes, _ = self._reference_arrays()
+        return aic_law, (coef, ktimes, self._buf.reshape(1, -1), NO_MODEL)
 
     def _compute(self, t, q, qd):
         coef, ktimes, _ = self._reference_arrays()

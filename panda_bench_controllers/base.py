@@ -60,6 +60,10 @@ __all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", 
 
 INF = math.inf
 
+#: The ``model`` argument of a compiled law that needs none (Controller.compiled_law): one type for all laws.
+NO_MODEL = np.zeros((1, N_JOINTS))
+NO_MODEL.flags.writeable = False
+
 UNCONFIGURED = "unconfigured"
 INACTIVE = "inactive"
 ACTIVE = "active"

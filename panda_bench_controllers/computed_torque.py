@@ -6,7 +6,7 @@ from numba import njit
 
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
+from .base import NO_MODEL, NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
 
 __all__ = ["ComputedTorqueController"]
 
@@ -14,7 +14,8 @@ __all__ = ["ComputedTorqueController"]
 # acceleration (state_values), the reference sampled at t (q_d, q̇_d, q̈_d).
 W_KP, W_KD, W_E, W_A = range(MODEL_ROWS, MODEL_ROWS + 4)
 W_REF = MODEL_ROWS + 4
-W_ROWS = 7
+W_FLAGS = MODEL_ROWS + 7  # [reference carries velocities]
+W_ROWS = 8
 
 
 @njit(cache=True)
@@ -29,6 +30,12 @@ def _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, work):
     out = np.empty(n)
     inverse_dynamics_into(work[:MODEL_ROWS], q, qd, work[W_A], out, True)
     return out
+
+
+@njit(cache=True)
+def computed_torque_law(t, q, qd, coef, ktimes, work, model):
+    """:func:`_computed_torque_law` in the signature of Controller.compiled_law (the model is in ``work``)."""
+    return _computed_torque_law(t, q, qd, coef, ktimes, work[W_FLAGS, 0] != 0.0, work)
 
 
 class ComputedTorqueController(Controller):
@@ -68,6 +75,13 @@ class ComputedTorqueController(Controller):
 
     def _on_activate(self, t, q, qd) -> None:
         self._outputs.fill(0.0)
+
+    def compiled_law(self):
+        if not self._compiled:
+            return None
+        coef, ktimes, velocity_given = self._reference_arrays()
+        self._work[W_FLAGS, 0] = velocity_given
+        return computed_torque_law, (coef, ktimes, self._work, NO_MODEL)
 
     def _compute(self, t, q, qd):
         if self._compiled:  # one compiled call: sampling, law, inverse dynamics

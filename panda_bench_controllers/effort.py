@@ -9,7 +9,7 @@ from numba import njit
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NONNEG, PERIOD, Controller, ParamSpec, joint_vector, model_work, per_joint
+from .base import NO_MODEL, NONNEG, PERIOD, Controller, ParamSpec, joint_vector, model_work, per_joint
 from .trajectory import Trajectory, sample_into
 
 __all__ = ["JointEffortController"]
@@ -19,7 +19,8 @@ __all__ = ["JointEffortController"]
 # sampled at t, t − h and t + h (three rows each: q_d, q̇_d, q̈_d, as sample_into writes them).
 W_P, W_D, W_TAU, W_FF, W_E, W_QD_D, W_QDD_D = range(MODEL_ROWS, MODEL_ROWS + 7)
 W_NOW, W_PREV, W_NEXT = MODEL_ROWS + 7, MODEL_ROWS + 10, MODEL_ROWS + 13
-W_ROWS = 16
+W_FLAGS = MODEL_ROWS + 16  # [h, mode, feedback] of the compiled law's signature
+W_ROWS = 17
 # What the law does this tick: forward the command; the inverse dynamics of a pose at rest (the hold
 # pose, a step schedule's setpoint); of the reference with finite-difference or analytic derivatives.
 FORWARD, SETPOINT, DISCRETE, CONTINUOUS = range(4)
@@ -64,6 +65,13 @@ def _effort_law(t, h, q, qd, coef, ktimes, mode, feedback, work):
         work[W_TAU, j] = tau
         out[j] = tau
     return out
+
+
+@njit(cache=True)
+def effort_law(t, q, qd, coef, ktimes, work, model):
+    """:func:`_effort_law` in the signature of Controller.compiled_law (the model is in ``work``)."""
+    return _effort_law(t, work[W_FLAGS, 0], q, qd, coef, ktimes, int(work[W_FLAGS, 1]), work[W_FLAGS, 2] != 0.0,
+                       work)
 
 
 class JointEffortController(Controller):
@@ -153,6 +161,13 @@ class JointEffortController(Controller):
         if traj.velocities is None:  # a step schedule
             return SETPOINT
         return DISCRETE if self._discrete else CONTINUOUS
+
+    def compiled_law(self):
+        if not self._compiled:
+            return None
+        coef, ktimes, _ = self._reference_arrays()
+        self._work[W_FLAGS, :3] = (self._h, self._mode(), self._feedback)
+        return effort_law, (coef, ktimes, self._work, NO_MODEL)
 
     def _compute(self, t, q, qd):
         if self._compiled:

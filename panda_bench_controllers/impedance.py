@@ -6,7 +6,7 @@ from numba import njit
 
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
+from .base import NO_MODEL, NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
 
 __all__ = ["JointImpedanceController"]
 
@@ -14,7 +14,8 @@ __all__ = ["JointImpedanceController"]
 # damper and Coriolis + gravity torques (state_values), a zero row (q̈ of c + g), the reference at t.
 W_K, W_D, W_E, W_SPRING, W_DAMPER, W_CG, W_ZERO = range(MODEL_ROWS, MODEL_ROWS + 7)
 W_REF = MODEL_ROWS + 7
-W_ROWS = 10
+W_FLAGS = MODEL_ROWS + 10  # [reference carries velocities]
+W_ROWS = 11
 
 
 @njit(cache=True)
@@ -33,6 +34,12 @@ def _impedance_law(t, q, qd, coef, ktimes, velocity_given, work):
         work[W_DAMPER, j] = damper
         out[j] = (spring + damper) + work[W_CG, j]
     return out
+
+
+@njit(cache=True)
+def impedance_law(t, q, qd, coef, ktimes, work, model):
+    """:func:`_impedance_law` in the signature of Controller.compiled_law (the model is in ``work``)."""
+    return _impedance_law(t, q, qd, coef, ktimes, work[W_FLAGS, 0] != 0.0, work)
 
 
 class JointImpedanceController(Controller):
@@ -70,6 +77,13 @@ class JointImpedanceController(Controller):
 
     def _on_activate(self, t, q, qd) -> None:
         self._outputs.fill(0.0)
+
+    def compiled_law(self):
+        if not self._compiled:
+            return None
+        coef, ktimes, velocity_given = self._reference_arrays()
+        self._work[W_FLAGS, 0] = velocity_given
+        return impedance_law, (coef, ktimes, self._work, NO_MODEL)
 
     def _compute(self, t, q, qd):
         if self._compiled:  # one compiled call: sampling, law, Coriolis and gravity

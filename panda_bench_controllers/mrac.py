@@ -9,7 +9,7 @@ from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, per_joint
+from .base import NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, per_joint
 from .trajectory import sample_into
 
 __all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "mrac_tick", "K1_SUMS"]
@@ -96,6 +96,14 @@ def mrac_tick(buf, coef, ktimes, t, q, qd):
     buf[NORMS], buf[NORMS + 1], buf[NORMS + 2] = math.sqrt(sq0), math.sqrt(sq1), math.sqrt(sq2)
 
 
+@njit(cache=True)
+def mrac_law(t, q, qd, coef, ktimes, work, model):
+    """:func:`mrac_tick` in the signature of Controller.compiled_law: ``work`` is the buffer as one row."""
+    buf = work[0]
+    mrac_tick(buf, coef, ktimes, t, q, qd)
+    return buf[TAU:TAU + q.shape[0]].copy()
+
+
 class ModelReferenceAdaptiveController(Controller):
     """Decentralised MRAC of the AIC paper's reference code, REFERENCE.md §7.
 
@@ -172,6 +180,10 @@ class ModelReferenceAdaptiveController(Controller):
 
     def _on_activate(self, t, q, qd) -> None:
         self._st.fill(0.0)
+
+    def compiled_law(self):
+        coef, ktimes, _ = self._reference_arrays()
+        return mrac_law, (coef, ktimes, self._buf.reshape(1, -1), NO_MODEL)
 
     def _compute(self, t, q, qd):
         coef, ktimes, _ = self._reference_arrays()

@@ -6,7 +6,7 @@ from numba import njit
 
 from panda_bench_sim.panda import N_JOINTS, Q_MAX, Q_MIN
 
-from .base import ANY, INF, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
+from .base import ANY, INF, NO_MODEL, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
 from .pid import ANTIWINDUP_STRATEGIES, BLOCK_ROWS, Pid, pid_update
 from .trajectory import sample_into
 
@@ -18,8 +18,6 @@ __all__ = ["JointPositionController", "JointVelocityController"]
 # command given directly], then the PID's own block (pid.py): one array for the compiled call.
 (W_TARGET, W_E, W_E_DOT, W_Q_D, W_QD_D, W_QDD_D, W_Q_MAX, W_Q_MIN, W_K_POS, W_T_PREV, W_FLAGS,
  W_PID) = range(12)
-NO_MODEL = np.zeros((1, N_JOINTS))  # the model argument of the compiled law signature (base.compiled_law)
-NO_MODEL.flags.writeable = False
 
 
 @njit(cache=True, inline="always")

@@ -26,6 +26,11 @@ import pybullet
 from numba import njit
 
 from panda_bench_controllers.gains import build_controller
+from panda_bench_controllers.aic import aic_law
+from panda_bench_controllers.computed_torque import computed_torque_law
+from panda_bench_controllers.effort import effort_law
+from panda_bench_controllers.impedance import impedance_law
+from panda_bench_controllers.mrac import mrac_law
 from panda_bench_controllers.pid_controllers import position_law, velocity_law
 from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
@@ -105,7 +110,7 @@ def _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps):
 
 # The compiled laws the engine's own tick calls (Controller.compiled_law), by number: a compiled call
 # cannot take a function as an argument at a useful cost (a dispatcher argument costs microseconds).
-_LAWS = (position_law, velocity_law)
+_LAWS = (position_law, velocity_law, effort_law, aic_law, mrac_law, computed_torque_law, impedance_law)
 
 
 @njit(cache=True)
@@ -126,8 +131,18 @@ def _compiled_tick(law_id, i, t_ns, q_read, qd_read, coef, ktimes, work, model, 
     t = t_ns * 1e-9
     if law_id == 0:
         tau = position_law(t, q, qd, coef, ktimes, work, model)
-    else:
+    elif law_id == 1:
         tau = velocity_law(t, q, qd, coef, ktimes, work, model)
+    elif law_id == 2:
+        tau = effort_law(t, q, qd, coef, ktimes, work, model)
+    elif law_id == 3:
+        tau = aic_law(t, q, qd, coef, ktimes, work, model)
+    elif law_id == 4:
+        tau = mrac_law(t, q, qd, coef, ktimes, work, model)
+    elif law_id == 5:
+        tau = computed_torque_law(t, q, qd, coef, ktimes, work, model)
+    else:
+        tau = impedance_law(t, q, qd, coef, ktimes, work, model)
     for j in range(n):
         plant_rows[10, j] = tau[j]
     ok, torques = _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
