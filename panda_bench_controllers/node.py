@@ -13,6 +13,16 @@ published serialized (``panda_bench_sim.cdr``): the sim's canonical layout is re
 in place; any other joint_states (reordered names, other lengths) goes through
 rclpy's deserialiser and the full checks.
 
+Repeats. A paused sim repeats the state it stands in (``paused_state_rate``), the
+bytes its first tick will publish. A joint_states equal to the last one answered,
+with nothing the answer depends on changed since (reference, commands, gains), is
+answered with the very effort_command (and ``<controller>/state``) bytes sent before,
+without ``update``: the controller's state (integrators, beliefs, adaptive gains) sees
+one tick per stamp. The first state answered activates the controller; until it has
+answered another stamp (the sim has not stepped), another state or new inputs at that
+stamp re-activate it, so the run starts from the state and inputs of its real first
+tick (the start pose from the task, the reference), as the in-process engine does.
+
 Gains are live, as in ros2_control: ``ros2 param set`` on a declared gain is
 validated by the core's declaration (type, range, vector length; refused with
 the reason otherwise), applied at the next control tick, and reported on
@@ -113,6 +123,14 @@ class ControllerNode(Node):
         self._ticks = 0
         self._reported: set[str] = set()
         self._has_reference = False
+        # The last joint_states answered, the inputs it was answered with and the bytes sent (repeats).
+        self._inputs = 0  # counts changes of reference, commands and pending gains
+        self._answered: tuple[bytes, int] | None = None
+        self._answer: bytes = b""
+        self._answer_diagnostics: bytes | None = None  # its <controller>/state message, if it had one
+        self._sent = 0  # effort_command messages computed (repeats not counted)
+        self._activated_ns: int | None = None  # stamp of the state that activated the core
+        self._stepped = False  # answered another stamp since activation: the sim has stepped
         self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -125,6 +143,7 @@ class ControllerNode(Node):
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=f"{exc.key}: {exc.problem}")
         self._pending.update(changes)
+        self._inputs += 1
         return SetParametersResult(successful=True)
 
     def _apply_pending(self, stamp: int) -> None:
@@ -162,6 +181,7 @@ class ControllerNode(Node):
             self.error_once("trajectory", 0, f"rejected reference_trajectory: {exc}")
             return
         self.core.set_reference(traj)
+        self._inputs += 1
         self._has_reference = True
         self.event("reference_received", 0, points=len(msg.points))
         self.get_logger().info(f"reference_trajectory: {len(msg.points)} points, {traj.interpolation} until "
@@ -172,17 +192,28 @@ class ControllerNode(Node):
             self.core.set_command(np.asarray(msg.data, dtype=float))
         except ValueError as exc:
             self.error_once("commands", 0, f"rejected {self.controller_name}/commands: {exc}")
+            return
+        self._inputs += 1
 
     def _on_joint_states_raw(self, data: bytes) -> None:
+        if self._answered is not None and self._answered[1] == self._inputs and data == self._answered[0]:
+            # A repeat (paused sim): the same answer, no update. Its <controller>/state too: the answer to
+            # the paused state may have gone out before the recorder matched, the repeat at the start has not.
+            self.effort_pub.publish(self._answer)
+            if self._answer_diagnostics is not None:
+                self.state_pub.publish(self._answer_diagnostics)
+            return
+        sent = self._sent
         decoded = self._state_codec.decode(data)
         if decoded is None:  # not the sim's canonical layout: full deserialisation and checks
             self._on_joint_states(deserialize_message(data, JointState))
-            return
-        stamp, (q, qd, _) = decoded
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            self._nonfinite(stamp, q, qd)
-            return
-        self._answer(stamp, q, qd)
+        else:
+            stamp, (q, qd, _) = decoded
+            if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+                self._nonfinite(stamp, q, qd)
+            else:
+                self._answer_state(stamp, q, qd)
+        self._answered = (data, self._inputs) if self._sent != sent else None
 
     def _on_joint_states(self, msg: JointState) -> None:
         stamp = stamp_ns(msg.header.stamp)
@@ -206,27 +237,38 @@ class ControllerNode(Node):
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self._nonfinite(stamp, q, qd)
             return
-        self._answer(stamp, q, qd)
+        self._answer_state(stamp, q, qd)
 
     def _nonfinite(self, stamp: int, q: np.ndarray, qd: np.ndarray) -> None:
         bad = [JOINT_NAMES[i] for i in np.flatnonzero(~(np.isfinite(q) & np.isfinite(qd)))]
         self.error_once("nan", stamp, f"non-finite measurement on {bad} at t = {stamp * 1e-9:.3f} s: zero effort sent")
         self._publish(stamp, np.zeros(N_JOINTS))
 
-    def _answer(self, stamp: int, q: np.ndarray, qd: np.ndarray) -> None:
+    def _answer_state(self, stamp: int, q: np.ndarray, qd: np.ndarray) -> None:
         t = stamp * 1e-9
+        if self.core.is_active and not self._stepped and stamp == self._activated_ns:
+            # The sim has not stepped since activation (paused, its state repeated) and this state or the
+            # inputs changed: the answers so far were never applied, the run starts from this one.
+            self.core.deactivate()
+            self._ticks = 0
         if self._pending:
             self._apply_pending(stamp)
         if not self.core.is_active:
             self.core.activate(t, q, qd)
+            self._activated_ns, self._stepped = stamp, False
         self._publish(stamp, self.core.update(t, q, qd))
 
     def _publish(self, stamp: int, tau: np.ndarray) -> None:
-        self.effort_pub.publish(self._command_codec.encode(stamp, tau))
+        self._answer = self._command_codec.encode(stamp, tau)
+        self._stepped = self._stepped or stamp != self._activated_ns
+        self._sent += 1
+        self.effort_pub.publish(self._answer)
         self._ticks += 1
+        self._answer_diagnostics = None
         if self.state_decimation and self._ticks % self.state_decimation == 1 % self.state_decimation:
             values = np.concatenate(([stamp * 1e-9], self.core.state_values()))
-            self.state_pub.publish(self._state_encoder.encode(values))
+            self._answer_diagnostics = self._state_encoder.encode(values)
+            self.state_pub.publish(self._answer_diagnostics)
 
 
 def main(args=None) -> None:

@@ -8,6 +8,13 @@ node needs the clock to place a message), takes ``effort_command`` and
 ``disturbance``, reports on ``events``. Starts paused; ``~/start`` begins the run,
 ``~/reset`` puts it back at the initial pose.
 
+While paused (before the start, after ``~/reset``) it repeats the state it stands in on
+``joint_states`` (and ``ground_truth/joint_states``) every 1/``paused_state_rate`` s of wall
+clock, stamped with the sim time (0), as a ``ros2 topic echo`` user expects: the very bytes the
+run's first tick will publish (tick 0's measurement is taken once, so a noisy sensor's stream is
+not advanced by the repeats). A controller may answer them; the sim ignores commands while
+paused, and after the start a re-sent answer for tick 0 that equals the applied one.
+
 The 1 kHz topics go out as serialized CDR (``panda_bench_sim.cdr``, the bytes the
 in-process engine records) and ``effort_command`` is taken serialized: a message in
 the canonical layout is read in place, any other one (reordered names, a typed
@@ -91,6 +98,10 @@ class SimNode(Node):
         self.declare_parameter("clock_rate", 0.0, descriptor(
             "rate of /clock in sim time, Hz; 0 = every physics step (Gazebo's plugin: 10 Hz); the clock period "
             "must be a whole multiple of physics_step", 0.0, 1e6, **_FIXED))
+        self.declare_parameter("paused_state_rate", 10.0, descriptor(
+            "while paused (before ~/start, after ~/reset): joint_states (and ground_truth/joint_states) repeated "
+            "at this wall-clock rate, Hz, stamped with the sim time; the bytes of the run's first tick; 0 = none",
+            0.0, 1000.0, **_FIXED))
         self.declare_parameter("autostart", False, descriptor(
             "start by itself once the run is wired (required_* below) instead of waiting for ~/start", **_FIXED))
         self.declare_parameter("required_state_subscribers", 0, descriptor(
@@ -104,7 +115,7 @@ class SimNode(Node):
         p = {name: self.get_parameter(name).value for name in
              ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout",
               "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
-              "required_clock_subscribers", "required_ready", "clock_rate")}
+              "required_clock_subscribers", "required_ready", "clock_rate", "paused_state_rate")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
@@ -179,6 +190,8 @@ class SimNode(Node):
         self._schedule.sort(key=lambda e: e[:2])
         self._reset_run()
         self._watchdog = wall_timer(self, 0.05, self._check_timeout)
+        rate = float(p["paused_state_rate"])
+        self._paused_timer = wall_timer(self, 1.0 / rate, self._publish_paused_state) if rate > 0 else None
         self._graph_poll = wall_timer(self, 1.0, self._poll_command_publishers)
         waits = "autostart once wired" if self.autostart else "paused until ~/start"
         self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), "
@@ -203,6 +216,8 @@ class SimNode(Node):
         self._command_stamp_ns = None
         self._rejected = 0
         self._autostart_waiting = ""
+        self._first_state = None  # tick 0's (truth, measurement) bytes, taken once (the paused state's too)
+        self._first_command = None  # the command applied at tick 0
 
     @property
     def now_ns(self) -> int:
@@ -231,7 +246,7 @@ class SimNode(Node):
         self.event(ev.RUN_STARTED, mode=self.mode, period_ns=self.period_ns, physics_ns=self.physics_ns,
                    ticks=self.n_ticks, plant=self.preset.name)
         self._publish_clock()
-        self._publish_state()
+        self._publish_state(self._first_messages())
         if self.mode == "free_run":
             self._next_deadline = time.monotonic() + self.period_ns * 1e-9
         return True, "started"
@@ -277,14 +292,36 @@ class SimNode(Node):
         self.clock_pub.publish(encode_clock(self.now_ns))
         self.clock_messages += 1
 
-    def _publish_state(self) -> None:
+    def _state_messages(self) -> tuple[bytes | None, bytes]:
+        """(ground truth or None, measurement) of now, as CDR; the measurement advances the sensor model."""
+        truth = None
         if self.truth_pub is not None:
             q, qd, tau = self.plant.state()
-            self.truth_pub.publish(self._state_codec.encode(self.now_ns, q, qd, tau))
+            truth = self._state_codec.encode(self.now_ns, q, qd, tau)
             q, qd, tau = self.plant.measure()
         else:
             q, qd, tau = self.plant.state()
-        self.state_pub.publish(self._state_codec.encode(self.now_ns, q, qd, tau))
+        return truth, self._state_codec.encode(self.now_ns, q, qd, tau)
+
+    def _first_messages(self) -> tuple[bytes | None, bytes]:
+        """Tick 0's messages, measured once per reset of the plant: the paused state repeats them, the start
+        publishes them, so the repeats leave the noise stream (and the run's bag) as they were."""
+        if self._first_state is None:
+            self._first_state = self._state_messages()
+        return self._first_state
+
+    def _publish_paused_state(self) -> None:
+        with self._lock:
+            if not (self.running or self.finished):
+                self._send_state(*self._first_messages())
+
+    def _send_state(self, truth: bytes | None, measured: bytes) -> None:
+        if truth is not None:
+            self.truth_pub.publish(truth)
+        self.state_pub.publish(measured)
+
+    def _publish_state(self, messages: tuple[bytes | None, bytes] | None = None) -> None:
+        self._send_state(*(self._state_messages() if messages is None else messages))
         self._last_publish_wall = time.monotonic()
         if self.mode == "free_run":
             self._published_wall[self.now_ns] = self._last_publish_wall
@@ -357,10 +394,14 @@ class SimNode(Node):
             return
         if self.mode == "lockstep":
             if stamp != self.now_ns:
+                if stamp == 0 and self.tick == 1 and np.array_equal(tau, self._first_command):
+                    return  # tick 0's answer again: it answered the paused state too, or crossed the start
                 kind = "stale" if stamp < self.now_ns else "future"
                 self.reject(f"effort_command stamped t = {stamp * 1e-9:.3f} s: {kind} stamp, the current tick "
                             f"is t = {self.now_ns * 1e-9:.3f} s")
                 return
+            if self.tick == 0:
+                self._first_command = np.array(tau, dtype=float)
             self.plant.set_effort(tau)
             self._advance()
         else:
@@ -447,6 +488,7 @@ class SimNode(Node):
                 else:
                     self.q0 = sc.initial_pose(q0, self.plant.draws)
                     self.plant.reset(self.q0)
+                    self._first_state = None  # the paused state is the new pose's
             if self.length_from_reference or self.pose_from_reference:
                 self.get_logger().info("reference_trajectory: " + ", ".join(
                     ([f"run length {self.n_ticks} ticks"] if self.length_from_reference else [])

@@ -336,6 +336,53 @@ class RunBag:
             meta.write_text(_jazzy(meta.read_text()))
 
 
+class OncePerStamp:
+    """One stamped stream (``joint_states``, ``effort_command``, ...) into a :class:`RunBag`, one message per stamp.
+
+    A message with the stamp of the one before it is a repeat and is not written again: a paused
+    sim repeats the state it stands in (sim_node's ``paused_state_rate``) and a controller re-sends its
+    answer, and in-process runs (no repeats) must give the same bag. While the sim is paused its
+    state may still change at the same stamp (the start pose arrives with the task's reference, and a
+    controller answering before its reference answers again), so the stream's first stamp is held
+    back and the last message of that stamp is the one written, once a later stamp arrives or at
+    :meth:`flush`; after it, only byte-identical repeats are dropped (another publisher's different
+    message of the same stamp is recorded, as it was sent).
+    """
+
+    def __init__(self, bag: RunBag, topic: str):
+        self.bag, self.topic = bag, topic
+        self._stamp: int | None = None
+        self._held: bytes | None = None  # the first stamp's latest message, not written yet
+        self._last: bytes | None = None  # the last message written
+
+    def __call__(self, data: bytes) -> None:
+        stamp = self.bag.log_time(self.topic, data)
+        if stamp == self._stamp:
+            if self._held is not None:
+                self._held = data
+                return
+            if data == self._last:
+                return
+        elif self._held is not None:
+            self.flush()
+        if self._stamp is None:
+            self._held = data
+        else:
+            self.bag.write(self.topic, data, stamp)
+            self._last = data
+        self._stamp = stamp
+
+    @property
+    def count(self) -> int:
+        """Messages of the stream so far, the held one included."""
+        return self.bag.counts[self.topic] + (self._held is not None)
+
+    def flush(self) -> None:
+        if self._held is not None:
+            self.bag.write(self.topic, self._held, self._stamp)
+            self._last, self._held = self._held, None
+
+
 ROS_DISTRO = "jazzy"
 
 

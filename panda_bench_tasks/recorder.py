@@ -9,9 +9,15 @@ bag's metadata: a JSON file from the launcher (``config_file``), or, for a hand
 run (``ros2 run``, ``ros2 launch``), gathered from the parameters of every other
 node in the recorder's namespace once the graph is wired, in the launcher's layout
 (plus ``nodes``: each node's parameters as it reported them).
+
+Repeats are recorded once: on ``joint_states``, ``ground_truth/joint_states``,
+``effort_command`` and ``<controller>/state`` a message with the stamp of the one before
+it (a paused sim repeating its state, a controller re-sending its answer) is not written
+again, so the bag is the in-process engine's, one message per tick (``bag.OncePerStamp``).
 """
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -31,7 +37,7 @@ from panda_bench_sim.config import ConfigError
 from panda_bench_sim.ros_io import (DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node,
                                     use_sim_time_by_default, wall_timer)
 
-from .bag import GROUND_TRUTH, BagExistsError, RunBag, has_ground_truth, state_topic, string_from_cdr
+from .bag import GROUND_TRUTH, BagExistsError, OncePerStamp, RunBag, has_ground_truth, state_topic, string_from_cdr
 
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
           "effort_command": (JointState, STREAM_QOS), "reference_trajectory": (JointTrajectory, LATCHED_QOS),
@@ -77,6 +83,9 @@ class RecorderNode(Node):
         if self.ground_truth:
             topics[GROUND_TRUTH] = (JointState, STREAM_QOS)
         topics[state_topic(controller)] = (Float64MultiArray, STREAM_QOS)
+        # The stamped streams a paused sim and its controller repeat: one message per stamp.
+        self.streams = {topic: OncePerStamp(self.bag, topic) for topic in topics
+                        if topic in ("joint_states", "effort_command", GROUND_TRUTH, state_topic(controller))}
         self.subscriptions_by_topic = {}
         for topic, (msg_type, qos) in topics.items():
             callback = self._on_event if topic == "events" else self._writer_for(topic)
@@ -159,10 +168,11 @@ class RecorderNode(Node):
         self.bag.set_config(config_from_node_parameters(answered))  # the latest and fullest so far
 
     def _writer_for(self, topic: str):
-        write = self.bag.write
+        stream = self.streams.get(topic)
+        write = stream if stream is not None else functools.partial(self.bag.write, topic)
 
         def callback(data: bytes) -> None:
-            write(topic, data)
+            write(data)
             if self.expected is not None:
                 self._check_done()
 
@@ -189,7 +199,8 @@ class RecorderNode(Node):
     def missing(self) -> dict[str, int]:
         if self.expected is None:
             return {}
-        return {t: n - self.bag.counts[t] for t, n in self.expected.items() if self.bag.counts[t] < n}
+        counts = {t: self.streams[t].count if t in self.streams else self.bag.counts[t] for t in self.expected}
+        return {t: n - counts[t] for t, n in self.expected.items() if counts[t] < n}
 
     def _check_done(self) -> None:
         if self.done or self.expected is None:
@@ -210,6 +221,8 @@ class RecorderNode(Node):
             self.done = True
 
     def close(self) -> None:
+        for stream in self.streams.values():
+            stream.flush()
         if self.gather and any(self._gathering.values()):
             self.bag.write_config_event()  # what the nodes said, also as an event (the metadata has it already)
         if self.bag.status is None:  # stopped (signal, launcher) before the sim said the run was over

@@ -1,5 +1,7 @@
-"""RunBag: log times from payloads, the fast MCAP path, the CDR encoders (against rclpy's messages)."""
+"""RunBag: log times from payloads, the fast MCAP path, the CDR encoders (against rclpy's messages); the
+recorder's one message per stamp (OncePerStamp, and a real recorder_node fed repeats)."""
 import json
+import time
 
 import numpy as np
 import pytest
@@ -7,8 +9,8 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from panda_bench_sim.panda import JOINT_NAMES
-from panda_bench_tasks.bag import (BagExistsError, Float64MultiArrayEncoder, JointStateEncoder, RunBag, encode_clock,
-                                   encode_string, ros_to_cdr, string_from_cdr)
+from panda_bench_tasks.bag import (BagExistsError, Float64MultiArrayEncoder, JointStateEncoder, OncePerStamp, RunBag,
+                                   encode_clock, encode_string, ros_to_cdr, string_from_cdr)
 
 
 def _messages(n):
@@ -151,3 +153,74 @@ def test_bags_say_ros_distro_jazzy_and_keep_a_config_set_after_opening(tmp_path)
     assert parse_metadata_json(meta["custom_data"]["panda_bench"])["nodes"] == {"/sim_node": {"plant": "gaz2019"}}
     mcap = (tmp_path / "b" / "b.mcap").read_bytes()
     assert b"ros_distro: jazzy" in mcap and b"ros_distro: rosbags" not in mcap
+
+
+def _topic(bag, topic: str) -> list[tuple[int, bytes]]:
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [(t, bytes(raw)) for _, t, raw in reader.messages(connections=conns)]
+
+
+def _states(*stamps_and_offsets):
+    enc = JointStateEncoder(JOINT_NAMES)
+    return [enc.encode(stamp, np.full(7, offset), np.zeros(7), np.zeros(7)) for stamp, offset in stamps_and_offsets]
+
+
+def test_once_per_stamp_keeps_the_last_of_the_first_stamp_then_drops_identical_repeats(tmp_path):
+    bag = RunBag(tmp_path / "run", "aic", {})
+    stream = OncePerStamp(bag, "joint_states")
+    a, b, c, d, e = _states((0, 0.1), (0, 0.2), (1_000_000, 0.3), (1_000_000, 0.4), (2_000_000, 0.5))
+    for data in (a, a, b, b):  # the paused sim's repeats; its start pose changed meanwhile
+        stream(data)
+    assert bag.counts["joint_states"] == 0 and stream.count == 1  # held until the stamp is settled
+    for data in (c, c, d, e):  # a re-sent c is a repeat; d (another message of the same stamp) is not
+        stream(data)
+    assert stream.count == 4
+    stream.flush()
+    bag.close()
+    assert _topic(tmp_path / "run", "/joint_states") == [(0, b), (1_000_000, c), (1_000_000, d), (2_000_000, e)]
+
+
+def test_recorder_node_records_each_stamp_once(graph, tmp_path):
+    """A paused sim's repeats and a controller's re-sent answers reach the recorder; the bag has each tick once."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, String
+
+    from panda_bench_sim import events as ev
+    from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS
+
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"scenario": {"ground_truth_topic": True}}))  # a noisy scenario's run
+    bag = tmp_path / "bag"
+    proc = graph.spawn("panda_bench_tasks.recorder", "-p", f"output:={bag}", "-p", "controller:=aic",
+                       "-p", f"config_file:={config}", "-p", "wait_for_task:=false")
+    node = graph.node
+    pubs = {topic: node.create_publisher(JointState, topic, STREAM_QOS)
+            for topic in ("joint_states", "ground_truth/joint_states", "effort_command")}
+    pubs["aic/state"] = node.create_publisher(Float64MultiArray, "aic/state", STREAM_QOS)
+    events = node.create_publisher(String, "events", LATCHED_ALL_QOS)
+    graph.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in [*pubs.values(), events]), 60.0,
+                     "recorder_node's subscriptions")
+    paused_a, paused_b, tick1, tick2 = _states((0, 0.1), (0, 0.2), (1_000_000, 0.3), (2_000_000, 0.4))
+    command = JointStateEncoder(JOINT_NAMES, ("effort",)).encode
+    hold, answer, cmd1, stranger = (command(0, np.zeros(7)), command(0, np.ones(7)),
+                                    command(1_000_000, np.full(7, 2.0)), command(1_000_000, np.full(7, 9.0)))
+    state = Float64MultiArrayEncoder(("stamp", "x")).encode
+    s_hold, s_answer, s_10 = state(np.array([0.0, 1.0])), state(np.array([0.0, 2.0])), state(np.array([0.01, 3.0]))
+    sent = {"joint_states": [paused_a, paused_a, paused_b, paused_b, paused_b, tick1, tick1, tick2],
+            "ground_truth/joint_states": [paused_a, paused_b, paused_b, tick1, tick2],
+            "effort_command": [hold, hold, answer, answer, answer, cmd1, cmd1, stranger],
+            "aic/state": [s_hold, s_answer, s_answer, s_10]}
+    for topic, messages in sent.items():
+        for data in messages:
+            pubs[topic].publish(data)
+    settle = time.monotonic() + 0.5
+    graph.spin_until(lambda: time.monotonic() > settle, what="delivery")
+    events.publish(String(data=ev.make_event("sim", ev.RUN_FINISHED, 3_000_000, status="completed", ticks=3,
+                                             physics_steps=3, clock_messages=0)))
+    graph.spin_until(lambda: proc.poll() is not None, 60.0, "the recorder closing its bag")
+    assert proc.returncode == 0
+    ticks = [(0, paused_b), (1_000_000, tick1), (2_000_000, tick2)]
+    assert _topic(bag, "/joint_states") == ticks and _topic(bag, "/ground_truth/joint_states") == ticks
+    assert _topic(bag, "/effort_command") == [(0, answer), (1_000_000, cmd1), (1_000_000, stranger)]
+    assert _topic(bag, "/aic/state") == [(0, s_answer), (10_000_000, s_10)]

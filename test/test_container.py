@@ -49,7 +49,10 @@ def test_container_nodes_are_real_nodes_with_real_topics(graph, tmp_path):
     assert answer.success, answer.message
     graph.spin_until(lambda: proc.poll() is not None and len(echoed) >= 50, 60.0, "the run and the container's exit")
     assert proc.returncode == 0
-    assert [m.header.stamp.nanosec for m in echoed] == [k * 1_000_000 for k in range(50)]
+    # Before the start the paused sim repeats tick 0's state (paused_state_rate); the run is one message a tick.
+    repeats = len(echoed) - 50
+    assert [m.header.stamp.nanosec for m in echoed] == [0] * repeats + [k * 1_000_000 for k in range(50)]
+    assert all(list(m.position) == list(echoed[repeats].position) for m in echoed[:repeats])
     assert list(echoed[0].name)[0] == "panda_joint1"
     with AnyReader([Path(bag)]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}

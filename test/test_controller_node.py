@@ -123,3 +123,80 @@ def test_commands_topic_drives_the_controller_like_forward_command_controller(co
     graph.spin_until(lambda: len(got["commands"]) >= 2, what="second command")
     effort = np.array(got["commands"][1].effort)
     assert effort[0] > 10.0 and np.allclose(effort[1:], 0.0)
+
+
+def test_repeated_states_are_answered_again_and_change_no_state(graph):
+    """A paused sim repeats its state, stamp 0; the controller answers each repeat with the same bytes and its
+    state (AIC's beliefs and their integration) is that of a controller that saw the run's first tick only. A
+    different state or a reference arriving while the sim stands at the stamp of activation re-activates it."""
+    from panda_bench_controllers.trajectory import Trajectory
+    from panda_bench_sim.cdr import JointStateEncoder
+    from panda_bench_sim.ros_io import LATCHED_QOS, trajectory_to_msg
+    from trajectory_msgs.msg import JointTrajectory
+
+    start = READY_POSE + 0.05  # the sim's start pose, not the ready pose; the reference starts off it
+    reference = trajectory_to_msg(Trajectory.from_points(JOINT_NAMES, 0.0, [0.0, 0.5], [start + 0.02, start + 0.3]))
+    encode = JointStateEncoder(JOINT_NAMES).encode  # the sim's canonical bytes, as it publishes them
+    nodes = {}
+    for ns in ("/fresh", "/paused"):
+        graph.spawn("panda_bench_controllers.node", "-r", f"__ns:={ns}", "-p", "controller:=aic",
+                    "-p", "state_decimation:=1")
+        got = {"commands": [], "state": [], "events": []}
+        node = graph.node
+        nodes[ns] = {
+            "states": node.create_publisher(JointState, f"{ns}/joint_states", STREAM_QOS),
+            "reference": node.create_publisher(JointTrajectory, f"{ns}/reference_trajectory", LATCHED_QOS),
+            "got": got,
+            "subs": [node.create_subscription(JointState, f"{ns}/effort_command", got["commands"].append, STREAM_QOS,
+                                              raw=True),
+                     node.create_subscription(Float64MultiArray, f"{ns}/aic/state", got["state"].append, STREAM_QOS,
+                                              raw=True),
+                     node.create_subscription(String, f"{ns}/events", lambda m, got=got: got["events"].append(
+                         json.loads(m.data)), LATCHED_ALL_QOS)]}
+    graph.spin_until(lambda: all(n["states"].get_subscription_count() >= 1 and n["reference"].get_subscription_count()
+                                 >= 1 and all(s.get_publisher_count() >= 1 for s in n["subs"][:2])
+                                 for n in nodes.values()), 60.0, what="two controller nodes")
+    deadline = time.monotonic() + 0.5  # their writers match our readers too
+    graph.spin_until(lambda: time.monotonic() > deadline, what="matching")
+    paused = nodes["/paused"]
+
+    def send(node, msg: bytes, answers: int) -> None:
+        node["states"].publish(msg)
+        graph.spin_until(lambda: len(node["got"]["commands"]) >= answers, what="an answer")
+
+    # Paused at the ready pose, no reference yet: answered (the controller activates) and re-answered.
+    for k in range(3):
+        send(paused, encode(0, READY_POSE, np.zeros(7), np.zeros(7)), k + 1)
+    graph.spin_until(lambda: len(paused["got"]["state"]) >= 3, what="state diagnostics")
+    assert len(set(paused["got"]["commands"])) == 1 and len(set(paused["got"]["state"])) == 1
+    for node in nodes.values():
+        node["reference"].publish(reference)
+    graph.spin_until(lambda: all(any(e["event"] == "reference_received" for e in n["got"]["events"])
+                                 for n in nodes.values()), what="the reference")
+    # The sim takes the start pose from the reference: still paused at stamp 0, another state.
+    for k in range(3):
+        send(paused, encode(0, start, np.zeros(7), np.zeros(7)), 4 + k)
+    # The run: tick 0 (the repeated bytes) and 30 ticks of a moving arm, to both controllers.
+    run = [encode(0, start, np.zeros(7), np.zeros(7))]
+    for k in range(1, 31):
+        run.append(encode(k * 1_000_000, start + 1e-3 * k * np.arange(1, 8), 0.01 * k * np.ones(7), np.zeros(7)))
+    for i, msg in enumerate(run):
+        send(nodes["/fresh"], msg, i + 1)
+        send(paused, msg, 7 + i)
+    graph.spin_until(lambda: len(nodes["/fresh"]["got"]["state"]) >= 31 and len(paused["got"]["state"]) >= 37,
+                     what="state diagnostics")
+
+    fresh_cmd, paused_cmd = nodes["/fresh"]["got"]["commands"], paused["got"]["commands"]
+    assert len(fresh_cmd) == 31 and len(paused_cmd) == 37
+    # The answer at the start pose, given once, repeated for its two repeats and the run's tick 0.
+    assert paused_cmd[3:7] == [fresh_cmd[0]] * 4
+    assert paused_cmd[6:] == fresh_cmd  # bit for bit: the repeats and the ready pose changed nothing
+    # <controller>/state: with every answer, the repeated ones too (the recorder keeps one per stamp).
+    fresh_state, paused_state = nodes["/fresh"]["got"]["state"], paused["got"]["state"]
+    assert len(fresh_state) == 31 and len(paused_state) == 37
+    assert paused_state[6:] == fresh_state and paused_state[3:7] == [fresh_state[0]] * 4
+    # ~/reset: the sim stands at stamp 0 again and repeats it. The controller (active, it has stepped) answers
+    # the first and re-sends that answer for the repeats, its state untouched by them.
+    for k in range(3):
+        send(paused, run[0], 38 + k)
+    assert paused_cmd[37] == paused_cmd[38] == paused_cmd[39] != paused_cmd[6]

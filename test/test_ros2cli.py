@@ -267,3 +267,23 @@ def test_ros2_run_startup_type_errors_are_one_line(cli):
         lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
         assert result.returncode == 2 and len(lines) == 1, (result.returncode, result.stderr)
         assert lines[0].startswith("sim_node: " + expected), lines
+
+
+def test_topic_echo_shows_a_paused_sims_state(cli):
+    """`ros2 run` a sim and nothing else: it stays paused and `ros2 topic echo --once /joint_states` shows
+    the pose it stands in at sim time 0 (repeated at paused_state_rate, 10 Hz by default)."""
+    from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
+
+    sim = subprocess.Popen([ROS2, "run", "panda_bench_sim", "sim_node"], env=cli.cli_env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, start_new_session=True)
+    cli.__dict__.setdefault("launches", []).append(sim)  # the fixture stops it
+    echo = ros2(cli, "topic", "echo", "--once", "/joint_states", timeout=90)
+    assert echo.returncode == 0, echo.stdout + echo.stderr
+    msg = yaml.safe_load(echo.stdout.split("\n---")[0])
+    assert msg["header"]["stamp"] == {"sec": 0, "nanosec": 0} and msg["name"] == list(JOINT_NAMES)
+    np.testing.assert_allclose(msg["position"], READY_POSE, atol=1e-12)
+    assert msg["velocity"] == [0.0] * 7 and msg["effort"] == [0.0] * 7
+    rate = ros2(cli, "param", "get", "/sim_node", "paused_state_rate")
+    assert "Double value is: 10.0" in rate.stdout, rate.stdout + rate.stderr
+    fixed = ros2(cli, "param", "set", "/sim_node", "paused_state_rate", "1.0")
+    assert "Trying to set a read-only parameter: paused_state_rate" in fixed.stderr, fixed.stderr

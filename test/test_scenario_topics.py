@@ -35,8 +35,10 @@ payload:
   inertia: {ixx: 1.667e-3, iyy: 1.667e-3, izz: 1.667e-3}
 """,
 }
+SENSOR = ["stop_time:=2.0", "gravity_compensation:=true", "seed:=5"]
 SIMS = {  # ns: (scenario, sim_node parameters)
-    "/sensor": ("sensor", ["stop_time:=2.0", "gravity_compensation:=true", "seed:=5"]),
+    "/sensor": ("sensor", SENSOR),
+    "/sensor_quiet": ("sensor", SENSOR + ["paused_state_rate:=0.0"]),  # no repeats of the paused state
     "/rate": ("rate", ["stop_time:=0.3", "gravity_compensation:=true"]),
     "/payload": ("payload", ["stop_time:=1.5"]),
 }
@@ -50,18 +52,24 @@ class TruthProbe(SimProbe):
         self.truth: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         self.sent: list[np.ndarray] = []
         self.truth_sub = graph.node.create_subscription(
-            JointState, f"{ns}/ground_truth/joint_states",
-            lambda m: self.truth.append((stamp_ns(m.header.stamp), np.array(m.position), np.array(m.velocity),
-                                         np.array(m.effort))), STREAM_QOS)
+            JointState, f"{ns}/ground_truth/joint_states", self._on_truth, STREAM_QOS)
+
+    def _on_truth(self, m: JointState) -> None:
+        stamp = stamp_ns(m.header.stamp)
+        if not (self.truth and self.truth[-1][0] == stamp):  # the paused sim repeats its state
+            self.truth.append((stamp, np.array(m.position), np.array(m.velocity), np.array(m.effort)))
 
     def answer(self, stamp: int) -> None:
         self.sent.append(np.array(self.effort))
         super().answer(stamp)
 
-    def run(self, timeout: float = 120.0):
+    def clear(self) -> None:
+        super().clear()
         self.truth.clear()
         self.sent.clear()
-        done, events = super().run(timeout)
+
+    def run(self, timeout: float = 120.0, paused_repeats: int = 0):
+        done, events = super().run(timeout, paused_repeats)
         if self.truth_sub.get_publisher_count():  # only a sim whose sensors are not exact publishes the truth
             self.graph.spin_until(lambda: len(self.truth) >= len(self.states), 10.0, f"{self.ns} ground truth")
         return done, events
@@ -95,16 +103,30 @@ def sims(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def sensor_run(sims):
-    """/sensor: small random commands around gravity compensation, so the arm moves a little."""
-    sim = sims["/sensor"]
+    """/sensor: small random commands around gravity compensation, so the arm moves a little; started
+    after the paused sim has repeated its state (and the probe answered) a few times."""
+    return _noisy_run(sims["/sensor"], paused_repeats=3)
+
+
+def _noisy_run(sim, paused_repeats: int):
     rng = np.random.default_rng(0)
     commands = rng.uniform(-0.3, 0.3, size=(2000, 7))
     sim.configure()
     sim.on_state = lambda n, stamp: setattr(sim, "effort", commands[n - 1])
-    done, _ = sim.run()
+    done, _ = sim.run(paused_repeats=paused_repeats)
     sim.configure()
     assert done["status"] == "completed", done
     return sim
+
+
+def test_repeats_of_the_paused_state_leave_the_noise_stream_alone(sensor_run, sims):
+    """The paused sim repeats tick 0's measurement; the run's measurements are those of a sim that never did."""
+    quiet = _noisy_run(sims["/sensor_quiet"], paused_repeats=0)
+    assert sensor_run.repeats >= 3 and quiet.repeats == 0
+    assert len(sensor_run.states) == len(quiet.states) == 2000
+    for a, b in zip(sensor_run.states, quiet.states):
+        assert a[0] == b[0] and all(np.array_equal(x, y) for x, y in zip(a[1:], b[1:])), f"differs at t = {a[0]}"
+    assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(sensor_run.truth, quiet.truth))
 
 
 def test_measurement_minus_truth_has_the_configured_sigma(sensor_run):

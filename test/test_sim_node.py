@@ -27,7 +27,9 @@ class SimProbe:
 
     Answers every ``joint_states`` with an ``effort_command`` of the same stamp (effort = ``effort``),
     unless ``stop_after`` states have been seen; ``bad_at`` / ``bad`` replace one answer with a
-    malformed command; ``on_state`` runs extra test code per state.
+    malformed command; ``on_state`` runs extra test code per state. A state equal to the one before
+    (the paused sim's repeats, then its first tick) is a repeat, as the topic contract says: it is
+    counted in ``repeats``, not in ``states``, and answered with the same command again.
     """
 
     def __init__(self, graph, ns: str, proc):
@@ -42,6 +44,8 @@ class SimProbe:
         self.bad = None
         self.on_state = None
         self.commands = 0
+        self.repeats = 0
+        self._answered: int | None = None  # stamp of the last command sent
         self._cmd = JointState()
         self._cmd.name = list(JOINT_NAMES)
         self.cmd_pub = node.create_publisher(JointState, f"{ns}/effort_command", STREAM_QOS)
@@ -63,7 +67,14 @@ class SimProbe:
     # -- echo --------------------------------------------------------------------------------------
     def _on_state(self, msg: JointState) -> None:
         stamp = stamp_ns(msg.header.stamp)
-        self.states.append((stamp, np.array(msg.position), np.array(msg.velocity), np.array(msg.effort)))
+        state = (stamp, np.array(msg.position), np.array(msg.velocity), np.array(msg.effort))
+        if self.states and stamp == self.states[-1][0] and all(
+                np.array_equal(a, b) for a, b in zip(state[1:], self.states[-1][1:])):
+            self.repeats += 1
+            if self._answered == stamp:
+                self.cmd_pub.publish(self._cmd)
+            return
+        self.states.append(state)
         if self.on_state is not None:
             self.on_state(len(self.states), stamp)
         if self.stop_after is not None and len(self.states) >= self.stop_after:
@@ -78,28 +89,35 @@ class SimProbe:
         self._cmd.effort = float_array(self.effort)
         self.cmd_pub.publish(self._cmd)
         self.commands += 1
+        self._answered = stamp
 
     # -- runs --------------------------------------------------------------------------------------
     def call(self, service: str):
         return self.graph.call(Trigger, f"{self.ns}/sim_node/{service}")
 
-    def start_run(self) -> int:
-        """Reset, clear what was seen, start; returns the index of this run's first event."""
+    def start_run(self, paused_repeats: int = 0) -> int:
+        """Reset, clear what was seen, wait for ``paused_repeats`` repeats of the paused state, start;
+        returns the index of this run's first event."""
         assert self.call("reset").success
-        self.states.clear()
-        self.clocks.clear()
-        self.commands = 0
+        self.clear()
+        self.graph.spin_until(lambda: self.repeats >= paused_repeats, 20.0, f"{self.ns} repeats of the paused state")
         first = len(self.events)
         reply = self.call("start")
         assert reply.success, reply.message
         return first
 
+    def clear(self) -> None:
+        """Forget what was seen (after a reset: the paused sim's repeats until then are answered already)."""
+        self.states.clear()
+        self.clocks.clear()
+        self.commands = self.repeats = 0
+
     def finished(self, first: int) -> dict | None:
         return next((e for e in self.events[first:] if e.get("event") == ev.RUN_FINISHED), None)
 
-    def run(self, timeout: float = 60.0) -> tuple[dict, list[dict]]:
+    def run(self, timeout: float = 60.0, paused_repeats: int = 0) -> tuple[dict, list[dict]]:
         """One whole run; returns its run_finished event and all of its events."""
-        first = self.start_run()
+        first = self.start_run(paused_repeats)
         self.graph.spin_until(lambda: self.finished(first) is not None, timeout, f"{self.ns} run_finished")
         done = self.finished(first)
         # clock and events are separate topics: the last clock messages may still be on their way.
@@ -118,6 +136,8 @@ SIMS = {
     "/push": ["stop_time:=0.3", "gravity_compensation:=true"],  # only for the disturbance tests
     # use_sim_time: the node clock stands still while the sim waits; the watchdog runs on wall time anyway
     "/timeout": ["stop_time:=0.5", "lockstep_timeout:=0.5", "use_sim_time:=true"],
+    # /main's configuration without the paused sim's repeats of its state
+    "/quiet": ["stop_time:=0.3", "gravity_compensation:=true", "paused_state_rate:=0.0"],
 }
 
 
@@ -454,3 +474,62 @@ def test_services_are_the_sim_nodes_own(sims):
     assert {"/main/sim_node", "/fast/sim_node"} <= names and not any(n.endswith("_services") for n in names)
     services = dict(graph.node.get_service_names_and_types_by_node("sim_node", "/main"))
     assert services["/main/sim_node/start"] == ["std_srvs/srv/Trigger"] and "/main/sim_node/reset" in services
+
+
+# ------------------------------------------------------------------------------------- paused
+def _paused_messages(sim, seconds: float) -> tuple[list, list]:
+    """Every joint_states message (raw, repeats included) and event over ``seconds`` of wall clock."""
+    got, first = [], len(sim.events)
+    sub = sim.graph.node.create_subscription(JointState, f"{sim.ns}/joint_states", got.append, STREAM_QOS, raw=True)
+    try:
+        sim.graph.spin_until(lambda: sub.get_publisher_count() >= 1, 20.0, "joint_states publisher")
+        got.clear()
+        spin_for(sim.graph, seconds)
+    finally:
+        sim.graph.node.destroy_subscription(sub)
+    return got, sim.events[first:]
+
+
+@pytest.mark.parametrize("sim", ["/main"], indirect=True)
+def test_paused_sim_repeats_its_state_at_the_rate_and_its_first_tick_is_those_bytes(sim):
+    from panda_bench_sim.cdr import JointStateEncoder
+
+    done, _ = sim.run()  # finished: nothing is repeated until ~/reset
+    assert done["status"] == "completed"
+    after_run, _ = _paused_messages(sim, 0.5)
+    assert after_run == []
+    assert sim.call("reset").success
+    sim.clear()
+    # paused_state_rate 10 Hz (the default) of wall clock; the probe answers every repeat, as a controller may
+    paused, events = _paused_messages(sim, 2.0)
+    assert 10 <= len(paused) <= 31, len(paused)  # about 20; a loaded machine fires wall timers late
+    expected = JointStateEncoder(JOINT_NAMES).encode(0, READY_POSE, np.zeros(7), np.zeros(7))
+    assert all(m == expected for m in paused)  # stamp 0, the initial pose, at rest, no effort: canonical bytes
+    # Answers to the paused state are no faults, and nothing stepped.
+    assert not [e for e in events if e["event"] in (ev.ERROR, "command_rejected")], events
+    assert len(sim.states) == 1 and sim.repeats >= 5 and sim.clocks == []
+    # The run then starts from those very bytes, each tick once.
+    received = []
+    sub = sim.graph.node.create_subscription(JointState, f"{sim.ns}/joint_states", received.append, STREAM_QOS,
+                                             raw=True)
+    try:
+        sim.graph.spin_until(lambda: sub.get_publisher_count() >= 1, 20.0, "joint_states publisher")
+        done, events = sim.run()
+    finally:
+        sim.graph.node.destroy_subscription(sub)
+    assert done["status"] == "completed" and errors(events) == []
+    started = next(i for i, m in enumerate(received) if m != expected)  # repeats until the start, then the run
+    assert started >= 1 and len(received) - started == 299  # tick 0 was the repeated bytes, ticks 1 .. 299 follow
+    np.testing.assert_array_equal([s[0] for s in sim.states], np.arange(300) * MS)
+    assert sim.commands == 300
+
+
+@pytest.mark.parametrize("sim", ["/quiet"], indirect=True)
+def test_paused_state_rate_0_publishes_nothing_while_paused(sim):
+    assert sim.call("reset").success
+    paused, _ = _paused_messages(sim, 1.0)
+    assert paused == []
+    done, events = sim.run()
+    assert done["status"] == "completed" and errors(events) == []
+    np.testing.assert_array_equal([s[0] for s in sim.states], np.arange(300) * MS)
+    assert sim.repeats == 0
