@@ -277,7 +277,7 @@ def test_topic_echo_shows_a_paused_sims_state(cli):
     sim = subprocess.Popen([ROS2, "run", "panda_bench_sim", "sim_node"], env=cli.cli_env, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, start_new_session=True)
     cli.__dict__.setdefault("launches", []).append(sim)  # the fixture stops it
-    echo = ros2(cli, "topic", "echo", "--once", "/joint_states", timeout=90)
+    echo = ros2(cli, "topic", "echo", "--once", "/joint_states", "sensor_msgs/msg/JointState", timeout=90)
     assert echo.returncode == 0, echo.stdout + echo.stderr
     msg = yaml.safe_load(echo.stdout.split("\n---")[0])
     assert msg["header"]["stamp"] == {"sec": 0, "nanosec": 0} and msg["name"] == list(JOINT_NAMES)

@@ -111,6 +111,7 @@ class SimProbe:
         self.states.clear()
         self.clocks.clear()
         self.commands = self.repeats = 0
+        self._answered = None
 
     def finished(self, first: int) -> dict | None:
         return next((e for e in self.events[first:] if e.get("event") == ev.RUN_FINISHED), None)
@@ -409,8 +410,8 @@ def test_robot_description_is_latched_for_late_subscribers(sim):
 # ------------------------------------------------------------------------------------- timeout
 @pytest.mark.parametrize("sim", ["/timeout"], indirect=True)
 def test_lockstep_timeout_without_controller(sim):
-    sim.stop_after = 0  # a controller that never answers
-    done, events = sim.run()
+    sim.stop_after = 0  # a controller that never answers (the paused state's repeats neither: the probe's answers
+    done, events = sim.run(paused_repeats=2)  # from before are delivered, or they would be tick 0's command)
     assert done["status"] == "failed" and done["ticks"] == 0
     msgs = errors(events)
     assert len(msgs) == 1 and msgs[0].startswith("no command from controller for t = 0.000 s")
