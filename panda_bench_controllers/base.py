@@ -216,7 +216,9 @@ class Controller:
         self._zeros = np.zeros(N_JOINTS)  # read-only stand-in for "no velocity / acceleration"
         self._zeros.flags.writeable = False
         self._labels_cache: tuple[str, ...] | None = None
-        self._held: tuple[np.ndarray, Trajectory] | None = None  # (pose, its one-point trajectory)
+        # (what the law follows: trajectory, command or hold pose; its _reference_arrays()): all three are
+        # replaced, never mutated, so the object's identity says whether the arrays still apply.
+        self._reference_cache: tuple[Any, tuple[np.ndarray, np.ndarray, bool]] | None = None
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -345,15 +347,16 @@ class Controller:
         compiled kernel: the trajectory, or the command / hold pose as a one-point trajectory (a bare
         position, so ``velocity_given`` is False), as :meth:`_position_goal` returns them."""
         traj = self._trajectory
+        source = traj if traj is not None else self._hold_q if self._command is None else self._command
+        cache = self._reference_cache
+        if cache is not None and cache[0] is source:  # the 1 kHz path: one identity check
+            return cache[1]
         if traj is not None:
-            coef, ktimes = traj.kernel_arrays
-            return coef, ktimes, traj.velocities is not None
-        pose = self._hold_q if self._command is None else self._command
-        held = self._held
-        if held is None or held[0] is not pose:  # the hold pose and the command are replaced, never mutated
-            held = self._held = (pose, Trajectory.hold(pose))
-        coef, ktimes = held[1].kernel_arrays
-        return coef, ktimes, False
+            arrays = (*traj.kernel_arrays, traj.velocities is not None)
+        else:
+            arrays = (*Trajectory.hold(source).kernel_arrays, False)
+        self._reference_cache = (source, arrays)
+        return arrays
 
     def compiled_law(self) -> tuple[Any, tuple] | None:
         """``(law, args)`` when the law is one compiled function ``law(t, q, qd, coef, ktimes, work, model)``
