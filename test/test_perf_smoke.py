@@ -38,8 +38,8 @@ def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):
     import bench_laws
 
     out = tmp_path / "laws.json"
-    figures = bench_laws.main(["--calls", "60", "--controllers", *bench_laws.LAWS, "joint_position_controller",
-                               "--json", str(out)])
+    figures = bench_laws.main(["--calls", "60", "--repeat", "1", "--controllers", *bench_laws.LAWS,
+                               "joint_position_controller", "--json", str(out)])
     assert json.loads(out.read_text()) == figures
     assert set(figures["laws"]) == {*bench_laws.LAWS, "joint_position_controller"}
     for row in figures["laws"].values():

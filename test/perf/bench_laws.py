@@ -4,11 +4,11 @@
 Each controller is built as the engine builds it (``gains.build_controller`` on the ``gaz2019``
 plant), follows the pick_and_place reference (as ``profile_engine.py`` does) from the ready pose,
 and is called in a tight loop timed with ``time.process_time_ns`` (CPU time, which other load on a
-shared machine disturbs less than wall time). The first calls (numba compilation, caches) are not
-timed. A bare ``stepSimulation`` of the Panda is timed in the same run, so the figures can be read
-as fractions of the physics ceiling on any machine.
+shared machine disturbs less than wall time); each figure is the best of ``--repeat`` loops. The
+first calls (numba compilation, caches) are not timed. A bare ``stepSimulation`` of the Panda is
+timed in the same run, so the figures can be read as fractions of the physics ceiling on any machine.
 
-Usage: ``python test/perf/bench_laws.py [--calls N] [--controllers NAME ...] [--json PATH]``.
+Usage: ``python test/perf/bench_laws.py [--calls N] [--repeat R] [--controllers NAME ...] [--json PATH]``.
 """
 from __future__ import annotations
 
@@ -46,8 +46,9 @@ def following_reference(controller: str):
     return core
 
 
-def law_costs(controller: str, calls: int) -> dict:
-    """µs CPU per ``update()`` (a 1 kHz tick of the pick_and_place reference) and per ``state_values()``."""
+def law_costs(controller: str, calls: int, repeat: int = 3) -> dict:
+    """µs CPU per ``update()`` (a 1 kHz tick of the pick_and_place reference) and per ``state_values()``,
+    each the best of ``repeat`` loops (other load only ever adds time)."""
     from panda_bench_sim.panda import READY_POSE
 
     core = following_reference(controller)
@@ -58,19 +59,20 @@ def law_costs(controller: str, calls: int) -> dict:
         tick[0] += 1
         core.update(tick[0] * 1e-3, q, qd)
 
-    return {"update_us": round(cpu_us(update, calls), 3),
-            "state_values_us": round(cpu_us(core.state_values, max(calls // 10, 50)), 3)}
+    return {"update_us": round(min(cpu_us(update, calls) for _ in range(repeat)), 3),
+            "state_values_us": round(min(cpu_us(core.state_values, max(calls // 10, 50)) for _ in range(repeat)), 3)}
 
 
-def bench(controllers, calls: int) -> dict:
-    ceiling = plant_parts(calls)["stepSimulation (the ceiling)"]
-    return {"machine": machine_facts(), "calls": calls, "bare_step_simulation_us": round(ceiling, 3),
-            "laws": {name: law_costs(name, calls) for name in controllers}}
+def bench(controllers, calls: int, repeat: int = 3) -> dict:
+    ceiling = min(plant_parts(calls)["stepSimulation (the ceiling)"] for _ in range(repeat))
+    return {"machine": machine_facts(), "calls": calls, "repeat": repeat, "bare_step_simulation_us": round(ceiling, 3),
+            "laws": {name: law_costs(name, calls, repeat) for name in controllers}}
 
 
 def print_bench(result: dict) -> None:
     ceiling = result["bare_step_simulation_us"]
-    print(f"CPU: {result['machine']['cpu']}; {result['calls']} calls of update() each, CPU time")
+    print(f"CPU: {result['machine']['cpu']}; CPU time, best of {result['repeat']} loops of {result['calls']} "
+          "update() calls (a tenth for state_values())")
     print(f"bare stepSimulation: {ceiling:.2f} µs CPU per step")
     print(f"{'controller':28s} {'update µs':>10s} {'/ step':>7s} {'state_values µs':>16s} {'/ 10 ticks':>11s}")
     for name, row in result["laws"].items():
@@ -82,11 +84,12 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=20000, help="timed calls of update() (default 20000; "
                         "state_values() gets a tenth)")
+    parser.add_argument("--repeat", type=int, default=3, help="loops per figure, the best is kept (default 3)")
     parser.add_argument("--controllers", nargs="+", default=list(LAWS), metavar="NAME",
                         help=f"controllers to time (default: {' '.join(LAWS)})")
     parser.add_argument("--json", metavar="PATH", help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
-    result = bench(args.controllers, args.calls)
+    result = bench(args.controllers, args.calls, args.repeat)
     print_bench(result)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
