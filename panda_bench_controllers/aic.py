@@ -7,10 +7,11 @@ from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector, per_joint
+from .base import (NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector,
+                   law_work, per_joint)
 from .trajectory import sample_into
 
-__all__ = ["ActiveInferenceController", "aic_step", "aic_errors"]
+__all__ = ["ActiveInferenceController", "aic_step", "aic_errors", "aic_law"]
 
 
 @register_jitable
@@ -50,51 +51,49 @@ def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, sigma_q, sigma_qdot, sigma_mu, sig
     return mu, mu_p, mu_pp, u
 
 
-# One float64 buffer per controller: the run state (beliefs, action, diagnostics; RUN_STATE), then the
-# parameter rows. One array argument for the compiled tick: numba's dispatch costs about 50 ns per array.
-# [FREE_ENERGY, END_DIAGNOSTICS) is state_values() as it is; F and the prediction errors are those of
-# the beliefs before the last step, μ, μ', μ'', u after it.
+# The work array (rows of n joints, one argument of the compiled calls; base.Controller.compiled_law):
+# the run state (RUN_STATE: beliefs, action, diagnostics), then the parameter rows. Flattened, the
+# diagnostics are one contiguous run, state_values() as it is: F in the last column of row 0, then
+# the rows MU ... U. F and the prediction errors are those of the beliefs before the last step,
+# μ, μ', μ'', u after it.
 _N = N_JOINTS
-FREE_ENERGY = 0
-MU, MU_P, MU_PP, MU_D, E_Q, E_QDOT, U = (1 + k * _N for k in range(7))
-END_DIAGNOSTICS = 1 + 7 * _N
-E_MU, E_MUDOT = END_DIAGNOSTICS, END_DIAGNOSTICS + _N
-REF = END_DIAGNOSTICS + 2 * _N  # scratch: [q_d | q̇_d | q̈_d] of the reference at this tick
-N_STATE = REF + 3 * _N
-# Parameter rows (per joint; scalars repeated on every joint), each at N_STATE + row·n.
+F_ROW, F_COL = 0, _N - 1
+MU, MU_P, MU_PP, MU_D, E_Q, E_QDOT, U, E_MU, E_MUDOT = range(1, 10)
+DIAGNOSTICS = slice(F_COL, (U + 1) * _N)  # of the flattened work array
+REF = 10                                  # rows REF..REF+2: q_d, q̇_d, q̈_d of this tick (scratch)
+N_STATE_ROWS = REF + 3
+# Parameter rows (per joint; scalars repeated on every joint).
 PARAMETER_ROWS = ("sigma_q", "sigma_qdot", "sigma_mu", "sigma_mudot", "beta", "k_mu", "k_a", "period")
-SIGMA_Q, SIGMA_QDOT, SIGMA_MU, SIGMA_MUDOT, BETA, K_MU, K_A, H = (N_STATE + k * _N for k in range(8))
-N_BUFFER = N_STATE + len(PARAMETER_ROWS) * _N
+SIGMA_Q, SIGMA_QDOT, SIGMA_MU, SIGMA_MUDOT, BETA, K_MU, K_A, H = range(N_STATE_ROWS, N_STATE_ROWS + 8)
 
 
 @njit(cache=True)
-def aic_tick(buf, coef, ktimes, t, q, qd):
-    """One AIC tick: sample μ_d, record F and the errors of the old beliefs, step μ, μ', μ'', u in ``buf``.
+def aic_tick(t, q, qd, coef, ktimes, work):
+    """One AIC tick: sample μ_d, record F and the errors of the old beliefs, step μ, μ', μ'', u in ``work``.
 
-    ``buf`` is the buffer laid out above; τ of this tick is ``buf[U:U + n]``.
+    ``work`` is the array laid out above; τ of this tick is ``work[U]``.
     """
     n = q.shape[0]
-    sample_into(coef, ktimes, t, buf[REF:REF + 3 * n])
+    sample_into(coef, ktimes, t, work[REF:REF + 3].reshape(3 * n))
     free_energy = 0.0
     for j in range(n):
-        mu, mu_p, mu_pp, u = buf[MU + j], buf[MU_P + j], buf[MU_PP + j], buf[U + j]
-        mu_d, beta = buf[REF + j], buf[BETA + j]
-        s_q, s_qd, s_mu, s_mud = buf[SIGMA_Q + j], buf[SIGMA_QDOT + j], buf[SIGMA_MU + j], buf[SIGMA_MUDOT + j]
+        mu, mu_p, mu_pp, u = work[MU, j], work[MU_P, j], work[MU_PP, j], work[U, j]
+        mu_d, beta = work[REF, j], work[BETA, j]
+        s_q, s_qd, s_mu, s_mud = work[SIGMA_Q, j], work[SIGMA_QDOT, j], work[SIGMA_MU, j], work[SIGMA_MUDOT, j]
         e_q, e_qd, e_mu, e_mud = aic_errors(mu, mu_p, mu_pp, q[j], qd[j], mu_d, beta)
         free_energy += e_q * e_q / s_q + e_qd * e_qd / s_qd + e_mu * e_mu / s_mu + e_mud * e_mud / s_mud
         mu, mu_p, mu_pp, u = aic_step(mu, mu_p, mu_pp, u, q[j], qd[j], mu_d, s_q, s_qd, s_mu, s_mud,
-                                      buf[K_MU + j], buf[K_A + j], buf[H + j], beta)
-        buf[MU + j], buf[MU_P + j], buf[MU_PP + j], buf[U + j] = mu, mu_p, mu_pp, u
-        buf[MU_D + j], buf[E_Q + j], buf[E_QDOT + j], buf[E_MU + j], buf[E_MUDOT + j] = mu_d, e_q, e_qd, e_mu, e_mud
-    buf[FREE_ENERGY] = free_energy
+                                      work[K_MU, j], work[K_A, j], work[H, j], beta)
+        work[MU, j], work[MU_P, j], work[MU_PP, j], work[U, j] = mu, mu_p, mu_pp, u
+        work[MU_D, j], work[E_Q, j], work[E_QDOT, j], work[E_MU, j], work[E_MUDOT, j] = mu_d, e_q, e_qd, e_mu, e_mud
+    work[F_ROW, F_COL] = free_energy
 
 
 @njit(cache=True)
 def aic_law(t, q, qd, coef, ktimes, work, model):
-    """:func:`aic_tick` in the signature of Controller.compiled_law: ``work`` is the buffer as one row."""
-    buf = work[0]
-    aic_tick(buf, coef, ktimes, t, q, qd)
-    return buf[U:U + q.shape[0]].copy()
+    """The compiled law (:meth:`Controller.compiled_law`): :func:`aic_tick`, τ as a fresh array."""
+    aic_tick(t, q, qd, coef, ktimes, work)
+    return work[U].copy()
 
 
 class ActiveInferenceController(Controller):
@@ -133,9 +132,10 @@ class ActiveInferenceController(Controller):
     The action's gradient (through the sensory errors only) does not involve
     β. ``beta = 1`` is the reference code exactly (REFERENCE.md §6).
 
-    Hot path: one compiled call per tick (:func:`aic_tick`, numba) samples the reference, evaluates
-    :func:`aic_step` joint by joint and keeps beliefs, action and diagnostics in one run-state vector
-    (``RUN_STATE``), so a live gain change keeps the beliefs.
+    Hot path: one compiled call per tick (:func:`aic_tick`, numba; :func:`aic_law` for the engine's
+    compiled tick) samples the reference, evaluates :func:`aic_step` joint by joint and keeps beliefs,
+    action and diagnostics in the rows of one work array (``RUN_STATE`` is its state part), so a live
+    gain change keeps the beliefs.
 
     Diagnostics: the free energy F (no ½, as published) and the prediction
     errors are those of the beliefs *before* this tick's step — the quantity
@@ -157,65 +157,61 @@ class ActiveInferenceController(Controller):
                           "(1 = reference code)", POSITIVE),
     }
 
-    RUN_STATE = ("_st",)
+    RUN_STATE = ("_state",)
 
     def _on_configure(self, v: dict) -> None:
         self._period = v["period"]
-        self._buf = np.zeros(N_BUFFER)
-        self._st = self._buf[:N_STATE]  # RUN_STATE: a view, restored in place by set_parameters
-        rows = self._buf[N_STATE:].reshape(len(PARAMETER_ROWS), N_JOINTS)
-        for row, key in zip(rows, PARAMETER_ROWS):
-            row[:] = v[key]
-        self._tau = self._view(U)
-
-    def _view(self, offset: int) -> np.ndarray:
-        return self._st[offset:offset + N_JOINTS]
+        work, self._state = law_work(N_STATE_ROWS, PARAMETER_ROWS, v)
+        self._work = work
+        self._diagnostics = work.reshape(-1)[DIAGNOSTICS]
+        self._tau = work[U]
 
     # Copies of the current beliefs and action.
-    mu = property(lambda self: self._view(MU).copy(), doc="belief μ")
-    mu_p = property(lambda self: self._view(MU_P).copy(), doc="belief μ'")
-    mu_pp = property(lambda self: self._view(MU_PP).copy(), doc="belief μ''")
-    u = property(lambda self: self._view(U).copy(), doc="action u (= τ of the last tick)")
+    mu = property(lambda self: self._work[MU].copy(), doc="belief μ")
+    mu_p = property(lambda self: self._work[MU_P].copy(), doc="belief μ'")
+    mu_pp = property(lambda self: self._work[MU_PP].copy(), doc="belief μ''")
+    u = property(lambda self: self._work[U].copy(), doc="action u (= τ of the last tick)")
 
     def set_beliefs(self, mu=None, mu_p=None, mu_pp=None, u=None) -> None:
         """Overwrite beliefs and/or the action (warm start, tests); call after :meth:`activate`."""
         if not self.is_active:
             raise RuntimeError(f"{self.name}: set_beliefs() needs an active controller (activate() resets them)")
-        for offset, value, what in ((MU, mu, "mu"), (MU_P, mu_p, "mu_p"), (MU_PP, mu_pp, "mu_pp"), (U, u, "u")):
+        for row, value, what in ((MU, mu, "mu"), (MU_P, mu_p, "mu_p"), (MU_PP, mu_pp, "mu_pp"), (U, u, "u")):
             if value is not None:
-                self._view(offset)[:] = check_measurement(value, what)
+                self._work[row] = check_measurement(value, what)
 
     def _on_activate(self, t, q, qd) -> None:
-        st = self._st
-        st.fill(0.0)       # μ'' = 0, u = 0, F and the prediction errors 0
-        st[MU:MU + N_JOINTS] = q          # μ = q
-        st[MU_P:MU_P + N_JOINTS] = qd     # μ' = q̇
-        st[MU_D:MU_D + N_JOINTS] = q      # the hold pose
+        work = self._work
+        self._state.fill(0.0)  # μ'' = 0, u = 0, F and the prediction errors 0
+        work[MU] = q           # μ = q
+        work[MU_P] = qd        # μ' = q̇
+        work[MU_D] = q         # the hold pose
 
     def compiled_law(self):
         coef, ktimes, _ = self._reference_arrays()
-        return aic_law, (coef, ktimes, self._buf.reshape(1, -1), NO_MODEL)
+        return aic_law, (coef, ktimes, self._work, NO_MODEL)
 
     def _compute(self, t, q, qd):
+        # aic_law's arithmetic; from Python, the copy is cheaper outside the compiled call.
         coef, ktimes, _ = self._reference_arrays()
-        aic_tick(self._buf, coef, ktimes, t, q, qd)
+        aic_tick(t, q, qd, coef, ktimes, self._work)
         return self._tau.copy()
 
     def prediction_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(q − μ, q̇ − μ', μ' + β(μ − μ_d), μ'' + β μ')`` of the last tick, before its step."""
-        return tuple(self._view(k).copy() for k in (E_Q, E_QDOT, E_MU, E_MUDOT))
+        return tuple(self._work[row].copy() for row in (E_Q, E_QDOT, E_MU, E_MUDOT))
 
     def free_energy(self) -> float:
         """F = |q − μ|²/σ_q + |q̇ − μ'|²/σ_q' + |μ' + β(μ − μ_d)|²/σ_μ + |μ'' + β μ'|²/σ_μ'.
 
         Of the pre-step beliefs (no ½, as published); β = 1 is the reference code's F.
         """
-        return float(self._st[FREE_ENERGY])
+        return float(self._work[F_ROW, F_COL])
 
     def _labels(self) -> list[str]:
-        # The order of the run-state vector's diagnostics block (FREE_ENERGY ... U).
+        # The order of the work array's diagnostics run (F, then the rows MU ... U).
         return (["free_energy"] + per_joint("mu") + per_joint("mu_p") + per_joint("mu_pp")
                 + per_joint("mu_d") + per_joint("e_q") + per_joint("e_qdot") + per_joint("u"))
 
     def state_values(self) -> np.ndarray:
-        return self._st[:END_DIAGNOSTICS].copy()
+        return self._diagnostics.copy()

@@ -56,7 +56,8 @@ from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
 from .trajectory import Trajectory, sample_into
 
 __all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", "POSITIVE", "ANY", "PERIOD",
-           "joint_vector", "per_joint", "check_measurement", "check_order", "model_work", "goal_into"]
+           "joint_vector", "per_joint", "check_measurement", "check_order", "model_work", "goal_into", "NO_MODEL",
+           "law_work"]
 
 INF = math.inf
 
@@ -438,6 +439,17 @@ def check_measurement(x, what: str) -> np.ndarray:
 
 def per_joint(prefix: str) -> list[str]:
     return [f"{prefix}/{j}" for j in JOINT_NAMES]
+
+
+def law_work(n_state_rows: int, parameter_rows: tuple[str, ...], values: Mapping[str, Any]
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``(work, state)``: a compiled law's float64 (n_state_rows + len(parameter_rows), 7) work array, its
+    run-state rows zero and then one row per named parameter (a scalar repeated on every joint), and the
+    view of the state rows (the law's RUN_STATE, which set_parameters restores in place)."""
+    work = np.zeros((n_state_rows + len(parameter_rows), N_JOINTS))
+    for row, key in enumerate(parameter_rows, n_state_rows):
+        work[row] = values[key]
+    return work, work[:n_state_rows]
 
 
 def model_work(model: Any, law_rows: int) -> tuple[np.ndarray, bool]:

@@ -9,10 +9,10 @@ from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, per_joint
+from .base import NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, law_work, per_joint
 from .trajectory import sample_into
 
-__all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "mrac_tick", "K1_SUMS"]
+__all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "mrac_law", "K1_SUMS"]
 
 
 K1_SUMS = ("position_quirk", "velocity")
@@ -32,76 +32,70 @@ def mrac_signals(q, qd, q_r, x, p2, p3, alpha1, alpha2, h):
     return q_e, f, x_new
 
 
-# One float64 buffer per controller: the run state (RUN_STATE), then the parameter rows; one array
-# argument for the compiled tick (numba's dispatch costs about 50 ns per array).
-# [Q_E, END_DIAGNOSTICS) is state_values() as it is. Matrices are (n, n), row-major.
+# The work array (rows of n joints, one argument of the compiled calls; base.Controller.compiled_law):
+# the run state (RUN_STATE), then the parameter rows. Flattened, the diagnostics are one contiguous
+# run, state_values() as it is: the rows Q_E ... Q0_DIAG and the three norms. Matrices are n rows each.
 _N = N_JOINTS
-_NN = _N * _N
-Q_E, F, X, K0_DIAG, K1_DIAG, Q0_DIAG = (k * _N for k in range(6))
-NORMS = 6 * _N                   # ‖K0‖, ‖K1‖, ‖Q0‖ (Frobenius)
-END_DIAGNOSTICS = NORMS + 3
-S_Q, S_QD, S_QR = (END_DIAGNOSTICS + k * _NN for k in range(3))  # Σ_{j<k} on entry to tick k, Σ_{j≤k} after it
-K0, K1, Q0 = (END_DIAGNOSTICS + k * _NN for k in range(3, 6))     # the gains of the last tick
-TAU = END_DIAGNOSTICS + 6 * _NN
-REF = TAU + _N                   # scratch: [q_r | q̇_d | q̈_d] of the reference at this tick
-N_STATE = REF + 3 * _N
-# Parameter rows (per joint; scalars repeated on every joint), each at N_STATE + row·n. quirk: 1.0 for
-# k1_sum = position_quirk, 0.0 for velocity.
+Q_E, F, X, K0_DIAG, K1_DIAG, Q0_DIAG, NORMS = range(7)  # NORMS: ‖K0‖, ‖K1‖, ‖Q0‖ (Frobenius) in columns 0-2
+DIAGNOSTICS = slice(0, NORMS * _N + 3)                   # of the flattened work array
+S_Q, S_QD, S_QR = (7 + k * _N for k in range(3))         # Σ_{j<k} on entry to tick k, Σ_{j≤k} after it
+K0, K1, Q0 = (7 + k * _N for k in range(3, 6))           # the gains of the last tick
+TAU = 7 + 6 * _N
+REF = TAU + 1                                            # rows REF..REF+2: q_r, q̇_d, q̈_d (scratch)
+N_STATE_ROWS = REF + 3
+# Parameter rows (per joint; scalars repeated on every joint). quirk: 1.0 for k1_sum = position_quirk,
+# 0.0 for velocity.
 PARAMETER_ROWS = ("alpha1", "alpha2", "e01", "e02", "e11", "e12", "f01", "f02", "p2", "p3", "period", "quirk")
-ALPHA1, ALPHA2, E01, E02, E11, E12, F01, F02, P2, P3, H, QUIRK = (N_STATE + k * _N for k in range(12))
-N_BUFFER = N_STATE + len(PARAMETER_ROWS) * _N
+ALPHA1, ALPHA2, E01, E02, E11, E12, F01, F02, P2, P3, H, QUIRK = range(N_STATE_ROWS, N_STATE_ROWS + 12)
 
 
 @njit(cache=True)
-def mrac_tick(buf, coef, ktimes, t, q, qd):
-    """One MRAC tick on ``buf`` (laid out above): the class docstring's steps, element by element.
+def mrac_tick(t, q, qd, coef, ktimes, work):
+    """One MRAC tick on ``work`` (laid out above): the class docstring's steps, element by element.
 
-    τ of this tick is ``buf[TAU:TAU + n]``.
+    τ of this tick is ``work[TAU]``.
     """
     n = q.shape[0]
-    sample_into(coef, ktimes, t, buf[REF:REF + 3 * n])
-    quirk = buf[QUIRK] != 0.0
+    sample_into(coef, ktimes, t, work[REF:REF + 3].reshape(3 * n))
+    quirk = work[QUIRK, 0] != 0.0
     for i in range(n):
-        q_e, f, x_new = mrac_signals(q[i], qd[i], buf[REF + i], buf[X + i], buf[P2 + i], buf[P3 + i],
-                                     buf[ALPHA1 + i], buf[ALPHA2 + i], buf[H + i])
-        buf[Q_E + i], buf[F + i], buf[X + i] = q_e, f, x_new
+        q_e, f, x_new = mrac_signals(q[i], qd[i], work[REF, i], work[X, i], work[P2, i], work[P3, i],
+                                     work[ALPHA1, i], work[ALPHA2, i], work[H, i])
+        work[Q_E, i], work[F, i], work[X, i] = q_e, f, x_new
     sq0 = sq1 = sq2 = 0.0
     for i in range(n):
-        q_e = buf[Q_E + i]
-        e01, e02, e11, e12 = buf[E01 + i], buf[E02 + i], buf[E11 + i], buf[E12 + i]
-        f01, f02 = buf[F01 + i], buf[F02 + i]
+        q_e = work[Q_E, i]
+        e01, e02, e11, e12 = work[E01, i], work[E02, i], work[E11, i], work[E12, i]
+        f01, f02 = work[F01, i], work[F02, i]
         acc = 0.0
         for j in range(n):
-            ij = i * n + j
-            q_j, qd_j, qr_j = q[j], qd[j], buf[REF + j]
-            s_q = buf[S_Q + ij]
+            q_j, qd_j, qr_j = q[j], qd[j], work[REF, j]
+            s_q = work[S_Q + i, j]
             s_q_new = s_q + q_e * q_j
             k0 = e01 * q_e * q_j + e02 * s_q
             if quirk:
                 k1 = e11 * q_e * qd_j + e12 * s_q_new   # Σ_{j≤k} q_e qᵀ: the reference code's sum
             else:
-                k1 = e11 * q_e * qd_j + e12 * buf[S_QD + ij]
-            k0r = f01 * q_e * qr_j + f02 * buf[S_QR + ij]
+                k1 = e11 * q_e * qd_j + e12 * work[S_QD + i, j]
+            k0r = f01 * q_e * qr_j + f02 * work[S_QR + i, j]
             acc += k0 * q_j + k1 * qd_j + k0r * qr_j
-            buf[K0 + ij], buf[K1 + ij], buf[Q0 + ij] = k0, k1, k0r
+            work[K0 + i, j], work[K1 + i, j], work[Q0 + i, j] = k0, k1, k0r
             sq0 += k0 * k0
             sq1 += k1 * k1
             sq2 += k0r * k0r
-            buf[S_Q + ij] = s_q_new
-            buf[S_QD + ij] += q_e * qd_j
-            buf[S_QR + ij] += q_e * qr_j
-        buf[TAU + i] = acc + buf[F + i]
-        ii = i * n + i
-        buf[K0_DIAG + i], buf[K1_DIAG + i], buf[Q0_DIAG + i] = buf[K0 + ii], buf[K1 + ii], buf[Q0 + ii]
-    buf[NORMS], buf[NORMS + 1], buf[NORMS + 2] = math.sqrt(sq0), math.sqrt(sq1), math.sqrt(sq2)
+            work[S_Q + i, j] = s_q_new
+            work[S_QD + i, j] += q_e * qd_j
+            work[S_QR + i, j] += q_e * qr_j
+        work[TAU, i] = acc + work[F, i]
+        work[K0_DIAG, i], work[K1_DIAG, i], work[Q0_DIAG, i] = work[K0 + i, i], work[K1 + i, i], work[Q0 + i, i]
+    work[NORMS, 0], work[NORMS, 1], work[NORMS, 2] = math.sqrt(sq0), math.sqrt(sq1), math.sqrt(sq2)
 
 
 @njit(cache=True)
 def mrac_law(t, q, qd, coef, ktimes, work, model):
-    """:func:`mrac_tick` in the signature of Controller.compiled_law: ``work`` is the buffer as one row."""
-    buf = work[0]
-    mrac_tick(buf, coef, ktimes, t, q, qd)
-    return buf[TAU:TAU + q.shape[0]].copy()
+    """The compiled law (:meth:`Controller.compiled_law`): :func:`mrac_tick`, τ as a fresh array."""
+    mrac_tick(t, q, qd, coef, ktimes, work)
+    return work[TAU].copy()
 
 
 class ModelReferenceAdaptiveController(Controller):
@@ -125,10 +119,11 @@ class ModelReferenceAdaptiveController(Controller):
     K0 is e01_i q_e,i qᵀ + e02_i (S_q)_i, and so on; τ_i = Σ_j (K0_ij q_j +
     K1_ij q̇_j + Q0_ij q_r,j) + f_i, summed over j in order.
 
-    Hot path: one compiled call per tick (:func:`mrac_tick`, numba) samples the
-    reference and evaluates these steps element by element (:func:`mrac_signals`
-    for the linear part) in one run-state buffer (``RUN_STATE``: x, the three
-    sums, the last gains and the diagnostics, so a live gain change keeps the
+    Hot path: one compiled call per tick (:func:`mrac_tick`, numba; :func:`mrac_law`
+    for the engine's compiled tick) samples the reference and evaluates these
+    steps element by element (:func:`mrac_signals` for the linear part) in the
+    rows of one work array (``RUN_STATE`` is its state part: x, the three sums,
+    the last gains and the diagnostics, so a live gain change keeps the
     adaptation). The tick also writes the diagnostics (q_e, f, x, the diagonals
     and Frobenius norms of K0, K1, Q0), so :meth:`state_values` is a copy and
     :meth:`gains` returns the matrices the tick used.
@@ -153,7 +148,7 @@ class ModelReferenceAdaptiveController(Controller):
                             "this tick) or velocity (textbook: Σ_{j<k} q_e q̇ᵀ)", K1_SUMS),
     }
 
-    RUN_STATE = ("_st",)
+    RUN_STATE = ("_state",)
 
     def _on_configure(self, v: dict) -> None:
         w, z = v["omega"], v["zeta"]
@@ -161,43 +156,36 @@ class ModelReferenceAdaptiveController(Controller):
         self.p2 = 1.0 / (2.0 * w**2)
         self.p3 = 1.0 / (4.0 * z * w) + 1.0 / (4.0 * z * w**3)
         values = dict(v, p2=self.p2, p3=self.p3, quirk=1.0 if v["k1_sum"] == "position_quirk" else 0.0)
-        self._buf = np.zeros(N_BUFFER)
-        self._st = self._buf[:N_STATE]  # RUN_STATE: a view, restored in place by set_parameters
-        rows = self._buf[N_STATE:].reshape(len(PARAMETER_ROWS), N_JOINTS)
-        for row, key in zip(rows, PARAMETER_ROWS):
-            row[:] = values[key]
-        self._tau = self._st[TAU:TAU + N_JOINTS]
+        work, self._state = law_work(N_STATE_ROWS, PARAMETER_ROWS, values)
+        self._work = work
+        self._diagnostics = work.reshape(-1)[DIAGNOSTICS]
+        self._tau = work[TAU]
 
-    def _vector(self, offset: int) -> np.ndarray:
-        return self._st[offset:offset + N_JOINTS].copy()
-
-    def _matrix(self, offset: int) -> np.ndarray:
-        return self._st[offset:offset + N_JOINTS * N_JOINTS].reshape(N_JOINTS, N_JOINTS).copy()
-
-    q_e = property(lambda self: self._vector(Q_E), doc="weighted error q_e of the last tick")
-    f = property(lambda self: self._vector(F), doc="auxiliary signal f of the last tick")
-    x = property(lambda self: self._vector(X), doc="integral x of q_e, after the last tick")
+    q_e = property(lambda self: self._work[Q_E].copy(), doc="weighted error q_e of the last tick")
+    f = property(lambda self: self._work[F].copy(), doc="auxiliary signal f of the last tick")
+    x = property(lambda self: self._work[X].copy(), doc="integral x of q_e, after the last tick")
 
     def _on_activate(self, t, q, qd) -> None:
-        self._st.fill(0.0)
+        self._state.fill(0.0)
 
     def compiled_law(self):
         coef, ktimes, _ = self._reference_arrays()
-        return mrac_law, (coef, ktimes, self._buf.reshape(1, -1), NO_MODEL)
+        return mrac_law, (coef, ktimes, self._work, NO_MODEL)
 
     def _compute(self, t, q, qd):
+        # mrac_law's arithmetic; from Python, the copy is cheaper outside the compiled call.
         coef, ktimes, _ = self._reference_arrays()
-        mrac_tick(self._buf, coef, ktimes, t, q, qd)
+        mrac_tick(t, q, qd, coef, ktimes, self._work)
         return self._tau.copy()
 
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(K0, K1, Q0)`` of the last update: the matrices its τ was computed with (diagnostics, tests)."""
-        return self._matrix(K0), self._matrix(K1), self._matrix(Q0)
+        return tuple(self._work[row:row + N_JOINTS].copy() for row in (K0, K1, Q0))
 
     def _labels(self) -> list[str]:
-        # The order of the run-state buffer's diagnostics block (Q_E ... NORMS).
+        # The order of the work array's diagnostics run (rows Q_E ... Q0_DIAG, then the norms).
         return (per_joint("q_e") + per_joint("f") + per_joint("x") + per_joint("K0_diag")
                 + per_joint("K1_diag") + per_joint("Q0_diag") + ["K0_norm", "K1_norm", "Q0_norm"])
 
     def state_values(self) -> np.ndarray:
-        return self._st[:END_DIAGNOSTICS].copy()
+        return self._diagnostics.copy()
