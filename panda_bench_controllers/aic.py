@@ -7,7 +7,7 @@ from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import (NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector,
+from .base import (NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector,
                    law_work, per_joint)
 from .trajectory import sample_into
 
@@ -90,7 +90,7 @@ def aic_tick(t, q, qd, coef, ktimes, work):
 
 
 @njit(cache=True)
-def aic_law(t, q, qd, coef, ktimes, work, model):
+def aic_law(t, q, qd, coef, ktimes, work):
     """The compiled law (:meth:`Controller.compiled_law`): :func:`aic_tick`, τ as a fresh array."""
     aic_tick(t, q, qd, coef, ktimes, work)
     return work[U].copy()
@@ -189,7 +189,7 @@ class ActiveInferenceController(Controller):
 
     def compiled_law(self):
         coef, ktimes, _ = self._reference_arrays()
-        return aic_law, (coef, ktimes, self._work, NO_MODEL)
+        return aic_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
         # aic_law's arithmetic; from Python, the copy is cheaper outside the compiled call.

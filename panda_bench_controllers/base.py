@@ -56,14 +56,10 @@ from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
 from .trajectory import Trajectory, sample_into
 
 __all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", "POSITIVE", "ANY", "PERIOD",
-           "joint_vector", "per_joint", "check_measurement", "check_order", "model_work", "goal_into", "NO_MODEL",
+           "joint_vector", "per_joint", "check_measurement", "check_order", "model_work", "goal_into",
            "law_work"]
 
 INF = math.inf
-
-#: The ``model`` argument of a compiled law that needs none (Controller.compiled_law): one type for all laws.
-NO_MODEL = np.zeros((1, N_JOINTS))
-NO_MODEL.flags.writeable = False
 
 UNCONFIGURED = "unconfigured"
 INACTIVE = "inactive"
@@ -360,10 +356,12 @@ class Controller:
         return arrays
 
     def compiled_law(self) -> tuple[Any, tuple] | None:
-        """``(law, args)`` when the law is one compiled function ``law(t, q, qd, coef, ktimes, work, model)``
-        (``args`` = the last four) that does exactly what :meth:`update` does on the active controller while
-        its reference stays as it is: the in-process engine calls it from its own compiled tick, the node
-        through :meth:`update`, so both compute the same bits. None: a Python law (plugins)."""
+        """``(law, args)`` when the law is one compiled function ``law(t, q, qd, coef, ktimes, work)`` (``args``
+        = the last three: the reference as :meth:`_reference_arrays` gives it, and one 2-D float64 array
+        with everything else the law keeps, a model's rows included) that does exactly what :meth:`update`
+        does on the active controller while its reference stays as it is. The in-process engine calls it
+        from its own compiled tick, the node through :meth:`update`: both compute the same bits. None: a
+        Python law (plugins)."""
         return None
 
     def _goal(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ from numba import njit
 
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NO_MODEL, NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
+from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
 
 __all__ = ["ComputedTorqueController"]
 
@@ -33,8 +33,8 @@ def _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, work):
 
 
 @njit(cache=True)
-def computed_torque_law(t, q, qd, coef, ktimes, work, model):
-    """:func:`_computed_torque_law` in the signature of Controller.compiled_law (the model is in ``work``)."""
+def computed_torque_law(t, q, qd, coef, ktimes, work):
+    """:func:`_computed_torque_law` in the signature of Controller.compiled_law (the model's rows are in ``work``)."""
     return _computed_torque_law(t, q, qd, coef, ktimes, work[W_FLAGS, 0] != 0.0, work)
 
 
@@ -81,7 +81,7 @@ class ComputedTorqueController(Controller):
             return None
         coef, ktimes, velocity_given = self._reference_arrays()
         self._work[W_FLAGS, 0] = velocity_given
-        return computed_torque_law, (coef, ktimes, self._work, NO_MODEL)
+        return computed_torque_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
         if self._compiled:  # one compiled call: sampling, law, inverse dynamics

@@ -9,7 +9,7 @@ from numba import njit
 from panda_bench_sim.config import ConfigError
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NO_MODEL, NONNEG, PERIOD, Controller, ParamSpec, joint_vector, model_work, per_joint
+from .base import NONNEG, PERIOD, Controller, ParamSpec, joint_vector, model_work, per_joint
 from .trajectory import Trajectory, sample_into
 
 __all__ = ["JointEffortController"]
@@ -68,8 +68,8 @@ def _effort_law(t, h, q, qd, coef, ktimes, mode, feedback, work):
 
 
 @njit(cache=True)
-def effort_law(t, q, qd, coef, ktimes, work, model):
-    """:func:`_effort_law` in the signature of Controller.compiled_law (the model is in ``work``)."""
+def effort_law(t, q, qd, coef, ktimes, work):
+    """:func:`_effort_law` in the signature of Controller.compiled_law (the model's rows are in ``work``)."""
     return _effort_law(t, work[W_FLAGS, 0], q, qd, coef, ktimes, int(work[W_FLAGS, 1]), work[W_FLAGS, 2] != 0.0,
                        work)
 
@@ -167,7 +167,7 @@ class JointEffortController(Controller):
             return None
         coef, ktimes, _ = self._reference_arrays()
         self._work[W_FLAGS, :3] = (self._h, self._mode(), self._feedback)
-        return effort_law, (coef, ktimes, self._work, NO_MODEL)
+        return effort_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
         if self._compiled:

@@ -6,7 +6,7 @@ from numba import njit
 
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
-from .base import NO_MODEL, NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
+from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
 
 __all__ = ["JointImpedanceController"]
 
@@ -37,8 +37,8 @@ def _impedance_law(t, q, qd, coef, ktimes, velocity_given, work):
 
 
 @njit(cache=True)
-def impedance_law(t, q, qd, coef, ktimes, work, model):
-    """:func:`_impedance_law` in the signature of Controller.compiled_law (the model is in ``work``)."""
+def impedance_law(t, q, qd, coef, ktimes, work):
+    """:func:`_impedance_law` in the signature of Controller.compiled_law (the model's rows are in ``work``)."""
     return _impedance_law(t, q, qd, coef, ktimes, work[W_FLAGS, 0] != 0.0, work)
 
 
@@ -83,7 +83,7 @@ class JointImpedanceController(Controller):
             return None
         coef, ktimes, velocity_given = self._reference_arrays()
         self._work[W_FLAGS, 0] = velocity_given
-        return impedance_law, (coef, ktimes, self._work, NO_MODEL)
+        return impedance_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
         if self._compiled:  # one compiled call: sampling, law, Coriolis and gravity

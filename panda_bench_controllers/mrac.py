@@ -9,7 +9,7 @@ from numba.extending import register_jitable
 
 from panda_bench_sim.panda import N_JOINTS
 
-from .base import NO_MODEL, NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, law_work, per_joint
+from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, law_work, per_joint
 from .trajectory import sample_into
 
 __all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "mrac_law", "K1_SUMS"]
@@ -92,7 +92,7 @@ def mrac_tick(t, q, qd, coef, ktimes, work):
 
 
 @njit(cache=True)
-def mrac_law(t, q, qd, coef, ktimes, work, model):
+def mrac_law(t, q, qd, coef, ktimes, work):
     """The compiled law (:meth:`Controller.compiled_law`): :func:`mrac_tick`, τ as a fresh array."""
     mrac_tick(t, q, qd, coef, ktimes, work)
     return work[TAU].copy()
@@ -170,7 +170,7 @@ class ModelReferenceAdaptiveController(Controller):
 
     def compiled_law(self):
         coef, ktimes, _ = self._reference_arrays()
-        return mrac_law, (coef, ktimes, self._work, NO_MODEL)
+        return mrac_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
         # mrac_law's arithmetic; from Python, the copy is cheaper outside the compiled call.

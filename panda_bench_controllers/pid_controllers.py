@@ -6,7 +6,7 @@ from numba import njit
 
 from panda_bench_sim.panda import N_JOINTS, Q_MAX, Q_MIN
 
-from .base import ANY, INF, NO_MODEL, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
+from .base import ANY, INF, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
 from .pid import ANTIWINDUP_STRATEGIES, BLOCK_ROWS, Pid, pid_update
 from .trajectory import sample_into
 
@@ -29,7 +29,7 @@ def _period(t, work):
 
 
 @njit(cache=True)
-def position_law(t, q, qd, coef, ktimes, work, model):
+def position_law(t, q, qd, coef, ktimes, work):
     """τ = PID(clamp(q_d, limits) − q), derivative q̇_d − q̇ when the reference carries velocities."""
     n = q.shape[0]
     dt = _period(t, work)
@@ -49,7 +49,7 @@ def position_law(t, q, qd, coef, ktimes, work, model):
 
 
 @njit(cache=True)
-def velocity_law(t, q, qd, coef, ktimes, work, model):
+def velocity_law(t, q, qd, coef, ktimes, work):
     """v_cmd = q̇_d + k_pos (clamp(q_d) − q) (or the commanded velocity, set in the target row, when given
     directly), τ = PID(v_cmd − q̇)."""
     n = q.shape[0]
@@ -132,11 +132,11 @@ class _PidController(Controller):
         if direct:
             self._target[:] = self._command  # a velocity command is v_cmd itself (velocity law)
         work[W_FLAGS, 2] = direct
-        return self._LAW, (coef, ktimes, work, NO_MODEL)
+        return self._LAW, (coef, ktimes, work)
 
     def _compute(self, t, q, qd):
-        law, (coef, ktimes, work, model) = self.compiled_law()
-        return law(t, q, qd, coef, ktimes, work, model)
+        law, (coef, ktimes, work) = self.compiled_law()
+        return law(t, q, qd, coef, ktimes, work)
 
     def _labels(self) -> list[str]:
         return (per_joint("setpoint") + per_joint("error") + per_joint("p_term")

@@ -64,6 +64,22 @@ def read_state(q_read, qd_read, q, qd, qd_diverged, check):
 
 
 @njit(cache=True)
+def read_joint_states(states, q, qd, qd_diverged):
+    """:func:`read_state` (checked) of PyBullet's ``getJointStates`` result as it is: the same copy and test,
+    without building the two tuples in Python first."""
+    total = 0.0
+    ok = True
+    for j in range(q.shape[0]):
+        s = states[j]
+        q[j] = s[0]
+        qd[j] = s[1]
+        total += s[0]
+        if not abs(s[1]) < qd_diverged[j]:
+            ok = False
+    return ok and np.isfinite(total)
+
+
+@njit(cache=True)
 def clamp_hard_into(tau, limit, out):
     """``out`` = τ clipped to ±limit per joint (np.minimum(np.maximum(τ, −limit), limit)); False if τ has a
     NaN or infinite value (then ``out`` is not written)."""

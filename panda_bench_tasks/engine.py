@@ -36,7 +36,7 @@ from panda_bench_controllers.trajectory import trajectory_from_msg
 from panda_bench_sim import events as ev
 from panda_bench_sim import scenario as sc
 from panda_bench_sim.config import clock_interval_steps
-from panda_bench_sim.core import PandaPlant, SimulationDiverged, clamp_hard_into, load_preset, read_state
+from panda_bench_sim.core import PandaPlant, SimulationDiverged, clamp_hard_into, load_preset, read_joint_states
 from panda_bench_sim.dynamics import net_torques
 from panda_bench_sim.panda import JOINT_NAMES
 
@@ -114,15 +114,16 @@ _LAWS = (position_law, velocity_law, effort_law, aic_law, mrac_law, computed_tor
 
 
 @njit(cache=True)
-def _compiled_tick(law_id, i, t_ns, q_read, qd_read, coef, ktimes, work, model, plant_rows, rows, stamps):
+def _compiled_tick(law_id, i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps):
     """A whole tick between PyBullet's state read and its torque write, in one compiled call: the read
-    checked for divergence (:func:`read_state`; into ``plant_rows`` rows 7, 8), the controller's law,
-    then :func:`_record_and_command`. Returns (0, torques), (1, _) when the state diverged (nothing
-    recorded), (2, _) when the command is not finite (row ``i`` recorded, as the general loop does)."""
+    (``states`` as getJointStates returns it) checked for divergence (:func:`read_joint_states`; into
+    ``plant_rows`` rows 7, 8), the controller's law, then :func:`_record_and_command`. Returns (0, torques),
+    (1, _) when the state diverged (nothing recorded), (2, _) when the command is not finite (row ``i``
+    recorded, as the general loop does)."""
     n = plant_rows.shape[1]
     q = np.empty(n)
     qd = np.empty(n)
-    ok = read_state(q_read, qd_read, q, qd, plant_rows[9], True)
+    ok = read_joint_states(states, q, qd, plant_rows[9])
     for j in range(n):
         plant_rows[7, j] = q[j]
         plant_rows[8, j] = qd[j]
@@ -130,23 +131,36 @@ def _compiled_tick(law_id, i, t_ns, q_read, qd_read, coef, ktimes, work, model, 
         return 1, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     t = t_ns * 1e-9
     if law_id == 0:
-        tau = position_law(t, q, qd, coef, ktimes, work, model)
+        tau = position_law(t, q, qd, coef, ktimes, work)
     elif law_id == 1:
-        tau = velocity_law(t, q, qd, coef, ktimes, work, model)
+        tau = velocity_law(t, q, qd, coef, ktimes, work)
     elif law_id == 2:
-        tau = effort_law(t, q, qd, coef, ktimes, work, model)
+        tau = effort_law(t, q, qd, coef, ktimes, work)
     elif law_id == 3:
-        tau = aic_law(t, q, qd, coef, ktimes, work, model)
+        tau = aic_law(t, q, qd, coef, ktimes, work)
     elif law_id == 4:
-        tau = mrac_law(t, q, qd, coef, ktimes, work, model)
+        tau = mrac_law(t, q, qd, coef, ktimes, work)
     elif law_id == 5:
-        tau = computed_torque_law(t, q, qd, coef, ktimes, work, model)
+        tau = computed_torque_law(t, q, qd, coef, ktimes, work)
     else:
-        tau = impedance_law(t, q, qd, coef, ktimes, work, model)
+        tau = impedance_law(t, q, qd, coef, ktimes, work)
     for j in range(n):
         plant_rows[10, j] = tau[j]
     ok, torques = _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
     return (0 if ok else 2), torques
+
+
+def _tick_entry(*args):
+    """:func:`_compiled_tick`'s compiled entry point for arguments of these types: called directly it skips
+    the dispatcher's type resolution, which costs more than the tick's arithmetic (about 2 µs for the
+    nested tuple getJointStates returns). The types are the dispatcher's own ``typeof`` of ``args``, so the
+    entry point is the one a normal call would choose; it is compiled (or loaded) by a first normal call."""
+    from numba import typeof
+
+    signature = tuple(typeof(a) for a in args)
+    if signature not in _compiled_tick.overloads:
+        _compiled_tick.compile(signature)
+    return _compiled_tick.overloads[signature].entry_point
 
 
 class _FastTicks:
@@ -182,7 +196,7 @@ class _FastTicks:
         the state after the last one. On a failure, ``steps_done`` and ``next_tick`` say how far it got, as
         the general loop counts (the failing tick is ``next_tick``)."""
         plant, core, blocks = self.plant, self.core, self.blocks
-        law, (coef, ktimes, work, model) = core.compiled_law()
+        law, (coef, ktimes, work) = core.compiled_law()
         law_id = _LAWS.index(law)
         c, body, joints = plant._client, plant._body, plant._joints
         get_states, set_torques, step = pybullet.getJointStates, pybullet.setJointMotorControlArray, pybullet.stepSimulation
@@ -190,16 +204,16 @@ class _FastTicks:
         plant_rows, rows, stamps = self.plant_rows, blocks.rows, blocks.stamps
         plant_rows[0] = plant._applied
         state_rows, state_stamps, state_values = blocks.state_rows, blocks.state_stamps, core.state_values
-        tick_kernel = _compiled_tick
-        q_read, qd_read = tuple(plant._q.tolist()), tuple(plant._qd.tolist())
+        # The first tick reads the plant's state in getJointStates' shape (the other fields unused).
+        states = tuple((q, v, (0.0,) * 6, 0.0) for q, v in zip(plant._q.tolist(), plant._qd.tolist()))
+        tick_kernel = _tick_entry(law_id, 0, 0, states, coef, ktimes, work, plant_rows, rows, stamps)
         i, n_state, steps = blocks.n_measured, blocks.n_state, plant.steps
         self.steps_done, self.next_tick = steps, start  # what has been done, should this raise
         ran = False
         try:
             for tick in range(start, stop):
                 t_ns = tick * period_ns
-                status, torques = tick_kernel(law_id, i, t_ns, q_read, qd_read, coef, ktimes, work, model,
-                                              plant_rows, rows, stamps)
+                status, torques = tick_kernel(law_id, i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps)
                 if status == 1:  # the previous tick's step diverged: as the general loop, that tick failed
                     self.steps_done, self.next_tick = steps - 1, tick - 1
                     plant._q, plant._qd, plant.steps = plant_rows[7].copy(), plant_rows[8].copy(), steps
@@ -221,9 +235,8 @@ class _FastTicks:
                 step(physicsClientId=c)
                 steps += 1
                 states = get_states(body, joints, physicsClientId=c)
-                q_read, qd_read = tuple([s[0] for s in states]), tuple([s[1] for s in states])
             q, qd = np.empty(7), np.empty(7)
-            ok = read_state(q_read, qd_read, q, qd, plant._qd_diverged, True)
+            ok = read_joint_states(states, q, qd, plant._qd_diverged)
             plant_rows[7], plant_rows[8] = q, qd
             if not ok:
                 self.steps_done, self.next_tick = steps - 1, stop - 1
