@@ -45,7 +45,7 @@ from trajectory_msgs.msg import JointTrajectory
 from panda_bench_sim import events as ev
 from panda_bench_sim.cdr import Float64MultiArrayEncoder, JointStateEncoder
 from panda_bench_sim.config import ConfigError
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
+from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index
 from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node, stamp_ns,
                                     trajectory_from_msg, use_sim_time_by_default, wall_timer)
 
@@ -64,6 +64,21 @@ def _param_default(value):
     if isinstance(value, (np.ndarray, tuple, list)) or hasattr(value, "tolist"):
         return [float(v) for v in value]
     return value
+
+
+def compile_law(build) -> None:
+    """One tick (update, state_values) of a throwaway core from ``build()``, before the node answers.
+
+    numba compiles a law's kernels on their first call, which takes seconds with a cold cache (a new
+    install, a changed source): on the first tick that would count against the sim's
+    lockstep_timeout. The twin is called with the types the node passes (float64 arrays, a float
+    time) and follows the hold pose, a one-point trajectory of the same array types as any reference.
+    """
+    core = build()
+    q, qd = READY_POSE.copy(), np.zeros(N_JOINTS)
+    core.activate(0.0, q, qd)
+    core.update(0.001, q.copy(), qd.copy())
+    core.state_values()
 
 
 class ControllerNode(Node):
@@ -100,6 +115,7 @@ class ControllerNode(Node):
             if _param_default(value) != default:  # only what -p (or a parameter file) really changed
                 overrides[key] = _param_default(value)
         self.core, self.params, source = build_controller(name, plant, path, overrides, scenario=scenario)
+        compile_law(lambda: build_controller(name, plant, path, overrides, scenario=scenario)[0])
         self.controller_name = ref.name  # the law's ROS name: <name>/state, <name>/commands
         self.controller_label = ref.label
         self.get_logger().info(f"{ref.label} ({ref.cls.__module__}.{ref.cls.__qualname__}) on plant '{plant}', "

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -200,3 +201,30 @@ def test_repeated_states_are_answered_again_and_change_no_state(graph):
     for k in range(3):
         send(paused, run[0], 38 + k)
     assert paused_cmd[37] == paused_cmd[38] == paused_cmd[39] != paused_cmd[6]
+
+
+def test_the_node_compiles_the_law_before_the_first_tick(tmp_path):
+    """compile_law leaves the law's kernels compiled (here from an empty numba cache), for the very types a
+    tick then passes: the first update compiles nothing more."""
+    code = """
+import numpy as np
+from panda_bench_controllers.aic import aic_tick
+from panda_bench_controllers.gains import build_controller
+from panda_bench_controllers.node import compile_law
+from panda_bench_controllers.trajectory import quintic_move
+from panda_bench_sim.panda import P2_PLACE, READY_POSE
+before = len(aic_tick.signatures)
+compile_law(lambda: build_controller("aic")[0])
+after = len(aic_tick.signatures)
+core = build_controller("aic")[0]
+core.set_reference(quintic_move(0.0, 1.0, READY_POSE, P2_PLACE))
+q = np.frombuffer(READY_POSE.tobytes()).copy()  # as the node decodes joint_states
+core.activate(0.0, q, np.zeros(7))
+core.update(0.5, q, np.zeros(7))
+print(before, after, len(aic_tick.signatures))
+"""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["0", "1", "1"]
