@@ -31,7 +31,9 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     assert figures["d_recorder"]["dropped"] == 0
     assert figures["e_analysis"]["full_report_with_figures_s"] > 0
     for row in figures["f_inprocess_profile"].values():
-        assert row["tick_us_recording"] > 0 and row["us_per_tick"]["stepSimulation (the ceiling)"] > 0
+        assert row["tick_us_recording"] > 0 and row["bare_step_us"] > 0
+        assert row["ratio_to_ceiling_cpu"] == pytest.approx(row["bare_step_us"] / row["tick_us_recording"], rel=0.01)
+        assert sum(row["us_per_tick"].values()) == pytest.approx(row["tick_us_recording"], rel=0.01)
 
 
 def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):

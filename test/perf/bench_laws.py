@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 from bench_physics import machine_facts  # noqa: E402
-from profile_engine import TASK, plant_parts  # noqa: E402  (importing it puts the checkout on sys.path)
+from profile_engine import TASK, pybullet_parts  # noqa: E402  (importing it puts the checkout on sys.path)
 from profile_engine import _cpu_us as cpu_us  # noqa: E402
 
 #: The laws timed by default (registry name → what it is); any registry name is accepted on the command line.
@@ -64,7 +64,7 @@ def law_costs(controller: str, calls: int, repeat: int = 3) -> dict:
 
 
 def bench(controllers, calls: int, repeat: int = 3) -> dict:
-    ceiling = min(plant_parts(calls)["stepSimulation (the ceiling)"] for _ in range(repeat))
+    ceiling = min(pybullet_parts(calls)["stepSimulation (bare: the ceiling)"] for _ in range(repeat))
     return {"machine": machine_facts(), "calls": calls, "repeat": repeat, "bare_step_simulation_us": round(ceiling, 3),
             "laws": {name: law_costs(name, calls, repeat) for name in controllers}}
 

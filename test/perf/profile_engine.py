@@ -3,9 +3,10 @@
 
 Each part is timed on its own in a tight loop (CPU time, so other load on a shared machine
 disturbs it less), on the Panda at the ready pose holding gravity, the controller following the
-pick_and_place reference; the engine's own CPU time per tick (with and without recording) is
-measured on a real run of the same length. "loop and the rest" is the engine's tick minus the sum of
-the parts: the engine's Python bookkeeping (task and disturbance schedules, calls, checks).
+pick_and_place reference; the engine's own CPU time per tick (recording on) is
+measured on a real run (with the time its block flushes take). The in-run step is the run's tick minus the
+other parts: it holds the step itself and the loop's few Python operations (the ticks the general loop
+runs, around events and pushes, included).
 
 Usage: ``python test/perf/profile_engine.py [--seconds S] [--steps N] [--json PATH]``.
 """
@@ -30,6 +31,9 @@ from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 from panda_bench_sim.core import PandaPlant, load_preset  # noqa: E402
 from panda_bench_sim.panda import READY_POSE  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_physics  # noqa: E402
+
 TASK = "pick_and_place"
 
 
@@ -42,74 +46,111 @@ def _cpu_us(fn, n: int) -> float:
     return (time.process_time_ns() - t0) / n / 1e3
 
 
-def plant_parts(n: int) -> dict:
-    """µs per physics step: the bare step, PyBullet's state read and torque write, the plant's own Python."""
+def pybullet_parts(n: int) -> dict:
+    """µs per call of PyBullet's three calls of a tick: the bare step (the ceiling) and, on the Panda holding
+    READY_POSE, the state read and the torque write."""
     plant = PandaPlant(load_preset("gaz2019"), 0.001)
     try:
         plant.reset(READY_POSE)
-        tau = plant.gravity(READY_POSE)
-        plant.set_effort(tau)
         c, body, joints = plant._client, plant._body, plant._joints
-        forces = [0.0] * 7  # torques add up until the next step: time the call with zeros
-        parts = {
-            "stepSimulation (the ceiling)": _cpu_us(lambda: pybullet.stepSimulation(physicsClientId=c), n),
+        forces = tuple(plant.gravity(READY_POSE).tolist())
+        return {
+            "stepSimulation (bare: the ceiling)": bench_physics.bench_bare(load_preset("gaz2019"), n, 0.001,
+                                                                           time.process_time_ns),
             "getJointStates": _cpu_us(lambda: pybullet.getJointStates(body, joints, physicsClientId=c), n),
             "setJointMotorControlArray": _cpu_us(lambda: pybullet.setJointMotorControlArray(
                 body, joints, pybullet.TORQUE_CONTROL, forces=forces, physicsClientId=c), n),
         }
-        plant.reset(READY_POSE)
-        plant.set_effort(tau)
-        step = _cpu_us(plant.step, n)
-        parts["plant: losses, state arrays, divergence check"] = step - sum(parts.values())
-        parts["plant.set_effort (copy, checks, clamp)"] = _cpu_us(lambda: plant.set_effort(tau), n)
-        parts["plant.state (three copies)"] = _cpu_us(plant.state, n)
-        return parts
     finally:
         plant.close()
 
 
-def controller_parts(controller: str, n: int) -> dict:
-    """µs per tick of the controller's update and (every 10th tick) its diagnostics."""
+def compiled_tick(controller: str, n: int) -> float:
+    """µs per call of the engine's compiled tick (state read, law, recording row, clamp, losses) for this
+    controller's law, called through its entry point as the engine calls it, on a fixed measurement."""
+    from panda_bench_controllers.trajectory import trajectory_from_msg
+    from panda_bench_sim.ros_io import trajectory_to_msg
+    from panda_bench_tasks import engine
+    from panda_bench_tasks.task import load_task
+
+    core, _, _ = build_controller(controller, "gaz2019", None)
+    core.set_reference(trajectory_from_msg(trajectory_to_msg(load_task(TASK).trajectory)))
+    plant = PandaPlant(load_preset("gaz2019"), 0.001)
+    try:
+        plant.reset(READY_POSE)
+        core.activate(0.0, plant._q, plant._qd)
+        states = pybullet.getJointStates(plant._body, plant._joints, physicsClientId=plant._client)
+        law, (coef, ktimes, work) = core.compiled_law()
+        fast = engine._FastTicks(plant, core, None)
+        rows, stamps = np.zeros((1000, 4, 7)), np.zeros(1000, dtype=np.int64)
+        law_id = engine._LAWS.index(law)
+        entry = engine._tick_entry(law_id, 0, 0, states, coef, ktimes, work, fast.plant_rows, rows, stamps)
+        tick = [0]
+
+        def call():
+            tick[0] += 1
+            entry(law_id, tick[0] % 1000, tick[0] * 1_000_000, states, coef, ktimes, work, fast.plant_rows, rows,
+                  stamps)
+
+        return _cpu_us(call, n)
+    finally:
+        plant.close()
+
+
+def engine_run(controller: str, seconds: float) -> dict:
+    """CPU µs per tick of a real in-process run (recording on): the whole loop, and its block flushes."""
+    from panda_bench_tasks import engine
+    from panda_bench_tasks.launcher import RunSpec, run_one
+
+    flush = [0]
+    real_flush = engine._Blocks.flush
+
+    def timed_flush(self):
+        t0 = time.process_time_ns()
+        try:
+            real_flush(self)
+        finally:
+            flush[0] += time.process_time_ns() - t0
+
+    engine._Blocks.flush = timed_flush
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            r = run_one(RunSpec(controller, TASK, out=Path(out), duration=seconds, engine="inprocess", quiet=True))
+    finally:
+        engine._Blocks.flush = real_flush
+    ticks = seconds * 1e3
+    return {"tick": r.run_cpu_s * 1e6 / ticks, "flush": flush[0] / 1e3 / ticks}
+
+
+def state_values_part(controller: str, n: int) -> float:
     from panda_bench_controllers.trajectory import trajectory_from_msg
     from panda_bench_sim.ros_io import trajectory_to_msg
     from panda_bench_tasks.task import load_task
 
     core, _, _ = build_controller(controller, "gaz2019", None)
     core.set_reference(trajectory_from_msg(trajectory_to_msg(load_task(TASK).trajectory)))
-    q, qd = READY_POSE.copy(), np.zeros(7)
-    core.activate(0.0, q, qd)
-    tick = [0]
-
-    def update():
-        tick[0] += 1
-        core.update(tick[0] * 1e-3, q, qd)
-
-    return {"controller update": _cpu_us(update, n),
-            "controller state_values / 10": _cpu_us(core.state_values, max(n // 10, 50)) / 10}
-
-
-def engine_tick(controller: str, seconds: float, record: bool) -> float:
-    """CPU µs per tick of the in-process engine's loop on a real run."""
-    from panda_bench_tasks.launcher import RunSpec, run_one
-
-    with tempfile.TemporaryDirectory() as out:
-        r = run_one(RunSpec(controller, TASK, out=Path(out), duration=seconds, engine="inprocess", record=record,
-                            quiet=True))
-    return r.run_cpu_s / (seconds * 1e3) * 1e6
+    core.activate(0.0, READY_POSE.copy(), np.zeros(7))
+    core.update(0.001, READY_POSE.copy(), np.zeros(7))
+    return _cpu_us(core.state_values, max(n // 10, 50)) / 10
 
 
 def profile(seconds: float, n: int, controllers=None) -> dict:
-    plant = plant_parts(n)
+    bullet = pybullet_parts(n)
     out = {}
     for controller in controllers or list(CONTROLLERS):
-        parts = dict(plant)
-        parts.update(controller_parts(controller, n))
-        with_rec, without = engine_tick(controller, seconds, True), engine_tick(controller, seconds, False)
-        parts["recording (blocks: arrays, bulk CDR + MCAP)"] = with_rec - without
-        parts["loop and the rest"] = with_rec - sum(parts.values())
+        engine_run(controller, 0.05)  # compiles (or loads) the compiled tick first: not a tick's cost
+        run = engine_run(controller, seconds)
+        parts = {"stepSimulation (in the run: tick − everything else)": 0.0,
+                 "getJointStates": bullet["getJointStates"],
+                 "setJointMotorControlArray": bullet["setJointMotorControlArray"],
+                 "compiled tick (read, law, row, clamp, losses)": compiled_tick(controller, n),
+                 "controller state_values / 10": state_values_part(controller, n),
+                 "recording: block flushes (bulk CDR + MCAP)": run["flush"]}
+        parts["stepSimulation (in the run: tick − everything else)"] = run["tick"] - sum(parts.values())
         out[controller] = {"us_per_tick": {k: round(v, 2) for k, v in parts.items()},
-                           "tick_us_recording": round(with_rec, 2), "tick_us_no_recording": round(without, 2),
-                           "ratio_to_ceiling_cpu": round(plant["stepSimulation (the ceiling)"] / with_rec, 3)}
+                           "tick_us_recording": round(run["tick"], 2),
+                           "bare_step_us": round(bullet["stepSimulation (bare: the ceiling)"], 2),
+                           "ratio_to_ceiling_cpu": round(bullet["stepSimulation (bare: the ceiling)"] / run["tick"], 3)}
     return out
 
 
@@ -128,8 +169,8 @@ def main(argv=None) -> dict:
 
 def print_profile(result: dict) -> None:
     for controller, row in result.items():
-        print(f"\n{controller}: {row['tick_us_recording']:.1f} µs CPU per tick with recording "
-              f"({row['tick_us_no_recording']:.1f} without); bare step / tick = {row['ratio_to_ceiling_cpu']:.3f}")
+        print(f"\n{controller}: {row['tick_us_recording']:.1f} µs CPU per tick with recording; bare step "
+              f"{row['bare_step_us']:.2f} µs; bare step / tick = {row['ratio_to_ceiling_cpu']:.3f}")
         for part, us in row["us_per_tick"].items():
             print(f"  {part:48s} {us:7.2f} µs  {100 * us / row['tick_us_recording']:5.1f} %")
 

@@ -62,6 +62,8 @@ def engine_rtf(engine: str, duration: float, out: Path, controllers, record: boo
 
     table = {}
     for controller in controllers:
+        if engine == "inprocess":  # compile (or load) the compiled tick first: a one-off, not the run's speed
+            run_one(_spec(controller, out / "warm-up", 0.05, engine, record))
         spec = _spec(controller, out / f"{engine}-{int(record)}", duration, engine, record)
         ceiling = ceiling_rtf()
         ceiling_cpu = ceiling_rtf(clock=time.process_time_ns) if engine == "inprocess" else None
