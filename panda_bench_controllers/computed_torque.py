@@ -19,10 +19,12 @@ W_ROWS = 8
 
 
 @njit(cache=True)
-def _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, work):
-    """τ = ID(q, q̇, a), a = q̈_d + K_d (q̇_d − q̇) + K_p (q_d − q); a setpoint has q̇_d = q̈_d = 0."""
+def computed_torque_law(t, q, qd, coef, ktimes, work):
+    """τ = ID(q, q̇, a), a = q̈_d + K_d (q̇_d − q̇) + K_p (q_d − q); a setpoint has q̇_d = q̈_d = 0.
+    In the signature of Controller.compiled_law: the model's rows and the flags [reference carries
+    velocities] are in ``work``."""
     n = q.shape[0]
-    goal_into(coef, ktimes, t, velocity_given, work[W_REF:W_REF + 3])
+    goal_into(coef, ktimes, t, work[W_FLAGS, 0] != 0.0, work[W_REF:W_REF + 3])
     for j in range(n):
         e = work[W_REF, j] - q[j]
         work[W_E, j] = e
@@ -30,12 +32,6 @@ def _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, work):
     out = np.empty(n)
     inverse_dynamics_into(work[:MODEL_ROWS], q, qd, work[W_A], out, True)
     return out
-
-
-@njit(cache=True)
-def computed_torque_law(t, q, qd, coef, ktimes, work):
-    """:func:`_computed_torque_law` in the signature of Controller.compiled_law (the model's rows are in ``work``)."""
-    return _computed_torque_law(t, q, qd, coef, ktimes, work[W_FLAGS, 0] != 0.0, work)
 
 
 class ComputedTorqueController(Controller):
@@ -86,7 +82,8 @@ class ComputedTorqueController(Controller):
     def _compute(self, t, q, qd):
         if self._compiled:  # one compiled call: sampling, law, inverse dynamics
             coef, ktimes, velocity_given = self._reference_arrays()
-            return _computed_torque_law(t, q, qd, coef, ktimes, velocity_given, self._work)
+            self._work[W_FLAGS, 0] = velocity_given
+            return computed_torque_law(t, q, qd, coef, ktimes, self._work)
         # A model with only the method (a test's, a user's): the same operations in Python.
         q_d, qd_d, qdd_d = self._goal(t)
         np.subtract(q_d, q, out=self._e)

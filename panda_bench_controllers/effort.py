@@ -27,9 +27,13 @@ FORWARD, SETPOINT, DISCRETE, CONTINUOUS = range(4)
 
 
 @njit(cache=True)
-def _effort_law(t, h, q, qd, coef, ktimes, mode, feedback, work):
-    """τ = ID(q_d, q̇_d, q̈_d) (+ p ⊙ (q_d − q) + d ⊙ (q̇_d − q̇) with ``feedback``), or the command."""
+def effort_law(t, q, qd, coef, ktimes, work):
+    """τ = ID(q_d, q̇_d, q̈_d) (+ p ⊙ (q_d − q) + d ⊙ (q̇_d − q̇) with the PD on), or the command, in the
+    signature of Controller.compiled_law (the model's rows and the flags [h, mode, PD on] in ``work``)."""
     n = q.shape[0]
+    h = work[W_FLAGS, 0]
+    mode = int(work[W_FLAGS, 1])
+    feedback = work[W_FLAGS, 2] != 0.0
     now = work[W_NOW:W_NOW + 3].reshape(3 * n)
     sample_into(coef, ktimes, t, now)
     out = np.empty(n)
@@ -67,13 +71,6 @@ def _effort_law(t, h, q, qd, coef, ktimes, mode, feedback, work):
     return out
 
 
-@njit(cache=True)
-def effort_law(t, q, qd, coef, ktimes, work):
-    """:func:`_effort_law` in the signature of Controller.compiled_law (the model's rows are in ``work``)."""
-    return _effort_law(t, work[W_FLAGS, 0], q, qd, coef, ktimes, int(work[W_FLAGS, 1]), work[W_FLAGS, 2] != 0.0,
-                       work)
-
-
 class JointEffortController(Controller):
     """Forward command of an effort; in the benchmark, inverse dynamics of the reference plus a joint PD.
 
@@ -104,7 +101,7 @@ class JointEffortController(Controller):
     (``panda_bench_sim.core.PandaModel``). Following a trajectory without one
     is a ConfigError. Two paths compute the law: with a PandaModel's compiled
     arrays one compiled call samples the reference, runs the inverse dynamics
-    and the PD (:func:`_effort_law`, the 1 kHz path of every engine); a model
+    and the PD (:func:`effort_law`, the 1 kHz path of every engine); a model
     that has only the method (a test's decoupled arm, a user's own model) runs
     the same operations in Python, so both agree to the model's rounding.
     """
@@ -143,6 +140,7 @@ class JointEffortController(Controller):
         self._p, self._d = w[W_P], w[W_D]
         self._outputs = w[W_TAU:W_E + 1]
         self._tau, self._ff, self._e = w[W_TAU], w[W_FF], w[W_E]
+        w[W_FLAGS, 0], w[W_FLAGS, 2] = self._h, self._feedback
 
     def _on_activate(self, t, q, qd) -> None:
         self._require_model()
@@ -166,17 +164,18 @@ class JointEffortController(Controller):
         if not self._compiled:
             return None
         coef, ktimes, _ = self._reference_arrays()
-        self._work[W_FLAGS, :3] = (self._h, self._mode(), self._feedback)
+        self._work[W_FLAGS, 1] = self._mode()
         return effort_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
-        if self._compiled:
+        if self._compiled:  # the function the engine's compiled tick calls
             coef, ktimes, _ = self._reference_arrays()
-            return _effort_law(t, self._h, q, qd, coef, ktimes, self._mode(), self._feedback, self._work)
+            self._work[W_FLAGS, 1] = self._mode()
+            return effort_law(t, q, qd, coef, ktimes, self._work)
         return self._compute_python(t, q, qd, self._mode())
 
     def _compute_python(self, t, q, qd, mode):
-        """The law of :func:`_effort_law` with the model's ``inverse_dynamics`` method, for a model without
+        """The law of :func:`effort_law` with the model's ``inverse_dynamics`` method, for a model without
         compiled arrays (same operations in the same order, so the same results to the model's rounding)."""
         if mode == FORWARD:
             self._ff[:] = self._command

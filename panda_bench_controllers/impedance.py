@@ -19,10 +19,11 @@ W_ROWS = 11
 
 
 @njit(cache=True)
-def _impedance_law(t, q, qd, coef, ktimes, velocity_given, work):
-    """τ = (K (q_d − q) + D (q̇_d − q̇)) + c(q, q̇) + g(q); a setpoint has q̇_d = 0."""
+def impedance_law(t, q, qd, coef, ktimes, work):
+    """τ = (K (q_d − q) + D (q̇_d − q̇)) + c(q, q̇) + g(q); a setpoint has q̇_d = 0. In the signature of
+    Controller.compiled_law: the model's rows and the flags [reference carries velocities] are in ``work``."""
     n = q.shape[0]
-    goal_into(coef, ktimes, t, velocity_given, work[W_REF:W_REF + 3])
+    goal_into(coef, ktimes, t, work[W_FLAGS, 0] != 0.0, work[W_REF:W_REF + 3])
     inverse_dynamics_into(work[:MODEL_ROWS], q, qd, work[W_ZERO], work[W_CG], False)
     out = np.empty(n)
     for j in range(n):
@@ -34,12 +35,6 @@ def _impedance_law(t, q, qd, coef, ktimes, velocity_given, work):
         work[W_DAMPER, j] = damper
         out[j] = (spring + damper) + work[W_CG, j]
     return out
-
-
-@njit(cache=True)
-def impedance_law(t, q, qd, coef, ktimes, work):
-    """:func:`_impedance_law` in the signature of Controller.compiled_law (the model's rows are in ``work``)."""
-    return _impedance_law(t, q, qd, coef, ktimes, work[W_FLAGS, 0] != 0.0, work)
 
 
 class JointImpedanceController(Controller):
@@ -88,7 +83,8 @@ class JointImpedanceController(Controller):
     def _compute(self, t, q, qd):
         if self._compiled:  # one compiled call: sampling, law, Coriolis and gravity
             coef, ktimes, velocity_given = self._reference_arrays()
-            return _impedance_law(t, q, qd, coef, ktimes, velocity_given, self._work)
+            self._work[W_FLAGS, 0] = velocity_given
+            return impedance_law(t, q, qd, coef, ktimes, self._work)
         # A model with only the method (a test's, a user's): the same operations in Python.
         q_d, qd_d, _ = self._goal(t)
         np.subtract(q_d, q, out=self._e)

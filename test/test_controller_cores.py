@@ -638,7 +638,7 @@ def _compiled(name, model, overrides=None):
     from panda_bench_controllers.gains import build_controller
 
     core, _, _ = build_controller(name, model=model, overrides=overrides)
-    assert core._compiled == hasattr(model, "kernel_arrays")
+    assert (core.compiled_law() is not None) == hasattr(model, "kernel_arrays")
     return core
 
 
@@ -841,7 +841,8 @@ def test_parameters_declare_default_description_range_and_published_gains():
 
 # ---------------------------------------------------------------------------- live parameters
 LIVE_GAIN = {"joint_position_controller": "p", "joint_velocity_controller": "k_pos", "aic": "k_mu", "mrac": "e01",
-             "joint_effort_controller": "p", "computed_torque_controller": "kp", "joint_impedance_controller": "stiffness"}
+             "joint_effort_controller": "p", "computed_torque_controller": "kp",
+             "joint_impedance_controller": "stiffness"}
 
 
 @pytest.mark.parametrize("name", sorted(LIVE_GAIN))

@@ -48,3 +48,16 @@ def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):
         assert row["update_us"] > 0 and row["state_values_us"] > 0
     printed = capsys.readouterr().out
     assert all(name in printed for name in figures["laws"]) and "bare stepSimulation" in printed
+
+
+def test_bench_model_times_the_model_based_laws_and_the_model(tmp_path, capsys):
+    import bench_model
+
+    out = tmp_path / "model.json"
+    figures = bench_model.main(["--calls", "60", "--repeat", "1", "--json", str(out)])
+    assert json.loads(out.read_text()) == figures
+    assert set(figures["laws"]) == set(bench_model.CONTROLLERS)
+    assert all(row["update_us"] > 0 for row in figures["laws"].values())
+    assert all(us > 0 for us in figures["model"].values())  # the compiled call from a kernel included
+    printed = capsys.readouterr().out
+    assert all(name in printed for name in bench_model.CONTROLLERS) and "inverse_dynamics_in_kernel" in printed
