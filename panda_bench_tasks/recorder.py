@@ -100,6 +100,7 @@ class RecorderNode(Node):
         self._asked: dict[str, float] = {}  # node → wall time of the last request
         self._all_known = False
         wall_timer(self, 0.05, self._check_done)
+        self._known_since: dict[str, float] = {}  # stream → wall time its publisher was first known
         self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
         self.get_logger().info(f"recording to {output}")
 
@@ -107,8 +108,23 @@ class RecorderNode(Node):
     # Streams whose first message must not be lost: the run waits for recorder_ready (the sim's required_ready).
     _STREAMS = ("clock", "joint_states", "effort_command")
 
+    # Discovery is not symmetric: a publisher this reader knows may not have matched it yet, and what it
+    # sends until then never arrives (an external controller lost its first commands so). On the lockstep
+    # streams a message received proves the match (the paused sim's repeats, the controller's answers to
+    # them); with nothing sent before the start (paused_state_rate 0) they get this much wall time after
+    # their publisher is known. /clock is not published while paused: known is enough, as before.
+    _PROVEN = ("joint_states", "effort_command")
+    _UNPROVEN_GRACE_S = 2.0
+
     def _announce_ready(self) -> None:
-        if any(self.subscriptions_by_topic[t].get_publisher_count() < 1 for t in self._STREAMS):
+        now = time.monotonic()
+        for topic in self._STREAMS:
+            if self.subscriptions_by_topic[topic].get_publisher_count() < 1:
+                self._known_since.pop(topic, None)
+                return
+            self._known_since.setdefault(topic, now)
+        if any(self.streams[t].count == 0 and now - self._known_since[t] < self._UNPROVEN_GRACE_S
+               for t in self._PROVEN):
             return
         self._ready_timer.cancel()
         if self.events_pub is None:
