@@ -80,10 +80,10 @@ class ComputedTorqueController(Controller):
         return computed_torque_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
-        if self._compiled:  # one compiled call: sampling, law, inverse dynamics
-            coef, ktimes, velocity_given = self._reference_arrays()
-            self._work[W_FLAGS, 0] = velocity_given
-            return computed_torque_law(t, q, qd, coef, ktimes, self._work)
+        compiled = self.compiled_law()
+        if compiled is not None:  # one compiled call: sampling, law, inverse dynamics
+            law, args = compiled
+            return law(t, q, qd, *args)
         # A model with only the method (a test's, a user's): the same operations in Python.
         q_d, qd_d, qdd_d = self._goal(t)
         np.subtract(q_d, q, out=self._e)

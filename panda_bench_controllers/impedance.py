@@ -81,10 +81,10 @@ class JointImpedanceController(Controller):
         return impedance_law, (coef, ktimes, self._work)
 
     def _compute(self, t, q, qd):
-        if self._compiled:  # one compiled call: sampling, law, Coriolis and gravity
-            coef, ktimes, velocity_given = self._reference_arrays()
-            self._work[W_FLAGS, 0] = velocity_given
-            return impedance_law(t, q, qd, coef, ktimes, self._work)
+        compiled = self.compiled_law()
+        if compiled is not None:  # one compiled call: sampling, law, Coriolis and gravity
+            law, args = compiled
+            return law(t, q, qd, *args)
         # A model with only the method (a test's, a user's): the same operations in Python.
         q_d, qd_d, _ = self._goal(t)
         np.subtract(q_d, q, out=self._e)
