@@ -1,4 +1,4 @@
-# Parameters of `panda-bench analyze` (REFERENCE.md §9). Every number the analysis uses is set here, once,
+# Parameters of `panda-bench analyze` (docs/reference.md, Metrics). Every number the analysis uses is set here, once,
 # and written next to the results (report "Metric definitions and parameters", metrics.json "parameters").
 # Pass another file with `panda-bench analyze RESULTS_DIR --params FILE`; keys it omits keep these values.
 

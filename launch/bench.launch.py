@@ -9,13 +9,14 @@ status failed. ``namespace:=run1`` keeps two runs on one ROS domain apart (``clo
 into the namespace, so ``use_sim_time`` follows this run's sim). Only launch and launch_ros are
 imported here: every argument is checked by the node that takes it (one line, exit 2).
 """
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, GroupAction, LogInfo, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node, PushRosNamespace
 from launch_ros.parameter_descriptions import ParameterValue
+
+from launch import LaunchDescription
 
 ARGUMENTS = {
     "controller": ("joint_position_controller", "controller core: joint_position_controller, "

@@ -7,11 +7,12 @@ The sim starts by itself once the controller is ready, i.e. once a ``reference_t
 (``stop_time`` 0). Publish pushes on ``disturbance`` (any QoS reliability, volatile or
 transient local); ``ros2 param set /controller_node <gain> ...`` changes gains while it runs.
 """
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node, PushRosNamespace
 from launch_ros.parameter_descriptions import ParameterValue
+
+from launch import LaunchDescription
 
 ARGUMENTS = {
     "controller": ("joint_position_controller", "controller core: joint_position_controller, "

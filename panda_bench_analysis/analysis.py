@@ -1,4 +1,5 @@
-"""Per-run and per-suite metrics of recorded runs (REFERENCE.md §9), from :mod:`.bag` data and :mod:`.metrics`.
+"""Per-run and per-suite metrics of recorded runs (docs/reference.md, Metrics), from :mod:`.bag` data and
+:mod:`.metrics`.
 
 A run is cut into **goal segments** at the reference's segment starts
 (:meth:`Trajectory.segment_starts`: the first point and the start of every
@@ -32,8 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from panda_bench_sim.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
+from panda_bench_sim.contract.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml
+from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
+from panda_bench_sim.core import PandaModel, load_preset
+from panda_bench_sim.kinematics import Kinematics
 
 from . import metrics as m
 from . import stats
@@ -45,7 +48,7 @@ __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "loa
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
-# Paper's names of our controllers (REFERENCE.md §1).
+# Paper's names of our controllers (docs/reference.md, Paper numbers).
 PAPER_LABELS = {
     "joint_effort_controller": "effort",
     "joint_position_controller": "position",
@@ -282,13 +285,11 @@ def _worst_joint(values) -> str | None:
 
 
 @lru_cache(maxsize=8)
-def _kinematics(urdf: str):
-    from panda_bench_sim.kinematics import Kinematics
-
+def run_kinematics(urdf: str):
     return Kinematics.from_urdf(urdf)
 
 
-def _urdf_for(run: RunData) -> tuple[str, str | None]:
+def run_urdf(run: RunData) -> tuple[str, str | None]:
     """The URDF for a run's forward kinematics and a warning when the recorded one is not available here."""
     plant = run.config.get("plant") if isinstance(run.config.get("plant"), dict) else {}
     recorded = plant.get("urdf")
@@ -463,8 +464,6 @@ def _jitter_metrics(run: RunData, p: AnalysisParameters) -> dict:
 
 @lru_cache(maxsize=4)
 def _gravity_model(plant: str):
-    from panda_bench_sim.core import PandaModel, load_preset
-
     return PandaModel(load_preset(plant))
 
 
@@ -602,10 +601,10 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
 def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | None = None) -> RunAnalysis:
     """All metrics of one run; ``baseline`` is its undisturbed twin (see :func:`find_baseline`) or None."""
     warn = list(run.warnings)
-    urdf, note = _urdf_for(run)
+    urdf, note = run_urdf(run)
     if note:
         warn.append(note)
-    kin = _kinematics(urdf)
+    kin = run_kinematics(urdf)
     link = params.ee_link
     ee = kin.positions_many(run.q, link)
     ee_ref = kin.positions_many(run.q_ref, link)
@@ -693,6 +692,8 @@ class SuiteAnalysis:
     runs: list[RunAnalysis]
     errors: list[tuple[str, str]]   # (bag, problem) for runs whose metrics could not be computed
     failed: list[dict]
+    # What is computed from the runs once and reused by several sections (the study statistics).
+    derived: dict = field(default_factory=dict, repr=False, compare=False)
 
     def by_controller(self, completed_only: bool = False) -> dict[str, list[RunAnalysis]]:
         """Runs grouped by controller in the paper's order; ``completed_only`` drops failed/cut-off runs."""

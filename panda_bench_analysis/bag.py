@@ -1,8 +1,9 @@
 """Run bags → numpy arrays: one rosbag2 (MCAP) run directory, or a results folder of them.
 
-A run bag (DESIGN.md, "Recording") holds ``/joint_states`` every control tick
+A run bag (docs/design.md, Bag format) holds ``/joint_states`` every control tick
 (the measurement), ``/ground_truth/joint_states`` (the simulator's state at the
-same stamps, in runs whose scenario's sensors are not exact), ``/effort_command``, the latched ``/reference_trajectory``, ``/disturbance``,
+same stamps, in runs whose scenario's sensors are not exact), ``/effort_command``,
+the latched ``/reference_trajectory``, ``/disturbance``,
 ``/events`` (JSON) and optional ``/<controller>/state``; its rosbag2
 ``custom_data`` carries the run configuration (key ``panda_bench``) and the
 final status (``panda_bench_status``). :func:`load_bag` turns one into a
@@ -35,47 +36,52 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from rosbags.rosbag2 import Reader
 
-from panda_bench_controllers.trajectory import Trajectory, trajectory_from_msg
-from panda_bench_sim import events as ev
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract import topics
+from panda_bench_sim.contract.bag_format import (
+    BASE64_PREFIX,
+    CONFIG_KEY,
+    MCAP_MAGIC,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_FOOTER,
+    OP_MESSAGE,
+    OP_METADATA,
+    OP_SCHEMA,
+    STATUS_KEY,
+    parse_metadata_json,
+)
+from panda_bench_sim.contract.cdr import typestore
+from panda_bench_sim.contract.messages import trajectory_from_msg
+from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
+from panda_bench_sim.contract.trajectory import Trajectory
 
 __all__ = ["BagError", "Disturbance", "ControllerState", "RunData", "Results", "SkippedBag", "load_bag",
            "load_results", "find_bags", "read_summary"]
 
 NS_PER_S = 1_000_000_000
-JOINT_STATES = "/joint_states"
-GROUND_TRUTH = "/ground_truth/joint_states"
-EFFORT_COMMAND = "/effort_command"
-REFERENCE = "/reference_trajectory"
-DISTURBANCE = "/disturbance"
-EVENTS = "/events"
+# The contract's topics as a root-namespace graph records them (a namespaced bag is found by suffix).
+JOINT_STATES = topics.absolute(topics.JOINT_STATES)
+GROUND_TRUTH = topics.absolute(topics.GROUND_TRUTH)
+EFFORT_COMMAND = topics.absolute(topics.EFFORT_COMMAND)
+REFERENCE = topics.absolute(topics.REFERENCE)
+DISTURBANCE = topics.absolute(topics.DISTURBANCE)
+EVENTS = topics.absolute(topics.EVENTS)
 REQUIRED_TOPICS = (JOINT_STATES, REFERENCE)
 OPTIONAL_TOPICS = (EFFORT_COMMAND, EVENTS, DISTURBANCE)  # GROUND_TRUTH is optional and never warned about
 
-_JOINT_STATE = "sensor_msgs/msg/JointState"
-_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+_JOINT_STATE = topics.JOINT_STATE_TYPE
+_MULTI_ARRAY = topics.STATE_TYPE
 _TYPES = {
     JOINT_STATES: _JOINT_STATE,
     GROUND_TRUTH: _JOINT_STATE,
     EFFORT_COMMAND: _JOINT_STATE,
-    REFERENCE: "trajectory_msgs/msg/JointTrajectory",
-    DISTURBANCE: "geometry_msgs/msg/WrenchStamped",
-    EVENTS: "std_msgs/msg/String",
+    REFERENCE: topics.TRAJECTORY_TYPE,
+    DISTURBANCE: topics.WRENCH_TYPE,
+    EVENTS: topics.STRING_TYPE,
 }
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-_typestore = None
-
-
-def _store():
-    """rosbags' Jazzy typestore, built once (it is the slow part of a cold import)."""
-    global _typestore
-    if _typestore is None:
-        from rosbags.typesys import Stores, get_typestore
-
-        _typestore = get_typestore(Stores.ROS2_JAZZY)
-    return _typestore
 
 
 class BagError(ValueError):
@@ -441,7 +447,7 @@ def _decode_joint_states(raws: _Payloads, where: str):
             stamps[idx] = rec["sec"].astype(np.int64) * NS_PER_S + rec["nsec"]
             cols = [np.asarray(rec[f"a{k}"], dtype=float).reshape(idx.size, arrays[k][1]) for k in range(3)]
         else:
-            store = _store()
+            store = typestore()
             try:
                 msgs = [store.deserialize_cdr(raws.get(i), _JOINT_STATE) for i in idx]
             except Exception as exc:
@@ -492,7 +498,7 @@ def _decode_multi_arrays(raws: _Payloads, where: str):
             vals = np.asarray(np.ascontiguousarray(block).view(dtype).reshape(-1)["d"], dtype=float)
             vals = vals.reshape(idx.size, cnt)
         else:
-            store = _store()
+            store = typestore()
             try:
                 msgs = [store.deserialize_cdr(raws.get(i), _MULTI_ARRAY) for i in idx]
             except Exception as exc:
@@ -546,11 +552,11 @@ def _decompress(payload, compression: str, size: int) -> bytes:
     if compression == "":
         return payload
     if compression == "zstd":
-        import zstandard
+        import zstandard  # lazy: an optional codec, needed only for chunks compressed so
 
         return zstandard.ZstdDecompressor().decompress(bytes(payload), max_output_size=size)
     if compression == "lz4":
-        import lz4.frame
+        import lz4.frame  # lazy: an optional codec, needed only for chunks compressed so
 
         return lz4.frame.decompress(bytes(payload))
     raise ValueError(f"unsupported MCAP chunk compression '{compression}'")
@@ -571,7 +577,7 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
         raise BagError(mcap_path, f"cannot read: {exc.strerror}") from None
     if not data:
         raise BagError(mcap_path, "empty file")
-    if data[:8] != _MCAP_MAGIC:
+    if data[:8] != MCAP_MAGIC:
         raise BagError(mcap_path, "not an MCAP file (bad magic bytes)")
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
@@ -596,9 +602,9 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
             end = body + unpack(buf, pos + 1)[0]
             if end > stop:
                 raise struct.error(f"record (opcode 0x{op:02x}) runs past the end")
-            if op == 0x05:
+            if op == OP_MESSAGE:
                 add(body)
-            elif op == 0x06 and top:
+            elif op == OP_CHUNK and top:
                 (usize,) = _U64.unpack_from(buf, body + 16)
                 comp, p = _mcap_string(buf, body + 28)
                 (csize,) = _U64.unpack_from(buf, p)
@@ -609,15 +615,15 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
                 else:
                     buffers.append(_decompress(memoryview(buf)[p + 8:p + 8 + csize], comp, usize))
                     walk(buffers[-1], 0, len(buffers[-1]), len(buffers) - 1, False)
-            elif op == 0x03:
+            elif op == OP_SCHEMA:
                 (sid,) = _U16.unpack_from(buf, body)
                 schemas[sid], _ = _mcap_string(buf, body + 2)
-            elif op == 0x04:
+            elif op == OP_CHANNEL:
                 (cid,) = _U16.unpack_from(buf, body)
                 (sid,) = _U16.unpack_from(buf, body + 2)
                 topic, _ = _mcap_string(buf, body + 4)
                 channels[cid] = (topic, schemas.get(sid, ""))
-            elif op == 0x0C and top:
+            elif op == OP_METADATA and top:
                 name, p = _mcap_string(buf, body)
                 if name == "rosbag2":
                     p += 4  # byte length of the map
@@ -626,7 +632,7 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
                         v, p = _mcap_string(buf, p)
                         if k == "serialized_metadata":
                             custom = _custom_from_serialized(v)
-            elif op == 0x02 and top:
+            elif op == OP_FOOTER and top:
                 complete = True
                 return
             pos = end
@@ -679,8 +685,6 @@ def _read_rosbags(bag_dir: Path) -> _Raw:
     """A closed bag: rosbags reads metadata.yaml (topics, counts, custom_data) and checks the storage; the
     payloads of a single uncompressed-or-zstd MCAP come from :func:`_scan_mcap` (rosbags' per-message reader
     is the slow part of a 60 s bag), anything else through rosbags' messages()."""
-    from rosbags.rosbag2 import Reader
-
     with Reader(bag_dir) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         counts: dict[str, int] = {}
@@ -769,9 +773,7 @@ def _json_custom(custom: dict, key: str, where: Path, warnings: list[str]) -> di
     text = custom.get(key)
     if text is None:
         return None
-    if text.startswith("base64:"):  # panda_bench_tasks.bag.metadata_json: JSON that needed escapes
-        from panda_bench_tasks.bag import parse_metadata_json
-
+    if text.startswith(BASE64_PREFIX):  # bag_format.metadata_json: JSON that needed escapes
         try:
             text = json.dumps(parse_metadata_json(text))
         except ValueError as exc:
@@ -822,14 +824,14 @@ def load_bag(path) -> RunData:
     path = Path(path)
     raw = _read_raw(path)
     warnings = list(raw.notes)
-    config = _json_custom(raw.custom, "panda_bench", path, warnings) or {}
-    status = _json_custom(raw.custom, "panda_bench_status", path, warnings)
+    config = _json_custom(raw.custom, CONFIG_KEY, path, warnings) or {}
+    status = _json_custom(raw.custom, STATUS_KEY, path, warnings)
 
     # Events first: a bag that could not be closed carries its configuration only there.
     events: list[dict] = []
     ev_topic = _find_topic(raw, EVENTS)
     if ev_topic and raw.messages.get(ev_topic):
-        store = _store()
+        store = typestore()
         msgs = raw.messages[ev_topic]
         bad = 0
         for i in range(len(msgs)):
@@ -915,7 +917,7 @@ def load_bag(path) -> RunData:
     if len(ref_msgs) > 1:
         warnings.append(f"{ref_topic}: {len(ref_msgs)} messages; using the last one (the reference in force)")
     try:
-        reference = trajectory_from_msg(_store().deserialize_cdr(ref_msgs.get(len(ref_msgs) - 1), _TYPES[REFERENCE]))
+        reference = trajectory_from_msg(typestore().deserialize_cdr(ref_msgs.get(len(ref_msgs) - 1), _TYPES[REFERENCE]))
     except JointNameError as exc:
         raise BagError(path, f"not a Panda run: {exc}") from None
     except Exception as exc:  # undecodable message or an invalid trajectory
@@ -998,7 +1000,7 @@ def _disturbances(events: list[dict], raw: _Raw, js_stamps: np.ndarray) -> list[
     topic = _find_topic(raw, DISTURBANCE)
     if not sim and topic and raw.messages.get(topic):
         source = "topic"
-        store = _store()
+        store = typestore()
         now_ns = int(js_stamps[0]) if js_stamps.size else 0
         msgs = raw.messages[topic]
         for i in range(len(msgs)):

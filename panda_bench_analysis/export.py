@@ -31,7 +31,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 
+from panda_bench_sim.contract.bag_format import offered_qos
+from panda_bench_sim.contract.config import data_dir
+from panda_bench_sim.kinematics import Kinematics
+
+from .analysis import run_urdf
 from .bag import BagError, load_bag
 
 __all__ = ["export_run", "main", "ExportError", "MARKER_TOPIC", "TF_TOPIC"]
@@ -50,8 +57,6 @@ class ExportError(ValueError):
 
 
 def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -76,7 +81,7 @@ def sample_indices(stamp_ns: np.ndarray, rate: float) -> np.ndarray:
 
 def _quaternions(R: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotation matrices → (N, 4) unit quaternions x, y, z, w (w ≥ 0)."""
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import Rotation  # lazy: SciPy loads only for the export's rotations
 
     q = Rotation.from_matrix(R).as_quat()
     q[q[:, 3] < 0] *= -1.0
@@ -116,8 +121,8 @@ def tf_messages(kin, stamps_ns: np.ndarray, Q: np.ndarray, ts):
 
 def marker_messages(kin, run, sample_idx: np.ndarray, ts):
     """MarkerArrays for every push: an arrow (and its label) at each exported sample while it lasts, then a
-    DELETE at its end. The wrench is in the world frame at the link's CoM (DESIGN.md), so the arrow is drawn in
-    the root frame, its tip on the CoM, pointing along the force."""
+    DELETE at its end. The wrench is in the world frame at the link's CoM (docs/design.md, Topics), so the arrow is
+    drawn in the root frame, its tip on the CoM, pointing along the force."""
     M = ts.types["visualization_msgs/msg/Marker"]
     MarkerArray = ts.types["visualization_msgs/msg/MarkerArray"]
     Header = ts.types["std_msgs/msg/Header"]
@@ -192,8 +197,6 @@ def log_messages(run, ts):
 
 
 def _recorded_description(bag_dir: Path) -> str | None:
-    from rosbags.rosbag2 import Reader
-
     with Reader(bag_dir) as reader:
         conns = [c for c in reader.connections if c.topic.rsplit("/", 1)[-1] == "robot_description"]
         if not conns:  # (rosbags reads every topic for an empty list)
@@ -205,12 +208,6 @@ def _recorded_description(bag_dir: Path) -> str | None:
 
 def export_run(run_path, out_dir, rate: float = 100.0) -> Path:
     """Write the Foxglove/RViz copy of the bag ``run_path`` into ``out_dir/<run name>``; returns that path."""
-    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-
-    from panda_bench_sim.kinematics import Kinematics
-    from panda_bench_tasks.bag import _qos as offered_qos  # the QoS record the recorder writes
-
-    from .analysis import _urdf_for
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise ExportError(f"--rate must be a positive number of Hz, got {rate}")
@@ -230,7 +227,7 @@ def export_run(run_path, out_dir, rate: float = 100.0) -> Path:
     ts = _typestore()
     description = _recorded_description(bag_dir)
     if description is None:
-        urdf, _ = _urdf_for(run)
+        urdf, _ = run_urdf(run)
         description = Path(urdf).read_text()
         description_source = urdf
     else:
@@ -303,7 +300,6 @@ def main(argv=None) -> int:
     except ExportError as exc:
         print(f"panda-bench export: {exc}", file=sys.stderr)
         return 2
-    from panda_bench_sim.config import data_dir
 
     mcap = next(target.glob("*.mcap"), target)
     print(f"exported {args.run} -> {target} in {time.monotonic() - t0:.1f} s; open {mcap} in Foxglove "

@@ -10,15 +10,18 @@ span decades, and every failed run, unrecovered push or single-sample value mark
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from panda_bench_sim.panda import JOINT_NAMES, TAU_MAX
+from panda_bench_sim.contract.panda import JOINT_NAMES, TAU_MAX
 
-from .analysis import RunAnalysis, SuiteAnalysis, _kinematics, _urdf_for
-from .tables import SHORT_JOINTS, _label, fmt
+from .analysis import RunAnalysis, SuiteAnalysis, run_kinematics, run_urdf
+from .study_stats import FIGURE_METRICS, display, figure_runs, metric_value, study_stats
+from .table_format import SHORT_JOINTS, display_label, fmt
 
 FORMATS = ("svg", "pdf", "png")  # every figure, in this order in what save() returns
 MIN_PNG_DPI = 200
@@ -31,10 +34,10 @@ MAX_POINTS = 1200
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # lazy: matplotlib loads only when figures are drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib loads only when figures are drawn
 
     plt.rcParams.update({"svg.fonttype": "none", "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9,
                          "legend.fontsize": 8, "xtick.labelsize": 8, "ytick.labelsize": 8,
@@ -120,7 +123,7 @@ def _mark_failure(axes, ra: RunAnalysis):
 def _title(ra: RunAnalysis) -> str:
     r = ra.run
     scenario = "" if r.scenario == "ideal" else f" — scenario {r.scenario}"
-    return f"{_label(r.controller)} ({r.controller}) — task {r.task} — plant {r.plant}{scenario} — run {r.name}"
+    return f"{display_label(r.controller)} ({r.controller}) — task {r.task} — plant {r.plant}{scenario} — run {r.name}"
 
 
 def _suptitle(fig, what: str, ra: RunAnalysis, extra: str = ""):
@@ -286,8 +289,8 @@ def fig_motion(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...] | No
         return None
     plt = _pyplot()
     r = ra.run
-    urdf, _ = _urdf_for(r)
-    kin = _kinematics(urdf)
+    urdf, _ = run_urdf(r)
+    kin = run_kinematics(urdf)
     chain = [link for link in kin.link_names if link.startswith("panda_link")]
     n = min(len(dist), 4)
     fig, axes = plt.subplots(n, 1, figsize=(11, 3.3 * n + 0.9), squeeze=False, layout="constrained")
@@ -404,7 +407,7 @@ def fig_comparison(suite: SuiteAnalysis, stem: Path, dpi: float) -> tuple[Path, 
                     bar.set_edgecolor("k")
                     ax.annotate(note, (p, v), xytext=(0, 2), textcoords="offset points", ha="center", va="bottom",
                                 fontsize=7, color=FAIL_COLOR, fontweight="bold")
-        ax.set_xticks(x, [_label(c) for c in ctrls])
+        ax.set_xticks(x, [display_label(c) for c in ctrls])
         ax.set_xlim(-0.5, len(ctrls) - 0.5)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, axis="y")
@@ -422,8 +425,6 @@ def fig_comparison(suite: SuiteAnalysis, stem: Path, dpi: float) -> tuple[Path, 
 def fig_intervals(st, group: tuple[str, str], stem: Path, dpi: float) -> tuple[Path, ...] | None:
     """One task × scenario of a study: per controller the seeds' values (box and points) and the mean with its
     bootstrap interval, for the metrics of the comparison chart."""
-    from .study_stats import FIGURE_METRICS, _value, display
-
     task, scen = group
     ctrls = [c for c in st.controllers if (c, task, scen) in st.values]
     if not ctrls:
@@ -433,7 +434,8 @@ def fig_intervals(st, group: tuple[str, str], stem: Path, dpi: float) -> tuple[P
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), layout="constrained")
     x = np.arange(len(ctrls))
     for ax, (key, label) in zip(axes.flat, FIGURE_METRICS):
-        samples = [[v for v in (_value(ra, key) for ra in st.values[(c, task, scen)].values()) if math.isfinite(v)]
+        samples = [[v for v in (metric_value(ra, key) for ra in st.values[(c, task, scen)].values())
+                    if math.isfinite(v)]
                    for c in ctrls]
         filled = [i for i, s in enumerate(samples) if s]
         if filled:
@@ -521,8 +523,6 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
     or None — the per-run figures for :func:`.study_stats.figure_runs` only (one seed of each controller, task
     and scenario in a study). The per-run figures are drawn in worker processes (:func:`figure_workers`)
     while this process draws the suite's."""
-    from .study_stats import figure_runs, study_stats
-
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
@@ -541,9 +541,6 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
     workers = figure_workers(len(jobs))
     pool = None
     if workers > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
         # forkserver: workers start clean (the caller may hold DDS threads, which fork would copy half-alive)
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
     try:

@@ -12,6 +12,11 @@ import sys
 import time
 from pathlib import Path
 
+from rosbags.highlevel import AnyReader
+
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, STREAM_QOS
+from panda_bench_sim.contract.topics import LATCHED
+
 
 def _message_class(msgtype: str):
     package, kind, name = msgtype.split("/")
@@ -21,11 +26,7 @@ def _message_class(msgtype: str):
 def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, domain_id: int | None = None,
            topics=None, ready=None) -> int:
     """Play ``bag``; returns a process exit code. ``ready`` (callable) is told once publishers exist."""
-    import rclpy
-    from rosbags.highlevel import AnyReader
-
-    from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS
-    from panda_bench_tasks.bag import LATCHED
+    import rclpy  # lazy: the ROS runtime loads only to replay a bag
 
     bag = Path(bag)
     if not rate > 0:

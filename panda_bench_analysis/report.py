@@ -26,15 +26,27 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-from panda_bench_sim.config import ConfigError
+from panda_bench_sim.contract.config import ConfigError
 
 from .analysis import DEFINITIONS, SuiteAnalysis, analyze_results, load_parameters
 from .bag import BagError, load_results
 from .figures import write_figures
 from .study_stats import comparison_tables, description_tables, figure_runs, study_stats
-from .tables import (PAPER_TABLE, Table, _jsonable, _label, comparison_table, controller_tables, fmt, gain_sets_table,
-                     jitter_table, paper_comparison, paper_tables, push_table, runs_table, schedule_table,
-                     segment_table, summary_sentences, write_machine_readable)
+from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
+from .tables import (
+    comparison_table,
+    controller_tables,
+    gain_sets_table,
+    jitter_table,
+    paper_comparison,
+    paper_tables,
+    push_table,
+    runs_table,
+    schedule_table,
+    segment_table,
+    summary_sentences,
+    write_machine_readable,
+)
 
 __all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures", "paper_comparison"]
 
@@ -242,7 +254,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     files = write_machine_readable(suite, out)
     st = study_stats(suite)
     stats_file = out / "statistics.json"
-    stats_file.write_text(json.dumps(_jsonable(st.as_dict()), indent=1, allow_nan=False) + "\n")
+    stats_file.write_text(json.dumps(strict_jsonable(st.as_dict()), indent=1, allow_nan=False) + "\n")
     files.append(stats_file)
     res = suite.results
     doc = Doc()
@@ -283,7 +295,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     doc.p("One table per controller, one column per run (task). Times to reach are means over the move segments that "
           "reached their target; '—' means not reached, not applicable or no data.")
     for ctrl, t in controller_tables(suite):
-        doc.h(3, f"{_label(ctrl)} ({ctrl})")
+        doc.h(3, f"{display_label(ctrl)} ({ctrl})")
         doc.table(t)
 
     doc.h(2, "4. Comparison across controllers")
@@ -349,7 +361,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
               "every run that did not complete); the other seeds are in section 4.1's interval figures and tables.")
     for ra in drawn:
         f = figs[id(ra)]
-        doc.h(3, f"{_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
+        doc.h(3, f"{display_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
         doc.fig(_figure(f["positions"], f"{ra.name}: joint positions (solid) against the reference (dashed); "
                                         "dash-dotted green lines: goal switches; red bands: pushes; last panel: "
                                         "end-effector error"))
@@ -365,7 +377,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
                                          f"undisturbed motion ({ra.baseline_name})"))
 
     doc.h(2, "7. Our results beside the paper")
-    doc.p("Zhang & Liu 2021 (REFERENCE.md §1), point by point. Each verdict — reproduced, partly, not "
+    doc.p("Zhang & Liu 2021 (docs/reference.md, Paper numbers), point by point. Each verdict — reproduced, partly, not "
           "reproduced or not testable here — is computed from the numbers above (completed runs only) and "
           "carries the number it rests on; 'why' names what differs between their setup and ours (band, push "
           "length, schedule).")
@@ -387,7 +399,7 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
 
     doc.h(2, "9. Per-run details")
     for ra in suite.runs:
-        doc.h(3, f"{_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
+        doc.h(3, f"{display_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
         doc.table(segment_table(ra))
         doc.table(jitter_table(ra))
 

@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from . import stats
 from .analysis import PAPER_LABELS, SuiteAnalysis
+from .table_format import PAPER_TABLE, Table, fmt
 
 # Summary metrics described per controller: (summary key, label, unit).
 METRICS = [
@@ -64,8 +66,6 @@ def seed_of(run) -> int:
 
 def label_of(run) -> str:
     """The controller, or the gain file's name when the run used a gain file other than the shipped one."""
-    from pathlib import Path
-
     ctrl = run.controller
     cfg = run.config.get("controller")
     gains = cfg.get("gains_file") if isinstance(cfg, dict) else None
@@ -75,7 +75,7 @@ def label_of(run) -> str:
     return ctrl if stem in (ctrl, f"{ctrl}.{run.plant}") else stem
 
 
-def _value(ra, key: str) -> float:
+def metric_value(ra, key: str) -> float:
     if key == "push_tv_rate_Nm_s":
         v = [d["all"]["tv_rate_Nm_s"] for d in ra.metrics["disturbances"]]
         v = [float(x) for x in v if isinstance(x, (int, float)) and math.isfinite(x)]
@@ -113,7 +113,7 @@ class StudyStats:
             for seed, ra in by_seed.items():
                 if pushed_only and not ra.metrics["disturbances"]:
                     continue
-                out[(task, scen, seed)] = _value(ra, key)
+                out[(task, scen, seed)] = metric_value(ra, key)
         return out
 
     def as_dict(self) -> dict:
@@ -125,7 +125,7 @@ class StudyStats:
 def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None = None) -> StudyStats:
     """The statistics of ``suite``'s completed runs (computed once per suite and settings)."""
     settings = settings or getattr(suite.params, "statistics", None) or stats.DEFAULT
-    cached = getattr(suite, "_study_stats", None)
+    cached = suite.derived.get("study_stats")
     if cached is not None and cached.settings == settings:
         return cached
     values: dict[tuple[str, str, str], dict[int, object]] = {}
@@ -144,7 +144,7 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
         for c in present:
             runs = values[(c, task, scen)]
             for key, name, unit in METRICS:
-                d = stats.describe([_value(ra, key) for ra in runs.values()], settings)
+                d = stats.describe([metric_value(ra, key) for ra in runs.values()], settings)
                 if d.n:
                     out.descriptions.append({"task": task, "scenario": scen, "controller": c, "metric": key,
                                              "label": name, "unit": unit, **d.as_dict()})
@@ -159,8 +159,8 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
             family = []
             for i, a in enumerate(present):
                 for b in present[i + 1:]:
-                    va = {seed: _value(ra, key) for seed, ra in values[(a, task, scen)].items()}
-                    vb = {seed: _value(ra, key) for seed, ra in values[(b, task, scen)].items()}
+                    va = {seed: metric_value(ra, key) for seed, ra in values[(a, task, scen)].items()}
+                    vb = {seed: metric_value(ra, key) for seed, ra in values[(b, task, scen)].items()}
                     _, xa, xb = stats.pairs_by_key(va, vb)
                     p = stats.paired(xa, xb, settings)
                     if p.n:
@@ -168,7 +168,7 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
             for row, adj in zip(family, stats.holm([r["p_value"] for r in family])):
                 row["p_holm"] = float(adj)
             out.comparisons += family
-    suite._study_stats = out
+    suite.derived["study_stats"] = out
     return out
 
 
@@ -283,8 +283,6 @@ def claim_evidence(suite: SuiteAnalysis) -> dict[str, Evidence]:
                                                            f"paired {conf}: {t}")
 
     # response times within a factor of two of the paper's
-    from .tables import PAPER_TABLE
-
     parts, texts = [], []
     for c, (_, paper) in PAPER_TABLE.items():
         if c not in have:
@@ -321,8 +319,6 @@ def _group_title(task: str, scenario: str) -> str:
 
 def description_tables(st: StudyStats) -> list:
     """Per group: every metric per controller (n, mean, median, interval) and the rates with Wilson intervals."""
-    from .tables import Table, fmt
-
     conf = f"{st.settings.confidence:.0%}"
     out = []
     for task, scen in st.groups:
@@ -348,8 +344,6 @@ def description_tables(st: StudyStats) -> list:
 
 def comparison_tables(st: StudyStats) -> list:
     """Per group: every pair of controllers on the seeds both ran, per metric."""
-    from .tables import Table, fmt
-
     conf = f"{st.settings.confidence:.0%}"
     names = {k: n for k, n, _ in METRICS}
     out = []

@@ -2,7 +2,7 @@
 
 A :class:`Table` is headers, rows of strings and a caption; the page builder
 (:mod:`panda_bench_analysis.report`) renders it to Markdown and HTML. Here:
-the number formatting every table shares, the runs / per-controller /
+the runs / per-controller /
 comparison / push / segment / jitter tables, the paper's Tables 1 and 2, the
 point-by-point comparison with the paper's findings (verdicts), and
 ``metrics.json`` / ``*.csv``.
@@ -12,106 +12,18 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from panda_bench_sim.panda import JOINT_NAMES
+from panda_bench_sim.contract.panda import JOINT_NAMES
 
-from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, UNITS, RunAnalysis, SuiteAnalysis
+from .analysis import NEGATIVE_CONTROLS, UNITS, RunAnalysis, SuiteAnalysis
+from .study_stats import claim_evidence, judge
+from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
 
-# REFERENCE.md §1, Tables 1 and 2 of Zhang & Liu 2021.
-PAPER_TABLE = {
-    "joint_effort_controller": ("3 and 5", 0.3),
-    "joint_position_controller": ("3.7 and 5.7", 0.1),
-    "joint_velocity_controller": ("3.1 and 4.5", 0.2),
-    "aic": ("3 and 5", 0.3),
-    "mrac": ("6.4", 0.1),
-}
 BASIC = ("joint_effort_controller", "joint_position_controller", "joint_velocity_controller")
 ADVANCED = ("aic", "mrac")
-SHORT_JOINTS = [f"j{i}" for i in range(1, 8)]
-
-
-# ---------------------------------------------------------------------------------- formatting
-def fmt(v, digits: int = 3, scale: float = 1.0) -> str:
-    """A number for a table: ``—`` for missing/NaN, yes/no for booleans, ``digits`` significant digits."""
-    if v is None:
-        return "—"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, str):
-        return v
-    try:
-        x = float(v) * scale
-    except (TypeError, ValueError):
-        return str(v)
-    if not math.isfinite(x):
-        return "—"
-    if x == 0:
-        return "0"
-    if abs(x) >= 10 ** digits or abs(x) < 10 ** -(digits + 1):
-        return f"{x:.{digits - 1}e}"
-    return f"{x:.{digits}g}"
-
-
-def _label(ctrl: str) -> str:
-    """The report's name of a controller; a negative control says so wherever it appears."""
-    return PAPER_LABELS.get(ctrl, ctrl) + (" — NEGATIVE CONTROL" if ctrl in NEGATIVE_CONTROLS else "")
-
-
-def _jsonable(x):
-    """NaN/inf → None, numpy → Python, recursively (strict JSON)."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
-@dataclass
-class Table:
-    """Headers, rows of strings, a caption; ``keep`` leading columns identify a row (repeated when split)."""
-
-    headers: list[str]
-    rows: list[list[str]]
-    caption: str = ""
-    keep: int = 1
-    max_columns: int | None = None  # split beyond this many columns (None: the page's default)
-
-    def parts(self, max_columns: int) -> list["Table"]:
-        """The table as one or more tables of at most ``max_columns`` columns, each repeating the ``keep``
-        identifying columns, so a wide table reads on a 1200 px page without scrolling sideways."""
-        if len(self.headers) <= max_columns:
-            return [self]
-        keep = min(self.keep, max_columns - 1)
-        rest = list(range(keep, len(self.headers)))
-        per = max_columns - keep
-        n = -(-len(rest) // per)
-        per = -(-len(rest) // n)  # even parts: 8 + 8, not 13 + 3
-        out = []
-        for k in range(n):
-            cols = list(range(keep)) + rest[k * per:(k + 1) * per]
-            cap = f"{self.caption} ({k + 1}/{n})" if self.caption else f"({k + 1}/{n})"
-            out.append(Table([self.headers[c] for c in cols], [[r[c] for c in cols] for r in self.rows], cap, keep,
-                             self.max_columns))
-        return out
-
-    def transposed(self, caption: str | None = None, max_columns: int | None = 6) -> "Table":
-        """Rows become columns: the first column's cells become the headers (for few rows of many metrics).
-        Its columns are named by long cells (controller and run names), so it splits after ``max_columns``."""
-        headers = [self.headers[0]] + [r[0] for r in self.rows]
-        rows = [[h] + [r[c] for r in self.rows] for c, h in enumerate(self.headers) if c > 0]
-        return Table(headers, rows, self.caption if caption is None else caption, 1, max_columns)
 
 
 # ---------------------------------------------------------------------------------- tables
@@ -120,14 +32,14 @@ def runs_table(suite: SuiteAnalysis) -> Table:
     for ra in suite.runs:
         mt = ra.metrics
         notes = "; ".join(mt["warnings"]) if mt["warnings"] else ""
-        rows.append([ra.name, f"{_label(mt['controller'])} ({mt['controller']})", mt["task"], mt["plant"],
+        rows.append([ra.name, f"{display_label(mt['controller'])} ({mt['controller']})", mt["task"], mt["plant"],
                      f"{mt.get('scenario', 'ideal')} ({mt.get('seed', 0)})",
                      "truth" if mt.get("state_source") == "ground_truth/joint_states" else "joint_states",
                      str(mt["engine"] or "—"), mt["status"] + (" (truncated)" if mt["truncated"] else ""),
                      fmt(mt["duration_s"], 4), str(mt["ticks"]), mt["reference_interpolation"], mt["push_baseline"],
                      notes])
-    return Table(["run", "controller", "task", "plant", "scenario (seed)", "accuracy on", "engine", "status", "duration (s)", "ticks",
-                  "reference", "push baseline", "notes"], rows)
+    return Table(["run", "controller", "task", "plant", "scenario (seed)", "accuracy on", "engine", "status",
+                  "duration (s)", "ticks", "reference", "push baseline", "notes"], rows)
 
 
 _SUMMARY_COLUMNS = [
@@ -162,14 +74,14 @@ def controller_tables(suite: SuiteAnalysis) -> list[tuple[str, Table]]:
         rows = [[ra.run.task, ra.name, ra.metrics["status"]] + [f(ra.metrics["summary"]) for _, f in _SUMMARY_COLUMNS]
                 for ra in ras]
         wide = Table(["task", "run", "status"] + [h for h, _ in _SUMMARY_COLUMNS], rows)
-        out.append((ctrl, wide.transposed(f"{_label(ctrl)} ({ctrl}): one column per run")))
+        out.append((ctrl, wide.transposed(f"{display_label(ctrl)} ({ctrl}): one column per run")))
     return out
 
 
 def comparison_table(suite: SuiteAnalysis) -> Table:
     rows = []
     for ctrl, s in suite.controller_summary().items():
-        rows.append([f"{_label(ctrl)} ({ctrl})", str(s["runs"]), ", ".join(s["tasks"]),
+        rows.append([f"{display_label(ctrl)} ({ctrl})", str(s["runs"]), ", ".join(s["tasks"]),
                      f"{s['moves_reached']}/{s['moves']}", fmt(s["time_to_reach_mean_s"]), fmt(s["rmse_rad"]),
                      fmt(s["ee_rmse_m"], scale=1e3), fmt(s["steady_state_error_max_rad"]),
                      fmt(s["overshoot_max_pct"]), fmt(s["tv_rate_Nm_s"]), fmt(s["hf_ratio"]),
@@ -216,7 +128,7 @@ def gain_sets_table(suite: SuiteAnalysis) -> Table | None:
         moves = sum(x["moves"] for x in s)
         pushes = sum(x["pushes"] for x in s)
         rec = sum(x["pushes_recovered"] for x in s)
-        rows.append([f"{_label(ctrl)} ({ctrl})", gs, str(len(ras)), f"{reached}/{moves}",
+        rows.append([f"{display_label(ctrl)} ({ctrl})", gs, str(len(ras)), f"{reached}/{moves}",
                      fmt(mean("time_to_reach_mean_s")), fmt(mean("rmse_rad")), fmt(mean("itae_rad_s2")),
                      fmt(mean("steady_state_error_max_rad")), fmt(mean("tv_rate_Nm_s")), fmt(mean("hf_ratio")),
                      f"{rec}/{pushes}" if pushes else "—", fmt(mean("peak_deviation_max_rad")),
@@ -243,7 +155,8 @@ def _agg(ras: list[RunAnalysis], key: str, how=np.nanmean) -> float:
 def _reached(ras: list[RunAnalysis]) -> str:
     if not ras:
         return "—"
-    return f"{sum(ra.metrics['summary']['moves_reached'] for ra in ras)}/{sum(ra.metrics['summary']['moves'] for ra in ras)}"
+    return (f"{sum(ra.metrics['summary']['moves_reached'] for ra in ras)}/"
+            f"{sum(ra.metrics['summary']['moves'] for ra in ras)}")
 
 
 def schedule_comparison(suite: SuiteAnalysis) -> dict[str, dict[str, list[RunAnalysis]]]:
@@ -264,7 +177,7 @@ def schedule_table(suite: SuiteAnalysis) -> Table:
         q, st, pu = g["quintic"], g["step"], g["pushes"]
         pushes = sum(ra.metrics["summary"]["pushes"] for ra in pu)
         rec = sum(ra.metrics["summary"]["pushes_recovered"] for ra in pu)
-        name = f"{_label(ctrl)} ({ctrl})"
+        name = f"{display_label(ctrl)} ({ctrl})"
         rows.append([
             name,
             _reached(q), fmt(_agg(q, "time_to_reach_after_reference_mean_s")), fmt(_agg(q, "hp_rms_Nm")),
@@ -294,17 +207,17 @@ def paper_rows(suite: SuiteAnalysis, group) -> list[list[str]]:
     for ctrl in group:
         paper_at, paper_resp = PAPER_TABLE[ctrl]
         if ctrl not in by:
-            rows.append([_label(ctrl), "not in these results", "—", paper_at, fmt(paper_resp), "—"])
+            rows.append([display_label(ctrl), "not in these results", "—", paper_at, fmt(paper_resp), "—"])
             continue
         pushed = [ra for ra in by[ctrl] if ra.metrics["disturbances"]]
         if not pushed:
-            rows.append([_label(ctrl), "no pushes in these runs", "—", paper_at, fmt(paper_resp), "—"])
+            rows.append([display_label(ctrl), "no pushes in these runs", "—", paper_at, fmt(paper_resp), "—"])
         for ra in pushed:
             ds = ra.metrics["disturbances"]
             at = " and ".join(fmt(d["t_on"], 3) for d in ds)
             resp = [d["all"]["response_time_s"] for d in ds]
             resp_s = " and ".join(fmt(v, 2) for v in resp)
-            rows.append([_label(ctrl), at, resp_s, paper_at, fmt(paper_resp), f"{ra.run.task} / {ra.name}"])
+            rows.append([display_label(ctrl), at, resp_s, paper_at, fmt(paper_resp), f"{ra.run.task} / {ra.name}"])
     return rows
 
 
@@ -320,7 +233,7 @@ def push_table(suite: SuiteAnalysis) -> Table:
     for ra in suite.runs:
         for d in ra.metrics["disturbances"]:
             a, e = d["all"], d["ee"]
-            rows.append([f"{_label(ra.run.controller)} / {ra.name}", str(d["index"] + 1), d["link"],
+            rows.append([f"{display_label(ra.run.controller)} / {ra.name}", str(d["index"] + 1), d["link"],
                          fmt(d["force_norm_N"]), fmt(d["t_on"], 4), fmt(d["duration_s"]),
                          f"{fmt(a['peak_deviation_rad'])} ({_short(a['peak_joint'])})",
                          fmt(e["peak_deviation_m"], scale=1e3), fmt(a["recovery_time_s"]),
@@ -344,7 +257,7 @@ def segment_table(ra: RunAnalysis) -> Table:
     return Table(["#", "kind", "pose", "start (s)", "end (s)", "step (rad)", "time to reach (s)",
                   "EE time to reach (s)", "rise (s)", "settling rel (s)", "overshoot (%)", "SSE (rad)", "EE SSE (mm)",
                   "IAE (rad·s)", "ISE (rad²·s)", "ITAE (rad·s²)", "RMSE (rad)", "EE RMSE (mm)"], rows,
-                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: goal segments (all joints)", keep=3)
+                 f"{display_label(ra.run.controller)} / {ra.run.task} / {ra.name}: goal segments (all joints)", keep=3)
 
 
 def jitter_table(ra: RunAnalysis) -> Table:
@@ -355,7 +268,8 @@ def jitter_table(ra: RunAnalysis) -> Table:
              fmt(ra.metrics["energy"]["joint"]["work_J"][name])] for name in JOINT_NAMES]
     return Table(["joint", "TV (N·m/s)", "RMS τ̇ (N·m/s)", "HF ratio", "dominant (Hz)", "saturation",
                   "∫τ² (N²m²s)", "work (J)"], rows,
-                 f"{_label(ra.run.controller)} / {ra.run.task} / {ra.name}: applied-torque jitter and energy per joint")
+                 f"{display_label(ra.run.controller)} / {ra.run.task} / {ra.name}: "
+                 "applied-torque jitter and energy per joint")
 
 
 # ---------------------------------------------------------------------------------- paper comparison
@@ -384,15 +298,13 @@ def _verdict(hits: int, n: int) -> str:
 
 
 def paper_comparison(suite: SuiteAnalysis) -> Table:
-    """The paper's findings (REFERENCE §1), each confronted with our numbers (completed runs).
+    """The paper's findings (docs/reference.md, Paper numbers), each confronted with our numbers (completed runs).
 
     Verdict: "reproduced", "partly", "not reproduced" or "not testable here", always with the number it
     rests on; "why" says where the difference comes from our setup (band, push length, schedule). With
     repeated runs (several seeds) a comparative claim's verdict comes from its confidence interval
     (:func:`.study_stats.claim_evidence`): "reproduced" only where the interval excludes the other answer.
     """
-    from .study_stats import claim_evidence, judge
-
     evidence = claim_evidence(suite)
     groups = suite.by_controller(completed_only=True)
     sched = schedule_comparison(suite)
@@ -411,7 +323,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
 
     def missing(ctrls):
         gone = [c for c in ctrls if c not in present]
-        return f"not in these results: {', '.join(_label(c) for c in gone)}" if gone else ""
+        return f"not in these results: {', '.join(display_label(c) for c in gone)}" if gone else ""
 
     def step_or_all(ctrl):
         """The step-schedule runs (the paper's goal switching) when there are any, else every run."""
@@ -425,10 +337,10 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     paper5 = [c for c in BASIC + ADVANCED if c in present]
     reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in groups[c]),
                    sum(int(ra.metrics["summary"]["moves"]) for ra in groups[c])) for c in paper5}
-    ours = "; ".join(f"{_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
+    ours = "; ".join(f"{display_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
     extra = [c for c in present if c not in paper5]
     if extra:
-        ours += " (beyond the paper: " + "; ".join(f"{_label(c)} {_reached(groups[c])}" for c in groups
+        ours += " (beyond the paper: " + "; ".join(f"{display_label(c)} {_reached(groups[c])}" for c in groups
                                                    if c in extra) + ")"
     hits = sum(a == b and b > 0 for a, b in reached.values())
     rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band, every task: "
@@ -450,14 +362,14 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     if len(vals) >= 2:
         spread = max(vals) - min(vals)
         same = spread <= max(0.2 * float(np.mean(vals)), 0.1)
-        never = [_label(c) for c, v in ttr.items() if not math.isfinite(v)]
+        never = [display_label(c) for c, v in ttr.items() if not math.isfinite(v)]
         verdict = ("reproduced" if same and not never else "partly" if same else "not reproduced")
         verdict += f" (spread {fmt(spread)} s)"
-        ours = ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
+        ours = ", ".join(f"{display_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
         if never:
             ours += f"; {', '.join(never)} reached no pose within the band"
     else:
-        verdict, ours = "not testable here", ", ".join(f"{_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
+        verdict, ours = "not testable here", ", ".join(f"{display_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
     if missing(BASIC):
         ours += f"; {missing(BASIC)}"
     rows.append(["The three basic controllers take the same time to reach the poses",
@@ -483,9 +395,9 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
             checks.append(("position above effort on every joint", all_joints))
         verdict = _verdict(sum(ok for _, ok in checks), len(checks))
         verdict += " (" + "; ".join(f"{name} {'✓' if ok else '✗'}" for name, ok in checks) + ")"
-        ours = (f"high-pass (> {fmt(cutoff)} Hz) torque RMS: " + ", ".join(f"{_label(c)} {fmt(hp[c])} N·m"
+        ours = (f"high-pass (> {fmt(cutoff)} Hz) torque RMS: " + ", ".join(f"{display_label(c)} {fmt(hp[c])} N·m"
                                                                           for c in order)
-                + "; total variation: " + ", ".join(f"{_label(c)} {fmt(tv[c])} N·m/s" for c in order))
+                + "; total variation: " + ", ".join(f"{display_label(c)} {fmt(tv[c])} N·m/s" for c in order))
     else:
         verdict, ours = "not testable here", missing(BASIC) or "—"
     rows.append(["Position and velocity PID jitter visibly in effort (position worst, all joints, whole task); "
@@ -507,7 +419,8 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         verdict = "not testable here"
         ours = missing(ADVANCED) or f"time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s (not reached)"
     rows.append(["MRAC completes the cycle faster than AIC (about 20 s vs 30 s)", ours, verdict,
-                 "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, REFERENCE §8), which "
+                 "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, "
+                 "docs/reference.md, Poses and schedule), which "
                  "alone gives 30 s vs 20 s, so the cycle time itself is not testable here (every controller gets "
                  "the same schedule); the time to reach each pose is the fair comparison"])
     rows[-1] = judge(rows[-1], evidence, "mrac_faster")
@@ -528,7 +441,8 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         verdict, ours = "not testable here", missing(ADVANCED) or "—"
     rows.append(["MRAC jitters much more than AIC (joint 2 worst)", ours, verdict,
                  effort_note + "; MRAC's adaptive gains grow with the running error sums (reference code's quirks "
-                 "kept, REFERENCE §7), gains as in the reference code unless config/controllers says otherwise"])
+                 "kept, docs/reference.md, MRAC), gains as in the reference code "
+                 "unless config/controllers says otherwise"])
     rows[-1] = judge(rows[-1], evidence, "mrac_jitter")
 
     # 6. AIC reacts more smoothly to the force
@@ -560,12 +474,12 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         ours_c = _mean(suite, c, "response_time_mean_s")
         r90 = _mean(suite, c, "recovery_90_mean_s")
         if not math.isfinite(ours_c):
-            parts.append(f"{_label(c)} — (paper {paper} s; 90 % of the peak recovered after {fmt(r90, 2)} s)")
+            parts.append(f"{display_label(c)} — (paper {paper} s; 90 % of the peak recovered after {fmt(r90, 2)} s)")
             continue
         agree += 0.5 <= ours_c / paper <= 2.0
-        parts.append(f"{_label(c)} {fmt(ours_c, 2)} s (paper {paper} s; 90 % of the peak after {fmt(r90, 2)} s)")
+        parts.append(f"{display_label(c)} {fmt(ours_c, 2)} s (paper {paper} s; 90 % of the peak after {fmt(r90, 2)} s)")
     verdict = _verdict(agree, n) + (f" ({agree}/{n} within a factor 2)" if n else "")
-    against_ref = sorted({_label(c) for c, ras in groups.items() for ra in ras
+    against_ref = sorted({display_label(c) for c, ras in groups.items() for ra in ras
                           if ra.metrics["disturbances"] and ra.baseline_name == "reference"})
     baseline_note = (f"; {', '.join(against_ref)}: no undisturbed run of the same reference in these results, so "
                      "the deviation is measured from the reference and the controller's own tracking lag counts "
@@ -594,7 +508,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                  "of a move against its direction, so the response times are comparable across controllers"])
 
     # 9. tuning
-    gains = sorted({_label(c) for c, ras in groups.items() for ra in ras if ra.metrics.get("controller_params")})
+    gains = sorted({display_label(c) for c, ras in groups.items() for ra in ras if ra.metrics.get("controller_params")})
     rows.append(["PID tuning was manual and the joints interact; future work: learning-based tuning, gripper and "
                  "payload, more tasks",
                  "gains recorded with every run (metrics.json, controller_params)" + (f" for {', '.join(gains)}"
@@ -661,7 +575,7 @@ def _csv_value(v):
 def write_machine_readable(suite: SuiteAnalysis, out: Path) -> list[Path]:
     files = []
     p = out / "metrics.json"
-    p.write_text(json.dumps(_jsonable(suite.as_dict()), indent=1, allow_nan=False) + "\n")
+    p.write_text(json.dumps(strict_jsonable(suite.as_dict()), indent=1, allow_nan=False) + "\n")
     files.append(p)
     p = out / "metrics_long.csv"
     with p.open("w", newline="") as f:
@@ -726,24 +640,28 @@ def summary_sentences(suite: SuiteAnalysis) -> list[str]:
 
     ttr = ranked("time_to_reach_mean_s")
     completed = sum(s["runs"] for s in summary.values())
-    first = (f"{completed} completed runs of {len(summary)} controllers on {', '.join(tasks)} (plant {', '.join(plants)}) "
+    first = (f"{completed} completed runs of {len(summary)} controllers on {', '.join(tasks)} "
+             f"(plant {', '.join(plants)}) "
              + ("; apart from the negative control, they " if negatives else "")
              + f"reached {reached} of {moves} poses within {fmt(band)} rad")
     if len(ttr) >= 2:
-        first += (f"; fastest on average {_label(ttr[0][0])} ({fmt(ttr[0][1])} s to reach), slowest "
-                  f"{_label(ttr[-1][0])} ({fmt(ttr[-1][1])} s)")
-    never = [_label(c) for c, s in cs.items() if s["moves"] and not s["moves_reached"]]
+        first += (f"; fastest on average {display_label(ttr[0][0])} ({fmt(ttr[0][1])} s to reach), slowest "
+                  f"{display_label(ttr[-1][0])} ({fmt(ttr[-1][1])} s)")
+    never = [display_label(c) for c, s in cs.items() if s["moves"] and not s["moves_reached"]]
     if never:
         first += f", and {', '.join(never)} reached none"
     for c, s in negatives.items():
-        first += f"; the {_label(c)} reached {s['moves_reached']} of {s['moves']}, as a negative control should fail"
+        first += (f"; the {display_label(c)} reached {s['moves_reached']} of {s['moves']}, "
+                  "as a negative control should fail")
     tv = ranked("tv_rate_Nm_s")
     if len(tv) >= 2:
         ratio = tv[-1][1] / tv[0][1] if tv[0][1] > 0 else math.inf
-        second = (f"The applied torque was smoothest with {_label(tv[0][0])} (total variation {fmt(tv[0][1])} N·m/s) "
-                  f"and jittered most with {_label(tv[-1][0])} ({fmt(tv[-1][1])} N·m/s, {fmt(ratio, 2)}× as much)")
+        second = (f"The applied torque was smoothest with {display_label(tv[0][0])} "
+                  f"(total variation {fmt(tv[0][1])} N·m/s) "
+                  f"and jittered most with {display_label(tv[-1][0])} "
+                  f"({fmt(tv[-1][1])} N·m/s, {fmt(ratio, 2)}× as much)")
     elif tv:
-        second = f"The applied torque's total variation was {fmt(tv[0][1])} N·m/s ({_label(tv[0][0])})"
+        second = f"The applied torque's total variation was {fmt(tv[0][1])} N·m/s ({display_label(tv[0][0])})"
     else:
         second = "No torque jitter could be measured"
     pushes = sum(s["pushes"] for s in cs.values())
@@ -753,8 +671,8 @@ def summary_sentences(suite: SuiteAnalysis) -> list[str]:
         third = (f"Of {pushes} pushes, {recovered} were recovered within {fmt(suite.params.metrics.recovery_timeout_s)}"
                  f" s of their end")
         if len(resp) >= 2:
-            third += (f"; the mean response was quickest with {_label(resp[0][0])} ({fmt(resp[0][1])} s) and slowest "
-                      f"with {_label(resp[-1][0])} ({fmt(resp[-1][1])} s)")
+            third += (f"; the mean response was quickest with {display_label(resp[0][0])} ({fmt(resp[0][1])} s) "
+                      f"and slowest with {display_label(resp[-1][0])} ({fmt(resp[-1][1])} s)")
     else:
         third = "No run had pushes, so robustness was not measured"
     if suite.failed:

@@ -35,10 +35,10 @@ def _fmt(v, digits: int = 4) -> str:
 
 def history_figure(result: dict, path: Path, dpi: float = 100) -> Path:
     """Cost of every finished trial against its number, the best so far, pruned trials hollow."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib loads only when figures are drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib loads only when figures are drawn
 
     hist = [h for h in result["history"] if h["value"] is not None and h["state"] in ("COMPLETE", "PRUNED")]
     fig, ax = plt.subplots(figsize=(7, 3.6), dpi=dpi)
@@ -78,10 +78,10 @@ def importance_figure(result: dict, path: Path, dpi: float = 100) -> Path | None
     imp = result.get("importances") or {}
     if not imp:
         return None
-    import matplotlib
+    import matplotlib  # lazy: matplotlib loads only when figures are drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib loads only when figures are drawn
 
     items = sorted(imp.items(), key=lambda kv: kv[1])
     fig, ax = plt.subplots(figsize=(7, 0.4 * len(items) + 1.2), dpi=dpi)
@@ -127,7 +127,8 @@ def write_tuning_report(folder: Path) -> Path:
         lines += [f"## {ctrl}", "",
                   f"- objective: `{r['objective']['source']}` — {r['cost_definition']}",
                   f"- tasks {', '.join(r['objective']['tasks'])}; scenarios {', '.join(r['objective']['scenarios'])}; "
-                  f"training seeds {r['objective']['training_seeds']}; held-out seeds {r['objective']['held_out_seeds']}",
+                  f"training seeds {r['objective']['training_seeds']}; "
+                  f"held-out seeds {r['objective']['held_out_seeds']}",
                   f"- budget {r['budget']} trials: {r['trials']['complete']} complete, {r['trials']['pruned']} pruned, "
                   f"{r['trials']['fail']} failed (retried); sampler {r['sampler']}, seed {r['seed']}; study "
                   f"`{r['study_name']}` in `{r['storage']}`",

@@ -1,15 +1,14 @@
-"""Active Inference Controller (Pezzato, Ferrari, Hernández Corbato, RA-L 2020), REFERENCE.md §6."""
+"""Active Inference Controller (Pezzato, Ferrari, Hernández Corbato, RA-L 2020), docs/reference.md, AIC."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numba.extending import register_jitable
 
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.panda import N_JOINTS
+from panda_bench_sim.contract.trajectory import sample_into
 
-from .base import (NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector,
-                   law_work, per_joint)
-from .trajectory import sample_into
+from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, check_measurement, joint_vector, law_work, per_joint
 
 __all__ = ["ActiveInferenceController", "aic_step", "aic_errors", "aic_law"]
 
@@ -30,7 +29,7 @@ def aic_errors(mu, mu_p, mu_pp, q, qd, mu_d, beta=1.0):
 @register_jitable
 def aic_step(mu, mu_p, mu_pp, u, q, qd, mu_d, sigma_q, sigma_qdot, sigma_mu, sigma_mudot, k_mu, k_a, h,
              beta=1.0):
-    """One AIC tick written literally from REFERENCE.md §6; returns the new ``(μ, μ', μ'', u)``.
+    """One AIC tick written literally from docs/reference.md, AIC; returns the new ``(μ, μ', μ'', u)``.
 
     The single statement of the law: vectorised over joints when called from Python with arrays,
     and the per-joint arithmetic of the compiled tick (:func:`aic_tick`), which calls it with
@@ -97,7 +96,7 @@ def aic_law(t, q, qd, coef, ktimes, work):
 
 
 class ActiveInferenceController(Controller):
-    """Active Inference Controller (Pezzato, Ferrari, Hernández Corbato, RA-L 2020), REFERENCE.md §6.
+    """Active Inference Controller (Pezzato, Ferrari, Hernández Corbato, RA-L 2020), docs/reference.md, AIC.
 
     Beliefs μ, μ', μ'' descend the free energy; the action descends it through
     the sensory errors. Per tick, with ``h = period`` (fixed, as in the
@@ -130,7 +129,7 @@ class ActiveInferenceController(Controller):
         ∂F/∂μ'' = e_μ'/σ_μ'
 
     The action's gradient (through the sensory errors only) does not involve
-    β. ``beta = 1`` is the reference code exactly (REFERENCE.md §6).
+    β. ``beta = 1`` is the reference code exactly (docs/reference.md, AIC).
 
     Hot path: one compiled call per tick (:func:`aic_tick`, numba; :func:`aic_law` for the engine's
     compiled tick) samples the reference, evaluates :func:`aic_step` joint by joint and keeps beliefs,

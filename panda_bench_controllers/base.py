@@ -1,6 +1,6 @@
 """The base of every controller core: lifecycle, declared parameters, validation; no ROS imports.
 
-Every controller maps a measurement ``(t, q, q̇)`` to a joint effort (DESIGN.md,
+Every controller maps a measurement ``(t, q, q̇)`` to a joint effort (docs/design.md,
 "Controllers"); the ROS node and the in-process engine drive the same objects,
 so the law is tested here without DDS.
 
@@ -12,7 +12,7 @@ Lifecycle (as a ros2_control ``ControllerInterface``)::
 
 * :meth:`Controller.configure` validates a flat parameter dict against the
   class's :attr:`~Controller.PARAMETERS` (declared-parameter style: default,
-  description, range) and raises :class:`~panda_bench_sim.config.ConfigError`
+  description, range) and raises :class:`~panda_bench_sim.contract.config.ConfigError`
   naming the key. Allowed whenever the controller is not active.
 * :meth:`Controller.activate` resets all internal state from the first
   measurement. Until a reference arrives the controller holds the position
@@ -35,7 +35,7 @@ PID's anti-windup).
 
 Hot path: a law's arithmetic is one compiled kernel (numba, ``cache=True``) over
 preallocated arrays, called from ``_compute``; the reference is sampled inside it
-with :func:`~panda_bench_controllers.trajectory.sample_into` on
+with :func:`~panda_bench_sim.contract.trajectory.sample_into` on
 :meth:`Controller._reference_arrays`. The node and every engine call the same
 kernel, so they compute the same bits. The returned effort is a new array the
 caller may keep.
@@ -47,13 +47,12 @@ import math
 from typing import Any, ClassVar, Mapping, NamedTuple
 
 import numpy as np
-from numba import njit
 
-from panda_bench_sim.config import ConfigError, as_float, as_str, as_vector, check_keys
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.config import ConfigError, as_float, as_str, as_vector, check_keys
+from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS
+from panda_bench_sim.contract.trajectory import Trajectory, sample_into
 from panda_bench_sim.dynamics import MODEL_ROWS
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS
-
-from .trajectory import Trajectory, sample_into
 
 __all__ = ["Controller", "ParamSpec", "Range", "validate_parameters", "NONNEG", "POSITIVE", "ANY", "PERIOD",
            "joint_vector", "per_joint", "check_measurement", "check_order", "model_work", "goal_into",

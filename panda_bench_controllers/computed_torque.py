@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from panda_bench_sim.contract.compiled import njit
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
 from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
@@ -41,7 +41,7 @@ class ComputedTorqueController(Controller):
     *measured* state with the commanded acceleration ``a = q̈_d + K_d ė + K_p e``:
     ``model.inverse_dynamics(q, q̇, a)`` = M(q) a + c(q, q̇) + g(q) plus the
     preset's joint damping and friction, which belong to the nominal model
-    (DESIGN.md: the plant preset's published parameters). On a plant that
+    (docs/design.md, Controllers: the plant preset's published parameters). On a plant that
     matches the model the error obeys ë + K_d ė + K_p e = 0 per joint (until
     the effort limits clamp): with K_p = ω², K_d = 2ζω the gains are a
     natural frequency and a damping ratio, the same for every joint.

@@ -1,16 +1,17 @@
-"""Joint effort controller: forward command of an effort; in the benchmark, inverse dynamics of the reference plus a joint PD."""
+"""Joint effort controller: forward command of an effort; in the benchmark, inverse dynamics of the reference
+plus a joint PD."""
 from __future__ import annotations
 
 from typing import ClassVar
 
 import numpy as np
-from numba import njit
 
-from panda_bench_sim.config import ConfigError
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.trajectory import Trajectory, sample_into
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
 from .base import NONNEG, PERIOD, Controller, ParamSpec, joint_vector, model_work, per_joint
-from .trajectory import Trajectory, sample_into
 
 __all__ = ["JointEffortController"]
 

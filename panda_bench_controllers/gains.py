@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping
 
-from panda_bench_sim.config import ConfigError, data_dir, load_yaml, ros_parameters
+from panda_bench_sim.contract.config import ConfigError, data_dir, load_yaml, ros_parameters
+from panda_bench_sim.core import nominal_model
 
 from .base import Controller
 from .registry import ControllerRef, resolve_controller
@@ -72,7 +73,6 @@ def _nominal_model_for(cls: type[Controller], plant: str, scenario=None):
     """The nominal model of ``plant`` (and a known payload) if the law uses one (MODEL_METHODS), else None."""
     if not cls.MODEL_METHODS:
         return None
-    from panda_bench_sim.core import nominal_model
 
     return nominal_model(plant, scenario)
 

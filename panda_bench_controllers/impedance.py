@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from panda_bench_sim.contract.compiled import njit
 from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into
 
 from .base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, model_work, per_joint
@@ -45,7 +45,7 @@ class JointImpedanceController(Controller):
     inertia feedforward and no friction compensation (the robot's own
     controller hides its friction; here the spring and damper absorb it), so
     the arm is a spring-damper around the reference. Defaults: Franka's
-    published stiffness and damping (REFERENCE.md §5). A positions-only
+    published stiffness and damping (docs/reference.md, Published gains). A positions-only
     (step) reference is a setpoint (q̇_d = 0).
     """
 

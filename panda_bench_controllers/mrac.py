@@ -1,16 +1,17 @@
-"""Model Reference Adaptive Controller, decentralised, as in the AIC paper's reference code (REFERENCE.md §7)."""
+"""Model Reference Adaptive Controller, decentralised, as in the AIC paper's reference code
+(docs/reference.md, MRAC)."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from numba import njit
 from numba.extending import register_jitable
 
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.panda import N_JOINTS
+from panda_bench_sim.contract.trajectory import sample_into
 
 from .base import NONNEG, PERIOD, POSITIVE, Controller, ParamSpec, joint_vector, law_work, per_joint
-from .trajectory import sample_into
 
 __all__ = ["ModelReferenceAdaptiveController", "mrac_signals", "mrac_law", "K1_SUMS"]
 
@@ -99,7 +100,7 @@ def mrac_law(t, q, qd, coef, ktimes, work):
 
 
 class ModelReferenceAdaptiveController(Controller):
-    """Decentralised MRAC of the AIC paper's reference code, REFERENCE.md §7.
+    """Decentralised MRAC of the AIC paper's reference code, docs/reference.md, MRAC.
 
     Reference model q̈_m + 2ζω q̇_m + ω² q_m = ω² q_r enters only through
     p2 = 1/(2ω²) and p3 = 1/(4ζω) + 1/(4ζω³). q_r = reference position, q̇_r = 0.

@@ -9,7 +9,7 @@ carries decimated, labelled internals; ``<controller>/commands`` drives the
 controller directly, as forward_command_controller does.
 
 ``joint_states`` is taken and ``effort_command`` / ``<controller>/state`` are
-published serialized (``panda_bench_sim.cdr``): the sim's canonical layout is read
+published serialized (``panda_bench_sim.contract.cdr``): the sim's canonical layout is read
 in place; any other joint_states (reordered names, other lengths) goes through
 rclpy's deserialiser and the full checks.
 
@@ -42,12 +42,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
-from panda_bench_sim import events as ev
-from panda_bench_sim.cdr import Float64MultiArrayEncoder, JointStateEncoder
-from panda_bench_sim.config import ConfigError
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index
-from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node, stamp_ns,
-                                    trajectory_from_msg, use_sim_time_by_default, wall_timer)
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.cdr import Float64MultiArrayEncoder, JointStateEncoder
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.messages import stamp_ns, trajectory_from_msg
+from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+from panda_bench_sim.ros_io import descriptor, run_node, wall_timer
 
 from .gains import build_controller, default_gains_file, load_gains
 from .registry import available_controllers, resolve_controller
@@ -84,7 +85,6 @@ def compile_law(build) -> None:
 class ControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("controller_node", **kwargs)
-        use_sim_time_by_default(self)
         name = self.declare_parameter("controller", "joint_position_controller", descriptor(
             f"controller core: {', '.join(available_controllers())}, an entry point of panda_bench.controllers, "
             "or package.module:ClassName; NAME.VARIANT picks a gain set", read_only=True)).value
@@ -246,8 +246,10 @@ class ControllerNode(Node):
                             f"{len(msg.position)} positions and {len(msg.velocity)} velocities for "
                             f"{len(names)} joints")
             return
-        q = np.frombuffer(msg.position, dtype=np.float64) if hasattr(msg.position, "tobytes") else np.array(msg.position)
-        qd = np.frombuffer(msg.velocity, dtype=np.float64) if hasattr(msg.velocity, "tobytes") else np.array(msg.velocity)
+        q = (np.frombuffer(msg.position, dtype=np.float64) if hasattr(msg.position, "tobytes")
+             else np.array(msg.position))
+        qd = (np.frombuffer(msg.velocity, dtype=np.float64) if hasattr(msg.velocity, "tobytes")
+              else np.array(msg.velocity))
         if self._order is not None:
             q, qd = q[self._order], qd[self._order]
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):

@@ -8,7 +8,7 @@ the gains and state packed in two arrays (:attr:`Pid.gains`, :attr:`Pid.state`):
 :meth:`Pid.compute` calls it, and so do the controllers' own compiled laws, so
 both give the same bits.
 
-Anti-windup strategies (REFERENCE.md §5), ``i_term`` being the integral
+Anti-windup strategies (docs/reference.md, Anti-windup), ``i_term`` being the integral
 *contribution* to the output (gain already applied, as control_toolbox stores it):
 
 ``legacy``
@@ -40,9 +40,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.panda import N_JOINTS
 
 __all__ = ["Pid", "ANTIWINDUP_STRATEGIES", "pid_update"]
 

@@ -1,14 +1,14 @@
-"""Joint position and velocity controllers: ROS 1 effort_controllers' PID laws (REFERENCE.md §5)."""
+"""Joint position and velocity controllers: ROS 1 effort_controllers' PID laws (docs/reference.md, PID)."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from panda_bench_sim.panda import N_JOINTS, Q_MAX, Q_MIN
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.panda import N_JOINTS, Q_MAX, Q_MIN
+from panda_bench_sim.contract.trajectory import sample_into
 
 from .base import ANY, INF, NONNEG, PERIOD, Controller, ParamSpec, check_order, joint_vector, per_joint
 from .pid import ANTIWINDUP_STRATEGIES, BLOCK_ROWS, Pid, pid_update
-from .trajectory import sample_into
 
 __all__ = ["JointPositionController", "JointVelocityController"]
 

@@ -21,7 +21,7 @@ import re
 from importlib.metadata import entry_points
 from typing import Any, NamedTuple
 
-from panda_bench_sim.config import ConfigError
+from panda_bench_sim.contract.config import ConfigError
 
 from .aic import ActiveInferenceController
 from .base import Controller

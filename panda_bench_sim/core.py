@@ -17,14 +17,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
-from .config import (ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml,
-                     resolve_named)
-from .dynamics import (GRAVITY, inverse_dynamics_into, joint_losses_into, loss_terms, mass_matrix_into,
-                       net_torques, rigid_body_into, rigid_body_model)
-from .panda import JOINT_NAMES, N_JOINTS, QD_MAX
-from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, scaled_losses
+from panda_bench_sim.contract.compiled import njit
+
+from .contract.config import ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml, resolve_named
+from .contract.panda import JOINT_NAMES, N_JOINTS, QD_MAX
+from .dynamics import (
+    GRAVITY,
+    inverse_dynamics_into,
+    joint_losses_into,
+    loss_terms,
+    mass_matrix_into,
+    net_torques,
+    rigid_body_into,
+    rigid_body_model,
+)
+from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, resolve_scenario, scaled_losses
 
 
 def _import_pybullet():
@@ -34,7 +42,7 @@ def _import_pybullet():
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 2)
-            import pybullet as module
+            import pybullet as module  # lazy: imported once, below, with its banner silenced
     finally:
         os.dup2(fd, 2)
         os.close(fd)
@@ -45,6 +53,18 @@ pybullet = _import_pybullet()
 
 
 EFFORT_LIMITS = ("hard", "gazebo_soft")
+
+# The plant as the in-process engine's compiled tick reads and writes it: the rows of one
+# (FAST_TICK_ROWS, 7) float array (PandaPlant.fast_tick_rows / adopt_fast_tick).
+ROW_APPLIED = 0      # the applied (clamped) effort, N·m
+ROW_LIMIT = 1        # the effort limit, N·m
+ROW_LOSSES = 2       # the first of the five rows of the joint losses (dynamics.loss_terms) ...
+ROW_LOSSES_END = 7   # ... and the row after them
+ROW_Q = 7            # joint positions, rad
+ROW_QD = 8           # joint velocities, rad/s
+ROW_QD_DIVERGED = 9  # the divergence bound on |q̇|, rad/s
+ROW_COMMAND = 10     # the controller's last command, N·m
+FAST_TICK_ROWS = 11
 
 
 @njit(cache=True)
@@ -454,8 +474,6 @@ class PandaModel(_ModelQueries):
 def nominal_model(plant: str, scenario=None) -> PandaModel:
     """The controllers' model of a run: the preset's published parameters, plus the scenario's payload
     when it is ``known`` (``scenario``: a Scenario, a name or a path; None = ideal)."""
-    from .scenario import resolve_scenario
-
     payload = None if scenario is None else resolve_scenario(scenario).payload
     return PandaModel(load_preset(plant), payload if payload is not None and payload.known else None)
 
@@ -587,7 +605,8 @@ class PandaPlant(_ModelQueries):
             out = np.empty(N_JOINTS)
             clamp_hard_into(tau, lim, out)  # finite here (set_effort checked), as the fast path clamps
             return out
-        # Gazebo's soft limits (REFERENCE §4): the allowed effort range shrinks near the position limits.
+        # Gazebo's soft limits (docs/reference.md, Gazebo reference model): the allowed effort range shrinks
+        # near the position limits.
         kp, kv = self.preset.k_position, self.preset.k_velocity
         v_lo = np.clip(-kp * (self._q - self.q_lower), -QD_MAX, QD_MAX)
         v_hi = np.clip(-kp * (self._q - self.q_upper), -QD_MAX, QD_MAX)
@@ -637,6 +656,43 @@ class PandaPlant(_ModelQueries):
             pybullet.stepSimulation(physicsClientId=c)
             self.steps += 1
             self._read()
+
+    # -- the compiled tick's interface (panda_bench_tasks.engine) ---------------------------
+    def steps_plainly(self) -> bool:
+        """Whether a control tick is exactly the compiled tick's arithmetic: exact sensors and actuation
+        (no noise, delay or rate limit), the hard effort clamp, no gravity compensation, no held wrench."""
+        return (self._sensors is None and self._actuation is None and self.preset.effort_limit == "hard"
+                and not self.gravity_compensation and self._wrench_link is None)
+
+    @property
+    def bullet_ids(self) -> tuple[int, int, list[int]]:
+        """(physics client, body, joint indices): what PyBullet's per-tick calls take."""
+        return self._client, self._body, self._joints
+
+    def fast_tick_rows(self, out: np.ndarray | None = None) -> np.ndarray:
+        """The plant's state as the compiled tick's rows (``ROW_*``), in ``out`` or a new array."""
+        rows = np.zeros((FAST_TICK_ROWS, N_JOINTS)) if out is None else out
+        rows[ROW_APPLIED] = self._applied
+        rows[ROW_LIMIT] = self.tau_limit
+        rows[ROW_LOSSES:ROW_LOSSES_END] = self._losses
+        rows[ROW_Q] = self._q
+        rows[ROW_QD] = self._qd
+        rows[ROW_QD_DIVERGED] = self._qd_diverged
+        rows[ROW_COMMAND] = self._command
+        return rows
+
+    def adopt_fast_tick(self, rows: np.ndarray, steps: int, commanded: bool) -> None:
+        """Take the state compiled ticks left in ``rows`` after ``steps`` physics steps in all (the command
+        row too when a tick ran); the plant then goes on from there as if it had stepped itself."""
+        self._q, self._qd = rows[ROW_Q].copy(), rows[ROW_QD].copy()
+        self._applied = rows[ROW_APPLIED].copy()
+        if commanded:
+            self._command = rows[ROW_COMMAND].copy()
+        self.steps = steps
+
+    def raise_diverged(self) -> None:
+        """Raise :class:`SimulationDiverged` for the current state, naming the first joint that diverged."""
+        self._diverged()
 
     def _diverged(self) -> None:
         bad = ~np.isfinite(self._q) | ~(np.abs(self._qd) < self._qd_diverged)

@@ -11,10 +11,11 @@ import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
-from numba import njit
 
-from .kinematics import _floats, _rpy_matrix
-from .panda import JOINT_NAMES, N_JOINTS
+from panda_bench_sim.contract.compiled import njit
+
+from .contract.panda import JOINT_NAMES, N_JOINTS
+from .kinematics import parse_floats, rpy_matrix
 
 __all__ = ["loss_terms", "friction_at", "joint_losses_into", "net_torques", "rigid_body_model",
            "inverse_dynamics_into", "rigid_body_into", "mass_matrix_into", "MODEL_ROWS"]
@@ -350,8 +351,8 @@ def _link_inertial(link: ET.Element, where: str) -> tuple[float, np.ndarray, np.
         # PyBullet gives a link without <inertial> mass 1 and unit inertia (with a warning): so does the model.
         return 1.0, np.zeros(3), np.eye(3)
     origin = inertial.find("origin")
-    xyz = _floats(None if origin is None else origin.get("xyz"), (0, 0, 0), f"{where}: inertial origin xyz")
-    rpy = _floats(None if origin is None else origin.get("rpy"), (0, 0, 0), f"{where}: inertial origin rpy")
+    xyz = parse_floats(None if origin is None else origin.get("xyz"), (0, 0, 0), f"{where}: inertial origin xyz")
+    rpy = parse_floats(None if origin is None else origin.get("rpy"), (0, 0, 0), f"{where}: inertial origin rpy")
     mass_el = inertial.find("mass")
     tensor_el = inertial.find("inertia")
     try:
@@ -365,7 +366,7 @@ def _link_inertial(link: ET.Element, where: str) -> tuple[float, np.ndarray, np.
     if x < 0 or x > y + z or y < 0 or y > x + z or z < 0 or z > x + y:
         # PyBullet zeroes a tensor that is no rigid body's (urdf/README: gazebo_reference links 3 and 5).
         moments, axes = np.zeros(3), np.eye(3)
-    frame = _rpy_matrix(rpy) @ axes
+    frame = rpy_matrix(rpy) @ axes
     return mass, xyz, frame @ np.diag(moments) @ frame.T
 
 
@@ -428,14 +429,14 @@ def rigid_body_model(root: ET.Element, losses: np.ndarray, source: str = "URDF",
                 raise ValueError(f"{source}: joint {name}: child link {child!r} is not defined")
             origin = el.find("origin")
             where = f"{source}: joint {name}: origin"
-            xyz = _floats(None if origin is None else origin.get("xyz"), (0, 0, 0), where + " xyz")
-            rpy = _floats(None if origin is None else origin.get("rpy"), (0, 0, 0), where + " rpy")
-            R_joint, p_joint = R @ _rpy_matrix(rpy), p + R @ xyz
+            xyz = parse_floats(None if origin is None else origin.get("xyz"), (0, 0, 0), where + " xyz")
+            rpy = parse_floats(None if origin is None else origin.get("rpy"), (0, 0, 0), where + " rpy")
+            R_joint, p_joint = R @ rpy_matrix(rpy), p + R @ xyz
             if el.get("type") == "fixed":
                 body_of[child] = (b, R_joint, p_joint)
             else:
                 ax = el.find("axis")
-                axis = _floats(None if ax is None else ax.get("xyz"), (1, 0, 0), f"{source}: joint {name}: axis")
+                axis = parse_floats(None if ax is None else ax.get("xyz"), (1, 0, 0), f"{source}: joint {name}: axis")
                 if not np.linalg.norm(axis) > 0:
                     raise ValueError(f"{source}: joint {name}: axis is zero")
                 A = _axis_frame(axis / np.linalg.norm(axis))

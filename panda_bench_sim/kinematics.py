@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .panda import JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN
+from .contract.panda import JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN
 
 __all__ = ["Kinematics", "FLANGE_LINK"]
 
@@ -27,7 +27,7 @@ FLANGE_LINK = "panda_link8"
 _MOVABLE = ("revolute", "continuous")
 
 
-def _floats(text: str | None, default, where: str) -> np.ndarray:
+def parse_floats(text: str | None, default, where: str) -> np.ndarray:
     if text is None:
         return np.array(default, dtype=float)
     try:
@@ -39,7 +39,7 @@ def _floats(text: str | None, default, where: str) -> np.ndarray:
     return values
 
 
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -117,22 +117,22 @@ class Kinematics:
                 raise ValueError(f"{path}: joint {name}: parent or child missing")
             origin = el.find("origin")
             where = f"{path}: joint {name}: origin"
-            xyz = _floats(None if origin is None else origin.get("xyz"), (0, 0, 0), where + " xyz")
-            rpy = _floats(None if origin is None else origin.get("rpy"), (0, 0, 0), where + " rpy")
+            xyz = parse_floats(None if origin is None else origin.get("xyz"), (0, 0, 0), where + " xyz")
+            rpy = parse_floats(None if origin is None else origin.get("rpy"), (0, 0, 0), where + " rpy")
             axis = q_index = None
             if el.get("type") in _MOVABLE and name in JOINT_NAMES:
                 ax = el.find("axis")
-                axis = _floats(None if ax is None else ax.get("xyz"), (1, 0, 0), f"{path}: joint {name}: axis")
+                axis = parse_floats(None if ax is None else ax.get("xyz"), (1, 0, 0), f"{path}: joint {name}: axis")
                 axis = axis / np.linalg.norm(axis)
                 q_index = JOINT_NAMES.index(name)
-            joints.append(_Joint(name, parent.get("link"), child.get("link"), xyz, _rpy_matrix(rpy), axis, q_index))
+            joints.append(_Joint(name, parent.get("link"), child.get("link"), xyz, rpy_matrix(rpy), axis, q_index))
         missing = [n for n in JOINT_NAMES if not any(j.name == n and j.q_index is not None for j in joints)]
         if missing:
             raise ValueError(f"{path}: not a Panda URDF: revolute joints {missing} missing")
         coms = {}
         for el in robot.iter("link"):
             origin = el.find("inertial/origin")
-            coms[el.get("name")] = _floats(None if origin is None else origin.get("xyz"), (0, 0, 0),
+            coms[el.get("name")] = parse_floats(None if origin is None else origin.get("xyz"), (0, 0, 0),
                                            f"{path}: link {el.get('name')}: inertial origin")
         parents = {j.parent for j in joints} - {j.child for j in joints}
         if len(parents) != 1:

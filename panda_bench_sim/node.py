@@ -15,7 +15,7 @@ run's first tick will publish (tick 0's measurement is taken once, so a noisy se
 not advanced by the repeats). A controller may answer them; the sim ignores commands while
 paused, and after the start a re-sent answer for tick 0 that equals the applied one.
 
-The 1 kHz topics go out as serialized CDR (``panda_bench_sim.cdr``, the bytes the
+The 1 kHz topics go out as serialized CDR (``panda_bench_sim.contract.cdr``, the bytes the
 in-process engine records) and ``effort_command`` is taken serialized: a message in
 the canonical layout is read in place, any other one (reordered names, a typed
 publisher's padding) through rclpy's deserialiser and the full checks.
@@ -53,14 +53,16 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from . import events as ev
+from panda_bench_sim.contract.messages import NS_PER_S, stamp_ns, trajectory_from_msg
+from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+
 from . import scenario as sc
-from .cdr import JointStateEncoder, encode_clock, encode_string
-from .config import ConfigError, clock_interval_steps
+from .contract import events as ev
+from .contract.cdr import JointStateEncoder, encode_clock, encode_string
+from .contract.config import ConfigError, clock_interval_steps
+from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
 from .core import PandaPlant, SimulationDiverged, load_preset
-from .panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
-from .ros_io import (DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, descriptor, make_executor,
-                     run_node, spin_until_stopped, stamp_ns, trajectory_from_msg, use_sim_time_by_default, wall_timer)
+from .ros_io import descriptor, make_executor, run_node, spin_until_stopped, wall_timer
 
 MODES = ("lockstep", "free_run")
 # Cannot change while the node runs: `ros2 param set` answers that they are read-only.
@@ -70,7 +72,6 @@ _FIXED = dict(read_only=True)
 class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim_node", **kwargs)
-        use_sim_time_by_default(self)
         self.declare_parameter("plant", "gaz2019", descriptor(
             "plant preset name (config/plant/<name>.yaml) or YAML path", **_FIXED))
         self.declare_parameter("scenario", "ideal", descriptor(
@@ -195,7 +196,8 @@ class SimNode(Node):
         self._graph_poll = wall_timer(self, 1.0, self._poll_command_publishers)
         waits = "autostart once wired" if self.autostart else "paused until ~/start"
         self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), "
-                               f"{self.mode}, control {self.period_ns / 1e6:g} ms, physics {self.physics_ns / 1e6:g} ms, "
+                               f"{self.mode}, control {self.period_ns / 1e6:g} ms, "
+                               f"physics {self.physics_ns / 1e6:g} ms, "
                                f"{waits}")
 
     # -- run state ---------------------------------------------------------------------------

@@ -57,8 +57,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import ConfigError, as_bool, as_float, as_str, as_vector, check_keys, load_yaml, resolve_named
-from .panda import LINK_NAMES, N_JOINTS, Q_MAX, Q_MIN
+from .contract.config import ConfigError, as_bool, as_float, as_str, as_vector, check_keys, load_yaml, resolve_named
+from .contract.panda import LINK_NAMES, N_JOINTS, Q_MAX, Q_MIN
 
 # Purpose → spawn key of its generator. Never renumber; append new purposes with new keys.
 STREAMS: dict[str, int] = {
@@ -278,7 +278,8 @@ def load_scenario(name_or_path: str) -> Scenario:
     cutoff = None
     if estimate is not None:
         if not isinstance(estimate, dict):
-            raise ConfigError(path, "sensors.velocity_estimate", f"expected {{cutoff_hz: Hz}} or null, got {estimate!r}")
+            raise ConfigError(path, "sensors.velocity_estimate",
+                              f"expected {{cutoff_hz: Hz}} or null, got {estimate!r}")
         check_keys(estimate, {"cutoff_hz"}, path, "sensors.velocity_estimate.")
         if "cutoff_hz" not in estimate:
             raise ConfigError(path, "sensors.velocity_estimate.cutoff_hz", "missing")
@@ -350,7 +351,8 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ConfigError(path, "pushes.links", f"expected a non-empty list of link names, got {links!r}")
         for i, link in enumerate(links):
             if link not in PUSHABLE_LINKS:
-                raise ConfigError(path, f"pushes.links[{i}]", f"unknown link {link!r}; known: {', '.join(PUSHABLE_LINKS)}")
+                raise ConfigError(path, f"pushes.links[{i}]",
+                                  f"unknown link {link!r}; known: {', '.join(PUSHABLE_LINKS)}")
         window = _pair(u["window"], path, "pushes.window")
         duration = _pair(u["duration"], path, "pushes.duration")
         if not duration[0] >= 0.001:

@@ -1,55 +1,54 @@
 """Writing a run's rosbag2 MCAP bag (no ROS import): shared by the recorder node and the in-process engine.
 
-One bag per run: a directory with ``metadata.yaml`` and one ``.mcap`` (storage
-mcap, profile ros2, ros2msg schemas, CDR payloads). Log time = the message's
-own sim-time stamp, so a bag's timeline is the run's, independent of when DDS
-delivered each message. The run's configuration goes into the metadata's
-``custom_data`` under ``panda_bench`` (a JSON string), the final status under
-``panda_bench_status``.
+The format (topics, metadata keys and encoding, MCAP records) is the contract's
+(``panda_bench_sim.contract.bag_format``, docs/design.md, Bag format); this module writes it, fast:
+log time = the message's own sim-time stamp, so a bag's timeline is the run's, independent of when DDS
+delivered each message.
 """
 from __future__ import annotations
 
-import json
 import struct
+import types
+from collections import defaultdict
+from io import BytesIO
 from pathlib import Path
 
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.rosbag2.storage_mcap import write_string, write_uint16, write_uint32, write_uint64
 
-from panda_bench_sim import events as ev
-# The CDR encoders live beside the nodes that publish their bytes; re-exported for the bag's users.
-from panda_bench_sim.cdr import (Float64MultiArrayEncoder, JointStateEncoder, MultiArrayFirstValue,  # noqa: F401
-                                 encode_clock, encode_string, stamp_from_cdr, string_from_cdr)
-
-# Topic (relative name) → message type, as DESIGN.md's table.
-RUN_TOPICS: dict[str, str] = {
-    "clock": "rosgraph_msgs/msg/Clock",
-    "joint_states": "sensor_msgs/msg/JointState",
-    "effort_command": "sensor_msgs/msg/JointState",
-    "reference_trajectory": "trajectory_msgs/msg/JointTrajectory",
-    "disturbance": "geometry_msgs/msg/WrenchStamped",
-    "events": "std_msgs/msg/String",
-    "robot_description": "std_msgs/msg/String",
-}
-GROUND_TRUTH = "ground_truth/joint_states"  # only in runs whose scenario's sensors are not exact
-STATE_TYPE = "std_msgs/msg/Float64MultiArray"
-# Which topics are latched (transient local) in the graph; recorded so `ros2 bag play` can offer them so.
-LATCHED = {"reference_trajectory", "disturbance", "events", "robot_description"}
-# Types whose CDR payload starts with a builtin_interfaces/Time (header.stamp or clock) right after
-# the 4-byte encapsulation header: the log time is read from bytes 4..12 without deserialising.
-_STAMP_FIRST = {"rosgraph_msgs/msg/Clock", "sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
-                "geometry_msgs/msg/WrenchStamped"}
-# MCAP Message record: opcode, record length, channel id, sequence, log time, publish time (then data).
-_MCAP_MESSAGE = struct.Struct("<BQHIQQ")
-_MCAP_CHUNK_BYTES = 2**20  # rosbags' chunk size
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.bag_format import (
+    CHUNK_BYTES,
+    CONFIG_KEY,
+    MESSAGE_RECORD,
+    MESSAGE_RECORD_FIXED,
+    OP_CHUNK,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    STATUS_KEY,
+    has_ground_truth,
+    metadata_json,
+    offered_qos,
+    with_ros_distro,
+)
+from panda_bench_sim.contract.cdr import MultiArrayFirstValue, encode_string, stamp_from_cdr, string_from_cdr, typestore
+from panda_bench_sim.contract.topics import (
+    EVENTS,
+    GROUND_TRUTH,
+    JOINT_STATE_TYPE,
+    LATCHED,
+    ROBOT_DESCRIPTION,
+    RUN_TOPICS,
+    STAMP_FIRST_TYPES,
+    STATE_TYPE,
+    state_topic,
+)
 
 
 def _index_bytes(entries) -> tuple[int, bytes]:
     """(count, little-endian uint64 pairs) of a chunk's message index for one channel: ``entries`` holds
     (log time, offset) tuples from single writes and (k, 2) uint64 arrays from block writes, in order."""
-    import numpy as np
-
     parts, pending, count = [], [], 0
     for entry in entries:
         if isinstance(entry, tuple):
@@ -92,8 +91,6 @@ class _ChunkBuffer:
 
 
 def _new_chunk(chunk_type):
-    from collections import defaultdict
-
     return chunk_type(2**63 - 1, 0, _ChunkBuffer(), defaultdict(list))
 
 
@@ -101,10 +98,6 @@ def _close_chunk(st) -> None:
     """rosbags' ``McapStorage.close_chunk`` for a :class:`_ChunkBuffer` chunk, with the message index packed
     by numpy (it wrote two uint64 per message through BytesIO, about 1 µs a message): the same bytes
     (test_bag_writer checks the file against rosbags' own)."""
-    from io import BytesIO
-
-    from rosbags.rosbag2.storage_mcap import write_string, write_uint16, write_uint32, write_uint64
-
     chunk = st.chunk
     data = chunk.bio
     uncompressed = data.tell()
@@ -118,7 +111,7 @@ def _close_chunk(st) -> None:
     header += struct.pack("<I", len(compression)) + compression + struct.pack("<Q", compressed_size)
     bio = st.bio
     chunk_start = bio.tell()
-    bio.write(struct.pack("<BQ", 0x06, len(header) + compressed_size) + header)
+    bio.write(struct.pack("<BQ", OP_CHUNK, len(header) + compressed_size) + header)
     for part in body:
         bio.write(part)
     chunk_end = bio.tell()
@@ -126,7 +119,7 @@ def _close_chunk(st) -> None:
     for cid, msgs in chunk.msgs.items():
         offsets.append((cid, bio.tell()))
         count, index = _index_bytes(msgs)
-        bio.write(struct.pack("<BQHI", 0x07, 6 + len(index), cid, count * 16) + index)
+        bio.write(struct.pack("<BQHI", OP_MESSAGE_INDEX, 6 + len(index), cid, count * 16) + index)
     rec = BytesIO()
     write_uint64(rec, chunk.message_start_time)
     write_uint64(rec, chunk.message_end_time)
@@ -143,28 +136,8 @@ def _close_chunk(st) -> None:
     st.chunks.append(rec)
     st.chunk = _new_chunk(type(chunk))
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-
-
 class BagExistsError(FileExistsError):
     """The bag path exists already: a run never overwrites a bag."""
-
-
-def _qos(latched: bool) -> Qos:
-    zero = QosTime(0, 0)
-    return Qos(QosHistory.KEEP_LAST if latched else QosHistory.KEEP_ALL, 1 if latched else 0,
-               QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
-
-
-def state_topic(controller: str) -> str:
-    return f"{controller}/state"
-
-
-def has_ground_truth(config: dict) -> bool:
-    """Whether the run's sim publishes ``ground_truth/joint_states`` (its measurement is not the truth)."""
-    scenario = config.get("scenario")
-    return bool(isinstance(scenario, dict) and scenario.get("ground_truth_topic"))
 
 
 class RunBag:
@@ -180,20 +153,20 @@ class RunBag:
             raise BagExistsError(f"{self.path}: bag path exists; a run never overwrites a bag")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.set_custom_data("panda_bench", metadata_json(config))
+        self._writer.set_custom_data(CONFIG_KEY, metadata_json(config))
         self._writer.open()
         prefix = namespace.rstrip("/") + "/"
         topics = dict(RUN_TOPICS)
         if has_ground_truth(config):
-            topics[GROUND_TRUTH] = "sensor_msgs/msg/JointState"
+            topics[GROUND_TRUTH] = JOINT_STATE_TYPE
         topics[state_topic(controller)] = STATE_TYPE
         self.connections = {}
         self._stamp_first = {}
         for topic, msgtype in topics.items():
-            conn = self._writer.add_connection(prefix + topic, msgtype, typestore=TYPESTORE,
-                                               offered_qos_profiles=[_qos(topic in LATCHED)])
+            conn = self._writer.add_connection(prefix + topic, msgtype, typestore=typestore(),
+                                               offered_qos_profiles=[offered_qos(topic in LATCHED)])
             self.connections[topic] = conn
-            self._stamp_first[topic] = msgtype in _STAMP_FIRST
+            self._stamp_first[topic] = msgtype in STAMP_FIRST_TYPES
         self.counts = dict.fromkeys(topics, 0)
         self._state_stamp = MultiArrayFirstValue()
         self.status: dict | None = None
@@ -208,8 +181,6 @@ class RunBag:
             hasattr(self._writer, a) for a in ("min_timestamp", "max_timestamp", "counts"))
         self._storage = storage if fast else None
         if fast:
-            import types
-
             storage.close_chunk = types.MethodType(_close_chunk, storage)
             if storage.chunk.bio.tell() == 0:
                 storage.chunk = _new_chunk(type(storage.chunk))
@@ -217,10 +188,10 @@ class RunBag:
     def log_time(self, topic: str, data: bytes | memoryview) -> int:
         if self._stamp_first[topic]:
             return stamp_from_cdr(data)
-        if topic == "events":
+        if topic == EVENTS:
             event = ev.parse_event(string_from_cdr(data))
             return int(event.get("stamp_ns", 0))
-        if topic == "robot_description":  # published once, before the run starts
+        if topic == ROBOT_DESCRIPTION:  # published once, before the run starts
             return 0
         # <controller>/state: data[0] is the stamp in seconds (deserialising it cost a millisecond a message)
         stamp_s = self._state_stamp(data)
@@ -248,9 +219,10 @@ class RunBag:
                 chunk.message_end_time = log_time
             bio = chunk.bio
             chunk.msgs[cid].append((log_time, bio.tell()))
-            bio.write(_MCAP_MESSAGE.pack(0x05, 22 + len(data), cid, 0, log_time, log_time) + bytes(data))
+            bio.write(MESSAGE_RECORD.pack(OP_MESSAGE, MESSAGE_RECORD_FIXED + len(data), cid, 0, log_time, log_time)
+                      + bytes(data))
             self._writer.counts[cid] += 1
-            if bio.tell() > _MCAP_CHUNK_BYTES:
+            if bio.tell() > CHUNK_BYTES:
                 st.close_chunk()
         self.counts[topic] += 1
         return log_time
@@ -261,8 +233,6 @@ class RunBag:
         The records are exactly those :meth:`write` would write one by one, in the same order, packed
         with one numpy operation per block (the in-process engine records 1 kHz topics this way).
         """
-        import numpy as np
-
         log_times = np.asarray(log_times, dtype=np.int64)
         n = len(log_times)
         if n == 0:
@@ -273,16 +243,18 @@ class RunBag:
                 self.write(topic, row.tobytes(), t)
             return
         size = payloads.shape[1]
-        record = _MCAP_MESSAGE.size + size
+        record = MESSAGE_RECORD.size + size
         cid = self.connections[topic].id
         # Records as rows of one uint8 array: the fixed header bytes, the two log-time columns, the payload
         # (plain memory copies; a structured dtype with a byte-array field copied byte by byte).
         raw = np.empty((n, record), dtype=np.uint8)
-        raw[:, :_MCAP_MESSAGE.size] = np.frombuffer(_MCAP_MESSAGE.pack(0x05, 22 + size, cid, 0, 0, 0), dtype=np.uint8)
+        raw[:, :MESSAGE_RECORD.size] = np.frombuffer(MESSAGE_RECORD.pack(OP_MESSAGE, MESSAGE_RECORD_FIXED + size,
+                                                                         cid, 0, 0, 0),
+                                                    dtype=np.uint8)
         stamp_bytes = log_times.astype("<u8").view(np.uint8).reshape(n, 8)
         raw[:, 15:23] = stamp_bytes  # log_time
         raw[:, 23:31] = stamp_bytes  # publish_time
-        raw[:, _MCAP_MESSAGE.size:] = payloads
+        raw[:, MESSAGE_RECORD.size:] = payloads
         raw = raw.reshape(-1)
         lo, hi = int(log_times.min()), int(log_times.max())
         if lo < st.message_start_time:
@@ -294,7 +266,7 @@ class RunBag:
             chunk = st.chunk
             start = chunk.bio.tell()
             # As write(): the record that takes the chunk past its size limit is the chunk's last one.
-            k = min(n - i, max(0, _MCAP_CHUNK_BYTES - start) // record + 1)
+            k = min(n - i, max(0, CHUNK_BYTES - start) // record + 1)
             part = log_times[i:i + k]
             chunk.message_start_time = min(chunk.message_start_time, int(part.min()))
             chunk.message_end_time = max(chunk.message_end_time, int(part.max()))
@@ -304,7 +276,7 @@ class RunBag:
             chunk.msgs[cid].append(index)  # one entry for k messages: _close_chunk packs it
             chunk.bio.write(raw[i * record:(i + k) * record].data)  # raw is this call's own array
             i += k
-            if chunk.bio.tell() > _MCAP_CHUNK_BYTES:
+            if chunk.bio.tell() > CHUNK_BYTES:
                 st.close_chunk()
         st.channel_stats[cid] += n
         self._writer.counts[cid] += n
@@ -312,16 +284,16 @@ class RunBag:
 
     def write_config_event(self) -> None:
         """The configuration also as a t = 0 event, so a bag whose recorder died (no metadata) still says it."""
-        self.write("events", encode_string(ev.make_event("recorder", "run_config", 0, config=self._config)), 0)
+        self.write(EVENTS, encode_string(ev.make_event("recorder", "run_config", 0, config=self._config)), 0)
 
     def set_config(self, config: dict) -> None:
         """Replace the run configuration (a hand run's recorder learns it from the nodes after opening)."""
         self._config = config
-        self._writer.set_custom_data("panda_bench", metadata_json(config))
+        self._writer.set_custom_data(CONFIG_KEY, metadata_json(config))
 
     def set_status(self, status: dict) -> None:
         self.status = status
-        self._writer.set_custom_data("panda_bench_status", metadata_json(status))
+        self._writer.set_custom_data(STATUS_KEY, metadata_json(status))
 
     def close(self) -> None:
         if not self.closed:
@@ -330,10 +302,10 @@ class RunBag:
             # bag is a ROS 2 Jazzy run, as `ros2 bag info` and the analysis should see.
             storage = self._writer.storage
             storage_close = storage.close
-            storage.close = lambda version, metadata: storage_close(version, _jazzy(metadata))
+            storage.close = lambda version, metadata: storage_close(version, with_ros_distro(metadata))
             self._writer.close()
             meta = self.path / "metadata.yaml"
-            meta.write_text(_jazzy(meta.read_text()))
+            meta.write_text(with_ros_distro(meta.read_text()))
 
 
 class OncePerStamp:
@@ -381,99 +353,3 @@ class OncePerStamp:
         if self._held is not None:
             self.bag.write(self.topic, self._held, self._stamp)
             self._last, self._held = self._held, None
-
-
-ROS_DISTRO = "jazzy"
-
-
-def _jazzy(metadata_yaml: str) -> str:
-    return metadata_yaml.replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}", 1)
-
-
-def metadata_json(value: dict) -> str:
-    """JSON for ``custom_data``. rosbags' YAML emitter (ruamel) can fold a long double-quoted line
-    right after an escaping backslash, corrupting the JSON; a value that needs backslashes (newlines,
-    quotes: the task file's text) is therefore stored as ``base64:<JSON in base64>``."""
-    import base64
-
-    text = json.dumps(value, sort_keys=True, default=_jsonable)
-    if "\\" in text:
-        return "base64:" + base64.b64encode(text.encode()).decode()
-    return text
-
-
-def parse_metadata_json(text: str):
-    """Inverse of :func:`metadata_json` (raises ValueError on bad base64 or JSON)."""
-    import base64
-
-    if text.startswith("base64:"):
-        text = base64.b64decode(text[len("base64:"):]).decode()
-    return json.loads(text)
-
-
-def read_bag_metadata(path: str | Path) -> tuple[dict | None, dict | None]:
-    """(configuration, final status) from a closed bag's ``metadata.yaml``; (None, None) while it is open,
-    cut off or unreadable: only a closed bag has its metadata, so this is how a study tells complete bags."""
-    import yaml
-
-    try:
-        info = yaml.safe_load((Path(path) / "metadata.yaml").read_text()) or {}
-        custom = info.get("rosbag2_bagfile_information", info).get("custom_data") or {}
-    except (OSError, yaml.YAMLError, AttributeError):
-        return None, None
-    out = []
-    for key in ("panda_bench", "panda_bench_status"):
-        try:
-            value = parse_metadata_json(str(custom[key])) if key in custom else None
-        except ValueError:
-            value = None
-        out.append(value if isinstance(value, dict) else None)
-    return out[0], out[1]
-
-
-def _jsonable(value):
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-def ros_to_cdr(msg, msgtype: str) -> bytes:
-    """CDR of an rclpy message, with zero padding, via rosbags' serializer.
-
-    rclpy's own serializer leaves padding bytes uninitialised (and may append slack), so its
-    output is not reproducible; copying the message field by field into rosbags' type gives the
-    canonical bytes a DDS writer puts on the wire.
-    """
-    return bytes(TYPESTORE.serialize_cdr(_to_rosbags(msg, msgtype), msgtype))
-
-
-def _to_rosbags(msg, msgtype: str):
-    import numpy as np
-
-    cls = TYPESTORE.types[msgtype]
-    fields = TYPESTORE.fielddefs[msgtype][1]
-    values = {}
-    for name, (kind, detail) in fields:
-        value = getattr(msg, name)
-        values[name] = _convert(value, kind, detail, np)
-    return cls(**values)
-
-
-def _convert(value, kind, detail, np):
-    from rosbags.interfaces import Nodetype
-
-    if kind == Nodetype.NAME:  # nested message
-        return _to_rosbags(value, detail)
-    if kind == Nodetype.BASE:
-        return value
-    sub_kind, sub_detail = detail[0]
-    if sub_kind == Nodetype.BASE and sub_detail[0] not in ("string", "wstring"):
-        return np.asarray(value, dtype=_NUMPY_TYPES[sub_detail[0]])
-    return [_convert(v, sub_kind, sub_detail, np) for v in value]
-
-
-_NUMPY_TYPES = {"float64": "float64", "float32": "float32", "int8": "int8", "uint8": "uint8", "int16": "int16",
-                "uint16": "uint16", "int32": "int32", "uint32": "uint32", "int64": "int64", "uint64": "uint64",
-                "bool": "bool", "byte": "uint8", "char": "uint8", "octet": "uint8"}

@@ -19,46 +19,27 @@ statistics go to PATH (test/perf/profile_composed.py reads them).
 """
 from __future__ import annotations
 
+import cProfile
 import os
 import sys
 import time
 
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from panda_bench_controllers.node import ControllerNode
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.node import SimNode
+from panda_bench_sim.ros_io import Stop, make_executor, spin_until_stopped, with_sim_time_default
+
+from .recorder import RecorderNode
+from .task_node import TaskNode
+
 NODES = ("recorder_node", "sim_node", "controller_node", "task_node")
 
 
-def parameter_file(parameters: dict[str, dict]) -> str:
-    """YAML text of a ROS 2 parameter file: ``{node: {ros__parameters: {...}}}``."""
-    import yaml
-
-    return yaml.safe_dump({node: {"ros__parameters": params} for node, params in parameters.items()},
-                          default_flow_style=None, sort_keys=True)
-
-
-def parameters_from_command(command: list[str]) -> dict:
-    """``-p name:=value`` pairs of a node's command line as typed values (ROS parses them as YAML)."""
-    import yaml
-
-    out = {}
-    for flag, arg in zip(command, command[1:]):
-        if flag == "-p":
-            name, _, value = arg.partition(":=")
-            out[name] = yaml.safe_load(value)
-    return out
-
-
 def main(args=None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    from panda_bench_controllers.node import ControllerNode
-    from panda_bench_sim.config import ConfigError
-    from panda_bench_sim.node import SimNode
-    from panda_bench_sim.ros_io import Stop, make_executor, spin_until_stopped
-
-    from .recorder import RecorderNode
-    from .task_node import TaskNode
-
-    rclpy.init(args=args, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    rclpy.init(args=with_sim_time_default(args), signal_handler_options=rclpy.SignalHandlerOptions.NO)
     Stop.install()
     nodes = []
     recorder = sim = profiler = None
@@ -75,8 +56,6 @@ def main(args=None) -> int:
             executor.add_node(node)
         profile_path = os.environ.get("PANDA_BENCH_PROFILE")
         if profile_path:  # an engineer's view of where the time goes (test/perf/profile_composed.py)
-            import cProfile
-
             profiler = cProfile.Profile(time.process_time)
             profiler.enable()
         spin_until_stopped(executor, lambda: False if recorder.done else 0.1)

@@ -23,26 +23,43 @@ from pathlib import Path
 
 import numpy as np
 import pybullet
-from numba import njit
+from numba import typeof
 
 from panda_bench_controllers.gains import build_controller
-from panda_bench_controllers.aic import aic_law
-from panda_bench_controllers.computed_torque import computed_torque_law
-from panda_bench_controllers.effort import effort_law
-from panda_bench_controllers.impedance import impedance_law
-from panda_bench_controllers.mrac import mrac_law
-from panda_bench_controllers.pid_controllers import position_law, velocity_law
-from panda_bench_controllers.trajectory import trajectory_from_msg
-from panda_bench_sim import events as ev
 from panda_bench_sim import scenario as sc
-from panda_bench_sim.config import clock_interval_steps
-from panda_bench_sim.core import PandaPlant, SimulationDiverged, clamp_hard_into, load_preset, read_joint_states
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.cdr import (
+    Float64MultiArrayEncoder,
+    JointStateEncoder,
+    encode_clock_block,
+    encode_string,
+    ros_to_cdr,
+)
+from panda_bench_sim.contract.compiled import generated_module, njit
+from panda_bench_sim.contract.config import clock_interval_steps
+from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg, wrench_msg
+from panda_bench_sim.contract.panda import JOINT_NAMES
+from panda_bench_sim.contract.topics import GROUND_TRUTH, state_topic
+from panda_bench_sim.core import (
+    ROW_APPLIED,
+    ROW_COMMAND,
+    ROW_LIMIT,
+    ROW_LOSSES,
+    ROW_LOSSES_END,
+    ROW_Q,
+    ROW_QD,
+    ROW_QD_DIVERGED,
+    PandaPlant,
+    SimulationDiverged,
+    clamp_hard_into,
+    load_preset,
+    read_joint_states,
+)
 from panda_bench_sim.dynamics import net_torques
-from panda_bench_sim.panda import JOINT_NAMES
 
-from .bag import (Float64MultiArrayEncoder, JointStateEncoder, RunBag, ros_to_cdr, encode_string,
-                  state_topic)
-from .task import load_task, task_events
+from .bag import RunBag
+from .run_model import RunResult
+from .task import WrenchEvent, load_task, task_events
 
 STATE_DECIMATION = 10  # as controller_node's default state_decimation
 BLOCK_TICKS = 1000  # ticks buffered before the 1 kHz topics go to the bag in one block
@@ -54,8 +71,6 @@ class _Blocks:
     the per-message encoders give (test_bag_writer checks both paths byte for byte)."""
 
     def __init__(self, bag: RunBag, state_name: str, state_labels, truth: bool, block: int = BLOCK_TICKS):
-        from panda_bench_sim.cdr import encode_clock_block
-
         self.bag, self.state_name, self.block = bag, state_name, block
         self._encode_clock = encode_clock_block
         self.js = JointStateEncoder(JOINT_NAMES)
@@ -76,7 +91,7 @@ class _Blocks:
         stamps = self.stamps
         if self.truth is not None:
             t = self.truth
-            bag.write_block("ground_truth/joint_states", stamps[:n], self.js.encode_block(stamps[:n], t[0, :n], t[1, :n],
+            bag.write_block(GROUND_TRUTH, stamps[:n], self.js.encode_block(stamps[:n], t[0, :n], t[1, :n],
                                                                                           t[2, :n]))
         r = self.rows
         bag.write_block("joint_states", stamps[:n], self.js.encode_block(stamps[:n], r[:n, 0], r[:n, 1], r[:n, 2]))
@@ -90,77 +105,90 @@ class _Blocks:
         self.n_measured = self.n_effort = self.n_state = 0
 
 
+NO_TORQUES = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+TICK_OK, TICK_DIVERGED, TICK_BAD_COMMAND = 0, 1, 2
+
+
 @njit(cache=True)
-def _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps):
-    """One tick's bookkeeping after the controller: the measurement and the command into the block at
-    row ``i``, the command clamped (as ``PandaPlant.set_effort``) into the applied-effort row, and the
-    torques for PyBullet (as ``PandaPlant.step``). ``(False, zeros)`` when the command is not finite.
-    ``plant_rows``: applied effort, effort limit, then the five rows of the joint losses."""
+def tick_read(states, plant_rows):
+    """The start of a compiled tick: the state as getJointStates returns it, copied into the plant's
+    ``ROW_Q``/``ROW_QD`` rows and checked for divergence (:func:`read_joint_states`). Returns (ok, q, q̇)."""
+    n = plant_rows.shape[1]
+    q = np.empty(n)
+    qd = np.empty(n)
+    ok = read_joint_states(states, q, qd, plant_rows[ROW_QD_DIVERGED])
+    for j in range(n):
+        plant_rows[ROW_Q, j] = q[j]
+        plant_rows[ROW_QD, j] = qd[j]
+    return ok, q, qd
+
+
+@njit(cache=True)
+def tick_finish(i, t_ns, q, qd, tau, plant_rows, rows, stamps):
+    """The end of a compiled tick, after the controller's law: the command into ``ROW_COMMAND``, the
+    measurement and the command into the block at row ``i``, the command clamped (as
+    ``PandaPlant.set_effort``) into the applied-effort row, and the torques for PyBullet (as
+    ``PandaPlant.step``). Returns (TICK_OK, torques), or (TICK_BAD_COMMAND, _) when the command is not
+    finite (row ``i`` recorded, as the general loop does)."""
     stamps[i] = t_ns
-    applied = plant_rows[0]
+    applied = plant_rows[ROW_APPLIED]
     for j in range(q.shape[0]):
+        plant_rows[ROW_COMMAND, j] = tau[j]
         rows[i, 0, j] = q[j]
         rows[i, 1, j] = qd[j]
         rows[i, 2, j] = applied[j]
         rows[i, 3, j] = tau[j]
-    if not clamp_hard_into(tau, plant_rows[1], applied):
-        return False, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return True, net_torques(plant_rows[2:7], applied, qd)
+    if not clamp_hard_into(tau, plant_rows[ROW_LIMIT], applied):
+        return TICK_BAD_COMMAND, NO_TORQUES
+    return TICK_OK, net_torques(plant_rows[ROW_LOSSES:ROW_LOSSES_END], applied, qd)
 
 
-# The compiled laws the engine's own tick calls (Controller.compiled_law), by number: a compiled call
-# cannot take a function as an argument at a useful cost (a dispatcher argument costs microseconds).
-_LAWS = (position_law, velocity_law, effort_law, aic_law, mrac_law, computed_torque_law, impedance_law)
+# A whole tick between PyBullet's state read and its torque write, in one compiled call, for one law:
+# a compiled call cannot take the law as an argument at a useful cost (a dispatcher argument costs
+# microseconds), so each compiled law gets this module, generated once, with the law as a global.
+_TICK_SOURCE = '''"""Generated by panda_bench_tasks.engine: the compiled tick of {module}.{name}."""
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_tasks.engine import NO_TORQUES, TICK_DIVERGED, tick_finish, tick_read
+from {module} import {name} as law
 
 
 @njit(cache=True)
-def _compiled_tick(law_id, i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps):
-    """A whole tick between PyBullet's state read and its torque write, in one compiled call: the read
-    (``states`` as getJointStates returns it) checked for divergence (:func:`read_joint_states`; into
-    ``plant_rows`` rows 7, 8), the controller's law, then :func:`_record_and_command`. Returns (0, torques),
-    (1, _) when the state diverged (nothing recorded), (2, _) when the command is not finite (row ``i``
-    recorded, as the general loop does)."""
-    n = plant_rows.shape[1]
-    q = np.empty(n)
-    qd = np.empty(n)
-    ok = read_joint_states(states, q, qd, plant_rows[9])
-    for j in range(n):
-        plant_rows[7, j] = q[j]
-        plant_rows[8, j] = qd[j]
+def compiled_tick(i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps):
+    ok, q, qd = tick_read(states, plant_rows)
     if not ok:
-        return 1, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    t = t_ns * 1e-9
-    if law_id == 0:
-        tau = position_law(t, q, qd, coef, ktimes, work)
-    elif law_id == 1:
-        tau = velocity_law(t, q, qd, coef, ktimes, work)
-    elif law_id == 2:
-        tau = effort_law(t, q, qd, coef, ktimes, work)
-    elif law_id == 3:
-        tau = aic_law(t, q, qd, coef, ktimes, work)
-    elif law_id == 4:
-        tau = mrac_law(t, q, qd, coef, ktimes, work)
-    elif law_id == 5:
-        tau = computed_torque_law(t, q, qd, coef, ktimes, work)
-    else:
-        tau = impedance_law(t, q, qd, coef, ktimes, work)
-    for j in range(n):
-        plant_rows[10, j] = tau[j]
-    ok, torques = _record_and_command(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
-    return (0 if ok else 2), torques
+        return TICK_DIVERGED, NO_TORQUES
+    tau = law(t_ns * 1e-9, q, qd, coef, ktimes, work)
+    return tick_finish(i, t_ns, q, qd, tau, plant_rows, rows, stamps)
+'''
+_TICKS: dict = {}
 
 
-def _tick_entry(*args):
-    """:func:`_compiled_tick`'s compiled entry point for arguments of these types: called directly it skips
-    the dispatcher's type resolution, which costs more than the tick's arithmetic (about 2 µs for the
-    nested tuple getJointStates returns). The types are the dispatcher's own ``typeof`` of ``args``, so the
-    entry point is the one a normal call would choose; it is compiled (or loaded) by a first normal call."""
-    from numba import typeof
+def compiled_tick_for(law):
+    """The compiled tick of ``law`` (a compiled law, ``Controller.compiled_law``), or None when the law is not
+    a module-level numba function (then the general loop runs it)."""
+    tick = _TICKS.get(law)
+    if tick is not None or law in _TICKS:
+        return tick
+    func = getattr(law, "py_func", None)
+    module, name = getattr(func, "__module__", None), getattr(func, "__qualname__", "")
+    if func is None or not module or "." in name or getattr(sys.modules.get(module), name, None) is not law:
+        _TICKS[law] = None
+        return None
+    key = f"tick_{module.replace('.', '_')}__{name}"
+    tick = generated_module(key, _TICK_SOURCE.format(module=module, name=name)).compiled_tick
+    _TICKS[law] = tick
+    return tick
 
+
+def tick_entry(tick, *args):
+    """``tick``'s compiled entry point for arguments of these types: called directly it skips the
+    dispatcher's type resolution, which costs more than the tick's arithmetic (about 2 µs for the nested
+    tuple getJointStates returns). The types are the dispatcher's own ``typeof`` of ``args``, so the entry
+    point is the one a normal call would choose; it is compiled (or loaded) here if it is not yet."""
     signature = tuple(typeof(a) for a in args)
-    if signature not in _compiled_tick.overloads:
-        _compiled_tick.compile(signature)
-    return _compiled_tick.overloads[signature].entry_point
+    if signature not in tick.overloads:
+        tick.compile(signature)
+    return tick.overloads[signature].entry_point
 
 
 class _FastTicks:
@@ -168,56 +196,50 @@ class _FastTicks:
     what sim_node, controller_node and the recorder do, with the same kernels (the state read, the
     controller's law, the clamp, the losses), so the bag is the same bit for bit.
 
-    Only for a built-in compiled law (Controller.compiled_law in ``_LAWS``) on the plant the sim node
-    steps the plain way: exact sensors and actuation (no scenario noise, delay or rate limit), the hard
-    effort clamp, no gravity compensation, one physics step per control tick, and with recording on
-    (the studies' case). The general loop does everything else (plugins, scenarios, pushes).
+    Only for a compiled law (``Controller.compiled_law``) on a plant that steps plainly
+    (``PandaPlant.steps_plainly``: exact sensors and actuation, the hard effort clamp, no gravity
+    compensation), one physics step per control tick, with recording on (the studies' case). The general
+    loop does everything else (plugins, scenarios, pushes).
     """
 
-    def __init__(self, plant: PandaPlant, core, blocks: _Blocks):
-        self.plant, self.core, self.blocks = plant, core, blocks
-        # applied effort, effort limit, the 5 loss rows, q, q̇, divergence bound, the last command
-        self.plant_rows = np.zeros((11, len(JOINT_NAMES)))
-        self.plant_rows[1] = plant.tau_limit
-        self.plant_rows[2:7] = plant._losses
-        self.plant_rows[9] = plant._qd_diverged
+    def __init__(self, plant: PandaPlant, core, blocks: _Blocks, tick):
+        self.plant, self.core, self.blocks, self.tick = plant, core, blocks, tick
+        self.plant_rows = plant.fast_tick_rows()
 
     @classmethod
     def for_run(cls, plant: PandaPlant, core, blocks, substeps: int, truth: bool):
-        plain = (plant._sensors is None and plant._actuation is None and plant.preset.effort_limit == "hard"
-                 and not plant.gravity_compensation and substeps == 1 and not truth)
         compiled = core.compiled_law()
-        if plain and blocks is not None and compiled is not None and compiled[0] in _LAWS:
-            return cls(plant, core, blocks)
-        return None
+        if blocks is None or compiled is None or substeps != 1 or truth or not plant.steps_plainly():
+            return None
+        tick = compiled_tick_for(compiled[0])
+        return None if tick is None else cls(plant, core, blocks, tick)
 
     def run(self, start: int, stop: int, period_ns: int) -> None:
         """Ticks ``start`` .. ``stop`` − 1, one compiled call a tick around PyBullet's three; the plant holds
         the state after the last one. On a failure, ``steps_done`` and ``next_tick`` say how far it got, as
         the general loop counts (the failing tick is ``next_tick``)."""
         plant, core, blocks = self.plant, self.core, self.blocks
-        law, (coef, ktimes, work) = core.compiled_law()
-        law_id = _LAWS.index(law)
-        c, body, joints = plant._client, plant._body, plant._joints
-        get_states, set_torques, step = pybullet.getJointStates, pybullet.setJointMotorControlArray, pybullet.stepSimulation
+        _, (coef, ktimes, work) = core.compiled_law()
+        c, body, joints = plant.bullet_ids
+        get_states, set_torques = pybullet.getJointStates, pybullet.setJointMotorControlArray
+        step = pybullet.stepSimulation
         torque_control = pybullet.TORQUE_CONTROL
-        plant_rows, rows, stamps = self.plant_rows, blocks.rows, blocks.stamps
-        plant_rows[0] = plant._applied
+        plant_rows, rows, stamps = plant.fast_tick_rows(self.plant_rows), blocks.rows, blocks.stamps
         state_rows, state_stamps, state_values = blocks.state_rows, blocks.state_stamps, core.state_values
         # The first tick reads the plant's state in getJointStates' shape (the other fields unused).
-        states = tuple((q, v, (0.0,) * 6, 0.0) for q, v in zip(plant._q.tolist(), plant._qd.tolist()))
-        tick_kernel = _tick_entry(law_id, 0, 0, states, coef, ktimes, work, plant_rows, rows, stamps)
+        states = tuple((q, v, (0.0,) * 6, 0.0) for q, v in zip(plant_rows[ROW_Q].tolist(), plant_rows[ROW_QD].tolist()))
+        tick_kernel = tick_entry(self.tick, 0, 0, states, coef, ktimes, work, plant_rows, rows, stamps)
         i, n_state, steps = blocks.n_measured, blocks.n_state, plant.steps
         self.steps_done, self.next_tick = steps, start  # what has been done, should this raise
         ran = False
         try:
             for tick in range(start, stop):
                 t_ns = tick * period_ns
-                status, torques = tick_kernel(law_id, i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps)
-                if status == 1:  # the previous tick's step diverged: as the general loop, that tick failed
+                status, torques = tick_kernel(i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps)
+                if status == TICK_DIVERGED:  # the previous tick's step diverged: as the general loop, that tick failed
                     self.steps_done, self.next_tick = steps - 1, tick - 1
-                    plant._q, plant._qd, plant.steps = plant_rows[7].copy(), plant_rows[8].copy(), steps
-                    plant._diverged()
+                    plant.adopt_fast_tick(plant_rows, steps, ran)
+                    plant.raise_diverged()
                 ran = True
                 i += 1
                 if tick % STATE_DECIMATION == 0:  # <controller>/state, decimated as controller_node does
@@ -226,37 +248,30 @@ class _FastTicks:
                     row[0] = t_ns * 1e-9
                     row[1:] = state_values()
                     n_state += 1
-                if status == 2:
+                if status == TICK_BAD_COMMAND:
                     self.steps_done, self.next_tick = steps, tick
-                    tau = plant_rows[10]
+                    tau = plant_rows[ROW_COMMAND]
                     bad = [JOINT_NAMES[j] for j in np.flatnonzero(~np.isfinite(tau))]
-                    raise _Failed(f"rejected effort_command at t = {t_ns * 1e-9:.3f} s: NaN or infinite effort on {bad}")
+                    raise _Failed(f"rejected effort_command at t = {t_ns * 1e-9:.3f} s: NaN or infinite effort "
+                                  f"on {bad}")
                 set_torques(body, joints, torque_control, forces=torques, physicsClientId=c)
                 step(physicsClientId=c)
                 steps += 1
                 states = get_states(body, joints, physicsClientId=c)
-            q, qd = np.empty(7), np.empty(7)
-            ok = read_joint_states(states, q, qd, plant._qd_diverged)
-            plant_rows[7], plant_rows[8] = q, qd
+            ok, _, _ = tick_read(states, plant_rows)
             if not ok:
                 self.steps_done, self.next_tick = steps - 1, stop - 1
-                plant._q, plant._qd, plant.steps = q, qd, steps
-                plant._diverged()
+                plant.adopt_fast_tick(plant_rows, steps, ran)
+                plant.raise_diverged()
             self.steps_done, self.next_tick = steps, stop
         finally:
             blocks.n_measured = blocks.n_effort = i
             blocks.n_state = n_state
-            plant._q, plant._qd, plant.steps = plant_rows[7].copy(), plant_rows[8].copy(), steps
-            plant._applied = plant_rows[0].copy()
-            if ran:
-                plant._command = plant_rows[10].copy()
+            plant.adopt_fast_tick(plant_rows, steps, ran)
 
 
 def run_inprocess(spec, config: dict):
     """Run ``spec`` (a launcher RunSpec, already validated into ``config``) in one process."""
-    from panda_bench_sim.ros_io import trajectory_to_msg, wrench_msg
-
-    from .launcher import RunResult
 
     t_wall0 = time.monotonic()
     preset = load_preset(spec.plant)
@@ -325,7 +340,7 @@ def run_inprocess(spec, config: dict):
     try:
         tick = 0
         while tick < n_ticks:
-            if fast is not None and core.is_active and plant._wrench_link is None:
+            if fast is not None and core.is_active and plant.steps_plainly():
                 # Compiled ticks up to the next task event, disturbance or full block (the general path
                 # below handles those ticks, as it does every tick of the runs the fast path cannot run).
                 stop = min(n_ticks, -(-next_task_ns // period_ns), -(-next_disturbance_ns // physics_ns))
@@ -439,8 +454,6 @@ def run_inprocess(spec, config: dict):
 
 def sim_pushes(draws) -> list:
     """The scenario's drawn pushes as the sim's disturbance schedule entries (start and end wrenches)."""
-    from .task import WrenchEvent
-
     out = []
     for p in (draws.pushes if draws is not None else ()):
         out.append(WrenchEvent(p.start_ns, p.link, p.force, (0.0, 0.0, 0.0)))

@@ -21,15 +21,21 @@ trial only when a worker is idle, and drops the remaining runs of a pruned one).
 """
 from __future__ import annotations
 
+import multiprocessing
 import os
 import shutil
 import signal
+import socket
 import tempfile
+import threading
 import time
 from dataclasses import replace
+from multiprocessing.connection import wait
 from pathlib import Path
 
-from panda_bench_sim.config import ConfigError
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_tasks.run_model import RunResult
+from panda_bench_tasks.runner import run_one
 
 EXECUTORS = ("local", "ray")
 
@@ -53,17 +59,13 @@ def make_executor(name: str, *, jobs: int | None = None, address: str | None = N
 
 
 def _failed(spec, reason: str):
-    from .launcher import RunResult
-
-    return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "failed", reason,
-                     str(spec.bag_path) if spec.bag_path.exists() else "", engine=spec.engine,
+    return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "failed",
+                     reason, str(spec.bag_path) if spec.bag_path.exists() else "", engine=spec.engine,
                      scenario=spec.scenario, seed=spec.seed)
 
 
 def run_guarded(spec):
     """run_one, with every exception turned into a failed RunResult (the run's bag, if any, stays)."""
-    from .launcher import run_one
-
     try:
         return run_one(spec)
     except ConfigError as exc:
@@ -133,8 +135,6 @@ class LocalExecutor:
         return None
 
     def run(self, specs, on_start, on_done, tick) -> None:
-        import multiprocessing
-        from multiprocessing.connection import wait
 
         ctx = multiprocessing.get_context("spawn")
         pending = _Pending(specs)
@@ -154,8 +154,6 @@ class LocalExecutor:
 
         def on_term(signum, frame):
             raise KeyboardInterrupt
-
-        import threading
 
         main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
@@ -205,8 +203,6 @@ def run_shipped(spec) -> tuple:
     Returns (RunResult, {path relative to the output folder: bytes}, host name). metadata.yaml comes last,
     so a driver interrupted while writing leaves a bag without it, which a resumed study reruns.
     """
-    import socket
-
     tmp = Path(tempfile.mkdtemp(prefix="panda-bench-run-"))
     try:
         local = replace(spec, out=tmp)
@@ -237,7 +233,7 @@ class RayExecutor:
 
     def __init__(self, jobs: int | None, address: str | None):
         try:
-            import ray  # noqa: F401
+            import ray  # noqa: F401  # lazy: Ray is an optional extra, loaded only for --executor ray
         except ImportError:
             raise ConfigError("--executor", "ray", "Ray is not installed; install the extra: pip install "
                                                    "'panda-bench[ray]'") from None
@@ -245,7 +241,7 @@ class RayExecutor:
         self.started = False
 
     def __enter__(self):
-        import ray
+        import ray  # lazy: Ray is an optional extra, loaded only for --executor ray
 
         if not ray.is_initialized():
             if self.address:
@@ -257,12 +253,12 @@ class RayExecutor:
 
     def __exit__(self, *exc) -> None:
         if self.started:
-            import ray
+            import ray  # lazy: Ray is an optional extra, loaded only for --executor ray
 
             ray.shutdown()
 
     def run(self, specs, on_start, on_done, tick) -> None:
-        import ray
+        import ray  # lazy: Ray is an optional extra, loaded only for --executor ray
 
         task = ray.remote(num_cpus=1, max_retries=0)(run_shipped)
         slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # in flight: what the cluster can run at once

@@ -32,12 +32,22 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
-from panda_bench_sim import events as ev
-from panda_bench_sim.config import ConfigError
-from panda_bench_sim.ros_io import (DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, descriptor, run_node,
-                                    use_sim_time_by_default, wall_timer)
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.bag_format import has_ground_truth
+from panda_bench_sim.contract.cdr import string_from_cdr
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+from panda_bench_sim.contract.topics import GROUND_TRUTH, state_topic
+from panda_bench_sim.ros_io import (
+    descriptor,
+    make_executor,
+    run_node,
+    spin_until_stopped,
+    wall_timer,
+)
+from panda_bench_tasks.run_model import RunSpec, prepare
 
-from .bag import GROUND_TRUTH, BagExistsError, OncePerStamp, RunBag, has_ground_truth, state_topic, string_from_cdr
+from .bag import BagExistsError, OncePerStamp, RunBag
 
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
           "effort_command": (JointState, STREAM_QOS), "reference_trajectory": (JointTrajectory, LATCHED_QOS),
@@ -48,7 +58,6 @@ _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS)
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder_node", **kwargs)
-        use_sim_time_by_default(self)
         output = self.declare_parameter("output", "", descriptor(
             "bag directory to create (must not exist)", read_only=True)).value
         controller = self.declare_parameter("controller", "joint_position_controller", descriptor(
@@ -251,8 +260,6 @@ class RecorderNode(Node):
         self.get_logger().info(f"bag closed: {self.bag.path} ({sum(self.bag.counts.values())} messages)")
 
     def spin(self) -> None:
-        from panda_bench_sim.ros_io import make_executor, spin_until_stopped
-
         executor = make_executor()
         executor.add_node(self)
         spin_until_stopped(executor, lambda: False if self.done else 0.1)
@@ -268,8 +275,6 @@ def config_from_node_parameters(nodes: dict[str, dict]) -> dict:
     A node that is not there (a user's own task or controller) leaves its part out; a configuration
     the launcher would refuse is kept as parameters only, with the reason under ``config_error``.
     """
-    from .launcher import RunSpec, prepare
-
     def find(name: str) -> dict:
         return next((p for fqn, p in nodes.items() if fqn.rsplit("/", 1)[-1] == name), {})
 

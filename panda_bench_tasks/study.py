@@ -18,7 +18,14 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from panda_bench_sim.config import ConfigError, as_str, check_keys, data_dir, load_yaml, resolve_named
+from panda_bench_controllers.registry import CONTROLLERS, resolve_controller
+from panda_bench_sim.contract.bag_format import read_bag_metadata
+from panda_bench_sim.contract.config import ConfigError, as_str, check_keys, data_dir, load_yaml, resolve_named
+from panda_bench_sim.core import load_preset
+from panda_bench_tasks.run_model import RunResult, RunSpec, prepare, write_summary
+from panda_bench_tasks.task import load_task
+
+from .executors import make_executor
 
 STUDY_KEYS = {"description", "controllers", "tasks", "scenarios", "seeds", "plant"}
 CONTROLLER_KEYS = {"controller", "gains", "label"}
@@ -86,8 +93,6 @@ def _relative_file(value: str, source: Path) -> Path | None:
 
 def load_study(path: str | Path) -> Study:
     """Read and check a study file given by path or by name (``config/studies/<name>.yaml``)."""
-    from panda_bench_controllers.registry import CONTROLLERS, resolve_controller
-
     if Path(path).suffix in (".yaml", ".yml") and not Path(path).is_file():
         raise ConfigError(path, "", "file not found")
     source = resolve_named("studies", str(path))
@@ -133,15 +138,13 @@ def load_study(path: str | Path) -> Study:
 
     tasks = check_tasks(data.get("tasks"), source)
     scenarios = check_scenarios(data.get("scenarios", [DEFAULT_SCENARIO]), source)
-    seeds = _seeds(data.get("seeds", 1), source)
+    seeds = check_seeds(data.get("seeds", 1), source)
     plant = check_plant(data.get("plant", "gaz2019"), source)
     return Study(source, description, controllers, tasks, scenarios, seeds, plant)
 
 
 def check_tasks(value, source) -> list[str]:
     """``tasks`` of a study (or tuning objective) file: names or paths relative to the file, each loaded."""
-    from panda_bench_tasks.task import load_task
-
     tasks = []
     for i, t in enumerate(_names(value, source, "tasks", "task names or files")):
         t = as_str(t, source, f"tasks[{i}]")
@@ -175,8 +178,6 @@ def check_scenarios(value, source) -> list[str]:
 
 def check_plant(value, source) -> str:
     """``plant``: a preset name or a file relative to the file, loaded."""
-    from panda_bench_sim.core import load_preset
-
     plant = as_str(value, source, "plant")
     plant_file = _relative_file(plant, source)
     plant = str(plant_file) if plant_file else plant
@@ -192,8 +193,6 @@ def check_plant(value, source) -> str:
 def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario=None, seed=None) -> Study:
     """The study narrowed or changed from the command line (``suite --controllers/--tasks``, ``--plant``,
     ``--scenario`` and ``--seed``: every run on that one scenario / with that one seed)."""
-    from panda_bench_controllers.registry import resolve_controller
-
     if controllers:
         entries = []
         for c in controllers:
@@ -213,7 +212,7 @@ def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario
     return study
 
 
-def _seeds(value, source) -> list[int]:
+def check_seeds(value, source) -> list[int]:
     """``seeds``: a count N (seeds 0..N-1) or a list of distinct non-negative integers."""
     if isinstance(value, bool):
         raise ConfigError(source, "seeds", f"expected a count or a list of integers, got {value!r}")
@@ -247,8 +246,6 @@ def run_name(study: Study, c: StudyController, task: str, scenario: str, seed: i
 def study_specs(study: Study, out: Path, **options):
     """One RunSpec per combination, in a fixed order (task, scenario, seed, controller), so a study's
     summary lists its runs the same way whatever executor ran them."""
-    from .launcher import RunSpec
-
     specs = []
     for task in study.tasks:
         for scenario in study.scenarios:
@@ -273,8 +270,6 @@ def bag_state(spec, config: dict) -> str:
 
     A bag made with another configuration is a ConfigError: a study never mixes runs of two configurations.
     """
-    from .bag import read_bag_metadata
-
     if not spec.bag_path.exists():
         return "new"
     recorded, status = read_bag_metadata(spec.bag_path)
@@ -349,8 +344,6 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
     Every run is validated before the first one starts (ConfigError), incomplete bags of an earlier attempt
     are removed and rerun, summary.json/summary.md are rewritten after every finished run.
     """
-    from .executors import make_executor
-    from .launcher import RunResult, prepare, write_summary
 
     out = Path(out)
     specs = study_specs(study, out, quiet=True, **options)
@@ -401,8 +394,6 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
 
 
 def _previous_results(out: Path) -> dict:
-    from .launcher import RunResult
-
     try:
         data = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
@@ -422,8 +413,6 @@ def _previous_results(out: Path) -> dict:
 
 def _result_from_bag(spec):
     """A RunResult for a complete bag that summary.json does not list (a summary lost with the interruption)."""
-    from .bag import read_bag_metadata
-    from .launcher import RunResult
 
     config, status = read_bag_metadata(spec.bag_path)
     ticks = (status or {}).get("ticks", 0)

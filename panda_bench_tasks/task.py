@@ -32,11 +32,19 @@ from typing import NamedTuple
 
 import numpy as np
 
-from panda_bench_controllers.trajectory import Trajectory
-from panda_bench_sim.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml, resolve_named
-from panda_bench_sim.events import DISTURBANCE_END, DISTURBANCE_START, SEGMENT_START, TASK_FINISHED
+from panda_bench_sim.contract.config import (
+    ConfigError,
+    as_float,
+    as_str,
+    check_keys,
+    data_dir,
+    load_yaml,
+    resolve_named,
+)
+from panda_bench_sim.contract.events import DISTURBANCE_END, DISTURBANCE_START, SEGMENT_START, TASK_FINISHED
+from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN, QD_MAX
+from panda_bench_sim.contract.trajectory import Trajectory
 from panda_bench_sim.kinematics import Kinematics
-from panda_bench_sim.panda import JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN, QD_MAX
 
 __all__ = ["Task", "Segment", "Push", "WrenchEvent", "TaskEvent", "load_task", "check_task", "task_summary",
            "task_events", "pushable_links", "PROFILES", "STEP_RAMP_NS"]
@@ -44,7 +52,7 @@ __all__ = ["Task", "Segment", "Push", "WrenchEvent", "TaskEvent", "load_task", "
 NS_PER_S = 1_000_000_000
 PROFILES = ("quintic", "step")
 DIRECTIONS = ("opposite_motion",)
-STEP_RAMP_NS = 1_000_000  # the 1 ms goal-switch ramp of DESIGN.md
+STEP_RAMP_NS = 1_000_000  # the 1 ms goal-switch ramp of docs/design.md, Reference trajectory semantics
 MIN_DISTURBANCE_NS = 1_000_000  # one default physics step: anything shorter would never be applied
 FD_HALF_NS = 1_000_000  # ±1 ms central difference for the motion direction
 MIN_PUSH_SPEED = 0.01  # m/s: below this the "direction of motion" is not defined well enough
@@ -248,7 +256,7 @@ def _poses(data: dict, src: str) -> dict:
         if bad.size:
             i = int(bad[0])
             raise ConfigError(src, f"{key}[{i}]", f"{JOINT_NAMES[i]} = {q[i]:g} rad is outside its limits "
-                              f"[{Q_MIN[i]:g}, {Q_MAX[i]:g}] (REFERENCE.md §2)")
+                              f"[{Q_MIN[i]:g}, {Q_MAX[i]:g}] (docs/reference.md, Panda data)")
         q.flags.writeable = False
         poses[name] = q
     return poses

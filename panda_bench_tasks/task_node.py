@@ -21,11 +21,12 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from panda_bench_sim import events as ev
-from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, NS_PER_S, STREAM_QOS, descriptor, run_node,
-                                    trajectory_to_msg, use_sim_time_by_default, wall_timer, wrench_msg)
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.cdr import ros_to_cdr
+from panda_bench_sim.contract.messages import NS_PER_S, trajectory_to_msg, wrench_msg
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+from panda_bench_sim.ros_io import descriptor, run_node, wall_timer
 
-from .bag import ros_to_cdr
 from .task import check_task, load_task, task_events  # noqa: F401  (check_task: re-exported for the launcher)
 
 __all__ = ["TaskNode", "check_task", "main"]
@@ -34,10 +35,10 @@ __all__ = ["TaskNode", "check_task", "main"]
 class TaskNode(Node):
     def __init__(self, **kwargs):
         super().__init__("task_node", **kwargs)
-        use_sim_time_by_default(self)
         self.declare_parameter("task", "pick_and_place", descriptor(
             "task name (config/tasks/<name>.yaml) or path to a task YAML file", read_only=True))
-        self.required_disturbance_subscribers = self.declare_parameter("required_disturbance_subscribers", 1, descriptor(
+        self.required_disturbance_subscribers = self.declare_parameter(
+            "required_disturbance_subscribers", 1, descriptor(
             "publish the disturbances once disturbance has this many matched readers (sim, recorder)",
             read_only=True)).value
         self.task = load_task(self.get_parameter("task").value)
@@ -46,7 +47,8 @@ class TaskNode(Node):
         self.dist_pub = self.create_publisher(WrenchStamped, "disturbance", LATCHED_ALL_QOS)
         self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         # Serialized with zero padding (bag.ros_to_cdr), the bytes the in-process engine records.
-        self.traj_pub.publish(ros_to_cdr(trajectory_to_msg(self.task.trajectory, 0), "trajectory_msgs/msg/JointTrajectory"))
+        self.traj_pub.publish(ros_to_cdr(trajectory_to_msg(self.task.trajectory, 0),
+                                         "trajectory_msgs/msg/JointTrajectory"))
         self._ready_timer = wall_timer(self, 0.05, self._publish_schedule_when_matched)
         # Pre-serialised, in stamp order: the 1 kHz clock callback only compares one integer.
         self._events = [(e.stamp_ns, ev.make_event("task", e.event, e.stamp_ns, **e.fields))

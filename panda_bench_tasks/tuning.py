@@ -36,19 +36,39 @@ the history and parameter-importance figures (:mod:`panda_bench_analysis.tuning_
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import shutil
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
-from panda_bench_sim.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml, resolve_named
-from panda_bench_sim.panda import N_JOINTS
+from panda_bench_analysis.analysis import SUMMARY_METRICS, analyze_run, load_parameters
+from panda_bench_analysis.bag import load_bag
+from panda_bench_analysis.tuning_report import write_tuning_report
+from panda_bench_controllers.gains import default_gains_file, load_gains
+from panda_bench_controllers.registry import controller_class
+from panda_bench_sim.contract.config import (
+    ConfigError,
+    as_float,
+    as_str,
+    check_keys,
+    data_dir,
+    load_yaml,
+    resolve_named,
+)
+from panda_bench_sim.contract.panda import N_JOINTS, Q_MAX, Q_MIN
+from panda_bench_tasks.run_model import RunSpec
+
+from .executors import EXECUTORS, make_executor
+from .study import DEFAULT_SCENARIO, check_plant, check_scenarios, check_seeds, check_tasks
 
 SAMPLERS = ("tpe", "cmaes", "random")
 SPACE_KEYS = {"description", "controller", "parameters"}
@@ -82,7 +102,7 @@ class Dimension:
     choices: tuple | None = None
 
     def distribution(self):
-        import optuna
+        import optuna  # lazy: Optuna loads only for tuning
 
         if self.choices is not None:
             return optuna.distributions.CategoricalDistribution(list(self.choices))
@@ -183,8 +203,6 @@ def _bound(value, source, key: str, n: int) -> list[float]:
 
 def parse_search_space(controller: str, entries: Any, source: str) -> SearchSpace:
     """Check a ``parameters`` mapping against the controller's declared parameters (names, kinds, ranges)."""
-    from panda_bench_controllers.registry import controller_class
-
     cls = controller_class(controller)
     if not isinstance(entries, dict) or not entries:
         raise ConfigError(source, "parameters", "expected a non-empty mapping of parameter name → range")
@@ -196,7 +214,8 @@ def parse_search_space(controller: str, entries: Any, source: str) -> SearchSpac
             raise ConfigError(source, key, f"'{controller}' declares no parameter '{name}'; declared: "
                                            f"{', '.join(cls.PARAMETERS)}")
         if not isinstance(entry, dict):
-            raise ConfigError(source, key, f"expected a mapping (low, high, log, joints, scale, choices), got {entry!r}")
+            raise ConfigError(source, key, f"expected a mapping (low, high, log, joints, scale, choices), "
+                                           f"got {entry!r}")
         check_keys(entry, DIM_KEYS, source, key + ".")
         if spec.kind == "choice":
             choices = entry.get("choices")
@@ -256,8 +275,6 @@ def _check_in_declared(rng, lo: float, hi: float, source, where: str, name: str)
 
 def check_space_with_start(space: SearchSpace, start: dict) -> None:
     """Scaled dimensions: factor × start value must stay inside the declared range; the start must be usable."""
-    from panda_bench_controllers.registry import controller_class
-
     cls = controller_class(space.controller)
     for dim in space.dimensions:
         if not dim.scale:
@@ -268,7 +285,8 @@ def check_space_with_start(space: SearchSpace, start: dict) -> None:
         hi = max(b * dim.high for b in base)
         if all(b == 0 for b in base):
             raise ConfigError(space.source, f"parameters.{dim.param}.scale",
-                              f"the start values of {_group_name(dim.param, dim.joints)} are all 0: a factor cannot move them; "
+                              f"the start values of {_group_name(dim.param, dim.joints)} are all 0: "
+                              "a factor cannot move them; "
                               "use absolute low/high")
         _check_in_declared(rng, lo, hi, space.source, f"parameters.{dim.param}",
                            dim.param + " (factor × start values)")
@@ -276,8 +294,6 @@ def check_space_with_start(space: SearchSpace, start: dict) -> None:
 
 def load_search_space(controller: str, path: str | None = None) -> SearchSpace:
     """``path``, else ``config/tuning/<controller>.yaml``, else the controller class's ``TUNING`` mapping."""
-    from panda_bench_controllers.registry import controller_class
-
     controller_class(controller)  # unknown names fail here, with the registry's one line
     if path is None:
         shipped = data_dir("config") / "tuning" / f"{controller}.yaml"
@@ -331,9 +347,6 @@ class Objective:
 
 def load_objective(path: str) -> Objective:
     """An objective file by path or name (``config/tuning/<name>.yaml``), every name checked."""
-    from panda_bench_analysis.analysis import SUMMARY_METRICS
-
-    from .study import DEFAULT_SCENARIO, _seeds, check_plant, check_scenarios, check_tasks
 
     if Path(path).suffix in (".yaml", ".yml") and not Path(path).is_file():
         raise ConfigError(path, "", "file not found")
@@ -345,8 +358,8 @@ def load_objective(path: str) -> Objective:
             raise ConfigError(source, k, "missing")
     tasks = check_tasks(data["tasks"], source)
     scenarios = check_scenarios(data.get("scenarios", [DEFAULT_SCENARIO]), source)
-    training = _seeds(data["training_seeds"], source)
-    held_out = _seeds(data["held_out_seeds"], source)
+    training = check_seeds(data["training_seeds"], source)
+    held_out = check_seeds(data["held_out_seeds"], source)
     if isinstance(data["held_out_seeds"], int):  # a count: the seeds after the training ones
         held_out = [max(training) + 1 + s for s in held_out]
     overlap = sorted(set(training) & set(held_out))
@@ -381,9 +394,6 @@ def load_objective(path: str) -> Objective:
 # ---------------------------------------------------------------------------------- cost of one run
 def run_cost(objective: Objective, result, params=None) -> tuple[float, dict]:
     """The cost of one finished run (from its bag) and how it was made up."""
-    from panda_bench_analysis.analysis import analyze_run, load_parameters
-    from panda_bench_analysis.bag import load_bag
-    from panda_bench_sim.panda import Q_MAX, Q_MIN
 
     info: dict = {"run": result.run, "status": result.status}
     if result.status != "completed" or not result.bag:
@@ -418,8 +428,6 @@ def run_cost(objective: Objective, result, params=None) -> tuple[float, dict]:
 # ---------------------------------------------------------------------------------- gain files
 def write_gain_file(path: Path, controller: str, params: dict, header: list[str]) -> None:
     """A ROS 2 parameter file (``controller_node: ros__parameters:``) with ``header`` as comment lines."""
-    import yaml
-
     body = {"controller_node": {"ros__parameters": {"controller": controller, **params}}}
     text = "".join(f"# {line}\n" for line in header)
     text += yaml.safe_dump(body, sort_keys=False, default_flow_style=None, width=200)
@@ -470,10 +478,6 @@ def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, s
                    start: str | None = None, pruning: bool = True, keep_bags: bool = False,
                    quiet: bool = False) -> TuneSettings:
     """Every input checked (ConfigError) before any trial or run."""
-    from panda_bench_controllers.gains import default_gains_file, load_gains
-    from panda_bench_controllers.registry import controller_class
-
-    from .executors import EXECUTORS
 
     controller_class(controller)  # unknown names fail here, with the registry's one line
     if sampler not in SAMPLERS:
@@ -496,13 +500,13 @@ def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, s
     url = storage or f"sqlite:///{(out / 'tune.db').resolve()}"
     _check_storage_url(url)
     name = study_name or f"{controller}-{Path(obj.source).stem}"
-    return TuneSettings(controller, obj, sp, start_file, typed, raw_start, trials, out, url, name, sampler, seed, jobs, executor,
-                        address, pruning, keep_bags, quiet)
+    return TuneSettings(controller, obj, sp, start_file, typed, raw_start, trials, out, url, name, sampler, seed, jobs,
+                        executor, address, pruning, keep_bags, quiet)
 
 
 def _check_storage_url(url: str) -> None:
     try:
-        from sqlalchemy.engine import make_url
+        from sqlalchemy.engine import make_url  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
 
         u = make_url(url)
     except Exception:
@@ -517,9 +521,8 @@ def _check_storage_url(url: str) -> None:
 def _quiet_optuna() -> None:
     """The ask-and-tell loop records heartbeats itself (see run_trials' tick), which Optuna cannot know; its
     experimental-feature notices say nothing about this run either."""
-    import warnings
 
-    import optuna
+    import optuna  # lazy: Optuna loads only for tuning
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
@@ -527,7 +530,7 @@ def _quiet_optuna() -> None:
 
 
 def _storage(url: str):
-    import optuna
+    import optuna  # lazy: Optuna loads only for tuning
 
     kwargs = {"connect_args": {"timeout": 120}} if url.startswith("sqlite") else {"pool_pre_ping": True}
     return optuna.storages.RDBStorage(
@@ -539,7 +542,7 @@ class _sqlite_lock:
     """An exclusive lock on ``<database>.lock`` beside a SQLite database (nothing for other URLs)."""
 
     def __init__(self, url: str):
-        from sqlalchemy.engine import make_url
+        from sqlalchemy.engine import make_url  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
 
         u = make_url(url)
         self.path = (Path(u.database + ".lock") if u.get_backend_name() == "sqlite" and u.database
@@ -548,8 +551,6 @@ class _sqlite_lock:
 
     def __enter__(self):
         if self.path is not None:
-            import fcntl
-
             self.f = open(self.path, "a")
             fcntl.flock(self.f, fcntl.LOCK_EX)
         return self
@@ -560,7 +561,7 @@ class _sqlite_lock:
 
 
 def _sampler(name: str, seed: int):
-    import optuna
+    import optuna  # lazy: Optuna loads only for tuning
 
     if name == "random":
         return optuna.samplers.RandomSampler(seed=seed)
@@ -570,19 +571,21 @@ def _sampler(name: str, seed: int):
 
 
 def open_study(s: TuneSettings):
-    """Create or load the Optuna study; a new study records what it is for and gets the start as first trial."""
-    import optuna
+    """(study, its storage): the Optuna study created or loaded; a new study records what it is for and gets
+    the start as first trial."""
+    import optuna  # lazy: Optuna loads only for tuning
 
     _quiet_optuna()
     pruner = optuna.pruners.MedianPruner(n_startup_trials=PRUNER_STARTUP, n_warmup_steps=0) if s.pruning \
         else optuna.pruners.NopPruner()
     study = None
+    storage = _storage(s.storage)
     for attempt in range(5):
         try:
             # Several processes opening a fresh database race to create Optuna's tables: on one machine
             # (SQLite) a file lock orders them; elsewhere the loser retries once the winner is done.
             with _sqlite_lock(s.storage):
-                study = optuna.create_study(storage=_storage(s.storage), study_name=s.study_name,
+                study = optuna.create_study(storage=storage, study_name=s.study_name,
                                             direction="minimize", sampler=_sampler(s.sampler, s.seed),
                                             pruner=pruner, load_if_exists=True)
             break
@@ -610,24 +613,22 @@ def open_study(s: TuneSettings):
         if values is not None:
             study.enqueue_trial(values, user_attrs={"start": True})
     optuna.storages.fail_stale_trials(study)
-    return study
+    return study, storage
 
 
 def _finished(study) -> int:
-    from optuna.trial import TrialState
+    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
     return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
 
 
 def _counted(study) -> int:
-    from optuna.trial import TrialState
+    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
     return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)))
 
 
 def _run_specs(s: TuneSettings, gains_file: Path, seeds: list[int], out: Path, prefix: str) -> list:
-    from .launcher import RunSpec
-
     specs = []
     for task in s.objective.tasks:
         for scenario in s.objective.scenarios:
@@ -651,7 +652,7 @@ class _Progress:
         if now - self.last < (1.0 if self.stream.isatty() else 10.0):
             return
         self.last = now
-        from optuna.trial import TrialState
+        from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
         trials = study.get_trials(deepcopy=False)
         done = sum(t.state == TrialState.COMPLETE for t in trials)
@@ -664,15 +665,10 @@ class _Progress:
         self.stream.flush()
 
 
-def run_trials(s: TuneSettings, study) -> dict:
-    """Ask, run and tell trials until the study holds ``s.trials`` finished or running trials."""
-    from optuna.trial import TrialState
-
-    from panda_bench_analysis.analysis import load_parameters
-
-    from .executors import make_executor
-
-    from panda_bench_controllers.registry import controller_class
+def run_trials(s: TuneSettings, study, storage) -> dict:
+    """Ask, run and tell trials until the study holds ``s.trials`` finished or running trials (``storage``:
+    the study's RDBStorage, which records the heartbeats of the trials running here)."""
+    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
     params = load_parameters()
     trials_dir = s.out / "trials"
@@ -781,8 +777,9 @@ def run_trials(s: TuneSettings, study) -> dict:
         now = time.monotonic()
         if now - heartbeat["t"] >= HEARTBEAT_S / 2:
             heartbeat["t"] = now
-            for tr in live.values():
-                study._storage.record_heartbeat(tr.trial._trial_id)
+            study_id = storage.get_study_id_from_name(study.study_name)
+            for number in live:
+                storage.record_heartbeat(storage.get_trial_id_from_study_id_trial_number(study_id, number))
         progress.line(study, len(live))
 
     try:
@@ -805,9 +802,6 @@ def run_trials(s: TuneSettings, study) -> dict:
 
 def validate(s: TuneSettings, study, best_gains_file: Path) -> dict:
     """Start and best gains on the training and the held-out seeds, every run again, side by side."""
-    from panda_bench_analysis.analysis import load_parameters
-
-    from .executors import make_executor
 
     params = load_parameters()
     vdir = s.out / "validation" / s.study_name
@@ -840,17 +834,17 @@ def validate(s: TuneSettings, study, best_gains_file: Path) -> dict:
 
 def tune(s: TuneSettings) -> dict:
     """The whole command: trials up to the budget, the best gains written and validated, the report."""
-    from optuna.trial import TrialState
+    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
     s.out.mkdir(parents=True, exist_ok=True)
-    from sqlalchemy.engine import make_url
+    from sqlalchemy.engine import make_url  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
 
     db = make_url(s.storage)
     if db.get_backend_name() == "sqlite" and db.database and db.database != ":memory:":
         Path(db.database).parent.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    study = open_study(s)
-    stats = run_trials(s, study)
+    study, storage = open_study(s)
+    stats = run_trials(s, study, storage)
     wall_here = time.monotonic() - t0
     trials = study.get_trials(deepcopy=False)
     complete = [t for t in trials if t.state == TrialState.COMPLETE and t.value is not None]
@@ -901,7 +895,6 @@ def tune(s: TuneSettings) -> dict:
              "start": bool(t.user_attrs.get("start"))} for t in trials],
     }
     (s.out / f"{s.controller}.tuning.json").write_text(json.dumps(result, indent=1, default=str))
-    from panda_bench_analysis.tuning_report import write_tuning_report
 
     result["report"] = str(write_tuning_report(s.out))
     return result
@@ -910,13 +903,12 @@ def tune(s: TuneSettings) -> dict:
 def _importances(study) -> dict:
     """PED-ANOVA importances (Optuna's, numpy only; fANOVA would need scikit-learn) once enough trials
     completed; {} before."""
-    import optuna
-    from optuna.trial import TrialState
+    import optuna  # lazy: Optuna loads only for tuning
+    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if len(complete) < 4 or len({tuple(sorted(t.params.items(), key=str)) for t in complete}) < 2:
         return {}
-    import warnings
 
     try:
         with warnings.catch_warnings():
@@ -930,7 +922,7 @@ def _importances(study) -> dict:
 def _redacted(url: str) -> str:
     """The storage URL without a password."""
     try:
-        from sqlalchemy.engine import make_url
+        from sqlalchemy.engine import make_url  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
 
         return make_url(url).render_as_string(hide_password=True)
     except Exception:

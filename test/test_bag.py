@@ -16,10 +16,10 @@ from rosbags.typesys import Stores, get_typestore
 from panda_bench_analysis.analysis import load_parameters
 from panda_bench_analysis.bag import BagError, find_bags, load_bag, load_results
 from panda_bench_analysis.metrics import MetricParameters
-from panda_bench_controllers.trajectory import quintic_schedule
-from panda_bench_sim import events as ev
-from panda_bench_sim.config import ConfigError
-from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE
+from panda_bench_sim.contract.trajectory import quintic_schedule
 
 NS = 1_000_000_000
 MS = 1_000_000
@@ -219,7 +219,7 @@ def test_round_trip_arrays_config_events(tmp_path):
 def test_config_with_a_long_task_text_survives_the_metadata_yaml(tmp_path):
     """rosbags writes metadata.yaml with ruamel.yaml, which folds long double-quoted lines right after an
     escaped backslash (the JSON's \\n): the loader must still return the exact configuration."""
-    from panda_bench_sim.config import data_dir
+    from panda_bench_sim.contract.config import data_dir
 
     text = (data_dir("config") / "tasks" / "robustness.yaml").read_text() + 'a "quoted" back\\slash → ✓\n'
     cfg = config_for(task={"name": "robustness", "source": "config/tasks/robustness.yaml", "text": text,

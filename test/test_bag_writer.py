@@ -8,9 +8,16 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from panda_bench_sim.panda import JOINT_NAMES
-from panda_bench_tasks.bag import (BagExistsError, Float64MultiArrayEncoder, JointStateEncoder, OncePerStamp, RunBag,
-                                   encode_clock, encode_string, ros_to_cdr, string_from_cdr)
+from panda_bench_sim.contract.cdr import (
+    Float64MultiArrayEncoder,
+    JointStateEncoder,
+    encode_clock,
+    encode_string,
+    ros_to_cdr,
+    string_from_cdr,
+)
+from panda_bench_sim.contract.panda import JOINT_NAMES
+from panda_bench_tasks.bag import BagExistsError, OncePerStamp, RunBag
 
 
 def _messages(n):
@@ -49,7 +56,7 @@ def test_fast_path_writes_the_same_file_as_rosbags(tmp_path):
 
 def test_block_writes_are_the_records_of_single_writes(tmp_path):
     """write_block (the in-process engine's bulk path) writes the very records write() would, chunked alike."""
-    from panda_bench_sim.cdr import encode_clock_block
+    from panda_bench_sim.contract.cdr import encode_clock_block
 
     n = 5000  # several chunks; blocks of 700 rows cross the chunk limit mid-block
     rng = np.random.default_rng(2)
@@ -71,7 +78,8 @@ def test_block_writes_are_the_records_of_single_writes(tmp_path):
             one.write("clock", encode_clock(stamps[k]), int(stamps[k]))
         for k in range(lo, hi):
             one.write("aic/state", state.encode(rows[k]), int(stamps[k]))
-        block.write_block("joint_states", stamps[lo:hi], js.encode_block(stamps[lo:hi], q[lo:hi], qd[lo:hi], tau[lo:hi]))
+        block.write_block("joint_states", stamps[lo:hi],
+                          js.encode_block(stamps[lo:hi], q[lo:hi], qd[lo:hi], tau[lo:hi]))
         block.write_block("effort_command", stamps[lo:hi], cmd.encode_block(stamps[lo:hi], tau[lo:hi]))
         block.write_block("clock", stamps[lo:hi], encode_clock_block(stamps[lo:hi]))
         block.write_block("aic/state", stamps[lo:hi], state.encode_block(rows[lo:hi]))
@@ -91,7 +99,8 @@ def test_log_time_comes_from_the_message(tmp_path):
     assert bag.write("events", encode_string('{"stamp_ns": 77, "event": "e"}')) == 77
     state = Float64MultiArrayEncoder(("stamp", "x")).encode(np.array([2.5, 1.0]))
     assert bag.write("mrac/state", state) == 2_500_000_000
-    assert bag.write("mrac/state", Float64MultiArrayEncoder(("stamp", "x")).encode(np.array([2.75, 1.0]))) == 2_750_000_000
+    assert bag.write("mrac/state",
+                     Float64MultiArrayEncoder(("stamp", "x")).encode(np.array([2.75, 1.0]))) == 2_750_000_000
     # Other layouts (read without deserialising): odd label lengths, a data offset, no data at all.
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -115,7 +124,7 @@ def test_encoders_match_rclpy_messages():
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-    from panda_bench_sim.ros_io import float_array, joint_state_msg
+    from panda_bench_sim.contract.messages import float_array, joint_state_msg
 
     q = np.linspace(-1, 1, 7)
     full = JointStateEncoder(JOINT_NAMES).encode(3_000_000_001, q, 2 * q, 3 * q)
@@ -143,7 +152,7 @@ def test_encoders_match_rclpy_messages():
 def test_bags_say_ros_distro_jazzy_and_keep_a_config_set_after_opening(tmp_path):
     """A hand run's recorder learns the configuration after opening; metadata.yaml and the MCAP's
     own metadata record both name the distro the run used."""
-    from panda_bench_tasks.bag import parse_metadata_json
+    from panda_bench_sim.contract.bag_format import parse_metadata_json
 
     bag = RunBag(tmp_path / "b", "mrac", {})
     bag.set_config({"controller": {"name": "mrac"}, "nodes": {"/sim_node": {"plant": "gaz2019"}}})
@@ -186,8 +195,8 @@ def test_recorder_node_records_each_stamp_once(graph, tmp_path):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, String
 
-    from panda_bench_sim import events as ev
-    from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS
+    from panda_bench_sim.contract import events as ev
+    from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, STREAM_QOS
 
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"scenario": {"ground_truth_topic": True}}))  # a noisy scenario's run

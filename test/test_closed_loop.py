@@ -13,35 +13,37 @@ import numpy as np
 import pytest
 
 from panda_bench_controllers.gains import build_controller, default_gains_file
-from panda_bench_controllers.trajectory import quintic_move, step_schedule
+from panda_bench_sim.contract.panda import P1_LEFT_BIN, P2_PLACE, Q_MAX, Q_MIN
+from panda_bench_sim.contract.trajectory import quintic_move, step_schedule
 from panda_bench_sim.core import PandaPlant, load_preset
-from panda_bench_sim.panda import P1_LEFT_BIN, P2_PLACE, Q_MAX, Q_MIN
 
 H = 0.001
 T0 = 0.5            # move start, s
 MOVE = 2.0          # quintic duration, s
 WINDOW = 4.0        # the issue's criterion: within the band no later than 4 s after the move ends
+MIN_WINDOW = 1.0    # the band is checked on at least this long a window (every sample of it)
 
-# (controller, plant, profile, band rad, from s after the move end, until s after the move end)
+# (controller, plant, profile, band rad, from s after the move end); checked until WINDOW s after the move
+# end, or MIN_WINDOW s after the start of the check where that is later
 CASES = [
     # gaz2019: the issue's criterion (0.01 rad no later than 4 s) with the 0.5 s margin the aic and
     # mrac gain files document. Measured on P1-P2: position 0 / 1.18 s, velocity 0 / 1.80 s,
     # effort (feedforward + PD) 0 / 0.83 s, computed torque 0 / 0.75 s, impedance 0 / 0.81 s,
     # aic 2.29 / 3.16 s, mrac 1.51 / 2.62 s (quintic / step).
-    ("joint_position_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("joint_position_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
-    ("joint_velocity_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("joint_velocity_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
-    ("joint_effort_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("joint_effort_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
-    ("computed_torque_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("computed_torque_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
-    ("joint_impedance_controller", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("joint_impedance_controller", "gaz2019", "step", 0.01, 3.5, WINDOW),
-    ("aic", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("aic", "gaz2019", "step", 0.01, 3.5, WINDOW),
-    ("mrac", "gaz2019", "quintic", 0.01, 3.5, WINDOW),
-    ("mrac", "gaz2019", "step", 0.01, 3.5, WINDOW),
+    ("joint_position_controller", "gaz2019", "quintic", 0.01, 3.5),
+    ("joint_position_controller", "gaz2019", "step", 0.01, 3.5),
+    ("joint_velocity_controller", "gaz2019", "quintic", 0.01, 3.5),
+    ("joint_velocity_controller", "gaz2019", "step", 0.01, 3.5),
+    ("joint_effort_controller", "gaz2019", "quintic", 0.01, 3.5),
+    ("joint_effort_controller", "gaz2019", "step", 0.01, 3.5),
+    ("computed_torque_controller", "gaz2019", "quintic", 0.01, 3.5),
+    ("computed_torque_controller", "gaz2019", "step", 0.01, 3.5),
+    ("joint_impedance_controller", "gaz2019", "quintic", 0.01, 3.5),
+    ("joint_impedance_controller", "gaz2019", "step", 0.01, 3.5),
+    ("aic", "gaz2019", "quintic", 0.01, 3.5),
+    ("aic", "gaz2019", "step", 0.01, 3.5),
+    ("mrac", "gaz2019", "quintic", 0.01, 3.5),
+    ("mrac", "gaz2019", "step", 0.01, 3.5),
     # gazebo_reference, aic and mrac with the reference code's values (aic/mrac.gazebo_reference.yaml
     # document what they achieve). The PID controllers have no gazebo_reference gain file and run
     # their gaz2019 gains: near P2 the antiphase joint-1/joint-3 mode of this preset (link 3's
@@ -50,17 +52,17 @@ CASES = [
     # left at 4 s) / 0.5 rad at 1.78 s; velocity 0.2 rad at 2.90 s / 0.5 rad at 1.75 s (0.36 left);
     # effort, computed torque and impedance: 0.01 rad at the move end (quintic; effort and impedance
     # with the lowered damping of their gazebo_reference gain files).
-    ("joint_position_controller", "gazebo_reference", "quintic", 0.2, 2.0, WINDOW),
-    ("joint_position_controller", "gazebo_reference", "step", 0.5, 2.5, WINDOW),
-    ("joint_velocity_controller", "gazebo_reference", "quintic", 0.2, 3.5, WINDOW),
-    ("joint_velocity_controller", "gazebo_reference", "step", 0.5, 2.5, WINDOW),
-    ("joint_effort_controller", "gazebo_reference", "quintic", 0.01, 0.0, WINDOW),
-    ("computed_torque_controller", "gazebo_reference", "quintic", 0.01, 0.0, WINDOW),
-    ("joint_impedance_controller", "gazebo_reference", "quintic", 0.01, 0.0, WINDOW),
-    ("aic", "gazebo_reference", "quintic", 0.02, 3.5, WINDOW),
-    ("aic", "gazebo_reference", "step", 0.05, 4.0, WINDOW),
-    ("mrac", "gazebo_reference", "quintic", 0.1, 3.0, WINDOW),
-    ("mrac", "gazebo_reference", "step", 0.1, 4.0, WINDOW),
+    ("joint_position_controller", "gazebo_reference", "quintic", 0.2, 2.0),
+    ("joint_position_controller", "gazebo_reference", "step", 0.5, 2.5),
+    ("joint_velocity_controller", "gazebo_reference", "quintic", 0.2, 3.5),
+    ("joint_velocity_controller", "gazebo_reference", "step", 0.5, 2.5),
+    ("joint_effort_controller", "gazebo_reference", "quintic", 0.01, 0.0),
+    ("computed_torque_controller", "gazebo_reference", "quintic", 0.01, 0.0),
+    ("joint_impedance_controller", "gazebo_reference", "quintic", 0.01, 0.0),
+    ("aic", "gazebo_reference", "quintic", 0.02, 3.5),
+    ("aic", "gazebo_reference", "step", 0.05, 4.0),
+    ("mrac", "gazebo_reference", "quintic", 0.1, 3.0),
+    ("mrac", "gazebo_reference", "step", 0.1, 4.0),
 ]
 
 
@@ -102,13 +104,15 @@ def pose_change(controller: str, plant_name: str, profile: str, until: float):
     return t_after, np.abs(qs - P2_PLACE).max(axis=1), left_limits, source
 
 
-@pytest.mark.parametrize("controller, plant, profile, band, t_from, t_to", CASES,
+@pytest.mark.parametrize("controller, plant, profile, band, t_from", CASES,
                          ids=[f"{c}-{p}-{prof}" for c, p, prof, *_ in CASES])
-def test_pose_change_within_documented_band(controller, plant, profile, band, t_from, t_to):
+def test_pose_change_within_documented_band(controller, plant, profile, band, t_from):
+    t_to = max(WINDOW, t_from + MIN_WINDOW)
     t_after, err, left_limits, source = pose_change(controller, plant, profile, t_to)
     assert Path(source).name == default_gains_file(controller, plant).name
     assert np.isfinite(err).all()
     window = err[t_after >= t_from - 1e-9]
+    assert len(window) >= MIN_WINDOW / H, f"the band is checked on {len(window)} samples only"
     outside = np.flatnonzero(err > band)
     last_exit = t_after[outside[-1]] if outside.size else -np.inf
     assert window.max() <= band, (f"{controller} on {plant} ({profile}): {window.max():.4f} rad after "
@@ -118,7 +122,7 @@ def test_pose_change_within_documented_band(controller, plant, profile, band, t_
 
 def test_gazebo_reference_gain_files_are_the_reference_code():
     # aic/mrac on gazebo_reference run the reference code's values, which are the cores' defaults
-    # (test_controller_cores checks those against REFERENCE.md §6-7).
+    # (test_controller_cores checks those against docs/reference.md, AIC and MRAC).
     for controller in ("aic", "mrac"):
         assert default_gains_file(controller, "gazebo_reference").name == f"{controller}.gazebo_reference.yaml"
         ctl, params, _ = build_controller(controller, "gazebo_reference")

@@ -8,8 +8,8 @@ from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from panda_bench_sim.ros_io import STREAM_QOS
-from panda_bench_tasks.container import parameter_file, parameters_from_command
+from panda_bench_sim.contract.config import parameter_file, parameters_from_command
+from panda_bench_sim.contract.qos import STREAM_QOS
 
 
 def test_parameters_from_a_command_line_are_typed_as_ros_parses_them():

@@ -12,9 +12,9 @@ from panda_bench_controllers.impedance import JointImpedanceController
 from panda_bench_controllers.mrac import ModelReferenceAdaptiveController
 from panda_bench_controllers.pid_controllers import JointPositionController, JointVelocityController
 from panda_bench_controllers.registry import CONTROLLERS, make_controller, resolve_controller
-from panda_bench_controllers.trajectory import Trajectory, quintic_move, step_schedule
-from panda_bench_sim.config import ConfigError
-from panda_bench_sim.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, Q_MAX, READY_POSE
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, Q_MAX, READY_POSE
+from panda_bench_sim.contract.trajectory import Trajectory, quintic_move, step_schedule
 
 Q0 = READY_POSE + np.array([0.01, -0.02, 0.03, 0.015, -0.01, 0.02, -0.03])
 QD0 = np.array([0.1, -0.05, 0.02, 0.0, 0.3, -0.2, 0.05])
@@ -47,7 +47,7 @@ AIC_PARAMS = dict(sigma_q=[1.0, 0.8, 1.2, 0.9, 1.1, 1.3, 0.7], sigma_qdot=[1.0, 
 
 
 def aic_by_hand(mu, mu_p, mu_pp, u, q, qd, mu_d, p):
-    """REFERENCE.md §6, one joint at a time with plain floats. Returns new state, F and errors.
+    """docs/reference.md, AIC, one joint at a time with plain floats. Returns new state, F and errors.
 
     With ``p["beta"]`` (attractor rate; absent = 1, the reference code) the state prediction errors
     are μ' + β(μ − μ_d) and μ'' + β μ', and β enters the μ and μ' updates as their derivatives.
@@ -245,7 +245,7 @@ MRAC_DEFAULTS = dict(alpha1=[40, 200, 40, 200, 200, 200, 40], alpha2=[4.0] * 7, 
 
 
 def mrac_by_hand(ticks, quirk, p=MRAC_DEFAULTS):
-    """REFERENCE.md §7 with nested loops over plain floats; returns τ, K0, K1, Q0, f, x of the last tick."""
+    """docs/reference.md, MRAC with nested loops over plain floats; returns τ, K0, K1, Q0, f, x of the last tick."""
     n = 7
     x = [0.0] * n
     S_q = [[0.0] * n for _ in range(n)]
@@ -302,7 +302,7 @@ def test_mrac_ticks_match_hand_computation(k1_sum, n_ticks):
 
 
 def mrac_numpy_tick(state, q, qd, qr, quirk, p):
-    """One tick of REFERENCE.md §7 vectorised with numpy outer products; ``state`` (x and the three sums)
+    """One tick of docs/reference.md, MRAC vectorised with numpy outer products; ``state`` (x and the three sums)
     is updated. Returns τ, K0, K1, Q0, q_e, f and the new x."""
     g = {k: np.asarray(v, dtype=float) for k, v in p.items()}
     col = {k: g[k][:, None] for k in ("e01", "e02", "e11", "e12", "f01", "f02")}
@@ -595,7 +595,8 @@ def test_joint_impedance_law_with_franka_gains():
     c.configure({})
     K = np.array([600, 600, 600, 600, 250, 150, 50.0])
     D = np.array([30, 30, 30, 30, 10, 10, 5.0])
-    np.testing.assert_array_equal(c.params["stiffness"], K)  # Franka's published values, REFERENCE §5
+    # Franka's published values, docs/reference.md, Published gains
+    np.testing.assert_array_equal(c.params["stiffness"], K)
     np.testing.assert_array_equal(c.params["damping"], D)
     c.activate(0.0, Q0, QD0)
     traj = quintic_move(0.0, 2.0, Q0, P1_LEFT_BIN)

@@ -9,12 +9,13 @@ import time
 
 import numpy as np
 import pytest
+from rosgraph import REPO
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS, joint_state_msg
-from rosgraph import REPO
+from panda_bench_sim.contract.messages import joint_state_msg
+from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, STREAM_QOS
 
 
 @pytest.fixture
@@ -130,10 +131,12 @@ def test_repeated_states_are_answered_again_and_change_no_state(graph):
     """A paused sim repeats its state, stamp 0; the controller answers each repeat with the same bytes and its
     state (AIC's beliefs and their integration) is that of a controller that saw the run's first tick only. A
     different state or a reference arriving while the sim stands at the stamp of activation re-activates it."""
-    from panda_bench_controllers.trajectory import Trajectory
-    from panda_bench_sim.cdr import JointStateEncoder
-    from panda_bench_sim.ros_io import LATCHED_QOS, trajectory_to_msg
     from trajectory_msgs.msg import JointTrajectory
+
+    from panda_bench_sim.contract.cdr import JointStateEncoder
+    from panda_bench_sim.contract.messages import trajectory_to_msg
+    from panda_bench_sim.contract.qos import LATCHED_QOS
+    from panda_bench_sim.contract.trajectory import Trajectory
 
     start = READY_POSE + 0.05  # the sim's start pose, not the ready pose; the reference starts off it
     reference = trajectory_to_msg(Trajectory.from_points(JOINT_NAMES, 0.0, [0.0, 0.5], [start + 0.02, start + 0.3]))
@@ -211,8 +214,8 @@ import numpy as np
 from panda_bench_controllers.aic import aic_tick
 from panda_bench_controllers.gains import build_controller
 from panda_bench_controllers.node import compile_law
-from panda_bench_controllers.trajectory import quintic_move
-from panda_bench_sim.panda import P2_PLACE, READY_POSE
+from panda_bench_sim.contract.trajectory import quintic_move
+from panda_bench_sim.contract.panda import P2_PLACE, READY_POSE
 before = len(aic_tick.signatures)
 compile_law(lambda: build_controller("aic")[0])
 after = len(aic_tick.signatures)

@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 from numba import njit
 
-from panda_bench_sim.config import ConfigError, data_dir
+from panda_bench_sim.contract.config import ConfigError, data_dir
+from panda_bench_sim.contract.panda import Q_MAX, Q_MIN, QD_MAX, READY_POSE
 from panda_bench_sim.core import PandaModel, friction_torque, load_preset
-from panda_bench_sim.dynamics import (MODEL_ROWS, inverse_dynamics_into, loss_terms, mass_matrix_into,
-                                      rigid_body_model)
+from panda_bench_sim.dynamics import MODEL_ROWS, inverse_dynamics_into, loss_terms, mass_matrix_into, rigid_body_model
 from panda_bench_sim.kinematics import Kinematics
-from panda_bench_sim.panda import Q_MAX, Q_MIN, QD_MAX, READY_POSE
 from panda_bench_sim.scenario import Payload
 
 PRESETS = sorted(p.stem for p in (data_dir("config") / "plant").glob("*.yaml"))

@@ -9,8 +9,10 @@ from rosbags.highlevel import AnyReader
 
 from panda_bench_controllers.base import Controller
 from panda_bench_controllers.registry import CONTROLLERS
+from panda_bench_sim.core import FAST_TICK_ROWS, ROW_APPLIED, ROW_COMMAND, ROW_LIMIT
 from panda_bench_tasks import engine
-from panda_bench_tasks.launcher import RunSpec, run_one
+from panda_bench_tasks.run_model import RunSpec
+from panda_bench_tasks.runner import run_one
 
 TASK = """
 description: two moves and a push
@@ -33,7 +35,7 @@ def messages(bag) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, reset=None):
+def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, reset=None, gains_file=None):
     """(result, messages) of the run with the compiled ticks and with the general loop only."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     task = tmp_path / "task.yaml"
@@ -51,7 +53,8 @@ def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, r
                 m.setattr(engine._FastTicks, "run", lambda self, *a: (segments.append(a), real_run(self, *a)))
             if block:  # small blocks: segments end at block boundaries too
                 m.setattr(engine, "BLOCK_TICKS", block)
-            spec = RunSpec(controller, str(task), out=tmp_path / path, engine="inprocess", quiet=True)
+            spec = RunSpec(controller, str(task), out=tmp_path / path, engine="inprocess", quiet=True,
+                           gains_file=gains_file)
             result = run_one(spec)
             out[path] = (result, messages(result.bag))
             out[path + "_segments"] = segments
@@ -96,16 +99,93 @@ def test_divergence_inside_compiled_ticks_fails_as_the_general_loop(tmp_path, mo
 
 def test_a_non_finite_command_is_recorded_and_refused():
     n = 7
-    plant_rows = np.zeros((11, n))
-    plant_rows[1] = 87.0
-    plant_rows[0] = 1.5  # the applied effort of the previous tick
+    plant_rows = np.zeros((FAST_TICK_ROWS, n))
+    plant_rows[ROW_LIMIT] = 87.0
+    plant_rows[ROW_APPLIED] = 1.5  # the applied effort of the previous tick
     rows, stamps = np.zeros((4, 4, n)), np.zeros(4, dtype=np.int64)
     tau = np.arange(n, dtype=float)
     tau[3] = np.nan
-    ok, torques = engine._record_and_command(2, 5_000_000, np.ones(n), np.zeros(n), tau, plant_rows, rows, stamps)
-    assert not ok and torques == (0.0,) * n
+    status, torques = engine.tick_finish(2, 5_000_000, np.ones(n), np.zeros(n), tau, plant_rows, rows, stamps)
+    assert status == engine.TICK_BAD_COMMAND and torques == (0.0,) * n
     assert stamps[2] == 5_000_000 and np.array_equal(rows[2, 3], tau, equal_nan=True)
-    np.testing.assert_array_equal(plant_rows[0], 1.5)  # nothing applied
+    assert np.array_equal(plant_rows[ROW_COMMAND], tau, equal_nan=True)
+    np.testing.assert_array_equal(plant_rows[ROW_APPLIED], 1.5)  # nothing applied
     tau[3] = 500.0
-    ok, torques = engine._record_and_command(3, 6_000_000, np.ones(n), np.zeros(n), tau, plant_rows, rows, stamps)
-    assert ok and plant_rows[0][3] == 87.0 and torques[3] == 87.0  # clamped; no losses in these rows
+    status, torques = engine.tick_finish(3, 6_000_000, np.ones(n), np.zeros(n), tau, plant_rows, rows, stamps)
+    assert status == engine.TICK_OK
+    assert plant_rows[ROW_APPLIED][3] == 87.0 and torques[3] == 87.0  # clamped; no losses in these rows
+
+
+THROWAWAY_LAW = '''
+"""A throwaway built-in: a PD law on the reference, compiled, in its own module as a built-in would be."""
+import numpy as np
+
+from panda_bench_controllers.base import NONNEG, Controller, ParamSpec, goal_into, joint_vector, per_joint
+from panda_bench_sim.contract.compiled import njit
+
+W_KP, W_KD, W_E, W_REF, W_FLAGS = 0, 1, 2, 3, 6
+
+
+@njit(cache=True)
+def throwaway_pd_law(t, q, qd, coef, ktimes, work):
+    goal_into(coef, ktimes, t, work[W_FLAGS, 0] != 0.0, work[W_REF:W_REF + 3])
+    out = np.empty(q.shape[0])
+    for j in range(q.shape[0]):
+        work[W_E, j] = work[W_REF, j] - q[j]
+        out[j] = work[W_KP, j] * work[W_E, j] + work[W_KD, j] * (work[W_REF + 1, j] - qd[j])
+    return out
+
+
+class ThrowawayPd(Controller):
+    name = "throwaway_pd"
+    COMMAND_INTERFACE = "effort"
+    PARAMETERS = {"kp": ParamSpec(joint_vector(400, 400, 400, 400, 100, 100, 40), "P gain", NONNEG),
+                  "kd": ParamSpec(joint_vector(40, 40, 40, 40, 8, 8, 4), "D gain", NONNEG)}
+
+    def _on_configure(self, v):
+        self._work = np.zeros((7, 7))
+        self._work[W_KP], self._work[W_KD] = v["kp"], v["kd"]
+
+    def _on_activate(self, t, q, qd):
+        self._work[W_E] = 0.0
+
+    def compiled_law(self):
+        coef, ktimes, velocity_given = self._reference_arrays()
+        self._work[W_FLAGS, 0] = velocity_given
+        return throwaway_pd_law, (coef, ktimes, self._work)
+
+    def _compute(self, t, q, qd):
+        law, args = self.compiled_law()
+        return law(t, q, qd, *args)
+
+    def _labels(self):
+        return per_joint("error")
+
+    def state_values(self):
+        return self._work[W_E].copy()
+'''
+
+
+def test_a_new_compiled_law_runs_in_the_fast_tick_with_its_module_gain_file_and_registry_line(tmp_path, monkeypatch):
+    """Adding a built-in law: its own module, its gain file, one registry line; engine.py is not touched, and
+    the law runs in the compiled tick, writing the general loop's bag bit for bit."""
+    import importlib
+    import sys
+
+    (tmp_path / "throwaway_law_module.py").write_text(THROWAWAY_LAW)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("throwaway_law_module")
+    monkeypatch.setitem(sys.modules, "throwaway_law_module", module)  # gone again after the test
+    gains = tmp_path / "throwaway_pd.yaml"
+    gains.write_text("controller_node:\n  ros__parameters:\n    controller: throwaway_pd\n"
+                     "    kp: [500.0, 500.0, 500.0, 500.0, 120.0, 120.0, 50.0]\n")
+    monkeypatch.setitem(CONTROLLERS, "throwaway_pd", module.ThrowawayPd)  # the registry line
+    runs = run_both(tmp_path, monkeypatch, "throwaway_pd", gains_file=str(gains))
+    (fast_result, fast), (general_result, general) = runs["fast"], runs["general"]
+    assert fast_result.status == general_result.status == "completed", fast_result.reason
+    fast_segments = runs["fast_segments"]
+    assert fast_segments and not runs["general_segments"]
+    assert sum(stop - start for start, stop, _ in fast_segments) > 1500  # most of the 2100 ticks compiled
+    assert engine.compiled_tick_for(module.throwaway_pd_law) is not None
+    assert fast == general
+    assert "/throwaway_pd/state" in fast and len(fast["/joint_states"]) == 2100

@@ -13,12 +13,13 @@ import pybullet
 import pytest
 from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
+from test_launcher import SHORT_TASK, TICKS, payloads
 
-from panda_bench_analysis.export import export_run, main as export_main, sample_indices
+from panda_bench_analysis.export import export_run, sample_indices
+from panda_bench_analysis.export import main as export_main
 from panda_bench_sim.core import PandaPlant, load_preset
 from panda_bench_sim.kinematics import Kinematics
-from panda_bench_tasks.launcher import main as launcher_main
-from test_launcher import SHORT_TASK, TICKS, payloads
+from panda_bench_tasks.cli import main as launcher_main
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -126,7 +127,7 @@ def test_push_is_an_arrow_on_the_link_com_along_the_force(run_bag, exported):
         assert label.text == "push 1: 30 N on panda_link7"
 
 
-def test_exported_bag_opens_with_the_mcap_library(exported):
+def test_exported_bag_opens_with_the_mcap_library(exported, run_bag):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -139,7 +140,10 @@ def test_exported_bag_opens_with_the_mcap_library(exported):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/tf":
                 assert len(msg.transforms) == 8
-    assert counts == {"/tf": 91, "/disturbance_markers": 6, "/rosout": counts["/rosout"], "/robot_description": 1,
+    # /rosout holds the run's /events as log lines: one per event of the source bag.
+    events = len(_messages(run_bag, "/events"))
+    assert events > 5
+    assert counts == {"/tf": 91, "/disturbance_markers": 6, "/rosout": events, "/robot_description": 1,
                       "/joint_states": TICKS}
 
 

@@ -13,7 +13,7 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from panda_bench_tasks.bag import parse_metadata_json
+from panda_bench_sim.contract.bag_format import parse_metadata_json
 
 REPO = Path(__file__).resolve().parent.parent
 TASK = """
@@ -29,7 +29,7 @@ dwell: 0.5
 
 def launcher(*args, **kwargs) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO, env=env,
+    return subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
 
 
@@ -56,8 +56,10 @@ def children(pid: int) -> dict[str, int]:
         except OSError:
             continue
         if int(fields[1]) == pid:
-            for module, name in (("panda_bench_sim.node", "sim_node"), ("panda_bench_controllers.node", "controller_node"),
-                                 ("panda_bench_tasks.task_node", "task_node"), ("panda_bench_tasks.recorder", "recorder_node")):
+            for module, name in (("panda_bench_sim.node", "sim_node"),
+                                 ("panda_bench_controllers.node", "controller_node"),
+                                 ("panda_bench_tasks.task_node", "task_node"),
+                                 ("panda_bench_tasks.recorder", "recorder_node")):
                 if module in cmdline:
                     out[name] = int(stat.parent.name)
     return out

@@ -3,10 +3,10 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from panda_bench_sim.config import data_dir
+from panda_bench_sim.contract.config import data_dir
+from panda_bench_sim.contract.panda import JOINT_NAMES, LINK_NAMES, Q_MAX, Q_MIN, READY_POSE
 from panda_bench_sim.core import PandaPlant, load_preset
 from panda_bench_sim.kinematics import Kinematics
-from panda_bench_sim.panda import JOINT_NAMES, LINK_NAMES, Q_MAX, Q_MIN, READY_POSE
 
 URDF = data_dir("urdf") / "panda.urdf"
 RNG = np.random.default_rng(11)

@@ -11,10 +11,9 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
-from panda_bench_tasks.bag import parse_metadata_json
-
 from panda_bench_controllers.registry import CONTROLLERS
-from panda_bench_sim.panda import JOINT_NAMES
+from panda_bench_sim.contract.bag_format import parse_metadata_json
+from panda_bench_sim.contract.panda import JOINT_NAMES
 
 REPO = Path(__file__).resolve().parent.parent
 # A short task: hold, a 0.5 s move with a push in the middle of it, a short hold.
@@ -37,7 +36,7 @@ TOPICS = {"/clock", "/joint_states", "/effort_command", "/reference_trajectory",
 
 def panda_bench(*args, timeout=300):
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO, env=env,
+    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -121,7 +120,7 @@ def test_bag_opens_with_the_mcap_library(graph_bags):
 
 
 def test_push_is_applied_at_its_stamp(graph_bags):
-    from panda_bench_tasks.bag import string_from_cdr
+    from panda_bench_sim.contract.cdr import string_from_cdr
 
     events = [json.loads(string_from_cdr(raw)) for _, raw in payloads(graph_bags["aic"], "/events")]
     starts = [e for e in events if e["event"] == "disturbance_start" and e["source"] == "sim"]
@@ -186,7 +185,7 @@ def test_replay_republishes_the_bag_in_order(graph, graph_bags):
     from sensor_msgs.msg import JointState
 
     from panda_bench_analysis.replay import replay
-    from panda_bench_sim.ros_io import STREAM_QOS
+    from panda_bench_sim.contract.qos import STREAM_QOS
 
     bag = graph_bags["joint_velocity_controller"]
     received = []

@@ -108,7 +108,9 @@ def test_second_order_underdamped(y0, y_final):
     assert -1e-12 <= st10 - exact10 <= DT + 1e-12
 
     # rise time: first crossings on the monotone part before the first peak
-    g = lambda s, lvl: float(second_order_shape(np.array(s))) - lvl
+    def g(s, lvl):
+        return float(second_order_shape(np.array(s))) - lvl
+
     tr = brentq(g, 0, math.pi / WD, args=(0.9,)) - brentq(g, 0, math.pi / WD, args=(0.1,))
     assert m.rise_time(t, y, y0, y_final) == pytest.approx(tr, abs=DT / 10)
 

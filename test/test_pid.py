@@ -1,4 +1,5 @@
-"""Vectorised PID: terms, ROS 1 legacy clamp, anti-windup strategies, derivative kick (REFERENCE.md §5)."""
+"""Vectorised PID: terms, ROS 1 legacy clamp, anti-windup strategies, derivative kick
+(docs/reference.md, PID and Anti-windup)."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""PandaPlant / PandaModel against independent physics: gravity from the REFERENCE tables, clamps,
+"""PandaPlant / PandaModel against independent physics: gravity from the tables of docs/reference.md, clamps,
 friction, wrenches, holding, model queries, preset validation and divergence (no ROS)."""
 import math
 from pathlib import Path
@@ -6,14 +6,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from panda_bench_sim.config import ConfigError
-from panda_bench_sim.core import (PandaModel, PandaPlant, SimulationDiverged, friction_torque, load_preset)
-from panda_bench_sim.panda import (P1_LEFT_BIN, P3_RIGHT_BIN, Q_MAX, Q_MIN, QD_MAX, READY_POSE, TAU_MAX)
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.panda import P1_LEFT_BIN, P3_RIGHT_BIN, Q_MAX, Q_MIN, QD_MAX, READY_POSE, TAU_MAX
+from panda_bench_sim.core import PandaModel, PandaPlant, SimulationDiverged, friction_torque, load_preset
 
 G = 9.81
 
-# ---------------------------------------------------------------- REFERENCE.md tables, typed in here
-# §2 joint origins (parent -> child): xyz, rpy; every axis local z. The flange (link8) is fixed.
+# ---------------------------------------------------------------- docs/reference.md tables (Panda data, Gaz 2019
+# dynamics, Gazebo reference model), typed in here
+# docs/reference.md, Panda data: joint origins (parent -> child): xyz, rpy; every axis local z.
+# The flange (link8) is fixed.
 JOINT_ORIGINS = [
     ((0.0, 0.0, 0.333), (0.0, 0.0, 0.0)),
     ((0.0, 0.0, 0.0), (-math.pi / 2, 0.0, 0.0)),
@@ -24,18 +26,18 @@ JOINT_ORIGINS = [
     ((0.088, 0.0, 0.0), (math.pi / 2, 0.0, 0.0)),
 ]
 FLANGE_XYZ = (0.0, 0.0, 0.107)
-# §3 Gaz et al. 2019: links 1..7 mass (kg) and CoM in the link frame (m).
+# docs/reference.md, Gaz 2019 dynamics: links 1..7 mass (kg) and CoM in the link frame (m).
 GAZ_MASS = [4.970684, 0.646926, 3.228604, 3.587895, 1.225946, 1.666555, 0.735522]
 GAZ_COM = [(3.875e-3, 2.081e-3, -0.04762), (-3.141e-3, -2.872e-2, 3.495e-3), (2.7518e-2, 3.9252e-2, -6.6502e-2),
            (-5.317e-2, 0.104419, 2.7454e-2), (-1.1953e-2, 4.1065e-2, -3.8437e-2),
            (6.0149e-2, -1.4117e-2, -1.0517e-2), (1.0517e-2, -4.252e-3, 6.1597e-2)]
-# §4 original Gazebo model: links 1..7 plus link8 (0.001 kg at the flange origin, rigid with link 7).
+# docs/reference.md, Gazebo reference model: links 1..7 plus link8 (0.001 kg at the flange origin, rigid with link 7).
 GZ_MASS = [2.34471, 2.36414, 2.38050, 2.42754, 3.49611, 1.46736, 0.45606]
 GZ_COM = [(0.000011, -0.031266, -0.069373), (-0.000013, -0.070322, 0.031178), (0.044348, 0.024928, -0.038130),
           (-0.038550, 0.039526, 0.024716), (-0.000064, 0.038412, -0.109970), (0.051002, 0.006933, 0.006169),
           (0.0, 0.0, 0.0)]
 GZ_LINK8_MASS = 0.001
-# §3 friction.
+# docs/reference.md, Gaz 2019 dynamics: friction.
 PHI = np.array([[0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489],
                 [5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336],
                 [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526]])
@@ -178,7 +180,7 @@ def test_hard_clamp_clips_to_tau_max_and_reports_applied(plant):
 
 
 def soft_range_by_hand(q, qd, k_p=100.0, k_v=40.0):
-    """REFERENCE §4: Gazebo's soft effort limits."""
+    """docs/reference.md, Gazebo reference model: Gazebo's soft effort limits."""
     v_lo = np.clip(-k_p * (q - Q_MIN), -QD_MAX, QD_MAX)
     v_hi = np.clip(-k_p * (q - Q_MAX), -QD_MAX, QD_MAX)
     return np.clip(-k_v * (qd - v_lo), -TAU_MAX, TAU_MAX), np.clip(-k_v * (qd - v_hi), -TAU_MAX, TAU_MAX)

@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
+from panda_bench_sim.contract.bag_format import parse_metadata_json
+from panda_bench_sim.contract.cdr import string_from_cdr
 from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
-from panda_bench_tasks.bag import parse_metadata_json, string_from_cdr
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLE = REPO / "examples" / "panda_bench_example"
@@ -57,7 +58,7 @@ def short_task(tmp_path_factory) -> Path:
 
 
 def panda_bench(*args, env=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO,
                           env=env or dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True,
                           timeout=timeout)
 
@@ -131,7 +132,7 @@ def test_class_path_plugin_and_its_errors(plugin_env, short_task, tmp_path):
 
 # ---------------------------------------------------------------------------- --controller external
 USER_NODE = '''
-"""A user's controller node, written against the DESIGN.md topic contract only: a joint PD."""
+"""A user's controller node, written against the topic contract (docs/design.md, Topics) only: a joint PD."""
 import sys
 
 import numpy as np
@@ -178,7 +179,7 @@ def test_external_controller_node_completes_a_run(short_task, tmp_path):
     script = tmp_path / "user_node.py"
     script.write_text(USER_NODE)
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "panda_bench_tasks.launcher", "run", "--controller", "external", "--external-name",
+        [sys.executable, "-m", "panda_bench_tasks.cli", "run", "--controller", "external", "--external-name",
          "my_ctl", "--task", str(short_task), "--domain-id", str(domain), "--external-timeout", "60",
          "--out", str(tmp_path)], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

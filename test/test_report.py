@@ -15,17 +15,17 @@ import subprocess
 
 import numpy as np
 import pytest
+from test_bag import GOAL, MS, NS, config_for, synthetic_run, write_run_bag, write_synthetic
 
 from panda_bench_analysis.analysis import analyze_results, analyze_run, goal_segments, load_parameters
 from panda_bench_analysis.bag import load_bag, load_results
 from panda_bench_analysis.report import analyze, main
 from panda_bench_controllers.registry import make_controller
-from panda_bench_controllers.trajectory import quintic_schedule, step_schedule
-from panda_bench_sim import events as ev
-from panda_bench_sim.config import load_yaml, resolve_named, ros_parameters
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.config import load_yaml, resolve_named, ros_parameters
+from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE
+from panda_bench_sim.contract.trajectory import quintic_schedule, step_schedule
 from panda_bench_sim.core import PandaModel, PandaPlant, load_preset
-from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
-from test_bag import GOAL, MS, NS, config_for, synthetic_run, write_run_bag, write_synthetic
 
 PARAMS = load_parameters()
 

@@ -23,9 +23,9 @@ import yaml
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
 
-from panda_bench_sim import events as ev
-from panda_bench_sim.ros_io import LATCHED_ALL_QOS
-from panda_bench_tasks.bag import parse_metadata_json
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.bag_format import parse_metadata_json
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS
 
 REPO = Path(__file__).resolve().parent.parent
 CLI_VENV = REPO / "build" / "ros2cli-venv"
@@ -147,7 +147,7 @@ def test_launch_file_runs_to_completion_with_the_bag_of_panda_bench_run(cli, tmp
     log = tmp_path / "launch.log"
     proc = launch(cli, log, "controller:=mrac", f"task:={task}", f"output:={tmp_path / 'launched'}")
     # and the same configuration through the launcher, meanwhile
-    pb = subprocess.run([sys.executable, "-m", "panda_bench_tasks.launcher", "run", "--controller", "mrac", "--task",
+    pb = subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", "run", "--controller", "mrac", "--task",
                          str(task), "--out", str(tmp_path / "pb"), "--quiet"], cwd=REPO, env=dict(
                              os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True, timeout=300)
     assert pb.returncode == 0, pb.stdout + pb.stderr
@@ -167,7 +167,8 @@ def test_launch_file_runs_to_completion_with_the_bag_of_panda_bench_run(cli, tmp
     assert config["plant"]["name"] == "gaz2019" and config["stop_time"] == pytest.approx(2.1)
     assert {"/sim_node", "/controller_node", "/task_node"} <= set(config["nodes"])
     assert config["nodes"]["/controller_node"]["controller"] == "mrac"
-    assert config["nodes"]["/sim_node"]["use_sim_time"] is True  # DESIGN.md: the nodes run with use_sim_time
+    # docs/design.md, Time semantics: the nodes run with use_sim_time
+    assert config["nodes"]["/sim_node"]["use_sim_time"] is True
 
 
 def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp_path):
@@ -272,7 +273,7 @@ def test_ros2_run_startup_type_errors_are_one_line(cli):
 def test_topic_echo_shows_a_paused_sims_state(cli):
     """`ros2 run` a sim and nothing else: it stays paused and `ros2 topic echo --once /joint_states` shows
     the pose it stands in at sim time 0 (repeated at paused_state_rate, 10 Hz by default)."""
-    from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
+    from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE
 
     sim = subprocess.Popen([ROS2, "run", "panda_bench_sim", "sim_node"], env=cli.cli_env, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, start_new_session=True)

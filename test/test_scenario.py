@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from panda_bench_sim import scenario as sc
-from panda_bench_sim.config import ConfigError
+from panda_bench_sim.contract.panda import READY_POSE
 from panda_bench_sim.core import PandaPlant, load_preset, nominal_model
-from panda_bench_sim.panda import READY_POSE
 
 SHIPPED = ("ideal", "sensor_noise", "delay", "payload", "mismatch", "realistic")
 # 0.3 s: hold the ready pose, a small 0.1 s move, hold (the cheapest task that runs every controller).
@@ -64,7 +63,7 @@ def test_shipped_scenarios_load_with_a_sourced_comment(name):
 ])
 def test_bad_scenario_file_stops_before_any_process_with_one_line(tmp_path, hold_task, monkeypatch, capsys, text,
                                                                   key, problem):
-    from panda_bench_tasks import launcher
+    from panda_bench_tasks import cli as launcher
 
     path = write(tmp_path, text)
 
@@ -81,7 +80,7 @@ def test_bad_scenario_file_stops_before_any_process_with_one_line(tmp_path, hold
 
 
 def test_unknown_scenario_name_and_negative_seed_exit_2(tmp_path, hold_task, capsys):
-    from panda_bench_tasks import launcher
+    from panda_bench_tasks import cli as launcher
 
     assert launcher.main(["run", "--controller", "aic", "--task", str(hold_task), "--scenario", "no_such",
                           "--out", str(tmp_path)]) == 2
@@ -237,7 +236,8 @@ def _digest(bag: Path, topic: str) -> str:
 
 def test_engine_records_truth_scenario_and_draws(tmp_path, hold_task):
     from panda_bench_analysis.bag import load_bag
-    from panda_bench_tasks.launcher import RunSpec, run_one
+    from panda_bench_tasks.run_model import RunSpec
+    from panda_bench_tasks.runner import run_one
 
     spec = RunSpec("joint_position_controller", str(hold_task), scenario="realistic", seed=4, engine="inprocess",
                    out=tmp_path, quiet=True)
@@ -256,6 +256,14 @@ def test_engine_records_truth_scenario_and_draws(tmp_path, hold_task):
                             engine="inprocess", out=tmp_path / "again", quiet=True))
     for topic in ("/joint_states", "/ground_truth/joint_states", "/effort_command"):
         assert _digest(Path(again.bag), topic) == _digest(Path(result.bag), topic), topic
+    other = run_one(RunSpec("joint_position_controller", str(hold_task), scenario="realistic", seed=5,
+                            engine="inprocess", out=tmp_path / "other", quiet=True))
+    assert other.status == "completed", other.reason
+    # Another seed: other sensor noise, so other measurements and commands; the same truth would be a
+    # coincidence only if the noise did not reach the loop.
+    for topic in ("/joint_states", "/effort_command", "/ground_truth/joint_states"):
+        assert _digest(Path(other.bag), topic) != _digest(Path(result.bag), topic), topic
+    assert load_bag(other.bag).config["scenario"]["draws"] == sc.draw(sc.load_scenario("realistic"), 5).as_dict()
 
 
 def test_torque_noise_is_added_to_the_command_and_reported_as_applied(tmp_path):

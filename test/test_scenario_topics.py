@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
-
-from panda_bench_sim.panda import READY_POSE
-from panda_bench_sim.ros_io import STREAM_QOS, stamp_ns
 from test_sim_node import SimProbe
+
+from panda_bench_sim.contract.messages import stamp_ns
+from panda_bench_sim.contract.panda import READY_POSE
+from panda_bench_sim.contract.qos import STREAM_QOS
 
 SIGMA_Q = np.array([1e-3, 2e-3, 1e-3, 2e-3, 1e-3, 2e-3, 1e-3])  # rad, different per joint on purpose
 SIGMA_QD = 0.02  # rad/s

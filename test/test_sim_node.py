@@ -14,10 +14,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from panda_bench_sim import events as ev
-from panda_bench_sim.panda import JOINT_NAMES, READY_POSE
-from panda_bench_sim.ros_io import (LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, float_array, set_stamp, stamp_ns,
-                                    wrench_msg)
+from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.messages import float_array, set_stamp, stamp_ns, wrench_msg
+from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
 
 MS = 1_000_000  # ns
 
@@ -464,7 +464,8 @@ def test_a_strangers_bad_command_is_rejected_and_the_run_goes_on(sim, kind):
     rejected = [e for e in events if e["event"] == "command_rejected"]
     assert len(rejected) == 1 and all(w in rejected[0]["message"] for w in words), rejected
     assert rejected[0]["stamp_ns"] >= 99 * MS  # sim time now, not the message's stamp
-    assert f"at t = {rejected[0]['t']:.3f} s" in rejected[0]["message"] and "stamped t = 0.000 s" in rejected[0]["message"]
+    assert (f"at t = {rejected[0]['t']:.3f} s" in rejected[0]["message"]
+            and "stamped t = 0.000 s" in rejected[0]["message"])
     assert sorted(rejected[0]["publishers"]) == ["/stranger", "/test_probe"]
     np.testing.assert_array_equal([s[0] for s in sim.states], np.arange(300) * MS)
 
@@ -493,7 +494,7 @@ def _paused_messages(sim, seconds: float) -> tuple[list, list]:
 
 @pytest.mark.parametrize("sim", ["/main"], indirect=True)
 def test_paused_sim_repeats_its_state_at_the_rate_and_its_first_tick_is_those_bytes(sim):
-    from panda_bench_sim.cdr import JointStateEncoder
+    from panda_bench_sim.contract.cdr import JointStateEncoder
 
     done, _ = sim.run()  # finished: nothing is repeated until ~/reset
     assert done["status"] == "completed"

@@ -123,6 +123,7 @@ class _Suite:
     def __init__(self, runs):
         self.runs = runs
         self.params = type("P", (), {"statistics": FAST})()
+        self.derived = {}
 
     def by_controller(self, completed_only=False):
         out = {}

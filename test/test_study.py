@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from panda_bench_sim.config import ConfigError
+from panda_bench_sim.contract.config import ConfigError
 from panda_bench_tasks.study import load_study, run_study, study_specs
 
 REPO = Path(__file__).resolve().parent.parent
@@ -29,7 +29,7 @@ def write_study(tmp_path: Path, text: str, name: str = "study.yaml") -> Path:
 
 def cli(*args, timeout=300) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO, env=env,
+    return subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -126,7 +126,8 @@ def test_shipped_studies_load(tmp_path, monkeypatch):
     for path in sorted((REPO / "config/studies").glob("*.yaml")):
         assert load_study(path).size >= 1
     tuned = load_study(REPO / "config/studies/tuned.yaml")
-    assert {c.controller for c in tuned.controllers} == set(CONTROLLERS) and len(tuned.controllers) == 2 * len(CONTROLLERS)
+    assert ({c.controller for c in tuned.controllers} == set(CONTROLLERS)
+            and len(tuned.controllers) == 2 * len(CONTROLLERS))
 
 
 # ---------------------------------------------------------------------------------- executors
@@ -194,7 +195,7 @@ def test_killed_worker_fails_only_its_run_and_a_rerun_completes_it(tmp_path):
     args = ("study", str(path), "--out", str(out), "--jobs", "2", "--engine", "inprocess", "--duration", "8",
             "--no-report")
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.launcher", *args], cwd=REPO, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victim = "aic-robustness-s1"
     pid_file = out / "logs" / victim / "worker.pid"

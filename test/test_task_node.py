@@ -4,14 +4,15 @@ import sys
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
+from rosgraph import REPO
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from panda_bench_sim.events import make_event, parse_event
-from panda_bench_sim.ros_io import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS, set_stamp, stamp_ns, trajectory_from_msg
+from panda_bench_sim.contract.events import make_event, parse_event
+from panda_bench_sim.contract.messages import set_stamp, stamp_ns, trajectory_from_msg
+from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
 from panda_bench_tasks.task import load_task, task_events
-from rosgraph import REPO
 
 
 def _wait_for_publisher(graph, topic):
@@ -89,4 +90,4 @@ def test_bad_task_file_exits_2_with_one_line(graph, tmp_path):
                           env=graph.env, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [f"task_node: {bad}: poses.place[3]: panda_joint4 = 0.5 rad is outside its "
-                                        "limits [-3.0718, -0.0698] (REFERENCE.md §2)"]
+                                        "limits [-3.0718, -0.0698] (docs/reference.md, Panda data)"]

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 import yaml
 
-from panda_bench_controllers.trajectory import quintic_schedule, step_schedule
-from panda_bench_sim.config import ConfigError, data_dir
+from panda_bench_sim.contract.config import ConfigError, data_dir
+from panda_bench_sim.contract.panda import P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, QD_MAX, READY_POSE
+from panda_bench_sim.contract.trajectory import quintic_schedule, step_schedule
 from panda_bench_sim.kinematics import Kinematics
-from panda_bench_sim.panda import P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, QD_MAX, READY_POSE
-from panda_bench_tasks.task import (STEP_RAMP_NS, WrenchEvent, check_task, load_task, main, task_events,
-                                    task_summary)
+from panda_bench_tasks.task import STEP_RAMP_NS, WrenchEvent, check_task, load_task, main, task_events, task_summary
 
 TASK_DIR = data_dir("config") / "tasks"
 SHIPPED = sorted(p.stem for p in TASK_DIR.glob("*.yaml"))
@@ -111,7 +110,7 @@ def test_step_reference_switches_with_the_1ms_ramp():
 
 
 def test_trajectory_message_round_trip_is_exact():
-    from panda_bench_sim.ros_io import trajectory_from_msg, trajectory_to_msg
+    from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg
 
     for name in ("pick_and_place", "pick_and_place_step"):
         traj = load_task(name).trajectory
@@ -160,8 +159,10 @@ def test_task_events_schedule():
     assert segs[3].fields == {"index": 3, "pose": "place", "kind": "move"}
     assert segs[4].fields == {"index": 4, "pose": "place", "kind": "hold"}
     dist = [(e.stamp_ns, e.event, e.fields["link"]) for e in evs if e.event.startswith("disturbance")]
-    assert dist == [(4_000_000_000, "disturbance_start", "panda_link7"), (4_100_000_000, "disturbance_end", "panda_link7"),
-                    (14_000_000_000, "disturbance_start", "panda_link5"), (14_100_000_000, "disturbance_end", "panda_link5")]
+    assert dist == [(4_000_000_000, "disturbance_start", "panda_link7"),
+                    (4_100_000_000, "disturbance_end", "panda_link7"),
+                    (14_000_000_000, "disturbance_start", "panda_link5"),
+                    (14_100_000_000, "disturbance_end", "panda_link5")]
     assert evs[-1].event == "task_finished" and evs[-1].stamp_ns == task.duration_ns
 
 

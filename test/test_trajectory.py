@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from panda_bench_controllers.trajectory import (Trajectory, quintic_move, quintic_schedule, step_schedule)
-from panda_bench_sim.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, READY_POSE, JointNameError
+from panda_bench_sim.contract.panda import JOINT_NAMES, P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, READY_POSE, JointNameError
+from panda_bench_sim.contract.trajectory import Trajectory, quintic_move, quintic_schedule, step_schedule
 
 RNG = np.random.default_rng(7)
 T_PTS = np.array([1.0, 1.7, 3.2, 3.5])  # absolute times of the points

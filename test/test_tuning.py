@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from panda_bench_tasks.launcher import EXIT_CONFIG, RunSpec, main, run_one
 from rosgraph import REPO
+
+from panda_bench_tasks.cli import EXIT_CONFIG, main
+from panda_bench_tasks.run_model import RunSpec
+from panda_bench_tasks.runner import run_one
 
 SHORT_TASK = """\
 description: one short move with a push, for tuning tests
@@ -153,7 +155,7 @@ def test_tuned_file_runs_in_controller_node_and_inprocess(tuned, inputs, tmp_pat
 
 def test_two_processes_share_one_sqlite_study(inputs, tmp_path):
     db = tmp_path / "shared.db"
-    cmd = [sys.executable, "-m", "panda_bench_tasks.launcher"]
+    cmd = [sys.executable, "-m", "panda_bench_tasks.cli"]
     procs = [subprocess.Popen(cmd + _args(inputs, tmp_path / f"machine{k}", 4, "--jobs", "1", "--storage",
                                           f"sqlite:///{db}", "--study-name", "shared", "--seed", str(k)),
                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -245,7 +247,7 @@ def test_plugin_declares_its_space_on_the_class(monkeypatch, tmp_path):
 
 
 def test_unknown_controller_is_refused_by_the_registry():
-    from panda_bench_sim.config import ConfigError
+    from panda_bench_sim.contract.config import ConfigError
     from panda_bench_tasks.tuning import load_search_space
 
     with pytest.raises(ConfigError, match="unknown controller"):
@@ -255,8 +257,8 @@ def test_unknown_controller_is_refused_by_the_registry():
 def test_runs_failing_outside_the_controller_retry_then_stop(inputs, tmp_path, monkeypatch, capsys):
     """A run that fails without a bag (worker died, files missing) fails its trial, not the gains: the same
     parameters are asked again, and a machinery that keeps failing stops the tuner with one line."""
-    from panda_bench_tasks import executors
-    from panda_bench_tasks.launcher import RunResult
+    from panda_bench_tasks import tuning
+    from panda_bench_tasks.run_model import RunResult
 
     class BrokenExecutor:
         def __enter__(self):
@@ -270,7 +272,7 @@ def test_runs_failing_outside_the_controller_retry_then_stop(inputs, tmp_path, m
                 on_done(spec, RunResult(spec.run_name, spec.controller, "short", "gaz2019", "failed",
                                         "worker process 1 exited with code 1 before reporting a result"))
 
-    monkeypatch.setattr(executors, "make_executor", lambda *a, **k: BrokenExecutor())
+    monkeypatch.setattr(tuning, "make_executor", lambda *a, **k: BrokenExecutor())  # the executor tuning uses
     out = tmp_path / "out"
     assert main(_args(inputs, out, 5)) == 1
     err = capsys.readouterr().err.strip().splitlines()

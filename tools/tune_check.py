@@ -17,11 +17,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 from panda_bench_controllers.gains import build_controller  # noqa: E402
-from panda_bench_controllers.trajectory import quintic_move, step_schedule  # noqa: E402
+from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
+from panda_bench_sim.contract.panda import P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, Q_MAX, Q_MIN  # noqa: E402
+from panda_bench_sim.contract.trajectory import quintic_move, step_schedule  # noqa: E402
 from panda_bench_sim.core import PandaPlant, SimulationDiverged, load_preset  # noqa: E402
-from panda_bench_sim.panda import P1_LEFT_BIN, P2_PLACE, P3_RIGHT_BIN, Q_MAX, Q_MIN  # noqa: E402
 
 POSES = {"P1": P1_LEFT_BIN, "P2": P2_PLACE, "P3": P3_RIGHT_BIN}
 BAND = 0.01
@@ -73,7 +73,8 @@ def main(argv=None):
     import yaml
     overrides = {kv.split("=", 1)[0]: yaml.safe_load(kv.split("=", 1)[1]) for kv in args.set}
     ok_all = True
-    print(f"{'controller':26s} {'pair':6s} {'profile':8s} {'reach after move end (s)':>25s} {'final err (rad)':>16s} limits")
+    print(f"{'controller':26s} {'pair':6s} {'profile':8s} {'reach after move end (s)':>25s} "
+          f"{'final err (rad)':>16s} limits")
     for c in args.controller:
         for pair in args.pairs:
             a, b = pair.split("-")

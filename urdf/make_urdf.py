@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
-"""Writes the Panda URDFs of this project from the tables of REFERENCE.md §2–4.
+"""Writes the Panda URDFs of this project from the tables of docs/reference.md, Panda data, Gaz 2019 dynamics
+and Gazebo reference model.
 
 Run from the repository root: ``python urdf/make_urdf.py``. The generated files
 are committed; this script is how they were written and how to regenerate them.
-Kinematics (§2) are shared; the inertials differ per plant preset:
-``panda.urdf`` / ``panda_hand.urdf`` carry Gaz et al. 2019 (§3),
-``panda_gazebo_reference.urdf`` the original Gazebo model (§4).
+Kinematics (docs/reference.md, Panda data) are shared; the inertials differ per plant preset:
+``panda.urdf`` / ``panda_hand.urdf`` carry Gaz et al. 2019 (docs/reference.md, Gaz 2019 dynamics),
+``panda_gazebo_reference.urdf`` the original Gazebo model (docs/reference.md, Gazebo reference model).
 """
 from itertools import product
 from math import pi
@@ -115,15 +116,16 @@ def link(name, inertial, shape):
             "    <inertial>",
             f'      <origin xyz="{fmt(com)}" rpy="0 0 0"/>',
             f'      <mass value="{m:.10g}"/>',
-            f'      <inertia ixx="{ixx:.10g}" ixy="{ixy:.10g}" ixz="{ixz:.10g}" iyy="{iyy:.10g}" iyz="{iyz:.10g}" izz="{izz:.10g}"/>',
+            f'      <inertia ixx="{ixx:.10g}" ixy="{ixy:.10g}" ixz="{ixz:.10g}" '
+            f'iyy="{iyy:.10g}" iyz="{iyz:.10g}" izz="{izz:.10g}"/>',
             "    </inertial>",
         ]
     if shape is not None:
         r, length, z = shape
         geom = f'<cylinder radius="{r}" length="{length}"/>'
         for tag in ("visual", "collision"):
-            lines += [f"    <{tag}>", f'      <origin xyz="0 0 {z}" rpy="0 0 0"/>', f"      <geometry>{geom}</geometry>",
-                      f"    </{tag}>"]
+            lines += [f"    <{tag}>", f'      <origin xyz="0 0 {z}" rpy="0 0 0"/>',
+                      f"      <geometry>{geom}</geometry>", f"    </{tag}>"]
     lines.append("  </link>")
     return lines
 
@@ -140,7 +142,8 @@ def urdf(robot, inertials, damping, hand):
             f'    <child link="panda_link{j}"/>',
             f'    <origin xyz="{fmt(xyz)}" rpy="{fmt(rpy)}"/>',
             '    <axis xyz="0 0 1"/>',
-            f'    <limit lower="{Q_MIN[j - 1]}" upper="{Q_MAX[j - 1]}" velocity="{QD_MAX[j - 1]}" effort="{TAU_MAX[j - 1]}"/>',
+            f'    <limit lower="{Q_MIN[j - 1]}" upper="{Q_MAX[j - 1]}" velocity="{QD_MAX[j - 1]}" '
+            f'effort="{TAU_MAX[j - 1]}"/>',
             f'    <dynamics damping="{damping}" friction="0.0"/>',
             "  </joint>",
         ]
@@ -158,7 +161,8 @@ def urdf(robot, inertials, damping, hand):
 if __name__ == "__main__":
     here = Path(__file__).resolve().parent
     (here / "panda.urdf").write_text(urdf("Gaz et al. 2019 identified inertials", GAZ2019, 0.0, hand=False))
-    (here / "panda_hand.urdf").write_text(urdf("Gaz et al. 2019 identified inertials, with hand", GAZ2019, 0.0, hand=True))
+    (here / "panda_hand.urdf").write_text(urdf("Gaz et al. 2019 identified inertials, with hand", GAZ2019, 0.0,
+                                               hand=True))
     reference = list(GAZEBO_REFERENCE)
     for i in VALID_INERTIA_LINKS:
         m, com, published = reference[i]

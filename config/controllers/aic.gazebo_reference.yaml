@@ -1,5 +1,5 @@
 # aic on the gazebo_reference plant: the AIC reference code's Gazebo values exactly (Pezzato et al.
-# 2020, REFERENCE.md §6), nothing tuned; beta 1 is the reference code's generative model
+# 2020, docs/reference.md, AIC), nothing tuned; beta 1 is the reference code's generative model
 # f(mu) = mu_d - mu. Reproduction only: the gazebo_reference preset has non-physical inertias
 # (links 3 and 5 are not positive definite; PyBullet zeroes those two tensors at load time and
 # prints "Bad inertia tensor properties, setting inertia to zero"; links 7 and 8 carry 0.3 kg·m²).

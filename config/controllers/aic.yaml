@@ -1,4 +1,4 @@
-# aic on the default gaz2019 plant (Active Inference Controller, Pezzato et al. 2020, REFERENCE.md §6).
+# aic on the default gaz2019 plant (Active Inference Controller, Pezzato et al. 2020, docs/reference.md, AIC).
 # Reference code's values: sigma_q, sigma_qdot, sigma_mu, sigma_mudot, k_a, period.
 # Tuned here: beta (attractor rate of the generative model f(mu) = beta (mu_d - mu), a parameter this
 # project adds; 1.0 = the reference code) 1.0 -> 1.3, and k_mu 11.67 -> 15.

@@ -2,7 +2,7 @@
 # feedforward of the reference from the nominal model plus a joint PD on the trajectory error,
 # tau = ID(q_d, qd_d, qdd_d) + p (q_d - q) + d (qd_d - qd)  (the paper's JointEffortController was fed by
 # a trajectory controller with PID gains; issue 11).
-# p, d: Franka's published effort PD gains (move_to_start), REFERENCE.md §5 — reference values, kept:
+# p, d: Franka's published effort PD gains (move_to_start), docs/reference.md, Published gains — reference values, kept:
 # `python tools/tune_check.py --controller joint_effort_controller` reaches 0.01 rad on every pose pair,
 # quintic at the move end, steps 0.76-1.46 s after the goal switch, so nothing needed tuning.
 # feedforward: discrete (finite differences at the control period, exact for the 1 kHz ZOH plant).

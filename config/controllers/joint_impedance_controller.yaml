@@ -1,6 +1,6 @@
 # joint_impedance_controller on the default gaz2019 plant (franka_example_controllers' joint impedance):
 # tau = K (q_d - q) + D (qd_d - qd) + c(q, qd) + g(q), Coriolis and gravity from the nominal model.
-# stiffness, damping: Franka's published values (REFERENCE.md §5) — reference values, not tuned;
+# stiffness, damping: Franka's published values (docs/reference.md, Published gains) — reference values, not tuned;
 # `python tools/tune_check.py --controller joint_impedance_controller` reaches 0.01 rad on every pose
 # pair: quintic at the move end, steps 0.74-1.43 s after the goal switch.
 controller_node:

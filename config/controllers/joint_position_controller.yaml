@@ -1,6 +1,6 @@
 # joint_position_controller on the default gaz2019 plant (ROS 1 effort_controllers/JointPositionController
 # semantics: effort = PID(q_d - q), no gravity compensation).
-# p, d: Franka's published effort PD gains (move_to_start), REFERENCE.md §5 — reference values.
+# p, d: Franka's published effort PD gains (move_to_start), docs/reference.md, Published gains — reference values.
 # i, i_clamp_*, antiwindup, u_clamp_*: tuned here. Without an integral the PD leaves ~0.05 rad of
 # gravity sag on joint 2 (ROS 1's default i_clamp of 0 silently disables the integral), so the
 # integral is enabled with a clamp that covers the largest gravity torque, and conditional

@@ -1,6 +1,6 @@
 # joint_velocity_controller on the default gaz2019 plant: v_cmd = qd_d + k_pos (q_d - q), then
 # effort = PID(v_cmd - qd) (ROS 1 effort_controllers/JointVelocityController semantics for the PID).
-# p: Franka's Gazebo velocity PID gains (REFERENCE.md §5) — reference values.
+# p: Franka's Gazebo velocity PID gains (docs/reference.md, Published gains) — reference values.
 # k_pos, i, i_clamp_*, antiwindup, u_clamp_*: tuned here. A proportional-only velocity loop leaves
 # ~0.1 rad of gravity sag; the velocity integral (which integrates position error through k_pos)
 # removes it, clamped to the largest gravity torque, with conditional integration against wind-up

@@ -1,5 +1,5 @@
 # mrac on the gazebo_reference plant: the Gazebo values of the AIC paper's reference MRAC exactly
-# (REFERENCE.md §7), nothing tuned, including the reference code's K1 position-sum quirk.
+# (docs/reference.md, MRAC), nothing tuned, including the reference code's K1 position-sum quirk.
 # Reproduction only: the gazebo_reference preset has non-physical inertias (links 3 and 5 are not
 # positive definite; PyBullet zeroes those two tensors at load time and prints "Bad inertia tensor
 # properties, setting inertia to zero"; links 7 and 8 carry 0.3 kg·m²).

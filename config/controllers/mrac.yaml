@@ -1,4 +1,4 @@
-# mrac on the default gaz2019 plant (decentralised MRAC of the AIC paper's reference code, REFERENCE.md §7).
+# mrac on the default gaz2019 plant (decentralised MRAC of the AIC paper's reference code, docs/reference.md, MRAC).
 # Reference code's values: omega, alpha2, k1_sum (the position-sum quirk), period, and every gain of
 # joints 1-4 (alpha1, e01, e02, e11, e12, f01, f02).
 # Tuned here: zeta 1.0 -> 2.5, and the joint 5-7 gains alpha1, e01, e02, e11, e12, f01, f02 scaled

@@ -1,5 +1,5 @@
 # Default plant: Gaz et al. 2019 identified inertials (urdf/panda.urdf) plus their sigmoid joint
-# friction, hard effort clamp at the Panda's torque limits. REFERENCE.md §3.
+# friction, hard effort clamp at the Panda's torque limits. docs/reference.md, Gaz 2019 dynamics.
 description: Panda with Gaz et al. 2019 identified dynamics and friction
 urdf: panda.urdf              # relative to urdf/, or an absolute path
 joint_damping: 0.0            # viscous, N·m·s/rad (scalar or 7 values)

@@ -1,5 +1,5 @@
 # Reproduction only: the original Gazebo Panda the AIC/MRAC reference code was tuned on
-# (REFERENCE.md §4). The wrist inertia (0.3 kg·m² on links 7 and 8) is unrealistically large; do not
+# (docs/reference.md, Gazebo reference model). The wrist inertia (0.3 kg·m² on links 7 and 8) is unrealistically large; do not
 # use this preset to judge controllers on a realistic arm.
 #
 # Links 3 and 5: the published tensors are not positive definite (principal moments

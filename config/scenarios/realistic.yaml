@@ -7,7 +7,7 @@
 #   200 Hz), as a robot driver does. Cut-off: ASSUMPTION. With 50 Hz (more filtering, more lag)
 #   the AIC's gains (k_a = 700) go unstable on the light wrist joint 7 together with the rate
 #   limit: a finding in itself (run it with a copy of this file), but not the plant to compare on.
-# - torque-rate limit 1000 N·m/s on every joint: the Panda's datasheet (REFERENCE §2).
+# - torque-rate limit 1000 N·m/s on every joint: the Panda's datasheet (docs/reference.md, Panda data).
 # - small model mismatch: link masses ±5 %, CoM ±5 %, inertias ±10 % drawn from the seed;
 #   friction +20 %. ASSUMPTION, sized on Gaz et al. 2019's reported torque-prediction error
 #   (MSE 0.03–1.0 (N·m)² per joint, i.e. a few per cent of the gravity torques).

@@ -7,7 +7,7 @@
 #              both ends, so every controller (the open-loop effort one included) can follow it.
 #     step:    the paper's goal switching: at the move's start the goal jumps to the next pose over a
 #              1 ms ramp and is held for move_time + dwell; move_time is the time given to get there.
-#   poses:       {name: [7 joint positions, rad, panda_joint1..7, inside the limits of REFERENCE §2]}
+#   poses:       {name: [7 joint positions, rad, panda_joint1..7, inside the limits of docs/reference.md, Panda data]}
 #   sequence:    [pose name, ...]; an entry may also be {pose: name, move_time: s, dwell: s}.
 #                The robot starts at rest at the first pose (the sim's initial_pose; it has no move).
 #   move_time:   s, default duration of each move segment            (default 2.0)

@@ -20,7 +20,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
-
 from bench_physics import machine_facts  # noqa: E402
 from profile_engine import TASK, pybullet_parts  # noqa: E402  (importing it puts the checkout on sys.path)
 from profile_engine import _cpu_us as cpu_us  # noqa: E402
@@ -35,9 +34,8 @@ LAWS = {
 def following_reference(controller: str):
     """A configured, active controller following the pick_and_place reference from the ready pose."""
     from panda_bench_controllers.gains import build_controller
-    from panda_bench_controllers.trajectory import trajectory_from_msg
-    from panda_bench_sim.panda import READY_POSE
-    from panda_bench_sim.ros_io import trajectory_to_msg
+    from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg
+    from panda_bench_sim.contract.panda import READY_POSE
     from panda_bench_tasks.task import load_task
 
     core, _, _ = build_controller(controller, "gaz2019", None)
@@ -49,7 +47,7 @@ def following_reference(controller: str):
 def law_costs(controller: str, calls: int, repeat: int = 3) -> dict:
     """µs CPU per ``update()`` (a 1 kHz tick of the pick_and_place reference) and per ``state_values()``,
     each the best of ``repeat`` loops (other load only ever adds time)."""
-    from panda_bench_sim.panda import READY_POSE
+    from panda_bench_sim.contract.panda import READY_POSE
 
     core = following_reference(controller)
     q, qd = READY_POSE.copy(), np.zeros(7)

@@ -34,9 +34,10 @@ def echo_main() -> int:
     import rclpy
     from sensor_msgs.msg import JointState
 
+    from panda_bench_sim.contract.messages import float_array
+    from panda_bench_sim.contract.panda import JOINT_NAMES
+    from panda_bench_sim.contract.qos import STREAM_QOS
     from panda_bench_sim.node import make_executor
-    from panda_bench_sim.panda import JOINT_NAMES
-    from panda_bench_sim.ros_io import STREAM_QOS, float_array
 
     rclpy.init()
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
@@ -90,8 +91,9 @@ def run_benchmark(seconds: float, control_period: float, physics_step: float, ti
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
-    from panda_bench_sim import events as ev
-    from panda_bench_sim.ros_io import LATCHED_ALL_QOS, isolated_env, reserve_domain_id
+    from panda_bench_sim.contract import events as ev
+    from panda_bench_sim.contract.qos import LATCHED_ALL_QOS
+    from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
 
     domain, lock = reserve_domain_id()
     env = isolated_env(domain)

@@ -59,7 +59,7 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     import yaml
 
-    from panda_bench_sim.config import data_dir
+    from panda_bench_sim.contract.config import data_dir
 
     work = Path(tempfile.mkdtemp(prefix="panda_bench_long_"))
     task = yaml.safe_load((data_dir("config") / "tasks" / "pick_and_place.yaml").read_text())
@@ -69,7 +69,7 @@ def main(argv=None) -> dict:
     task_file = work / "long.yaml"
     task_file.write_text(yaml.safe_dump(task))
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    cmd = [sys.executable, "-m", "panda_bench_tasks.launcher", "run", "--controller", args.controller, "--task",
+    cmd = [sys.executable, "-m", "panda_bench_tasks.cli", "run", "--controller", args.controller, "--task",
            str(task_file), "--duration", str(args.seconds), "--out", str(work / "out"), "--quiet"]
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -21,7 +21,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
-
 from bench_laws import bench  # noqa: E402  (importing it puts the checkout on sys.path)
 from profile_engine import _cpu_us  # noqa: E402
 
@@ -29,8 +28,8 @@ CONTROLLERS = ("joint_effort_controller", "computed_torque_controller", "joint_i
 
 
 def model_costs(plant: str, calls: int, repeat: int = 3) -> dict:
+    from panda_bench_sim.contract.panda import P2_PLACE
     from panda_bench_sim.core import nominal_model
-    from panda_bench_sim.panda import P2_PLACE
 
     model = nominal_model(plant)
     rng = np.random.default_rng(0)

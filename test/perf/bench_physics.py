@@ -24,8 +24,8 @@ if str(REPO) not in sys.path:
 import numpy as np  # noqa: E402
 import pybullet  # noqa: E402
 
+from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE  # noqa: E402
 from panda_bench_sim.core import GRAVITY, PandaPlant, load_preset  # noqa: E402
-from panda_bench_sim.panda import JOINT_NAMES, READY_POSE  # noqa: E402
 
 WARMUP = 200
 

@@ -42,9 +42,11 @@ def run_benchmark(seconds: float, timeout: float = 3600.0) -> dict:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from panda_bench_sim import events as ev
-    from panda_bench_sim.panda import JOINT_NAMES
-    from panda_bench_sim.ros_io import LATCHED_ALL_QOS, STREAM_QOS, isolated_env, joint_state_msg, reserve_domain_id, set_stamp
+    from panda_bench_sim.contract import events as ev
+    from panda_bench_sim.contract.messages import joint_state_msg, set_stamp
+    from panda_bench_sim.contract.panda import JOINT_NAMES
+    from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, STREAM_QOS
+    from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
 
     ticks = int(round(seconds * 1000))
     domain, lock = reserve_domain_id()

@@ -50,7 +50,8 @@ def _cumulative(stats: pstats.Stats, wanted: dict) -> dict[str, float]:
 
 
 def profile(controller: str, seconds: float) -> dict:
-    from panda_bench_tasks.launcher import RunSpec, run_one
+    from panda_bench_tasks.run_model import RunSpec
+    from panda_bench_tasks.runner import run_one
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "container.prof"
@@ -67,7 +68,8 @@ def profile(controller: str, seconds: float) -> dict:
     inside = _cumulative(stats, INSIDE)
     parts = {k: v / ticks * 1e6 for k, v in callbacks.items()}
     parts.update({k: v / ticks * 1e6 for k, v in inside.items()})
-    parts["executor, DDS take/deliver, Fast DDS (outside Python callbacks)"] = (total - sum(callbacks.values())) / ticks * 1e6
+    parts["executor, DDS take/deliver, Fast DDS (outside Python callbacks)"] = ((total - sum(callbacks.values()))
+                                                                                / ticks * 1e6)
     return {"controller": controller, "sim_seconds": seconds, "status": result.status,
             "rtf_under_profiler": round(result.rtf_running, 2), "cpu_us_per_tick": round(total / ticks * 1e6, 1),
             "us_per_tick": {k: round(v, 1) for k, v in parts.items()}}

@@ -28,8 +28,8 @@ import pybullet  # noqa: E402
 
 from panda_bench_controllers.gains import build_controller  # noqa: E402
 from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
+from panda_bench_sim.contract.panda import READY_POSE  # noqa: E402
 from panda_bench_sim.core import PandaPlant, load_preset  # noqa: E402
-from panda_bench_sim.panda import READY_POSE  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_physics  # noqa: E402
@@ -52,7 +52,7 @@ def pybullet_parts(n: int) -> dict:
     plant = PandaPlant(load_preset("gaz2019"), 0.001)
     try:
         plant.reset(READY_POSE)
-        c, body, joints = plant._client, plant._body, plant._joints
+        c, body, joints = plant.bullet_ids
         forces = tuple(plant.gravity(READY_POSE).tolist())
         return {
             "stepSimulation (bare: the ceiling)": bench_physics.bench_bare(load_preset("gaz2019"), n, 0.001,
@@ -68,8 +68,7 @@ def pybullet_parts(n: int) -> dict:
 def compiled_tick(controller: str, n: int) -> float:
     """µs per call of the engine's compiled tick (state read, law, recording row, clamp, losses) for this
     controller's law, called through its entry point as the engine calls it, on a fixed measurement."""
-    from panda_bench_controllers.trajectory import trajectory_from_msg
-    from panda_bench_sim.ros_io import trajectory_to_msg
+    from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg
     from panda_bench_tasks import engine
     from panda_bench_tasks.task import load_task
 
@@ -78,19 +77,20 @@ def compiled_tick(controller: str, n: int) -> float:
     plant = PandaPlant(load_preset("gaz2019"), 0.001)
     try:
         plant.reset(READY_POSE)
-        core.activate(0.0, plant._q, plant._qd)
-        states = pybullet.getJointStates(plant._body, plant._joints, physicsClientId=plant._client)
+        q, qd, _ = plant.state()
+        core.activate(0.0, q, qd)
+        c, body, joints = plant.bullet_ids
+        states = pybullet.getJointStates(body, joints, physicsClientId=c)
         law, (coef, ktimes, work) = core.compiled_law()
-        fast = engine._FastTicks(plant, core, None)
+        plant_rows = plant.fast_tick_rows()
         rows, stamps = np.zeros((1000, 4, 7)), np.zeros(1000, dtype=np.int64)
-        law_id = engine._LAWS.index(law)
-        entry = engine._tick_entry(law_id, 0, 0, states, coef, ktimes, work, fast.plant_rows, rows, stamps)
+        kernel = engine.compiled_tick_for(law)
+        entry = engine.tick_entry(kernel, 0, 0, states, coef, ktimes, work, plant_rows, rows, stamps)
         tick = [0]
 
         def call():
             tick[0] += 1
-            entry(law_id, tick[0] % 1000, tick[0] * 1_000_000, states, coef, ktimes, work, fast.plant_rows, rows,
-                  stamps)
+            entry(tick[0] % 1000, tick[0] * 1_000_000, states, coef, ktimes, work, plant_rows, rows, stamps)
 
         return _cpu_us(call, n)
     finally:
@@ -100,7 +100,8 @@ def compiled_tick(controller: str, n: int) -> float:
 def engine_run(controller: str, seconds: float) -> dict:
     """CPU µs per tick of a real in-process run (recording on): the whole loop, and its block flushes."""
     from panda_bench_tasks import engine
-    from panda_bench_tasks.launcher import RunSpec, run_one
+    from panda_bench_tasks.run_model import RunSpec
+    from panda_bench_tasks.runner import run_one
 
     flush = [0]
     real_flush = engine._Blocks.flush
@@ -123,8 +124,7 @@ def engine_run(controller: str, seconds: float) -> dict:
 
 
 def state_values_part(controller: str, n: int) -> float:
-    from panda_bench_controllers.trajectory import trajectory_from_msg
-    from panda_bench_sim.ros_io import trajectory_to_msg
+    from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg
     from panda_bench_tasks.task import load_task
 
     core, _, _ = build_controller(controller, "gaz2019", None)

@@ -30,8 +30,8 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
         sys.path.insert(0, p)
 
 import bench_physics  # noqa: E402
-import profile_engine  # noqa: E402
 import bench_recorder  # noqa: E402
+import profile_engine  # noqa: E402
 
 from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
 
@@ -43,7 +43,7 @@ CEILING_STEPS = 3000  # ~0.1 s of bare steps right before each run: the ceiling 
 
 
 def _spec(controller: str, out: Path, duration: float, engine: str, record: bool = True):
-    from panda_bench_tasks.launcher import RunSpec
+    from panda_bench_tasks.run_model import RunSpec
 
     return RunSpec(controller, TASK, out=out, duration=duration, engine=engine, record=record, quiet=True)
 
@@ -58,7 +58,7 @@ def ceiling_rtf(steps: int = CEILING_STEPS, clock=time.perf_counter_ns) -> float
 def engine_rtf(engine: str, duration: float, out: Path, controllers, record: bool = True) -> dict:
     """Per controller: the run's real-time factor (stepping only, no process start-up) and its ratio to
     the bare-step ceiling measured just before it."""
-    from panda_bench_tasks.launcher import run_one
+    from panda_bench_tasks.runner import run_one
 
     table = {}
     for controller in controllers:
@@ -95,7 +95,7 @@ def suite_wall_time(engine: str, out: Path, duration: float | None, controllers=
 
 def analysis_time(seconds: float, out: Path) -> dict:
     from panda_bench_analysis.report import analyze
-    from panda_bench_tasks.launcher import run_one
+    from panda_bench_tasks.runner import run_one
 
     spec = _spec("aic", out / "analysis", seconds, "inprocess")
     spec.task = "robustness"

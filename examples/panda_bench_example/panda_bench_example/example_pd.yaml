@@ -1,5 +1,5 @@
 # Gains of the example_pd plugin: a ROS 2 parameter file, like config/controllers/*.yaml.
-# Below Franka's published K/D (REFERENCE.md §5), by hand: softer, so a push shows.
+# Below Franka's published K/D (docs/reference.md, Published gains), by hand: softer, so a push shows.
 controller_node:
   ros__parameters:
     controller: example_pd

@@ -17,6 +17,8 @@ import math
 import struct
 
 import numpy as np
+from rosbags.interfaces import Nodetype
+from rosbags.typesys import Stores, get_typestore
 
 STAMP = struct.Struct("<iI")
 STRING_LEN = struct.Struct("<I")
@@ -223,3 +225,52 @@ class Float64MultiArrayEncoder:
         out[:] = np.frombuffer(self.template, dtype=np.uint8)
         out[:, self.offset:] = _bytes_rows(values)
         return out
+
+
+_typestore = None
+
+
+def typestore():
+    """rosbags' Jazzy typestore (message definitions and CDR serialisation), built once: it is the slow
+    part of a cold import."""
+    global _typestore
+    if _typestore is None:
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    return _typestore
+
+
+def ros_to_cdr(msg, msgtype: str) -> bytes:
+    """CDR of an rclpy message, with zero padding, via rosbags' serializer.
+
+    rclpy's own serializer leaves padding bytes uninitialised (and may append slack), so its
+    output is not reproducible; copying the message field by field into rosbags' type gives the
+    canonical bytes a DDS writer puts on the wire.
+    """
+    return bytes(typestore().serialize_cdr(_to_rosbags(msg, msgtype), msgtype))
+
+
+def _to_rosbags(msg, msgtype: str):
+    store = typestore()
+    cls = store.types[msgtype]
+    fields = store.fielddefs[msgtype][1]
+    values = {}
+    for name, (kind, detail) in fields:
+        value = getattr(msg, name)
+        values[name] = _convert(value, kind, detail, np)
+    return cls(**values)
+
+
+def _convert(value, kind, detail, np):
+    if kind == Nodetype.NAME:  # nested message
+        return _to_rosbags(value, detail)
+    if kind == Nodetype.BASE:
+        return value
+    sub_kind, sub_detail = detail[0]
+    if sub_kind == Nodetype.BASE and sub_detail[0] not in ("string", "wstring"):
+        return np.asarray(value, dtype=_NUMPY_TYPES[sub_detail[0]])
+    return [_convert(v, sub_kind, sub_detail, np) for v in value]
+
+
+_NUMPY_TYPES = {"float64": "float64", "float32": "float32", "int8": "int8", "uint8": "uint8", "int16": "int16",
+                "uint16": "uint16", "int32": "int32", "uint32": "uint32", "int64": "int64", "uint64": "uint64",
+                "bool": "bool", "byte": "uint8", "char": "uint8", "octet": "uint8"}

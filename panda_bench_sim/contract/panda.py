@@ -1,6 +1,6 @@
 """Franka Emika Panda facts shared by every package: joint names, order and limits.
 
-Values are REFERENCE.md §2. Joint order everywhere in panda bench is
+Values are docs/reference.md, Panda data. Joint order everywhere in panda bench is
 ``panda_joint1..7``; :func:`joint_index` maps any message's name list onto it.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 TAU_RATE_MAX = 1000.0  # N·m/s, real robot, every joint
 
 READY_POSE = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
-# Joint-space goals of the AIC/MRAC reference code (REFERENCE.md §8).
+# Joint-space goals of the AIC/MRAC reference code (docs/reference.md, Poses and schedule).
 P1_LEFT_BIN = np.array([1.0, 0.5, 0.0, -2.0, 0.0, 2.5, 0.0])
 P2_PLACE = np.array([0.0, 0.2, 0.0, -1.0, 0.0, 1.2, 0.0])
 P3_RIGHT_BIN = np.array([-1.0, 0.5, 0.0, -1.2, 0.0, 1.6, 0.0])

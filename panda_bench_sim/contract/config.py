@@ -6,6 +6,7 @@ Every config error is a :class:`ConfigError` whose message is a single line
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -14,14 +15,12 @@ import yaml
 
 # Installed layout: share/panda_bench/config next to the package is not reliable under
 # editable installs, so the repository/installed tree is found relative to this file.
-_PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+_PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # panda_bench_sim/contract/config.py → the tree
 
 
 def data_dir(kind: str) -> Path:
     """Directory holding ``config`` or ``urdf`` data, source tree first, then install prefix."""
     candidates = [_PACKAGE_ROOT / kind]
-    import sys
-
     candidates.append(Path(sys.prefix) / "share" / "panda_bench" / kind)
     for c in candidates:
         if c.is_dir():
@@ -72,7 +71,8 @@ def resolve_named(kind: str, name_or_path: str) -> Path:
     if candidate.exists():
         return candidate
     known = sorted(f.stem for f in directory.glob("*.yaml"))
-    raise ConfigError(f"config/{kind}", name_or_path, f"unknown {kind.removesuffix('s')} name; known: {', '.join(known)}")
+    raise ConfigError(f"config/{kind}", name_or_path,
+                      f"unknown {kind.removesuffix('s')} name; known: {', '.join(known)}")
 
 
 def ros_parameters(data: dict, source: str | Path, node: str | None = None) -> dict:
@@ -162,3 +162,19 @@ def clock_interval_steps(rate_hz: float, physics_ns: int, source: str | Path, ke
         raise ConfigError(source, key, f"{rate_hz:g} Hz: the clock period {1e3 / rate_hz:g} ms must be a whole "
                           f"multiple of the physics step {physics_ns / 1e6:g} ms")
     return int(round(steps))
+
+
+def parameter_file(parameters: dict[str, dict]) -> str:
+    """YAML text of a ROS 2 parameter file: ``{node: {ros__parameters: {...}}}``."""
+    return yaml.safe_dump({node: {"ros__parameters": params} for node, params in parameters.items()},
+                          default_flow_style=None, sort_keys=True)
+
+
+def parameters_from_command(command: list[str]) -> dict:
+    """``-p name:=value`` pairs of a node's command line as typed values (ROS parses them as YAML)."""
+    out = {}
+    for flag, arg in zip(command, command[1:]):
+        if flag == "-p":
+            name, _, value = arg.partition(":=")
+            out[name] = yaml.safe_load(value)
+    return out

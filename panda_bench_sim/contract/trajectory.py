@@ -2,7 +2,7 @@
 
 Controllers, the in-process engine and the offline analysis all sample through
 :class:`Trajectory`, so "what the reference was at time t" has a single answer
-(DESIGN.md, "Reference trajectory semantics").
+(docs/design.md, Reference trajectory semantics).
 
 Sampling follows joint_trajectory_controller's "splines" rule, chosen once per
 trajectory from what its points carry:
@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from numba import njit
 
-from panda_bench_sim.panda import JOINT_NAMES, joint_index
+from panda_bench_sim.contract.compiled import njit
+from panda_bench_sim.contract.panda import JOINT_NAMES, joint_index
 
-__all__ = ["Trajectory", "step_schedule", "quintic_schedule", "quintic_move", "trajectory_from_msg", "sample_into"]
+__all__ = ["Trajectory", "step_schedule", "quintic_schedule", "quintic_move", "sample_into"]
 
 _N_COEF = 6  # quintic: powers 0..5
 
@@ -211,7 +211,7 @@ class Trajectory:
 
         ``start_time`` is the header stamp (s, sim time), ``times_from_start`` each
         point's offset. Empty velocity/acceleration lists mean "not given", as in
-        a ROS message. Raises :class:`panda_bench_sim.panda.JointNameError` for
+        a ROS message. Raises :class:`panda_bench_sim.contract.panda.JointNameError` for
         wrong joint names and ValueError naming the point for bad shapes,
         non-finite values or times that do not strictly increase.
         """
@@ -383,21 +383,3 @@ def quintic_schedule(t_switches, poses, duration: float, q_start=None) -> Trajec
 def quintic_move(t0: float, duration: float, q_from, q_to) -> Trajectory:
     """One minimum-jerk move from ``q_from`` at ``t0`` to ``q_to`` at ``t0 + duration`` (holds outside)."""
     return quintic_schedule([t0], [q_to], duration, q_start=q_from)
-
-
-def trajectory_from_msg(msg) -> Trajectory:
-    """A trajectory_msgs/JointTrajectory (rclpy or rosbags object, read by attribute) → Trajectory.
-
-    Absolute point times are (header stamp + time_from_start) in integer nanoseconds, converted
-    to seconds once, so a live node, the in-process engine and the analysis of a bag sample
-    bit-identical references.
-    """
-    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    times = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec) * 1e-9 for p in msg.points]
-
-    def column(attr):
-        rows = [list(getattr(p, attr)) for p in msg.points]
-        return rows if rows and all(len(r) for r in rows) else None
-
-    return Trajectory.from_points(list(msg.joint_names), 0.0, times, [list(p.positions) for p in msg.points],
-                                  column("velocities"), column("accelerations"))
