@@ -15,8 +15,9 @@ PERF_ARGS ?=
 bench: $(STAMP)
 	$(VENV)/bin/panda-bench suite --out $(OUT)
 
+# Both cores (pytest-xdist), one test file per worker at a time: every test has its own domain and folders.
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n 2 --dist loadfile $(PYTEST_ARGS)
 
 perf: $(STAMP)
 	$(PY) test/perf/run_perf.py $(PERF_ARGS)
