@@ -9,6 +9,8 @@ status failed. ``namespace:=run1`` keeps two runs on one ROS domain apart (``clo
 into the namespace, so ``use_sim_time`` follows this run's sim). Only launch and launch_ros are
 imported here: every argument is checked by the node that takes it (one line, exit 2).
 """
+from pathlib import Path
+
 from launch.actions import DeclareLaunchArgument, EmitEvent, GroupAction, LogInfo, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
@@ -18,9 +20,22 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 from launch import LaunchDescription
 
+
+def built_in_controllers() -> list[str]:
+    """The built-in controllers, as the installed gain files name them (every built-in of the registry ships
+    one: config/controllers/<name>[.<variant>|.<plant>].yaml); this file imports nothing of the project."""
+    here = Path(__file__).resolve().parent
+    for folder in (here.parents[1] / "panda_bench" / "config" / "controllers",  # share/panda_bench_tasks/launch
+                   here.parent / "config" / "controllers"):  # the source tree's launch/
+        if folder.is_dir():
+            return sorted({path.name.split(".")[0] for path in folder.glob("*.yaml")})
+    return []
+
+
 ARGUMENTS = {
-    "controller": ("joint_position_controller", "controller core: joint_position_controller, "
-                   "joint_velocity_controller, joint_effort_controller, aic, mrac or a plugin's name"),
+    "controller": ("joint_position_controller", "controller core: "
+                   + ", ".join(built_in_controllers() or ["a built-in"]) + ", NAME.VARIANT for a gain set, "
+                   "an installed plugin's name or package.module:ClassName"),
     "task": ("pick_and_place", "task name (config/tasks/<name>.yaml) or path to a task YAML file"),
     "plant": ("gaz2019", "plant preset name (config/plant/<name>.yaml) or YAML path"),
     "scenario": ("ideal", "scenario name (config/scenarios/<name>.yaml) or YAML path"),
@@ -36,6 +51,18 @@ def text(name: str) -> ParameterValue:
     return ParameterValue(LaunchConfiguration(name), value_type=str)
 
 
+def shut_down(name: str):
+    """On ``name``'s exit: shut the run down; a non-zero exit code also makes ``ros2 launch`` exit non-zero
+    (an exception in a handler is how launch learns a failure; its message is the line it prints)."""
+    def on_exit(event, context):
+        if event.returncode != 0:
+            raise RuntimeError(f"{name} exited with code {event.returncode}")
+        return [LogInfo(msg=f"{name} exited: shutting the run down"),
+                EmitEvent(event=Shutdown(reason=f"{name} exited"))]
+
+    return on_exit
+
+
 def generate_launch_description() -> LaunchDescription:
     arguments = [DeclareLaunchArgument(name, default_value=default, description=description)
                  for name, (default, description) in ARGUMENTS.items()]
@@ -43,7 +70,8 @@ def generate_launch_description() -> LaunchDescription:
     sim = Node(package="panda_bench_sim", executable="sim_node", name="sim_node", output="screen",
                remappings=clock, parameters=[{
                    "plant": text("plant"), "scenario": text("scenario"),
-                   "seed": ParameterValue(LaunchConfiguration("seed"), value_type=int),
+                   # typed as YAML by launch, checked by sim_node (seed:=abc: one line naming seed, exit 2)
+                   "seed": ParameterValue(LaunchConfiguration("seed")),
                    "autostart": True, "clock_rate": 100.0,  # panda-bench run's default
                    # controller + recorder on joint_states; task + recorder on clock
                    "required_state_subscribers": 2, "required_clock_subscribers": 2,
@@ -58,9 +86,8 @@ def generate_launch_description() -> LaunchDescription:
                     remappings=clock, parameters=[{"output": text("output"), "controller": text("controller")}])
     # The run is over when the recorder has closed the bag; any node ending first ends the launch too
     # (a bad argument: its one-line error is above), so nothing waits for a partner that is gone.
-    stop = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
-        LogInfo(msg=f"{name} exited: shutting the run down"), EmitEvent(event=Shutdown(reason=f"{name} exited"))]))
-        for name, node in (("recorder_node", recorder), ("sim_node", sim), ("controller_node", controller),
-                           ("task_node", task))]
+    stop = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=shut_down(name)))
+            for name, node in (("recorder_node", recorder), ("sim_node", sim), ("controller_node", controller),
+                               ("task_node", task))]
     return LaunchDescription(arguments + [GroupAction([PushRosNamespace(LaunchConfiguration("namespace")),
                                                        sim, controller, task, recorder])] + stop)

@@ -32,7 +32,9 @@ value), so the bag says the run changed gains. ``controller``, ``plant``,
 """
 from __future__ import annotations
 
+import math
 import sys
+from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -50,14 +52,30 @@ from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, Jo
 from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
 from panda_bench_sim.ros_io import descriptor, run_node, wall_timer
 
+from .base import ParamSpec
 from .gains import build_controller, default_gains_file, load_gains
 from .registry import available_controllers, resolve_controller
 
 
-def _declare(node: Node, name: str, default, description: str):
-    # Dynamic typing: `-p p:=[600, 600, ...]` arrives as an integer array; the core's declaration
-    # validates every value, at startup and in the on-set callback.
-    return node.declare_parameter(name, default, descriptor(description, dynamic_typing=True))
+def _declare(node: Node, name: str, spec: ParamSpec, default) -> tuple[Any, Any]:
+    """Declare a gain with a static type from its ParamSpec (a per-joint vector a double array, a scalar a
+    double, a choice a string), so `ros2 param set` of another type (a string or integer array, booleans)
+    is refused with rclpy's one line and the node goes on; the description states the range, and a scalar
+    carries it as a floating-point range (`ros2 param describe`). Values are validated by the core's
+    declaration too, at startup and in the on-set callback. Returns (the declared value, the default in
+    the declared type)."""
+    if spec.kind == "vector":
+        value = [float(default)] * N_JOINTS if np.ndim(default) == 0 else [float(v) for v in default]
+        text = f"{spec.description} (7 values, one per joint, each in {spec.range.describe()})"
+        return node.declare_parameter(name, value, descriptor(text)).value, value
+    if spec.kind == "choice":
+        value = str(default)
+        text = f"{spec.description} (one of {', '.join(spec.range)})"
+        return node.declare_parameter(name, value, descriptor(text)).value, value
+    rng, value = spec.range, float(default)
+    text = f"{spec.description} (in {rng.describe()})"
+    bounded = not (math.isinf(rng.lo) and math.isinf(rng.hi))
+    return node.declare_parameter(name, value, descriptor(text, *((rng.lo, rng.hi) if bounded else ()))).value, value
 
 
 def _param_default(value):
@@ -110,9 +128,8 @@ class ControllerNode(Node):
         file_params = load_gains(path, name)
         overrides = {}
         for key, spec in ref.cls.PARAMETERS.items():
-            default = _param_default(file_params.get(key, spec.default))
-            value = _declare(self, key, default, spec.description).value
-            if _param_default(value) != default:  # only what -p (or a parameter file) really changed
+            value, default = _declare(self, key, spec, file_params.get(key, spec.default))
+            if _param_default(value) != _param_default(default):  # only what -p (or a parameter file) changed
                 overrides[key] = _param_default(value)
         self.core, self.params, source = build_controller(name, plant, path, overrides, scenario=scenario)
         compile_law(lambda: build_controller(name, plant, path, overrides, scenario=scenario)[0])

@@ -9,10 +9,10 @@ node needs the clock to place a message), takes ``effort_command`` and
 ``~/reset`` puts it back at the initial pose.
 
 While paused (before the start, after ``~/reset``) it repeats the state it stands in on
-``joint_states`` (and ``ground_truth/joint_states``) every 1/``paused_state_rate`` s of wall
-clock, stamped with the sim time (0), as a ``ros2 topic echo`` user expects: the very bytes the
-run's first tick will publish (tick 0's measurement is taken once, so a noisy sensor's stream is
-not advanced by the repeats). A controller may answer them; the sim ignores commands while
+``joint_states`` (and ``ground_truth/joint_states``) and its sim time on ``clock`` every
+1/``paused_state_rate`` s of wall clock, stamped with the sim time (0), as a ``ros2 topic echo`` user
+expects: the very bytes the run's first tick will publish (tick 0's measurement is taken once, so a
+noisy sensor's stream is not advanced by the repeats). A controller may answer them; the sim ignores commands while
 paused, and after the start a re-sent answer for tick 0 that equals the applied one.
 
 The 1 kHz topics go out as serialized CDR (``panda_bench_sim.contract.cdr``, the bytes the
@@ -104,7 +104,8 @@ class SimNode(Node):
             "at this wall-clock rate, Hz, stamped with the sim time; the bytes of the run's first tick; 0 = none",
             0.0, 1000.0, **_FIXED))
         self.declare_parameter("autostart", False, descriptor(
-            "start by itself once the run is wired (required_* below) instead of waiting for ~/start", **_FIXED))
+            "start by itself once the run is wired (required_* below; without required_ready, once a controller "
+            "publishes effort_command) instead of waiting for ~/start", **_FIXED))
         self.declare_parameter("required_state_subscribers", 0, descriptor(
             "the run starts only once joint_states has this many matched subscriptions (no lost ticks)", **_FIXED))
         self.declare_parameter("required_clock_subscribers", 0, descriptor(
@@ -167,7 +168,8 @@ class SimNode(Node):
         # The plant's URDF, latched, as robot_state_publisher offers it: RViz, Foxglove and the bag see the arm.
         self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
         self.description_pub.publish(encode_string(self.plant.robot_description()))  # canonical CDR, as recorded
-        self.create_subscription(JointState, "effort_command", self._on_command_raw, STREAM_QOS, raw=True)
+        self._command_sub = self.create_subscription(JointState, "effort_command", self._on_command_raw, STREAM_QOS,
+                                                     raw=True)
         self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, DISTURBANCE_QOS)
         self.create_subscription(JointTrajectory, "reference_trajectory", self._on_reference, LATCHED_QOS)
         if self.required_ready:
@@ -229,9 +231,9 @@ class SimNode(Node):
         self._event_msg.data = ev.make_event("sim", event, self.now_ns, **fields)
         self.events_pub.publish(self._event_msg)
 
-    def error(self, message: str, fail: bool = True) -> None:
+    def error(self, message: str, fail: bool = True, **fields) -> None:
         self.get_logger().error(message)
-        self.event(ev.ERROR, message=message)
+        self.event(ev.ERROR, message=message, **fields)
         if fail and self.running:
             self.finish("failed", message)
 
@@ -263,6 +265,11 @@ class SimNode(Node):
             matched = pub.get_subscription_count()
             if matched < required:
                 return f"{topic} has {matched} of {required} subscriptions matched"
+        if self.autostart and not self.required_ready and (self._command_sub.get_publisher_count() < 1
+                                                           or self.state_pub.get_subscription_count() < 1):
+            # autostart without required_ready still waits for a controller (publishing effort_command and
+            # reading joint_states): a run without one fails after lockstep_timeout on its first tick
+            return "no controller yet (an effort_command publisher reading joint_states)"
         missing = sorted(self.required_ready - set(self.ready))
         if missing:
             return f"no *_ready event yet from {', '.join(missing)}"
@@ -316,6 +323,9 @@ class SimNode(Node):
         with self._lock:
             if not (self.running or self.finished):
                 self._send_state(*self._first_messages())
+                # and its sim time, so `ros2 topic echo --once /clock` answers on a paused sim too (a repeat,
+                # not counted in the run's clock_messages; the recorder writes each stamp once)
+                self.clock_pub.publish(encode_clock(self.now_ns))
 
     def _send_state(self, truth: bytes | None, measured: bytes) -> None:
         if truth is not None:
@@ -448,22 +458,24 @@ class SimNode(Node):
 
     def _on_disturbance_locked(self, msg) -> None:
         link = msg.header.frame_id
-        stamp = stamp_ns(msg.header.stamp)
-        if link not in self.plant.link_names:
-            self.error(f"rejected disturbance at t = {stamp * 1e-9:.3f} s: unknown link '{link}'; known: "
-                       f"{', '.join(self.plant.link_names)}", fail=False)
-            return
-        f, m = msg.wrench.force, msg.wrench.torque
-        force, torque = [f.x, f.y, f.z], [m.x, m.y, m.z]
-        if not all(math.isfinite(v) for v in force + torque):
-            self.error(f"rejected disturbance on {link} at t = {stamp * 1e-9:.3f} s: NaN or infinite wrench",
-                       fail=False)
-            return
         # A stamp in the past means now: it sorts before every pending entry and applies next step.
         # Only during a run: between runs the clock still shows the last run's end, but the next run
-        # starts from t = 0 after ~/reset, so a wrench meant for it must keep its stamp.
+        # starts from t = 0 after ~/reset, so a wrench meant for it must keep its stamp. Every line and
+        # event about it gives this time (the recorder logs the push at it).
+        stamp = stamp_ns(msg.header.stamp)
         if self.running:
             stamp = max(stamp, self.now_ns)
+        f, m = msg.wrench.force, msg.wrench.torque
+        force, torque = [f.x, f.y, f.z], [m.x, m.y, m.z]
+        if link not in self.plant.link_names:
+            self.error(f"rejected disturbance at t = {stamp * 1e-9:.3f} s: unknown link '{link}'; known: "
+                       f"{', '.join(self.plant.link_names)}", fail=False, link=link, scheduled_ns=stamp,
+                       force=force, torque=torque)
+            return
+        if not all(math.isfinite(v) for v in force + torque):
+            self.error(f"rejected disturbance on {link} at t = {stamp * 1e-9:.3f} s: NaN or infinite wrench",
+                       fail=False, link=link, scheduled_ns=stamp, force=force, torque=torque)
+            return
         entry = (stamp, self._arrivals, link, force, torque)
         self._arrivals += 1
         pos = bisect.bisect_right([e[:2] for e in self._schedule], entry[:2], lo=self._next_disturbance)

@@ -96,7 +96,8 @@ def parameter_error_line(exc) -> str:
                            r"expecting type '(?:Type\.)?(?P<expected>\w+)'", text)
     if wrong_type:
         expected = wrong_type["expected"].lower().replace("_", " ")
-        hint = " (write it with a decimal point)" if expected == "double" and wrong_type["got"] == "INTEGER" else ""
+        integers = (expected, wrong_type["got"]) in (("double", "INTEGER"), ("double array", "INTEGER_ARRAY"))
+        hint = " (write it with a decimal point)" if integers else ""
         return f"parameter '{wrong_type['name']}': expected {expected}, got {wrong_type['value']!r}{hint}"
     bad_value = re.search(r"Invalid parameter value \((?P<value>.*)\) for parameter\. Reason: (?P<reason>.*): "
                           r"(?P<name>[\w.]+)$", text)

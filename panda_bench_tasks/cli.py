@@ -48,7 +48,8 @@ def _add_run_options(p: argparse.ArgumentParser, study: bool = False) -> None:
                    help="wall-clock seconds the sim waits for a command before failing the run")
     p.add_argument("--engine", choices=ENGINES, default="graph",
                    help="graph: the real node graph, one process per node (default); composed: the same nodes in "
-                   "one process on one executor, as a component container; inprocess: the same cores in one loop, "
+                   "one rclpy process on one executor (not a ros2 component container); inprocess: the same cores in "
+                   "one loop, "
                    "no DDS")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 

@@ -1,4 +1,5 @@
-"""``container``: the run's nodes in one process on one executor, as a ROS 2 component container holds them.
+"""``container``: the run's nodes in one rclpy process on one executor (the arrangement of a ROS 2 component
+container, but not a container ``ros2 component load`` can load into).
 
 ``panda-bench run --engine composed`` starts this instead of four processes:
 recorder_node, sim_node, controller_node and task_node are the very node classes

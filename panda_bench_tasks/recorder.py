@@ -10,7 +10,7 @@ run (``ros2 run``, ``ros2 launch``), gathered from the parameters of every other
 node in the recorder's namespace once the graph is wired, in the launcher's layout
 (plus ``nodes``: each node's parameters as it reported them).
 
-Repeats are recorded once: on ``joint_states``, ``ground_truth/joint_states``,
+Repeats are recorded once: on ``clock``, ``joint_states``, ``ground_truth/joint_states``,
 ``effort_command`` and ``<controller>/state`` a message with the stamp of the one before
 it (a paused sim repeating its state, a controller re-sending its answer) is not written
 again, so the bag is the in-process engine's, one message per tick (``bag.OncePerStamp``).
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -34,10 +35,20 @@ from trajectory_msgs.msg import JointTrajectory
 
 from panda_bench_sim.contract import events as ev
 from panda_bench_sim.contract.bag_format import has_ground_truth
-from panda_bench_sim.contract.cdr import string_from_cdr
+from panda_bench_sim.contract.cdr import string_from_cdr, typestore
 from panda_bench_sim.contract.config import ConfigError
 from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
-from panda_bench_sim.contract.topics import GROUND_TRUTH, state_topic
+from panda_bench_sim.contract.topics import (
+    CLOCK,
+    DISTURBANCE,
+    EFFORT_COMMAND,
+    EVENTS,
+    GROUND_TRUTH,
+    JOINT_STATES,
+    REFERENCE,
+    WRENCH_TYPE,
+    state_topic,
+)
 from panda_bench_sim.ros_io import (
     descriptor,
     make_executor,
@@ -49,6 +60,14 @@ from panda_bench_tasks.run_model import RunSpec, prepare
 
 from .bag import BagExistsError, OncePerStamp, RunBag
 
+
+def _push_key(link, force, torque) -> tuple:
+    """A push as message and event both give it (repr: a NaN wrench matches itself)."""
+    return str(link), repr([float(v) for v in force or ()]), repr([float(v) for v in torque or ()])
+
+
+# The topics whose publishers are the run's own nodes (sim, controller, task): the ones asked for parameters.
+RUN_NODE_TOPICS = (JOINT_STATES, EFFORT_COMMAND, REFERENCE)
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
           "effort_command": (JointState, STREAM_QOS), "reference_trajectory": (JointTrajectory, LATCHED_QOS),
           "disturbance": (WrenchStamped, DISTURBANCE_QOS), "events": (String, LATCHED_ALL_QOS),
@@ -94,15 +113,19 @@ class RecorderNode(Node):
         topics[state_topic(controller)] = (Float64MultiArray, STREAM_QOS)
         # The stamped streams a paused sim and its controller repeat: one message per stamp.
         self.streams = {topic: OncePerStamp(self.bag, topic) for topic in topics
-                        if topic in ("joint_states", "effort_command", GROUND_TRUTH, state_topic(controller))}
+                        if topic in (CLOCK, JOINT_STATES, EFFORT_COMMAND, GROUND_TRUTH, state_topic(controller))}
         self.subscriptions_by_topic = {}
         for topic, (msg_type, qos) in topics.items():
-            callback = self._on_event if topic == "events" else self._writer_for(topic)
+            callback = (self._on_event if topic == EVENTS else self._on_disturbance if topic == DISTURBANCE
+                        else self._writer_for(topic))
             self.subscriptions_by_topic[topic] = self.create_subscription(msg_type, topic, callback, qos, raw=True)
         self.expected: dict[str, int] | None = None
         self.task_finished = False
         self.finished_wall: float | None = None
         self.done = False
+        self.started = False  # the sim said run_started
+        self._pushes: list[tuple[tuple, bytes]] = []  # disturbance messages waiting for the sim's word
+        self._push_times: list[tuple[tuple, int]] = []  # the sim's word on pushes not received yet
         self.events_pub = None
         self._gathering: dict[str, dict] = {}  # node → its parameters ({} until it answered)
         self._to_ask: dict[str, tuple] = {}  # node → its (list, get) parameter clients
@@ -121,7 +144,7 @@ class RecorderNode(Node):
     # sends until then never arrives (an external controller lost its first commands so). On the lockstep
     # streams a message received proves the match (the paused sim's repeats, the controller's answers to
     # them); with nothing sent before the start (paused_state_rate 0) they get this much wall time after
-    # their publisher is known. /clock is not published while paused: known is enough, as before.
+    # their publisher is known. /clock's paused repeats are not waited for: known is enough, as before.
     _PROVEN = ("joint_states", "effort_command")
     _UNPROVEN_GRACE_S = 2.0
 
@@ -146,20 +169,24 @@ class RecorderNode(Node):
         self._ask_when_ready()
 
     def _discover_nodes(self) -> None:
-        # The graph names a node only once its discovery info arrived, which may be after its topics
-        # matched: look again on every tick until the bag closes.
-        me, ns = self.get_fully_qualified_name(), self.get_namespace()
-        for name, node_ns in self.get_node_names_and_namespaces():
-            fqn = f"{node_ns.rstrip('/')}/{name}"
-            if node_ns != ns or fqn == me or fqn in self._to_ask:
-                continue
-            self._gathering[fqn] = {}
-            self._to_ask[fqn] = (self.create_client(ListParameters, f"{fqn}/list_parameters"),
-                                 self.create_client(GetParameters, f"{fqn}/get_parameters"))
+        # The run's own nodes only: those publishing its state, commands and reference (sim, controller,
+        # task), never another node of the namespace (the ros2 CLI's hidden daemon, a user's viewer) that
+        # may never answer. The graph names a node only once its discovery info arrived, which may be after
+        # its topics matched: look again on every tick until the bag closes.
+        me = self.get_fully_qualified_name()
+        for topic in RUN_NODE_TOPICS:
+            for info in self.get_publishers_info_by_topic(self.resolve_topic_name(topic)):
+                name = info.node_name
+                fqn = f"{info.node_namespace.rstrip('/')}/{name}"
+                if fqn == me or fqn in self._to_ask or name.startswith("_"):  # "_": a hidden node
+                    continue
+                self._gathering[fqn] = {}
+                self._to_ask[fqn] = (self.create_client(ListParameters, f"{fqn}/list_parameters"),
+                                     self.create_client(GetParameters, f"{fqn}/get_parameters"))
 
     def _run_nodes_known(self) -> bool:
         """The publishers of the run's own topics (sim, controller, task) are all named and asked."""
-        for topic in ("joint_states", "effort_command", "reference_trajectory"):
+        for topic in RUN_NODE_TOPICS:
             for info in self.get_publishers_info_by_topic(self.resolve_topic_name(topic)):
                 fqn = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                 if fqn not in self._to_ask:
@@ -203,12 +230,42 @@ class RecorderNode(Node):
 
         return callback
 
+    # -- pushes at the time they take effect ------------------------------------------------------
+    # A push's stamp may lie in the past (stamp 0 from `ros2 topic pub` means "now"); the sim applies it
+    # at max(stamp, its time) and says so in its disturbance_scheduled (or, rejected, error) event. The
+    # bag logs each push at that time: a message waits for its event (or an event for its message),
+    # matched by link and wrench in order; one the sim never answered is logged at its own stamp.
+    def _on_disturbance(self, data: bytes) -> None:
+        msg = typestore().deserialize_cdr(data, WRENCH_TYPE)
+        f, m = msg.wrench.force, msg.wrench.torque
+        key = _push_key(msg.header.frame_id, [f.x, f.y, f.z], [m.x, m.y, m.z])
+        for i, (event_key, scheduled_ns) in enumerate(self._push_times):
+            if event_key == key:
+                del self._push_times[i]
+                self.bag.write(DISTURBANCE, data, scheduled_ns)
+                return
+        self._pushes.append((key, data))
+
+    def _on_push_event(self, event: dict) -> None:
+        key = _push_key(event.get("link"), event.get("force"), event.get("torque"))
+        scheduled_ns = int(event["scheduled_ns"])
+        for i, (push_key, data) in enumerate(self._pushes):
+            if push_key == key:
+                del self._pushes[i]
+                self.bag.write(DISTURBANCE, data, scheduled_ns)
+                return
+        self._push_times.append((key, scheduled_ns))
+
     def _on_event(self, data: bytes) -> None:
         self.bag.write("events", data)
         event = ev.parse_event(string_from_cdr(data))
         kind = event.get("event")
-        if kind == ev.RUN_STARTED and event.get("source") == "sim" and self.gather and not self._gathering:
-            self._gather_node_parameters()  # the run is wired: every node of it is up and discovered
+        if event.get("source") == "sim" and kind in ("disturbance_scheduled", ev.ERROR) and "scheduled_ns" in event:
+            self._on_push_event(event)
+        if kind == ev.RUN_STARTED and event.get("source") == "sim":
+            self.started = True
+            if self.gather and not self._gathering:
+                self._gather_node_parameters()  # the run is wired: every node of it is up and discovered
         elif kind == ev.RUN_FINISHED and event.get("source") == "sim":
             self.bag.set_status(event)
             ticks = int(event.get("ticks", 0))
@@ -248,6 +305,9 @@ class RecorderNode(Node):
     def close(self) -> None:
         for stream in self.streams.values():
             stream.flush()
+        for _, data in self._pushes:  # never answered by the sim: at their own stamps
+            self.bag.write(DISTURBANCE, data)
+        self._pushes.clear()
         if self.gather and any(self._gathering.values()):
             self.bag.write_config_event()  # what the nodes said, also as an event (the metadata has it already)
         if self.bag.status is None:  # stopped (signal, launcher) before the sim said the run was over
@@ -257,6 +317,13 @@ class RecorderNode(Node):
         if missing and self.bag.status is not None:
             self.bag.set_status({**self.bag.status, "recorder_missing": missing})
         self.bag.close()
+        if self.gather and not self.started:
+            # A hand run (ros2 launch) that failed before its first tick, e.g. on a bad argument: no bag is
+            # left behind, so the corrected command can use the same output. (panda-bench run keeps its
+            # failed bag: the launcher recorded why in it.)
+            shutil.rmtree(self.bag.path, ignore_errors=True)
+            self.get_logger().info(f"the run never started: removed {self.bag.path}")
+            return
         self.get_logger().info(f"bag closed: {self.bag.path} ({sum(self.bag.counts.values())} messages)")
 
     def spin(self) -> None:

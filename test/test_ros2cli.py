@@ -183,7 +183,15 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     applied = ros2(cli, "param", "set", "/controller_node", "p", half)
     assert "Set parameter successful" in applied.stdout, applied.stdout + applied.stderr
     bad = ros2(cli, "param", "set", "/controller_node", "d", "abc")
-    assert "Setting parameter failed: d: expected a list of 7 numbers, got 'abc'" in bad.stderr, bad.stderr
+    assert "Wrong parameter type, expected 'Type.DOUBLE_ARRAY' got 'Type.STRING'" in bad.stderr, bad.stderr
+    strings = ros2(cli, "param", "set", "/controller_node", "p", "['a', 'b', 'c', 'd', 'e', 'f', 'g']")
+    assert "Wrong parameter type" in strings.stderr and "STRING_ARRAY" in strings.stderr, strings.stderr
+    integers = ros2(cli, "param", "set", "/controller_node", "p", "[600, 600, 600, 600, 250, 150, 50]")
+    assert "Wrong parameter type" in integers.stderr and "INTEGER_ARRAY" in integers.stderr, integers.stderr
+    still = ros2(cli, "param", "get", "/controller_node", "p")
+    assert "Double values" in still.stdout, still.stdout + still.stderr  # the node is alive, p a double array
+    described = ros2(cli, "param", "describe", "/controller_node", "p")
+    assert "each in [0.0, inf]" in described.stdout, described.stdout
     short = ros2(cli, "param", "set", "/controller_node", "d", "[1.0, 2.0]")
     assert "Setting parameter failed: d: expected a list of 7 numbers, got 2" in short.stderr, short.stderr
     for node, name, value in (("/controller_node", "controller", "aic"), ("/sim_node", "physics_step", "0.002"),
@@ -195,6 +203,9 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
                 "{header: {frame_id: panda_link7}, wrench: {force: {y: 5.0}}}")  # default QoS; kept alive for
     # the reliable handshake (--once with its default 0.1 s can end before a loaded reader acknowledged)
     assert push.returncode == 0, push.stdout + push.stderr
+    unknown = ros2(cli, *once, "/disturbance", "geometry_msgs/msg/WrenchStamped",
+                   "{header: {frame_id: panda_link9}, wrench: {force: {y: 5.0}}}")
+    assert unknown.returncode == 0, unknown.stdout + unknown.stderr
     stray = ros2(cli, *once, "/effort_command", "sensor_msgs/msg/JointState", "{effort: [1.0, 2.0]}")
     assert stray.returncode == 0, stray.stdout + stray.stderr
     nodes = ros2(cli, "node", "list").stdout.split()
@@ -221,15 +232,27 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     assert before and after
     np.testing.assert_allclose(before, 600.0)
     np.testing.assert_allclose(after, 300.0)  # applied at the tick of the event, and from then on
-    assert len(topics["/disturbance"]) == 3  # the task's two (scheduled before the start) and the user's
+    # the task's two (scheduled before the start), the user's and the one on an unknown link
+    assert len(topics["/disturbance"]) == 4
     user = [e for e in events if e["event"] == ev.DISTURBANCE_START and e["force"] == [0.0, 5.0, 0.0]]
     assert len(user) == 1 and user[0]["source"] == "sim"
+    # Stamp 0 means "now": the bag logs each push at the time the sim applies it (or rejected it), and the
+    # log line says the same time as the event.
+    scheduled = [e for e in events if e["event"] == "disturbance_scheduled" and e["force"] == [0.0, 5.0, 0.0]]
+    rejected_push = [e for e in events if e["event"] == ev.ERROR and e.get("link") == "panda_link9"]
+    assert len(scheduled) == 1 and len(rejected_push) == 1
+    logged = {m.header.frame_id: t for t, _, m in topics["/disturbance"] if m.header.stamp.sec == 0
+              and m.header.stamp.nanosec == 0}
+    assert logged["panda_link7"] == scheduled[0]["scheduled_ns"] == user[0]["stamp_ns"] > 0
+    assert logged["panda_link9"] == rejected_push[0]["scheduled_ns"] > 0
+    assert f"at t = {rejected_push[0]['scheduled_ns'] * 1e-9:.3f} s: unknown link 'panda_link9'" in \
+        rejected_push[0]["message"]
     rejected = [e for e in events if e["event"] == "command_rejected"]
     assert len(rejected) == 1 and "2 effort values" in rejected[0]["message"]
     assert rejected[0]["stamp_ns"] > 0 and f"at t = {rejected[0]['t']:.3f} s" in rejected[0]["message"]
     # the CLI's node, by name once discovery has it (rmw says _NODE_NAME_UNKNOWN_ before), and the controller
     assert "/controller_node" in rejected[0]["publishers"] and len(rejected[0]["publishers"]) >= 2
-    assert not [e for e in events if e["event"] == ev.ERROR]
+    assert not [e for e in events if e["event"] == ev.ERROR and e.get("link") != "panda_link9"]
     stamps = [t for t, _, _ in topics["/joint_states"]]
     assert stamps == [k * 1_000_000 for k in range(len(stamps))]  # the run went on past the stray command
 
@@ -284,7 +307,69 @@ def test_topic_echo_shows_a_paused_sims_state(cli):
     assert msg["header"]["stamp"] == {"sec": 0, "nanosec": 0} and msg["name"] == list(JOINT_NAMES)
     np.testing.assert_allclose(msg["position"], READY_POSE, atol=1e-12)
     assert msg["velocity"] == [0.0] * 7 and msg["effort"] == [0.0] * 7
+    clock = ros2(cli, "topic", "echo", "--once", "/clock", "rosgraph_msgs/msg/Clock", timeout=90)
+    assert clock.returncode == 0, clock.stdout + clock.stderr
+    assert yaml.safe_load(clock.stdout.split("\n---")[0])["clock"] == {"sec": 0, "nanosec": 0}
     rate = ros2(cli, "param", "get", "/sim_node", "paused_state_rate")
     assert "Double value is: 10.0" in rate.stdout, rate.stdout + rate.stderr
     fixed = ros2(cli, "param", "set", "/sim_node", "paused_state_rate", "1.0")
     assert "Trying to set a read-only parameter: paused_state_rate" in fixed.stderr, fixed.stderr
+
+
+def test_a_running_daemon_does_not_delay_the_end_of_a_root_namespace_launch(cli, tmp_path):
+    """The recorder asks only the run's own nodes for parameters, never the CLI daemon's hidden node."""
+    started = ros2(cli, "daemon", "start")
+    assert started.returncode == 0, started.stdout + started.stderr
+    assert ros2(cli, "node", "list").returncode == 0  # the daemon is up and has seen the graph
+    task = tmp_path / "short.yaml"
+    task.write_text(SHORT_TASK)
+    events = listen(cli, "events")
+    log = tmp_path / "launch.log"
+    proc = launch(cli, log, "controller:=aic", f"task:={task}", f"output:={tmp_path / 'bag'}")
+    cli.spin_until(lambda: seen(events, ev.RUN_FINISHED), 240, "run_finished")
+    finished = time.monotonic()
+    wait_exit(proc, log, 60)
+    assert time.monotonic() - finished < 5.0, log.read_text()[-3000:]
+    assert proc.returncode == 0 and "no parameters from" not in log.read_text(), log.read_text()[-3000:]
+    _, meta = read_bag(tmp_path / "bag")
+    config = parse_metadata_json(meta["custom_data"]["panda_bench"])
+    assert set(config["nodes"]) == {"/sim_node", "/controller_node", "/task_node"}
+
+
+@pytest.mark.parametrize("argument, line", [("controller:=nope", "controller: 'nope': unknown controller"),
+                                            ("seed:=abc", "sim_node: parameter 'seed': expected integer")])
+def test_a_launch_with_a_bad_argument_exits_non_zero_and_leaves_no_bag(cli, tmp_path, argument, line):
+    log = tmp_path / "launch.log"
+    out = tmp_path / "bag"
+    proc = launch(cli, log, argument, "task:=pick_and_place", f"output:={out}")
+    wait_exit(proc, log, 120)
+    text = log.read_text()
+    assert proc.returncode != 0, text[-3000:]
+    assert line in text, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
+    assert not out.exists()  # the corrected command can use the same output
+
+
+def test_the_launch_file_offers_every_built_in_controller(cli):
+    from panda_bench_controllers.registry import CONTROLLERS
+
+    shown = ros2(cli, "launch", "panda_bench_tasks", "bench.launch.py", "--show-args")
+    assert shown.returncode == 0, shown.stdout + shown.stderr
+    text = " ".join(shown.stdout.split())
+    assert all(name in text for name in CONTROLLERS), text
+
+
+def test_autostart_without_required_ready_waits_for_a_controller(cli, tmp_path):
+    events = listen(cli, "events")
+    sim = subprocess.Popen([ROS2, "run", "panda_bench_sim", "sim_node", "--ros-args", "-p", "autostart:=true",
+                            "-p", "stop_time:=0.5"], env=cli.cli_env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, start_new_session=True)
+    cli.__dict__.setdefault("launches", []).append(sim)
+    time.sleep(8.0)  # longer than the 5 s lockstep timeout: a sim that had started would have failed by now
+    assert not seen(events, ev.RUN_STARTED) and not seen(events, ev.RUN_FINISHED)
+    ctl = subprocess.Popen([ROS2, "run", "panda_bench_controllers", "controller_node"], env=cli.cli_env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                           start_new_session=True)
+    cli.launches.append(ctl)
+    cli.spin_until(lambda: seen(events, ev.RUN_FINISHED), 120, "run_finished")
+    assert seen(events, ev.RUN_FINISHED)[0]["status"] == "completed", seen(events, ev.RUN_FINISHED)
