@@ -303,6 +303,8 @@ class RecorderNode(Node):
             self.done = True
 
     def close(self) -> None:
+        # Ticks written before the flush: a paused sim's repeated tick 0 is still held, not yet a tick run.
+        ran = self.started or self.bag.counts[JOINT_STATES] > 0
         for stream in self.streams.values():
             stream.flush()
         for _, data in self._pushes:  # never answered by the sim: at their own stamps
@@ -317,7 +319,7 @@ class RecorderNode(Node):
         if missing and self.bag.status is not None:
             self.bag.set_status({**self.bag.status, "recorder_missing": missing})
         self.bag.close()
-        if self.gather and not self.started:
+        if self.gather and not ran:
             # A hand run (ros2 launch) that failed before its first tick, e.g. on a bad argument: no bag is
             # left behind, so the corrected command can use the same output. (panda-bench run keeps its
             # failed bag: the launcher recorded why in it.)

@@ -96,7 +96,11 @@ def test_nan_measurement_gives_zero_effort_and_an_error(controller):
 
 @pytest.mark.parametrize("args, words", [
     (["-p", "controller:=lqr"], ["controller", "lqr", "known"]),
-    (["-p", "controller:=aic", "-p", "sigma_q:=-1.0"], ["sigma_q", ">"]),
+    (["-p", "controller:=aic", "-p", "sigma_q:=[-1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]"], ["sigma_q", ">"]),
+    # a per-joint gain is a double array, statically typed: a scalar, an integer or a string array is refused
+    (["-p", "controller:=aic", "-p", "sigma_q:=1.0"], ["sigma_q", "expected double array"]),
+    (["-p", "controller:=aic", "-p", "sigma_q:=[1, 1, 1, 1, 1, 1, 1]"], ["sigma_q", "decimal point"]),
+    (["-p", "controller:=aic", "-p", "sigma_q:=[a, b, c, d, e, f, g]"], ["sigma_q", "expected double array"]),
     (["-p", "controller:=mrac", "-p", "alpha1:=[1.0, 2.0]"], ["alpha1", "7"]),
 ])
 def test_bad_configuration_fails_at_start_up_with_one_line(graph, args, words):

@@ -208,8 +208,11 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     assert unknown.returncode == 0, unknown.stdout + unknown.stderr
     stray = ros2(cli, *once, "/effort_command", "sensor_msgs/msg/JointState", "{effort: [1.0, 2.0]}")
     assert stray.returncode == 0, stray.stdout + stray.stderr
-    nodes = ros2(cli, "node", "list").stdout.split()
-    assert sorted(nodes) == ["/controller_node", "/recorder_node", "/sim_node", "/task_node", "/test_probe"], nodes
+    expected = ["/controller_node", "/recorder_node", "/sim_node", "/task_node", "/test_probe"]
+    deadline = time.monotonic() + 20  # a daemon the CLI just started may not have discovered every node yet
+    while sorted(nodes := ros2(cli, "node", "list").stdout.split()) != expected and time.monotonic() < deadline:
+        time.sleep(1.0)
+    assert sorted(nodes) == expected, nodes
     cli.spin_until(lambda: seen(events, "parameter_changed", "controller_node") and seen(events, "command_rejected")
                    and [e for e in seen(events, ev.DISTURBANCE_START) if e["force"] == [0.0, 5.0, 0.0]], 30,
                    "the gain change, the rejected command and the user's push")

@@ -509,7 +509,8 @@ def test_paused_sim_repeats_its_state_at_the_rate_and_its_first_tick_is_those_by
     assert all(m == expected for m in paused)  # stamp 0, the initial pose, at rest, no effort: canonical bytes
     # Answers to the paused state are no faults, and nothing stepped.
     assert not [e for e in events if e["event"] in (ev.ERROR, "command_rejected")], events
-    assert len(sim.states) == 1 and sim.repeats >= 5 and sim.clocks == []
+    assert len(sim.states) == 1 and sim.repeats >= 5
+    assert sim.clocks and set(sim.clocks) == {0}  # the paused sim's time, repeated with its state
     # The run then starts from those very bytes, each tick once.
     received = []
     sub = sim.graph.node.create_subscription(JointState, f"{sim.ns}/joint_states", received.append, STREAM_QOS,
