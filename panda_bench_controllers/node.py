@@ -34,9 +34,11 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -47,7 +49,13 @@ from trajectory_msgs.msg import JointTrajectory
 from panda_bench_sim.contract import events as ev
 from panda_bench_sim.contract.cdr import Float64MultiArrayEncoder, JointStateEncoder
 from panda_bench_sim.contract.config import ConfigError
-from panda_bench_sim.contract.messages import stamp_ns, trajectory_from_msg
+from panda_bench_sim.contract.messages import (
+    DIAGNOSTICS_TOPIC,
+    diagnostic_array,
+    durations_us,
+    stamp_ns,
+    trajectory_from_msg,
+)
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index
 from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
 from panda_bench_sim.ros_io import descriptor, run_node, wall_timer
@@ -117,6 +125,9 @@ class ControllerNode(Node):
             read_only=True)).value
         self.state_decimation = self.declare_parameter("state_decimation", 10, descriptor(
             "publish <controller>/state every N control ticks (0 = never)", read_only=True)).value
+        diagnostics_rate = self.declare_parameter("diagnostics_rate", 1.0, descriptor(
+            "wall-clock rate of the status on /diagnostics (answers, update time mean/p99/max), Hz; 0 = off",
+            0.0, 100.0, read_only=True)).value
         self.required_subscribers = self.declare_parameter("required_command_subscribers", 1, descriptor(
             "announce controller_ready on events once effort_command has this many matched "
             "subscriptions (and <controller>/state one fewer) and a reference has arrived", read_only=True)).value
@@ -165,6 +176,11 @@ class ControllerNode(Node):
         self._activated_ns: int | None = None  # stamp of the state that activated the core
         self._stepped = False  # answered another stamp since activation: the sim has stepped
         self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
+        self._update_s: list[float] = []  # wall seconds of each core.update() this diagnostics window
+        self._errors = 0
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._diagnostics_timer = (wall_timer(self, 1.0 / diagnostics_rate, self._publish_diagnostics)
+                                   if diagnostics_rate > 0 else None)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate gain changes against the core's declaration; they take effect at the next tick."""
@@ -201,6 +217,7 @@ class ControllerNode(Node):
 
     def error_once(self, key: str, stamp: int, message: str) -> None:
         """Log and report a problem once per kind, so a persistent fault does not flood the bag."""
+        self._errors += 1
         self.get_logger().error(message)
         if key not in self._reported:
             self._reported.add(key)
@@ -291,7 +308,25 @@ class ControllerNode(Node):
         if not self.core.is_active:
             self.core.activate(t, q, qd)
             self._activated_ns, self._stepped = stamp, False
-        self._publish(stamp, self.core.update(t, q, qd))
+        t0 = time.perf_counter()
+        tau = self.core.update(t, q, qd)
+        if self._diagnostics_timer is not None:
+            self._update_s.append(time.perf_counter() - t0)
+        self._publish(stamp, tau)
+
+    def _publish_diagnostics(self) -> None:
+        """The controller's statistics, as ros2_control's controller manager reports them: answers sent,
+        the core's update time this window (mean, p99, max), errors."""
+        durations, self._update_s = self._update_s, []
+        values = {"controller": self.controller_label, "active": self.core.is_active, "answers": self._sent,
+                  "updates_this_window": len(durations), "errors": self._errors,
+                  **{f"update_{k}": v for k, v in durations_us(durations).items()}}
+        level = 1 if self._errors else 0
+        message = f"{self.controller_label}: {self._sent} answers"
+        if self._errors:
+            message += f", {self._errors} errors"
+        self.diagnostics_pub.publish(diagnostic_array(self._activated_ns or 0, f"{self.get_fully_qualified_name()}: "
+                                                      "controller", level, message, values))
 
     def _publish(self, stamp: int, tau: np.ndarray) -> None:
         self._answer = self._command_codec.encode(stamp, tau)

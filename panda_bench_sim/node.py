@@ -43,6 +43,7 @@ import threading
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -53,7 +54,14 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from panda_bench_sim.contract.messages import NS_PER_S, stamp_ns, trajectory_from_msg
+from panda_bench_sim.contract.messages import (
+    DIAGNOSTICS_TOPIC,
+    NS_PER_S,
+    diagnostic_array,
+    durations_us,
+    stamp_ns,
+    trajectory_from_msg,
+)
 from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
 
 from . import scenario as sc
@@ -103,6 +111,9 @@ class SimNode(Node):
             "while paused (before ~/start, after ~/reset): joint_states (and ground_truth/joint_states) repeated "
             "at this wall-clock rate, Hz, stamped with the sim time; the bytes of the run's first tick; 0 = none",
             0.0, 1000.0, **_FIXED))
+        self.declare_parameter("diagnostics_rate", 1.0, descriptor(
+            "wall-clock rate of the status on /diagnostics (ticks, answer waits, rejected commands), Hz; 0 = off",
+            0.0, 100.0, **_FIXED))
         self.declare_parameter("autostart", False, descriptor(
             "start by itself once the run is wired (required_* below; without required_ready, once a controller "
             "publishes effort_command) instead of waiting for ~/start", **_FIXED))
@@ -117,7 +128,8 @@ class SimNode(Node):
         p = {name: self.get_parameter(name).value for name in
              ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout",
               "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
-              "required_clock_subscribers", "required_ready", "clock_rate", "paused_state_rate")}
+              "required_clock_subscribers", "required_ready", "clock_rate", "paused_state_rate",
+              "diagnostics_rate")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
@@ -178,6 +190,10 @@ class SimNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._command_topic = self.resolve_topic_name("effort_command")
+        self._waits: list[float] = []  # lockstep: wall seconds from joint_states out to its command, this window
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        rate = float(p["diagnostics_rate"])
+        self._diagnostics_timer = wall_timer(self, 1.0 / rate, self._publish_diagnostics) if rate > 0 else None
         self._command_publishers: set[str] = set()  # every node seen publishing effort_command this run
 
         self._state_codec = JointStateEncoder(JOINT_NAMES)  # joint_states and ground_truth/joint_states
@@ -297,6 +313,22 @@ class SimNode(Node):
                                + (f": {reason}" if reason else ""))
 
     # -- publishing --------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        """The sim's status, as ros2_control's controller manager reports it: state, ticks, the wait for each
+        answer (lockstep, this window), rejected commands, missed deadlines (free run)."""
+        with self._lock:
+            waits, self._waits = self._waits, []
+            state = "running" if self.running else "finished" if self.finished else "paused"
+            level = 2 if self.status == "failed" else 1 if self._rejected else 0
+            values = {"state": state, "mode": self.mode, "tick": self.tick, "sim_time_s": self.now_ns * 1e-9,
+                      "rejected_commands": self._rejected, "missed_deadlines": self._missed,
+                      "answers_this_window": len(waits),
+                      **{f"answer_wait_{k}": v for k, v in durations_us(waits).items()}}
+            message = f"{state}, tick {self.tick}" + (f", {self._rejected} commands rejected" if self._rejected else "")
+            self.diagnostics_pub.publish(diagnostic_array(self.now_ns, f"{self.get_fully_qualified_name()}: simulation",
+                                                          level, message, values))
+
+    # -- publishing (the run's topics) -------------------------------------------------------
     def _publish_clock(self) -> None:
         self.clock_pub.publish(encode_clock(self.now_ns))
         self.clock_messages += 1
@@ -414,6 +446,8 @@ class SimNode(Node):
                 return
             if self.tick == 0:
                 self._first_command = np.array(tau, dtype=float)
+            if self._diagnostics_timer is not None and self._last_publish_wall is not None:
+                self._waits.append(time.monotonic() - self._last_publish_wall)
             self.plant.set_effort(tau)
             self._advance()
         else:

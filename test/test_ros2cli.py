@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
 
@@ -178,6 +179,19 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     log = tmp_path / "launch.log"
     proc = launch(cli, log, "controller:=joint_position_controller", f"task:={task}", f"output:={tmp_path / 'bag'}")
     cli.spin_until(lambda: seen(events, ev.RUN_STARTED), 120, "run_started")
+    # /diagnostics at 1 Hz of wall clock from the sim and the controller, as the controller manager reports
+    statuses: dict[str, dict] = {}
+    cli.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.update(
+        {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 10)
+    cli.spin_until(lambda: len(statuses) >= 2, 30, "both nodes' diagnostics")
+    sim_status, ctl_status = statuses["/sim_node: simulation"], statuses["/controller_node: controller"]
+    assert sim_status["state"] == "running" and int(sim_status["tick"]) > 0 and sim_status["rejected_commands"] == "0"
+    assert float(sim_status["answer_wait_p99_us"]) >= float(sim_status["answer_wait_mean_us"]) > 0
+    assert ctl_status["controller"] == "joint_position_controller" and int(ctl_status["answers"]) > 0
+    assert float(ctl_status["update_max_us"]) >= float(ctl_status["update_p99_us"]) >= float(
+        ctl_status["update_mean_us"]) > 0
+    echoed = ros2(cli, "topic", "echo", "--once", "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", timeout=60)
+    assert echoed.returncode == 0 and "hardware_id: panda" in echoed.stdout, echoed.stdout + echoed.stderr
 
     half = "[300.0, 300.0, 300.0, 300.0, 125.0, 75.0, 25.0]"
     applied = ros2(cli, "param", "set", "/controller_node", "p", half)

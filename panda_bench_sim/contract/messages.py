@@ -6,6 +6,7 @@ from array import array
 
 import numpy as np
 from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -90,3 +91,25 @@ def trajectory_from_msg(msg) -> Trajectory:
 
     return Trajectory.from_points(list(msg.joint_names), 0.0, times, [list(p.positions) for p in msg.points],
                                   column("velocities"), column("accelerations"))
+
+
+DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute, where diagnostic_aggregator and rqt_robot_monitor look
+
+
+def durations_us(samples) -> dict[str, float]:
+    """mean, p99 and max of wall-clock durations in seconds, as µs (zeros when there are none)."""
+    if not len(samples):
+        return {"mean_us": 0.0, "p99_us": 0.0, "max_us": 0.0}
+    x = np.asarray(samples, dtype=float) * 1e6
+    return {"mean_us": float(x.mean()), "p99_us": float(np.percentile(x, 99)), "max_us": float(x.max())}
+
+
+def diagnostic_array(stamp_ns_: int, name: str, level: int, message: str, values: dict) -> DiagnosticArray:
+    """diagnostic_msgs/DiagnosticArray with one status of ``name`` (level 0 OK, 1 WARN, 2 ERROR)."""
+    msg = DiagnosticArray()
+    set_stamp(msg.header.stamp, stamp_ns_)
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="panda")
+    status.values = [KeyValue(key=str(k), value=f"{v:.6g}" if isinstance(v, float) else str(v))
+                     for k, v in values.items()]
+    msg.status = [status]
+    return msg
