@@ -66,6 +66,15 @@ def _push_key(link, force, torque) -> tuple:
     return str(link), repr([float(v) for v in force or ()]), repr([float(v) for v in torque or ()])
 
 
+def _take(pending: list, key: tuple):
+    """The value of the first ``(key, value)`` of ``pending``, removed from it; None when there is none."""
+    for i, (k, value) in enumerate(pending):
+        if k == key:
+            del pending[i]
+            return value
+    return None
+
+
 # The topics whose publishers are the run's own nodes (sim, controller, task): the ones asked for parameters.
 RUN_NODE_TOPICS = (JOINT_STATES, EFFORT_COMMAND, REFERENCE)
 _TYPES = {"clock": (Clock, STREAM_QOS), "joint_states": (JointState, STREAM_QOS),
@@ -239,22 +248,19 @@ class RecorderNode(Node):
         msg = typestore().deserialize_cdr(data, WRENCH_TYPE)
         f, m = msg.wrench.force, msg.wrench.torque
         key = _push_key(msg.header.frame_id, [f.x, f.y, f.z], [m.x, m.y, m.z])
-        for i, (event_key, scheduled_ns) in enumerate(self._push_times):
-            if event_key == key:
-                del self._push_times[i]
-                self.bag.write(DISTURBANCE, data, scheduled_ns)
-                return
-        self._pushes.append((key, data))
+        scheduled_ns = _take(self._push_times, key)
+        if scheduled_ns is None:
+            self._pushes.append((key, data))
+        else:
+            self.bag.write(DISTURBANCE, data, scheduled_ns)
 
     def _on_push_event(self, event: dict) -> None:
         key = _push_key(event.get("link"), event.get("force"), event.get("torque"))
-        scheduled_ns = int(event["scheduled_ns"])
-        for i, (push_key, data) in enumerate(self._pushes):
-            if push_key == key:
-                del self._pushes[i]
-                self.bag.write(DISTURBANCE, data, scheduled_ns)
-                return
-        self._push_times.append((key, scheduled_ns))
+        data = _take(self._pushes, key)
+        if data is None:
+            self._push_times.append((key, int(event["scheduled_ns"])))
+        else:
+            self.bag.write(DISTURBANCE, data, int(event["scheduled_ns"]))
 
     def _on_event(self, data: bytes) -> None:
         self.bag.write("events", data)

@@ -174,7 +174,7 @@ def test_launch_file_runs_to_completion_with_the_bag_of_panda_bench_run(cli, tmp
 
 def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp_path):
     task = tmp_path / "long.yaml"
-    task.write_text(_long_task(60.0))  # long enough for slow CLI calls; ended by Ctrl-C once they are done
+    task.write_text(_long_task(300.0))  # longer than the CLI calls take (minutes under load); ended by Ctrl-C
     events = listen(cli, "events")
     log = tmp_path / "launch.log"
     proc = launch(cli, log, "controller:=joint_position_controller", f"task:={task}", f"output:={tmp_path / 'bag'}")
