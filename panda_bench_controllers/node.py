@@ -49,16 +49,10 @@ from trajectory_msgs.msg import JointTrajectory
 from panda_bench_sim.contract import events as ev
 from panda_bench_sim.contract.cdr import Float64MultiArrayEncoder, JointStateEncoder
 from panda_bench_sim.contract.config import ConfigError
-from panda_bench_sim.contract.messages import (
-    DIAGNOSTICS_TOPIC,
-    diagnostic_array,
-    durations_us,
-    stamp_ns,
-    trajectory_from_msg,
-)
+from panda_bench_sim.contract.messages import stamp_ns, trajectory_from_msg
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index
 from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
-from panda_bench_sim.ros_io import descriptor, run_node, wall_timer
+from panda_bench_sim.ros_io import DIAGNOSTICS_TOPIC, descriptor, diagnostic_array, durations_us, run_node, wall_timer
 
 from .base import ParamSpec
 from .gains import build_controller, default_gains_file, load_gains

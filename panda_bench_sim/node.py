@@ -54,15 +54,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from panda_bench_sim.contract.messages import (
-    DIAGNOSTICS_TOPIC,
-    NS_PER_S,
-    diagnostic_array,
-    durations_us,
-    stamp_ns,
-    trajectory_from_msg,
-)
+from panda_bench_sim.contract.messages import NS_PER_S, stamp_ns, trajectory_from_msg
 from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+from panda_bench_sim.ros_io import DIAGNOSTICS_TOPIC, diagnostic_array, durations_us
 
 from . import scenario as sc
 from .contract import events as ev

@@ -11,14 +11,17 @@ import signal
 import sys
 import tempfile
 
+import numpy as np
 import rclpy
 import rclpy.exceptions
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.task import Future
 
 from .contract.config import ConfigError
+from .contract.messages import set_stamp
 
 try:
     from rclpy.experimental import EventsExecutor
@@ -195,3 +198,25 @@ def run_node(factory, name: str, args=None) -> int:
         rclpy.try_shutdown()
 
 
+# -- /diagnostics (the nodes' status; not part of the run's contract, never recorded) ------------------
+
+DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute, where diagnostic_aggregator and rqt_robot_monitor look
+
+
+def durations_us(samples) -> dict[str, float]:
+    """mean, p99 and max of wall-clock durations in seconds, as µs (zeros when there are none)."""
+    if not len(samples):
+        return {"mean_us": 0.0, "p99_us": 0.0, "max_us": 0.0}
+    x = np.asarray(samples, dtype=float) * 1e6
+    return {"mean_us": float(x.mean()), "p99_us": float(np.percentile(x, 99)), "max_us": float(x.max())}
+
+
+def diagnostic_array(stamp_ns_: int, name: str, level: int, message: str, values: dict) -> DiagnosticArray:
+    """diagnostic_msgs/DiagnosticArray with one status of ``name`` (level 0 OK, 1 WARN, 2 ERROR)."""
+    msg = DiagnosticArray()
+    set_stamp(msg.header.stamp, stamp_ns_)
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="panda")
+    status.values = [KeyValue(key=str(k), value=f"{v:.6g}" if isinstance(v, float) else str(v))
+                     for k, v in values.items()]
+    msg.status = [status]
+    return msg

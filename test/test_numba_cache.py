@@ -58,3 +58,16 @@ def test_pruning_removes_only_its_own_stale_folders(tmp_path):
     removed = compiled.prune_stale(base, keep)
     assert removed == [stale]
     assert keep.is_dir() and fresh.is_dir() and foreign.is_dir() and not stale.exists()
+
+
+def test_generated_modules_live_in_the_cache_folder_of_these_sources(tmp_path):
+    """After the first compiled function chose the folder, generated modules (the engine's per-law ticks) go
+    into its ``generated/``, also on every later call."""
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env.pop("NUMBA_CACHE_DIR", None)
+    code = ("from panda_bench_sim.contract import trajectory, compiled; "
+            "print(compiled.generated_dir()); print(compiled.generated_dir())")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    folder = tmp_path / "cache" / "panda_bench" / "numba" / compiled.source_digest(REPO) / "generated"
+    assert out.stdout.split() == [str(folder)] * 2

@@ -51,10 +51,15 @@ class SimProbe:
         self.cmd_pub = node.create_publisher(JointState, f"{ns}/effort_command", STREAM_QOS)
         self.dist_pub = node.create_publisher(WrenchStamped, f"{ns}/disturbance", LATCHED_ALL_QOS)
         self.state_sub = node.create_subscription(JointState, f"{ns}/joint_states", self._on_state, STREAM_QOS)
-        self.clock_sub = node.create_subscription(Clock, f"{ns}/clock", lambda m: self.clocks.append(
-            stamp_ns(m.clock)), STREAM_QOS)
+        self.clock_sub = node.create_subscription(Clock, f"{ns}/clock", self._on_clock, STREAM_QOS)
         self.events_sub = node.create_subscription(String, f"{ns}/events", lambda m: self.events.append(
             ev.parse_event(m.data)), LATCHED_ALL_QOS)
+
+    def _on_clock(self, msg) -> None:
+        # A paused sim repeats its time with its state: each stamp is counted once, as the recorder writes it.
+        stamp = stamp_ns(msg.clock)
+        if not self.clocks or self.clocks[-1] != stamp:
+            self.clocks.append(stamp)
 
     # -- wiring ------------------------------------------------------------------------------------
     def matched(self) -> bool:

@@ -28,6 +28,7 @@ PACKAGES = ("panda_bench_sim", "panda_bench_controllers", "panda_bench_tasks", "
 MARKER = ".panda_bench_numba_cache"
 STALE_AFTER_S = 86400.0
 _configured = False
+_cache_dir: str | None = None  # what configure_cache chose, for every later call
 
 
 def source_digest(root: Path | None = None) -> str:
@@ -61,10 +62,10 @@ def prune_stale(base: Path, keep: Path, now: float | None = None) -> list[Path]:
 def configure_cache() -> str | None:
     """Point numba's cache at this source tree's folder (once per process); returns it, or None when the
     user's ``NUMBA_CACHE_DIR`` decides or the home is not writable (numba's default: next to the sources)."""
-    global _configured
+    global _configured, _cache_dir
     if _configured or os.environ.get("NUMBA_CACHE_DIR"):
         _configured = True
-        return None
+        return _cache_dir
     _configured = True
     base = cache_base()
     here = base / source_digest()
@@ -75,8 +76,8 @@ def configure_cache() -> str | None:
         prune_stale(base, here)
     except OSError:
         return None
-    numba.config.CACHE_DIR = str(here)
-    return str(here)
+    numba.config.CACHE_DIR = _cache_dir = str(here)
+    return _cache_dir
 
 
 def njit(*args, **options):

@@ -6,13 +6,11 @@ from array import array
 
 import numpy as np
 from builtin_interfaces.msg import Duration
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from .cdr import NS_PER_S
 from .trajectory import Trajectory
-
-NS_PER_S = 1_000_000_000
 
 
 def stamp_ns(stamp) -> int:
@@ -82,8 +80,8 @@ def trajectory_from_msg(msg) -> Trajectory:
     to seconds once, so a live node, the in-process engine and the analysis of a bag sample
     bit-identical references.
     """
-    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    times = [(stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec) * 1e-9 for p in msg.points]
+    stamp = stamp_ns(msg.header.stamp)
+    times = [(stamp + stamp_ns(p.time_from_start)) * 1e-9 for p in msg.points]
 
     def column(attr):
         rows = [list(getattr(p, attr)) for p in msg.points]
@@ -92,24 +90,3 @@ def trajectory_from_msg(msg) -> Trajectory:
     return Trajectory.from_points(list(msg.joint_names), 0.0, times, [list(p.positions) for p in msg.points],
                                   column("velocities"), column("accelerations"))
 
-
-DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute, where diagnostic_aggregator and rqt_robot_monitor look
-
-
-def durations_us(samples) -> dict[str, float]:
-    """mean, p99 and max of wall-clock durations in seconds, as µs (zeros when there are none)."""
-    if not len(samples):
-        return {"mean_us": 0.0, "p99_us": 0.0, "max_us": 0.0}
-    x = np.asarray(samples, dtype=float) * 1e6
-    return {"mean_us": float(x.mean()), "p99_us": float(np.percentile(x, 99)), "max_us": float(x.max())}
-
-
-def diagnostic_array(stamp_ns_: int, name: str, level: int, message: str, values: dict) -> DiagnosticArray:
-    """diagnostic_msgs/DiagnosticArray with one status of ``name`` (level 0 OK, 1 WARN, 2 ERROR)."""
-    msg = DiagnosticArray()
-    set_stamp(msg.header.stamp, stamp_ns_)
-    status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="panda")
-    status.values = [KeyValue(key=str(k), value=f"{v:.6g}" if isinstance(v, float) else str(v))
-                     for k, v in values.items()]
-    msg.status = [status]
-    return msg
