@@ -578,13 +578,13 @@ def open_study(s: TuneSettings):
     _quiet_optuna()
     pruner = optuna.pruners.MedianPruner(n_startup_trials=PRUNER_STARTUP, n_warmup_steps=0) if s.pruning \
         else optuna.pruners.NopPruner()
-    study = None
-    storage = _storage(s.storage)
+    study = storage = None
     for attempt in range(5):
         try:
             # Several processes opening a fresh database race to create Optuna's tables: on one machine
             # (SQLite) a file lock orders them; elsewhere the loser retries once the winner is done.
-            with _sqlite_lock(s.storage):
+            with _sqlite_lock(s.storage):  # the storage creates Optuna's tables: inside the lock too
+                storage = _storage(s.storage)
                 study = optuna.create_study(storage=storage, study_name=s.study_name,
                                             direction="minimize", sampler=_sampler(s.sampler, s.seed),
                                             pruner=pruner, load_if_exists=True)
