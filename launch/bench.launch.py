@@ -42,7 +42,10 @@ ARGUMENTS = {
     "seed": ("0", "seed of the scenario's random draws"),
     "output": ("", "bag directory to create (required; must not exist)"),
     "gains_file": ("", "ROS 2 parameter file with the gains; empty = the shipped one for controller and plant"),
-    "namespace": ("", "ROS namespace of the run's nodes and topics (keeps parallel runs apart)"),
+    "namespace": ("", "ROS namespace of the run's nodes and topics (keeps parallel runs apart; /tf stays absolute, "
+                  "as tf2 has it)"),
+    "tf_rate": ("50.0", "rate of /tf (every moving link, for RViz) in sim time, Hz; 0 = none"),
+    "record_tf": ("false", "also record /tf and /tf_static in the bag (off: the bag equals panda-bench run's)"),
 }
 
 
@@ -72,6 +75,7 @@ def generate_launch_description() -> LaunchDescription:
                    "plant": text("plant"), "scenario": text("scenario"),
                    # typed as YAML by launch, checked by sim_node (seed:=abc: one line naming seed, exit 2)
                    "seed": ParameterValue(LaunchConfiguration("seed")),
+                   "tf_rate": ParameterValue(LaunchConfiguration("tf_rate"), value_type=float),
                    "autostart": True, "clock_rate": 100.0,  # panda-bench run's default
                    # controller + recorder on joint_states; task + recorder on clock
                    "required_state_subscribers": 2, "required_clock_subscribers": 2,
@@ -83,7 +87,9 @@ def generate_launch_description() -> LaunchDescription:
     task = Node(package="panda_bench_tasks", executable="task_node", name="task_node", output="screen",
                 remappings=clock, parameters=[{"task": text("task"), "required_disturbance_subscribers": 2}])
     recorder = Node(package="panda_bench_tasks", executable="recorder_node", name="recorder_node", output="screen",
-                    remappings=clock, parameters=[{"output": text("output"), "controller": text("controller")}])
+                    remappings=clock, parameters=[{"output": text("output"), "controller": text("controller"),
+                                             "record_tf": ParameterValue(LaunchConfiguration("record_tf"),
+                                                                         value_type=bool)}])
     # The run is over when the recorder has closed the bag; any node ending first ends the launch too
     # (a bad argument: its one-line error is above), so nothing waits for a partner that is gone.
     stop = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=shut_down(name)))

@@ -79,38 +79,21 @@ def sample_indices(stamp_ns: np.ndarray, rate: float) -> np.ndarray:
     return idx
 
 
-def _quaternions(R: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation matrices → (N, 4) unit quaternions x, y, z, w (w ≥ 0)."""
-    from scipy.spatial.transform import Rotation  # lazy: SciPy loads only for the export's rotations
-
-    q = Rotation.from_matrix(R).as_quat()
-    q[q[:, 3] < 0] *= -1.0
-    return q
-
-
 def tf_messages(kin, stamps_ns: np.ndarray, Q: np.ndarray, ts):
-    """One TFMessage per sample: every joint's parent → child transform, from the world frames of ``kin``."""
-    frames = kin.link_frames_many(Q)
-    parents = kin.parent_links()
+    """One TFMessage per sample: every joint's parent → child transform (:meth:`Kinematics.joint_transforms_many`,
+    the same transforms sim_node sends on /tf)."""
     Transform = ts.types["geometry_msgs/msg/Transform"]
     TransformStamped = ts.types["geometry_msgs/msg/TransformStamped"]
     Vector3 = ts.types["geometry_msgs/msg/Vector3"]
     Quaternion = ts.types["geometry_msgs/msg/Quaternion"]
     Header = ts.types["std_msgs/msg/Header"]
     TFMessage = ts.types["tf2_msgs/msg/TFMessage"]
-    local = {}
-    for child, parent in parents.items():
-        Tp, Tc = frames[parent], frames[child]
-        Rp_T = np.transpose(Tp[:, :3, :3], (0, 2, 1))
-        R = Rp_T @ Tc[:, :3, :3]
-        p = np.einsum("nij,nj->ni", Rp_T, Tc[:, :3, 3] - Tp[:, :3, 3])
-        local[child] = (p, _quaternions(R))
+    local = kin.joint_transforms_many(Q)
     out = []
     for k, ns in enumerate(stamps_ns):
         stamp = _time(ts, ns)
         transforms = []
-        for child, parent in parents.items():
-            p, quat = local[child]
+        for child, (parent, p, quat) in local.items():
             transforms.append(TransformStamped(
                 header=Header(stamp=stamp, frame_id=parent), child_frame_id=child,
                 transform=Transform(translation=Vector3(x=p[k, 0], y=p[k, 1], z=p[k, 2]),

@@ -213,6 +213,27 @@ class Kinematics:
             out[link] = T
         return out
 
+    def joint_transforms_many(self, Q) -> dict[str, tuple[str, np.ndarray, np.ndarray]]:
+        """``{child link: (parent link, (N, 3) translation, (N, 4) quaternion x, y, z, w)}`` for every joint: the
+        child's frame in its parent's, as robot_state_publisher sends them on /tf (tree order)."""
+        Q = self._as_samples(Q)
+        n = Q.shape[0]
+        out = {}
+        for link in self.link_names:
+            if link == self.root:
+                continue
+            j = self._by_child[link]
+            R = np.broadcast_to(j.rot, (n, 3, 3))
+            if j.axis is not None:
+                R = _rotate_about_axis(R, j.axis, Q[:, j.q_index])
+            out[link] = (j.parent, np.broadcast_to(j.xyz, (n, 3)).copy(), quaternions(R))
+        return out
+
+    def fixed_links(self) -> frozenset[str]:
+        """Links whose joint to their parent does not move (fixed joints, and joints the seven never drive):
+        their transform is constant, the /tf_static part."""
+        return frozenset(link for link, j in self._by_child.items() if j.axis is None)
+
     def parent_links(self) -> dict[str, str]:
         """``{link: parent link}`` for every link but the root, in tree order (a parent before its children)."""
         return {link: self._by_child[link].parent for link in self.link_names if link != self.root}
@@ -258,3 +279,26 @@ def _rotate_about_axis(R: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np
     K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     rot = np.eye(3) + s[:, :, None] * K + (1.0 - c)[:, :, None] * (K @ K)
     return R @ rot
+
+
+def quaternions(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices → (N, 4) unit quaternions x, y, z, w with w ≥ 0 (Shepperd's method: the
+    largest of the four squared components is taken from the diagonal, the others from it, so no branch
+    divides by a small number)."""
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    diag = np.stack([1.0 + m00 - m11 - m22, 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22, 1.0 + m00 + m11 + m22], 1)
+    k = np.argmax(diag, axis=1)
+    q = np.empty((R.shape[0], 4))
+    s = 0.5 / np.sqrt(diag[np.arange(R.shape[0]), k])
+    a, b, c = R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]
+    xy, xz, yz = R[:, 0, 1] + R[:, 1, 0], R[:, 0, 2] + R[:, 2, 0], R[:, 1, 2] + R[:, 2, 1]
+    big = 0.25 / s  # the largest component: ½·sqrt(diag[k])
+    cases = {0: (big, xy * s, xz * s, a * s), 1: (xy * s, big, yz * s, b * s),
+             2: (xz * s, yz * s, big, c * s), 3: (a * s, b * s, c * s, big)}
+    for case, comps in cases.items():
+        sel = k == case
+        for i in range(4):
+            q[sel, i] = comps[i][sel]
+    q[q[:, 3] < 0] *= -1.0
+    return q

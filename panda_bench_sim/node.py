@@ -64,7 +64,9 @@ from .contract.cdr import JointStateEncoder, encode_clock, encode_string
 from .contract.config import ConfigError, clock_interval_steps
 from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
 from .core import PandaPlant, SimulationDiverged, load_preset
+from .kinematics import Kinematics
 from .ros_io import descriptor, make_executor, run_node, spin_until_stopped, wall_timer
+from .tf import MISSING_TF2_MSGS, TfBroadcaster, tf_message_type
 
 MODES = ("lockstep", "free_run")
 # Cannot change while the node runs: `ros2 param set` answers that they are read-only.
@@ -108,6 +110,10 @@ class SimNode(Node):
         self.declare_parameter("diagnostics_rate", 1.0, descriptor(
             "wall-clock rate of the status on /diagnostics (ticks, answer waits, rejected commands), Hz; 0 = off",
             0.0, 100.0, **_FIXED))
+        self.declare_parameter("tf_rate", 50.0, descriptor(
+            "rate of /tf (every moving link, from the simulator's state, as robot_state_publisher sends it) in sim "
+            "time, Hz; its period must be a whole multiple of control_period; 0 = no /tf and /tf_static",
+            0.0, 1000.0, **_FIXED))
         self.declare_parameter("autostart", False, descriptor(
             "start by itself once the run is wired (required_* below; without required_ready, once a controller "
             "publishes effort_command) instead of waiting for ~/start", **_FIXED))
@@ -123,7 +129,7 @@ class SimNode(Node):
              ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout",
               "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
               "required_clock_subscribers", "required_ready", "clock_rate", "paused_state_rate",
-              "diagnostics_rate")}
+              "diagnostics_rate", "tf_rate")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
@@ -174,6 +180,15 @@ class SimNode(Node):
         # The plant's URDF, latched, as robot_state_publisher offers it: RViz, Foxglove and the bag see the arm.
         self.description_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
         self.description_pub.publish(encode_string(self.plant.robot_description()))  # canonical CDR, as recorded
+        self._tf = None  # /tf every tf_every ticks (and while paused), from the truth
+        if p["tf_rate"] > 0:
+            self.tf_every = clock_interval_steps(float(p["tf_rate"]), self.period_ns, src, "tf_rate")
+            tf_message = tf_message_type()
+            if tf_message is None:
+                self.get_logger().warning(f"tf_rate {p['tf_rate']:g} Hz: {MISSING_TF2_MSGS}")
+            else:
+                kinematics = Kinematics.from_string(self.plant.robot_description(), "the plant's robot_description")
+                self._tf = TfBroadcaster(self, kinematics, tf_message)
         self._command_sub = self.create_subscription(JointState, "effort_command", self._on_command_raw, STREAM_QOS,
                                                      raw=True)
         self.create_subscription(WrenchStamped, "disturbance", self._on_disturbance, DISTURBANCE_QOS)
@@ -261,6 +276,7 @@ class SimNode(Node):
                    ticks=self.n_ticks, plant=self.preset.name)
         self._publish_clock()
         self._publish_state(self._first_messages())
+        self._publish_tf()
         if self.mode == "free_run":
             self._next_deadline = time.monotonic() + self.period_ns * 1e-9
         return True, "started"
@@ -352,6 +368,11 @@ class SimNode(Node):
                 # and its sim time, so `ros2 topic echo --once /clock` answers on a paused sim too (a repeat,
                 # not counted in the run's clock_messages; the recorder writes each stamp once)
                 self.clock_pub.publish(encode_clock(self.now_ns))
+                self._publish_tf()
+
+    def _publish_tf(self) -> None:
+        if self._tf is not None:
+            self._tf.publish(self.now_ns, self.plant.state()[0])
 
     def _send_state(self, truth: bytes | None, measured: bytes) -> None:
         if truth is not None:
@@ -386,6 +407,8 @@ class SimNode(Node):
             self.finish("completed")
             return
         self._publish_state()
+        if self._tf is not None and self.tick % self.tf_every == 0:
+            self._publish_tf()
 
     def _apply_due_disturbances(self) -> None:
         now = self.now_ns

@@ -42,6 +42,9 @@ from panda_bench_sim.contract.topics import (
     RUN_TOPICS,
     STAMP_FIRST_TYPES,
     STATE_TYPE,
+    TF,
+    TF_STATIC,
+    TF_TYPE,
     state_topic,
 )
 
@@ -147,7 +150,7 @@ class RunBag:
     ones a graph in that namespace used.
     """
 
-    def __init__(self, path: str | Path, controller: str, config: dict, namespace: str = "/"):
+    def __init__(self, path: str | Path, controller: str, config: dict, namespace: str = "/", tf: bool = False):
         self.path = Path(path)
         if self.path.exists():
             raise BagExistsError(f"{self.path}: bag path exists; a run never overwrites a bag")
@@ -160,11 +163,14 @@ class RunBag:
         if has_ground_truth(config):
             topics[GROUND_TRUTH] = JOINT_STATE_TYPE
         topics[state_topic(controller)] = STATE_TYPE
+        if tf:  # absolute names (tf2's); /tf_static is latched
+            topics.update({TF: TF_TYPE, TF_STATIC: TF_TYPE})
         self.connections = {}
         self._stamp_first = {}
         for topic, msgtype in topics.items():
-            conn = self._writer.add_connection(prefix + topic, msgtype, typestore=typestore(),
-                                               offered_qos_profiles=[offered_qos(topic in LATCHED)])
+            latched = topic in LATCHED or topic == TF_STATIC
+            conn = self._writer.add_connection(topic if topic.startswith("/") else prefix + topic, msgtype,
+                                               typestore=typestore(), offered_qos_profiles=[offered_qos(latched)])
             self.connections[topic] = conn
             self._stamp_first[topic] = msgtype in STAMP_FIRST_TYPES
         self.counts = dict.fromkeys(topics, 0)
@@ -193,6 +199,8 @@ class RunBag:
             return int(event.get("stamp_ns", 0))
         if topic == ROBOT_DESCRIPTION:  # published once, before the run starts
             return 0
+        if topic in (TF, TF_STATIC):  # the first transform's stamp, after the sequence length
+            return stamp_from_cdr(data, 8) if len(data) >= 16 else 0
         # <controller>/state: data[0] is the stamp in seconds (deserialising it cost a millisecond a message)
         stamp_s = self._state_stamp(data)
         return 0 if stamp_s != stamp_s else int(round(stamp_s * 1e9))

@@ -87,6 +87,8 @@ class GraphRun:
                f"scenario:={scenario}", "-p", f"seed:={self.config['seed']}", "-p",
                f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
                "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}", "-p", f"clock_rate:={float(s.clock_rate)!r}",
+               # no /tf: nobody outside the run's own domain would see it (--live draws the arm from joint_states)
+               "-p", "tf_rate:=0.0",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
                "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3",
                # and the nodes' own word that nothing they read or write can be lost any more (a user's

@@ -10,7 +10,9 @@ run (``ros2 run``, ``ros2 launch``), gathered from the parameters of every other
 node in the recorder's namespace once the graph is wired, in the launcher's layout
 (plus ``nodes``: each node's parameters as it reported them).
 
-Repeats are recorded once: on ``clock``, ``joint_states``, ``ground_truth/joint_states``,
+``record_tf`` adds ``/tf`` and ``/tf_static`` (off by default: the bag stays the engines' bag).
+
+Repeats are recorded once: on ``clock``, ``joint_states``, ``ground_truth/joint_states``, ``/tf``,
 ``effort_command`` and ``<controller>/state`` a message with the stamp of the one before
 it (a paused sim repeating its state, a controller re-sending its answer) is not written
 again, so the bag is the in-process engine's, one message per tick (``bag.OncePerStamp``).
@@ -37,7 +39,14 @@ from panda_bench_sim.contract import events as ev
 from panda_bench_sim.contract.bag_format import has_ground_truth
 from panda_bench_sim.contract.cdr import string_from_cdr, typestore
 from panda_bench_sim.contract.config import ConfigError
-from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+from panda_bench_sim.contract.qos import (
+    DISTURBANCE_QOS,
+    LATCHED_ALL_QOS,
+    LATCHED_QOS,
+    STREAM_QOS,
+    TF_QOS,
+    TF_STATIC_QOS,
+)
 from panda_bench_sim.contract.topics import (
     CLOCK,
     DISTURBANCE,
@@ -46,6 +55,8 @@ from panda_bench_sim.contract.topics import (
     GROUND_TRUTH,
     JOINT_STATES,
     REFERENCE,
+    TF,
+    TF_STATIC,
     WRENCH_TYPE,
     state_topic,
 )
@@ -56,6 +67,7 @@ from panda_bench_sim.ros_io import (
     spin_until_stopped,
     wall_timer,
 )
+from panda_bench_sim.tf import MISSING_TF2_MSGS, tf_message_type
 from panda_bench_tasks.run_model import RunSpec, prepare
 
 from .bag import BagExistsError, OncePerStamp, RunBag
@@ -100,8 +112,14 @@ class RecorderNode(Node):
         self.gather_timeout = self.declare_parameter("gather_timeout", 20.0, descriptor(
             "hand runs: wall-clock seconds after run_finished to wait for the other nodes' parameters "
             "(service discovery is slow on a loaded machine)")).value
+        record_tf = self.declare_parameter("record_tf", False, descriptor(
+            "also record /tf and /tf_static (sim_node's tf_rate); off by default, so a bag is the engines' bag",
+            read_only=True)).value
         if not output:
             raise ConfigError("recorder_node parameters", "output", "required: the bag directory to create")
+        tf_message = tf_message_type() if record_tf else None
+        if record_tf and tf_message is None:
+            raise ConfigError("recorder_node parameters", "record_tf", MISSING_TF2_MSGS)
         config = {}
         if config_file:
             try:
@@ -109,7 +127,7 @@ class RecorderNode(Node):
             except (OSError, ValueError) as exc:
                 raise ConfigError(config_file, "", f"cannot read the run configuration: {exc}") from None
         try:
-            self.bag = RunBag(output, controller, config, namespace=self.get_namespace())
+            self.bag = RunBag(output, controller, config, namespace=self.get_namespace(), tf=record_tf)
         except BagExistsError as exc:
             raise ConfigError(output, "output", f"{exc}; set another output") from None
         self.gather = not config_file
@@ -120,9 +138,11 @@ class RecorderNode(Node):
         if self.ground_truth:
             topics[GROUND_TRUTH] = (JointState, STREAM_QOS)
         topics[state_topic(controller)] = (Float64MultiArray, STREAM_QOS)
+        if record_tf:
+            topics.update({TF: (tf_message, TF_QOS), TF_STATIC: (tf_message, TF_STATIC_QOS)})
         # The stamped streams a paused sim and its controller repeat: one message per stamp.
         self.streams = {topic: OncePerStamp(self.bag, topic) for topic in topics
-                        if topic in (CLOCK, JOINT_STATES, EFFORT_COMMAND, GROUND_TRUTH, state_topic(controller))}
+                        if topic in (CLOCK, JOINT_STATES, EFFORT_COMMAND, GROUND_TRUTH, TF, state_topic(controller))}
         self.subscriptions_by_topic = {}
         for topic, (msg_type, qos) in topics.items():
             callback = (self._on_event if topic == EVENTS else self._on_disturbance if topic == DISTURBANCE

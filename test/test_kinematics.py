@@ -2,11 +2,12 @@
 import numpy as np
 import pybullet as pb
 import pytest
+from scipy.spatial.transform import Rotation
 
 from panda_bench_sim.contract.config import data_dir
 from panda_bench_sim.contract.panda import JOINT_NAMES, LINK_NAMES, Q_MAX, Q_MIN, READY_POSE
 from panda_bench_sim.core import PandaPlant, load_preset
-from panda_bench_sim.kinematics import Kinematics
+from panda_bench_sim.kinematics import Kinematics, quaternions
 
 URDF = data_dir("urdf") / "panda.urdf"
 RNG = np.random.default_rng(11)
@@ -149,3 +150,35 @@ def test_bad_queries_name_the_problem(kin, tmp_path):
     bad.write_text("<robot name='x'><link name='a'/></robot>")
     with pytest.raises(ValueError, match="not a Panda URDF"):
         Kinematics.from_urdf(bad)
+
+
+def test_joint_transforms_chain_to_the_link_frames(kin):
+    """/tf's parent → child transforms (translation, quaternion), chained from the root, give every link's world
+    frame; the constant ones are exactly the fixed joints'."""
+    Q = np.random.default_rng(3).uniform(Q_MIN, Q_MAX, size=(40, 7))
+    local = kin.joint_transforms_many(Q)
+    frames = kin.link_frames_many(Q)
+    assert list(local) == [link for link in kin.link_names if link != kin.root]
+    world = {kin.root: np.broadcast_to(np.eye(4), (40, 4, 4))}
+    for child, (parent, p, quat) in local.items():
+        assert parent == kin.parent_links()[child]
+        np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-15)
+        assert np.all(quat[:, 3] >= 0)
+        T = np.zeros((40, 4, 4))
+        T[:, :3, :3] = Rotation.from_quat(quat).as_matrix()
+        T[:, :3, 3], T[:, 3, 3] = p, 1.0
+        world[child] = world[parent] @ T
+        np.testing.assert_allclose(world[child], frames[child], atol=1e-12, err_msg=child)
+    constant = {c for c, (_, p, quat) in local.items() if np.ptp(p, 0).max() == 0 and np.ptp(quat, 0).max() == 0}
+    assert kin.fixed_links() == constant == {"panda_link8"}
+
+
+def test_quaternions_equal_scipys_for_every_branch():
+    """Shepperd's four branches (trace largest, or one diagonal element) against SciPy, up to the sign."""
+    R = np.concatenate([Rotation.random(500, random_state=2).as_matrix(),
+                        np.stack([np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])])])
+    ref = Rotation.from_matrix(R).as_quat()
+    ref[ref[:, 3] < 0] *= -1
+    mine = quaternions(R)
+    gap = np.minimum(np.abs(mine - ref).max(1), np.abs(mine + ref).max(1))  # w = 0: either sign is the rotation
+    assert gap.max() < 1e-14

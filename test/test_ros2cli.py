@@ -42,8 +42,18 @@ def _find_ros2() -> tuple[str | None, str]:
                   ".ci/run does) nor a ROS 2 installation's ros2 on PATH")
 
 
+def _tf2_msgs_missing() -> str:
+    """Where tf2_msgs (for /tf) is missing: the nodes' interpreter (this one) or the CLI's."""
+    venvs = [sys.prefix] + ([str(CLI_VENV)] if ROS2 and ROS2.startswith(str(CLI_VENV)) else [])
+    missing = [v for v in venvs if subprocess.run([str(Path(v) / "bin" / "python"), "-c", "import tf2_msgs.msg"],
+                                                  capture_output=True).returncode != 0]
+    return (f"no tf2_msgs in {', '.join(missing)} (bash tools/build_tf2_msgs.sh VENV, as .ci/run does)"
+            if missing else "")
+
+
 ROS2, WHY_NOT = _find_ros2()
-pytestmark = pytest.mark.skipif(ROS2 is None, reason=WHY_NOT)
+WHY_NOT = WHY_NOT or _tf2_msgs_missing()
+pytestmark = pytest.mark.skipif(bool(WHY_NOT), reason=WHY_NOT)
 
 # hold 0.3 s, a 1.5 s move with a push in it, hold 0.3 s: 2.1 s of sim time
 SHORT_TASK = """
@@ -158,6 +168,7 @@ def test_launch_file_runs_to_completion_with_the_bag_of_panda_bench_run(cli, tmp
     launched, meta = read_bag(tmp_path / "launched")
     reference, _ = read_bag(tmp_path / "pb" / "mrac-short")
     assert len(launched["/joint_states"]) == SHORT_TICKS
+    assert "/tf" not in launched and "/tf_static" not in launched  # sent (tf_rate 50), recorded only when asked
     assert [r[:2] for r in launched["/joint_states"]] == [r[:2] for r in reference["/joint_states"]]  # byte-identical
     assert [r[:2] for r in launched["/disturbance"]] == [r[:2] for r in reference["/disturbance"]]
     status = parse_metadata_json(meta["custom_data"]["panda_bench_status"])
@@ -177,8 +188,17 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     task.write_text(_long_task(300.0))  # longer than the CLI calls take (minutes under load); ended by Ctrl-C
     events = listen(cli, "events")
     log = tmp_path / "launch.log"
-    proc = launch(cli, log, "controller:=joint_position_controller", f"task:={task}", f"output:={tmp_path / 'bag'}")
+    proc = launch(cli, log, "controller:=joint_position_controller", f"task:={task}", f"output:={tmp_path / 'bag'}",
+                  "record_tf:=true")
     cli.spin_until(lambda: seen(events, ev.RUN_STARTED), 120, "run_started")
+    # /tf during the run, as RViz reads it: every moving link of the arm (fixed ones are on /tf_static)
+    tf = ros2(cli, "topic", "echo", "--once", "/tf", "tf2_msgs/msg/TFMessage", timeout=60)
+    assert tf.returncode == 0, tf.stdout + tf.stderr
+    shown = yaml.safe_load(tf.stdout.split("\n---")[0])["transforms"]
+    assert [t["child_frame_id"] for t in shown] == [f"panda_link{k}" for k in range(1, 8)], shown
+    assert [t["header"]["frame_id"] for t in shown] == [f"panda_link{k}" for k in range(7)]
+    static = ros2(cli, "topic", "echo", "--once", "/tf_static", "tf2_msgs/msg/TFMessage", timeout=60)  # latched
+    assert static.returncode == 0 and "child_frame_id: panda_link8" in static.stdout, static.stdout + static.stderr
     # /diagnostics at 1 Hz of wall clock from the sim and the controller, as the controller manager reports
     statuses: dict[str, dict] = {}
     cli.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.update(
@@ -272,6 +292,41 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     assert not [e for e in events if e["event"] == ev.ERROR and e.get("link") != "panda_link9"]
     stamps = [t for t, _, _ in topics["/joint_states"]]
     assert stamps == [k * 1_000_000 for k in range(len(stamps))]  # the run went on past the stray command
+    assert_tf_is_the_forward_kinematics(topics, stamps)
+
+
+def assert_tf_is_the_forward_kinematics(topics: dict, state_stamps: list[int]) -> None:
+    """The recorded /tf: one message every 20 ticks (tf_rate 50 Hz) from tick 0, each the URDF's joint transforms
+    at the recorded state of its stamp (the ideal plant's sensors are exact); chained with /tf_static, every
+    link's world frame equals the forward kinematics of that state."""
+    from panda_bench_sim.kinematics import Kinematics
+
+    kin = Kinematics.from_string(topics["/robot_description"][0][2].data)
+    q_at = {t: np.array(m.position) for t, _, m in topics["/joint_states"]}
+    tf_stamps = [t for t, _, _ in topics["/tf"]]
+    assert tf_stamps == [t for t in state_stamps if t % 20_000_000 == 0]
+    assert len(topics["/tf_static"]) == 1
+    static = {t.child_frame_id: t for t in topics["/tf_static"][0][2].transforms}
+    for t, _, msg in topics["/tf"][:: max(1, len(tf_stamps) // 25)]:
+        assert all(tr.header.stamp.sec * 10**9 + tr.header.stamp.nanosec == t for tr in msg.transforms)
+        local = {tr.child_frame_id: tr for tr in msg.transforms} | static
+        world = {kin.root: np.eye(4)}
+        for child, parent in kin.parent_links().items():
+            tr = local[child]
+            assert tr.header.frame_id == parent
+            world[child] = world[parent] @ _matrix(tr.transform)
+        for link, frame in kin.link_frames(q_at[t]).items():
+            np.testing.assert_allclose(world[link], frame, atol=1e-12, err_msg=f"{link} at {t} ns")
+
+
+def _matrix(transform) -> np.ndarray:
+    x, y, z, w = (transform.rotation.x, transform.rotation.y, transform.rotation.z, transform.rotation.w)
+    T = np.eye(4)
+    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    T[:3, 3] = [transform.translation.x, transform.translation.y, transform.translation.z]
+    return T
 
 
 def test_sigint_leaves_a_failed_closed_bag_and_namespaces_keep_runs_apart(cli, tmp_path):

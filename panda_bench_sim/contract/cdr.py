@@ -26,9 +26,10 @@ NS_PER_S = 1_000_000_000
 _FIELDS = ("position", "velocity", "effort")
 
 
-def stamp_from_cdr(data: bytes | memoryview) -> int:
-    """Sim-time stamp (ns) of a CDR payload whose first field is a Time (header.stamp or clock)."""
-    sec, nanosec = STAMP.unpack_from(data, 4)
+def stamp_from_cdr(data: bytes | memoryview, offset: int = 4) -> int:
+    """Sim-time stamp (ns) of a CDR payload whose first field is a Time (header.stamp or clock); ``offset`` 8
+    reads the first element's of a message that is a sequence of stamped ones (a TFMessage)."""
+    sec, nanosec = STAMP.unpack_from(data, offset)
     return sec * NS_PER_S + nanosec
 
 

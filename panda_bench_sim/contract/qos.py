@@ -17,3 +17,8 @@ LATCHED_ALL_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=Reliabi
 # readers are matched (a volatile reader gets no history), see task_node.
 DISTURBANCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
+# /tf and /tf_static as tf2_ros sends them (DynamicBroadcasterQoS, StaticBroadcasterQoS), so every listener,
+# RViz included, matches.
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+TF_STATIC_QOS = LATCHED_QOS

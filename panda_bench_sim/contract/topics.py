@@ -13,6 +13,11 @@ REFERENCE = "reference_trajectory"
 DISTURBANCE = "disturbance"
 EVENTS = "events"
 ROBOT_DESCRIPTION = "robot_description"
+# Absolute, as tf2_ros broadcasts them: RViz and every tf listener look there. Not in RUN_TOPICS: sent only
+# when sim_node's tf_rate > 0 and recorded only when the recorder's record_tf is set.
+TF = "/tf"
+TF_STATIC = "/tf_static"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
