@@ -41,7 +41,8 @@ from panda_bench_sim.kinematics import Kinematics
 from .analysis import run_urdf
 from .bag import BagError, load_bag
 
-__all__ = ["export_run", "main", "ExportError", "MARKER_TOPIC", "TF_TOPIC"]
+__all__ = ["export_run", "main", "ExportError", "MARKER_TOPIC", "TF_TOPIC", "LOG_TOPIC", "tf_messages", "push_markers",
+           "push_markers_deleted", "log_message"]
 
 TF_TOPIC = "/tf"
 MARKER_TOPIC = "/disturbance_markers"
@@ -102,36 +103,58 @@ def tf_messages(kin, stamps_ns: np.ndarray, Q: np.ndarray, ts):
     return out
 
 
-def marker_messages(kin, run, sample_idx: np.ndarray, ts):
-    """MarkerArrays for every push: an arrow (and its label) at each exported sample while it lasts, then a
-    DELETE at its end. The wrench is in the world frame at the link's CoM (docs/design.md, Topics), so the arrow is
-    drawn in the root frame, its tip on the CoM, pointing along the force."""
+def _marker(ts, root: str, ns_stamp: int, mid: int, mtype: int, action: int, points=(), pose_xyz=(0.0, 0.0, 0.0),
+            scale=(0.0, 0.0, 0.0), text: str = ""):
     M = ts.types["visualization_msgs/msg/Marker"]
-    MarkerArray = ts.types["visualization_msgs/msg/MarkerArray"]
     Header = ts.types["std_msgs/msg/Header"]
     Point = ts.types["geometry_msgs/msg/Point"]
-    Pose = ts.types["geometry_msgs/msg/Pose"]
-    Quaternion = ts.types["geometry_msgs/msg/Quaternion"]
-    Vector3 = ts.types["geometry_msgs/msg/Vector3"]
-    Color = ts.types["std_msgs/msg/ColorRGBA"]
-    Duration = ts.types["builtin_interfaces/msg/Duration"]
-    root = kin.root
+    return M(header=Header(stamp=_time(ts, ns_stamp), frame_id=root), ns="push", id=mid, type=mtype, action=action,
+             pose=ts.types["geometry_msgs/msg/Pose"](position=Point(x=pose_xyz[0], y=pose_xyz[1], z=pose_xyz[2]),
+                                                     orientation=ts.types["geometry_msgs/msg/Quaternion"](
+                                                         x=0.0, y=0.0, z=0.0, w=1.0)),
+             scale=ts.types["geometry_msgs/msg/Vector3"](x=scale[0], y=scale[1], z=scale[2]),
+             color=ts.types["std_msgs/msg/ColorRGBA"](r=0.85, g=0.1, b=0.1, a=1.0),
+             lifetime=ts.types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
+             points=list(points), colors=[],
+             texture_resource="", texture=ts.types["sensor_msgs/msg/CompressedImage"](
+                 header=Header(stamp=_time(ts, 0), frame_id=""), format="", data=np.zeros(0, np.uint8)),
+             uv_coordinates=[], text=text, mesh_resource="",
+             mesh_file=ts.types["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+             mesh_use_embedded_materials=False)
+
+
+def push_markers(ts, root: str, stamp_ns: int, index: int, link: str, force, com) -> object:
+    """The MarkerArray of push ``index`` (0-based) at one instant: an arrow whose tip is the pushed link's CoM
+    ``com`` (world frame), along the force, and its label. The wrench is in the world frame at the link's CoM
+    (docs/design.md, Topics), so the arrow is drawn in the root frame."""
+    M = ts.types["visualization_msgs/msg/Marker"]
+    Point = ts.types["geometry_msgs/msg/Point"]
+    f = np.asarray(force, dtype=float)
+    norm = float(np.linalg.norm(f))
+    length = float(np.clip(ARROW_M_PER_N * norm, *ARROW_LENGTH_M))
+    tail = np.asarray(com, dtype=float) - f / norm * length
+    arrow = _marker(ts, root, stamp_ns, 2 * index, M.ARROW, M.ADD,
+                    points=[Point(x=tail[0], y=tail[1], z=tail[2]), Point(x=com[0], y=com[1], z=com[2])],
+                    scale=(0.015, 0.035, 0.05))
+    text = _marker(ts, root, stamp_ns, 2 * index + 1, M.TEXT_VIEW_FACING, M.ADD,
+                   pose_xyz=(tail[0], tail[1], tail[2] + 0.05), scale=(0.0, 0.0, 0.04),
+                   text=f"push {index + 1}: {norm:.0f} N on {link}")
+    return ts.types["visualization_msgs/msg/MarkerArray"](markers=[arrow, text])
+
+
+def push_markers_deleted(ts, root: str, stamp_ns: int, index: int) -> object:
+    """The MarkerArray that removes push ``index``'s arrow and label (the push has ended)."""
+    M = ts.types["visualization_msgs/msg/Marker"]
+    return ts.types["visualization_msgs/msg/MarkerArray"](markers=[
+        _marker(ts, root, stamp_ns, 2 * index, M.ARROW, M.DELETE),
+        _marker(ts, root, stamp_ns, 2 * index + 1, M.TEXT_VIEW_FACING, M.DELETE)])
+
+
+def marker_messages(kin, run, sample_idx: np.ndarray, ts):
+    """MarkerArrays for every push: its arrow and label (:func:`push_markers`) at each exported sample while it
+    lasts, then a DELETE at its end."""
     stamps = run.stamp_ns
     out = []
-
-    def marker(ns_stamp, mid, mtype, action, points=(), pose_xyz=(0.0, 0.0, 0.0), scale=(0.0, 0.0, 0.0), text=""):
-        return M(header=Header(stamp=_time(ts, ns_stamp), frame_id=root), ns="push", id=mid, type=mtype,
-                 action=action,
-                 pose=Pose(position=Point(x=pose_xyz[0], y=pose_xyz[1], z=pose_xyz[2]),
-                           orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-                 scale=Vector3(x=scale[0], y=scale[1], z=scale[2]), color=Color(r=0.85, g=0.1, b=0.1, a=1.0),
-                 lifetime=Duration(sec=0, nanosec=0), frame_locked=False, points=list(points), colors=[],
-                 texture_resource="", texture=ts.types["sensor_msgs/msg/CompressedImage"](
-                     header=Header(stamp=_time(ts, 0), frame_id=""), format="", data=np.zeros(0, np.uint8)),
-                 uv_coordinates=[], text=text, mesh_resource="",
-                 mesh_file=ts.types["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
-                 mesh_use_embedded_materials=False)
-
     for d in run.disturbances:
         if d.link not in kin.link_names or d.force_norm == 0.0:
             continue
@@ -144,39 +167,30 @@ def marker_messages(kin, run, sample_idx: np.ndarray, ts):
         if during.size == 0:
             continue
         com = kin.com_positions_many(run.q[during], d.link)
-        f = np.asarray(d.force, dtype=float)
-        length = float(np.clip(ARROW_M_PER_N * d.force_norm, *ARROW_LENGTH_M))
-        tail = com - f / d.force_norm * length
-        label = f"push {d.index + 1}: {d.force_norm:.0f} N on {d.link}"
-        arrow_id, text_id = 2 * d.index, 2 * d.index + 1
         for k, i in enumerate(during):
-            ns = int(stamps[i])
-            arrow = marker(ns, arrow_id, M.ARROW, M.ADD, points=[Point(x=tail[k, 0], y=tail[k, 1], z=tail[k, 2]),
-                                                               Point(x=com[k, 0], y=com[k, 1], z=com[k, 2])],
-                           scale=(0.015, 0.035, 0.05))
-            text = marker(ns, text_id, M.TEXT_VIEW_FACING, M.ADD, pose_xyz=(tail[k, 0], tail[k, 1], tail[k, 2] + 0.05),
-                          scale=(0.0, 0.0, 0.04), text=label)
-            out.append((ns, MarkerArray(markers=[arrow, text])))
+            out.append((int(stamps[i]), push_markers(ts, kin.root, int(stamps[i]), d.index, d.link, d.force, com[k])))
         if d.t_off is not None:
-            out.append((off_ns, MarkerArray(markers=[marker(off_ns, arrow_id, M.ARROW, M.DELETE),
-                                                     marker(off_ns, text_id, M.TEXT_VIEW_FACING, M.DELETE)])))
+            out.append((off_ns, push_markers_deleted(ts, kin.root, off_ns, d.index)))
     return out
+
+
+def log_message(ts, event: dict):
+    """One ``/events`` entry as an rcl_interfaces/msg/Log line: name = its source, msg = the event and its fields
+    (errors at level ERROR)."""
+    kind = str(event.get("event", "?"))
+    fields = {k: v for k, v in event.items() if k not in ("event", "source", "stamp_ns")}
+    if kind == "run_config":
+        fields = {"controller": (fields.get("config") or {}).get("controller", {}).get("name", "?")}
+    text = kind + (": " + json.dumps(fields, sort_keys=True, default=str)[:400] if fields else "")
+    ns = int(event.get("stamp_ns", 0))
+    return ts.types["rcl_interfaces/msg/Log"](stamp=_time(ts, ns), level=_LOG_LEVEL.get(kind, 20),
+                                              name=str(event.get("source", "")), msg=text, file="", function="",
+                                              line=0)
 
 
 def log_messages(run, ts):
-    """``/events`` as rcl_interfaces/msg/Log lines: name = the event's source, msg = event and its fields."""
-    Log = ts.types["rcl_interfaces/msg/Log"]
-    out = []
-    for e in run.events:
-        kind = str(e.get("event", "?"))
-        fields = {k: v for k, v in e.items() if k not in ("event", "source", "stamp_ns")}
-        if kind == "run_config":
-            fields = {"controller": (fields.get("config") or {}).get("controller", {}).get("name", "?")}
-        text = kind + (": " + json.dumps(fields, sort_keys=True, default=str)[:400] if fields else "")
-        ns = int(e.get("stamp_ns", 0))
-        out.append((ns, Log(stamp=_time(ts, ns), level=_LOG_LEVEL.get(kind, 20), name=str(e.get("source", "")),
-                            msg=text, file="", function="", line=0)))
-    return out
+    """``/events`` as rcl_interfaces/msg/Log lines (:func:`log_message`)."""
+    return [(int(e.get("stamp_ns", 0)), log_message(ts, e)) for e in run.events]
 
 
 def _recorded_description(bag_dir: Path) -> str | None:

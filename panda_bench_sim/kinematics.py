@@ -218,16 +218,15 @@ class Kinematics:
         child's frame in its parent's, as robot_state_publisher sends them on /tf (tree order)."""
         Q = self._as_samples(Q)
         n = Q.shape[0]
-        out = {}
-        for link in self.link_names:
-            if link == self.root:
-                continue
+        links = [link for link in self.link_names if link != self.root]
+        R = np.empty((len(links), n, 3, 3))
+        for k, link in enumerate(links):
             j = self._by_child[link]
-            R = np.broadcast_to(j.rot, (n, 3, 3))
-            if j.axis is not None:
-                R = _rotate_about_axis(R, j.axis, Q[:, j.q_index])
-            out[link] = (j.parent, np.broadcast_to(j.xyz, (n, 3)).copy(), quaternions(R))
-        return out
+            R[k] = _rotate_about_axis(np.broadcast_to(j.rot, (n, 3, 3)), j.axis, Q[:, j.q_index]) \
+                if j.axis is not None else j.rot
+        quats = quaternions(R.reshape(-1, 3, 3)).reshape(len(links), n, 4)  # one call: it costs per call, not row
+        return {link: (self._by_child[link].parent, np.broadcast_to(self._by_child[link].xyz, (n, 3)).copy(), quats[k])
+                for k, link in enumerate(links)}
 
     def fixed_links(self) -> frozenset[str]:
         """Links whose joint to their parent does not move (fixed joints, and joints the seven never drive):

@@ -65,6 +65,7 @@ from .contract.config import ConfigError, clock_interval_steps
 from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
 from .core import PandaPlant, SimulationDiverged, load_preset
 from .kinematics import Kinematics
+from .pacing import Pacer
 from .ros_io import descriptor, make_executor, run_node, spin_until_stopped, wall_timer
 from .tf import MISSING_TF2_MSGS, TfBroadcaster, tf_message_type
 
@@ -114,6 +115,9 @@ class SimNode(Node):
             "rate of /tf (every moving link, from the simulator's state, as robot_state_publisher sends it) in sim "
             "time, Hz; its period must be a whole multiple of control_period; 0 = no /tf and /tf_static",
             0.0, 1000.0, **_FIXED))
+        self.declare_parameter("pace", 0.0, descriptor(
+            "lockstep: hold the run to this multiple of real time, for a viewer (1 = real time); 0 = as fast as "
+            "the controller answers. Changes no result", 0.0, 1000.0, **_FIXED))
         self.declare_parameter("autostart", False, descriptor(
             "start by itself once the run is wired (required_* below; without required_ready, once a controller "
             "publishes effort_command) instead of waiting for ~/start", **_FIXED))
@@ -129,7 +133,7 @@ class SimNode(Node):
              ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout",
               "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
               "required_clock_subscribers", "required_ready", "clock_rate", "paused_state_rate",
-              "diagnostics_rate", "tf_rate")}
+              "diagnostics_rate", "tf_rate", "pace")}
         src = "sim_node parameters"
         if p["mode"] not in MODES:
             raise ConfigError(src, "mode", f"expected one of {', '.join(MODES)}, got {p['mode']!r}")
@@ -157,6 +161,9 @@ class SimNode(Node):
                                 seed=seed, control_period=p["control_period"])
         self.q0 = sc.initial_pose(q0, self.plant.draws)
         self.mode = p["mode"]
+        if p["pace"] > 0 and self.mode == "free_run":
+            raise ConfigError(src, "pace", "free_run already runs at the wall clock's rate; pace is for lockstep")
+        self._pacer = Pacer(p["pace"])
         self.substeps = int(round(ratio))
         self.physics_ns = int(round(p["physics_step"] * NS_PER_S))
         self.period_ns = self.physics_ns * self.substeps
@@ -275,6 +282,7 @@ class SimNode(Node):
         self.event(ev.RUN_STARTED, mode=self.mode, period_ns=self.period_ns, physics_ns=self.physics_ns,
                    ticks=self.n_ticks, plant=self.preset.name)
         self._publish_clock()
+        self._pacer.start(self.now_ns)
         self._publish_state(self._first_messages())
         self._publish_tf()
         if self.mode == "free_run":
@@ -406,6 +414,7 @@ class SimNode(Node):
         if self.n_ticks is not None and self.tick >= self.n_ticks:
             self.finish("completed")
             return
+        self._pacer.wait(self.now_ns)
         self._publish_state()
         if self._tf is not None and self.tick % self.tf_every == 0:
             self._publish_tf()

@@ -177,6 +177,9 @@ class RunBag:
         self._state_stamp = MultiArrayFirstValue()
         self.status: dict | None = None
         self.closed = False
+        # Called with (topic, log time, payload) for every message written one by one (events, the URDF,
+        # pushes; not the 1 kHz blocks): --live's view of an in-process run.
+        self.tap = None
         self._config = config
         storage = getattr(self._writer, "storage", None)
         # rosbags' McapWriter.write builds each record through a dozen small BytesIO writes; at 3 kHz
@@ -233,6 +236,8 @@ class RunBag:
             if bio.tell() > CHUNK_BYTES:
                 st.close_chunk()
         self.counts[topic] += 1
+        if self.tap is not None:
+            self.tap(topic, log_time, data)
         return log_time
 
     def write_block(self, topic: str, log_times, payloads) -> None:

@@ -19,6 +19,7 @@ from panda_bench_analysis.report import main as report_main
 from panda_bench_sim.contract.config import ConfigError
 
 from .executors import EXECUTORS
+from .live import DEFAULT_PORT
 from .run_model import ENGINES, EXTERNAL, RunResult, RunSpec
 from .runner import run_one
 from .study import SUITE_STUDY, load_study, override, run_study
@@ -67,10 +68,14 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 def cmd_run(args) -> int:
     if args.external_name and args.controller != EXTERNAL:
         raise ConfigError("--external-name", args.external_name, "only with --controller external")
+    if args.live_port is not None and not args.live:
+        raise ConfigError("--live-port", str(args.live_port), "only with --live")
     spec = RunSpec(args.controller, args.task, args.plant, args.out, args.name, args.duration, args.mode,
                    args.lockstep_timeout, args.gains_file, seed=args.seed, scenario=args.scenario, engine=args.engine,
                    quiet=args.quiet, clock_rate=args.clock_rate, external_name=args.external_name,
-                   external_timeout=args.external_timeout, domain_id=args.domain_id)
+                   external_timeout=args.external_timeout, domain_id=args.domain_id,
+                   live_port=(DEFAULT_PORT if args.live_port is None else args.live_port) if args.live else None,
+                   pace=args.pace)
     result = run_one(spec)
     _print_results([result])
     return 0 if result.status == "completed" else 1
@@ -165,6 +170,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains-file", default=None, help="ROS 2 parameter file with the controller's gains")
     p.add_argument("--clock-rate", type=float, default=100.0, help="rate of /clock in sim time, Hz (default 100; "
                    "0 = every physics step); every stamp carries sim time, so no node needs a faster clock")
+    p.add_argument("--live", action="store_true", help="watch the run in Foxglove as it happens: serve a Foxglove "
+                   "WebSocket connection (the URDF, /tf, joint states, torques, push arrows, events; "
+                   "config/foxglove/panda_bench.json is its layout) for the run's length; the bag is unchanged")
+    p.add_argument("--live-port", type=int, default=None, help="with --live: TCP port to serve on (default 8765; "
+                   "0 = any free port, printed)")
+    p.add_argument("--pace", type=float, default=0.0, help="hold a lockstep run to this multiple of real time, "
+                   "e.g. 1 to watch it (default 0: as fast as it goes); changes no result")
     _add_run_options(p)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("suite", help="the paper's study (config/studies/paper.yaml): every controller on its "

@@ -56,6 +56,7 @@ from panda_bench_sim.core import (
     read_joint_states,
 )
 from panda_bench_sim.dynamics import net_torques
+from panda_bench_sim.pacing import Pacer
 
 from .bag import RunBag
 from .run_model import RunResult
@@ -63,6 +64,9 @@ from .task import WrenchEvent, load_task, task_events
 
 STATE_DECIMATION = 10  # as controller_node's default state_decimation
 BLOCK_TICKS = 1000  # ticks buffered before the 1 kHz topics go to the bag in one block
+# Watched (--live) or paced (--pace): the ticks just run go to the view and the pacer every 10 ms of sim time
+# (the compiled segments end there too); the bag is written in its blocks as always.
+WATCH_TICKS = 10
 
 
 class _Blocks:
@@ -85,8 +89,27 @@ class _Blocks:
         self.state_stamps = np.zeros(len(self.state_rows), dtype=np.int64)
         self.clock: list[int] = []
         self.n_measured = self.n_effort = self.n_state = 0
+        self.live = None  # --live: a LiveView shown the ticks as they are run
+        self.pacer: Pacer | None = None  # --pace: after each watch, wait for the wall clock
+        self.watched = 0  # rows before this one have been shown
+
+    def watch(self) -> None:
+        """Show the rows run since the last call to the live view, then let the pacer hold the run."""
+        lo, hi = self.watched, self.n_effort
+        if hi <= lo:
+            return
+        r = self.rows
+        if self.live is not None:
+            pose = self.truth[0, lo:hi] if self.truth is not None else r[lo:hi, 0]
+            self.live.states(self.stamps[lo:hi], r[lo:hi, 0], r[lo:hi, 1], r[lo:hi, 2], r[lo:hi, 3], pose)
+        self.watched = hi
+        if self.pacer is not None:
+            self.pacer.wait(int(self.stamps[hi - 1]))
 
     def flush(self) -> None:
+        if self.live is not None or self.pacer is not None:
+            self.watch()
+        self.watched = 0
         bag, n, m = self.bag, self.n_measured, self.n_effort
         stamps = self.stamps
         if self.truth is not None:
@@ -205,6 +228,7 @@ class _FastTicks:
     def __init__(self, plant: PandaPlant, core, blocks: _Blocks, tick):
         self.plant, self.core, self.blocks, self.tick = plant, core, blocks, tick
         self.plant_rows = plant.fast_tick_rows()
+        self._kernel = None
 
     @classmethod
     def for_run(cls, plant: PandaPlant, core, blocks, substeps: int, truth: bool):
@@ -228,7 +252,9 @@ class _FastTicks:
         state_rows, state_stamps, state_values = blocks.state_rows, blocks.state_stamps, core.state_values
         # The first tick reads the plant's state in getJointStates' shape (the other fields unused).
         states = tuple((q, v, (0.0,) * 6, 0.0) for q, v in zip(plant_rows[ROW_Q].tolist(), plant_rows[ROW_QD].tolist()))
-        tick_kernel = tick_entry(self.tick, 0, 0, states, coef, ktimes, work, plant_rows, rows, stamps)
+        if self._kernel is None:  # the argument types never change within a run: resolved once (about 1 ms)
+            self._kernel = tick_entry(self.tick, 0, 0, states, coef, ktimes, work, plant_rows, rows, stamps)
+        tick_kernel = self._kernel
         i, n_state, steps = blocks.n_measured, blocks.n_state, plant.steps
         self.steps_done, self.next_tick = steps, start  # what has been done, should this raise
         ran = False
@@ -270,8 +296,9 @@ class _FastTicks:
             plant.adopt_fast_tick(plant_rows, steps, ran)
 
 
-def run_inprocess(spec, config: dict):
-    """Run ``spec`` (a launcher RunSpec, already validated into ``config``) in one process."""
+def run_inprocess(spec, config: dict, live=None):
+    """Run ``spec`` (a launcher RunSpec, already validated into ``config``) in one process; ``live``, a
+    :class:`~panda_bench_tasks.live.LiveView`, is shown every message written to the bag."""
 
     t_wall0 = time.monotonic()
     preset = load_preset(spec.plant)
@@ -298,9 +325,14 @@ def run_inprocess(spec, config: dict):
     bag = RunBag(spec.bag_path, law, config) if spec.record else None
     recording = bag is not None
     if recording:
+        bag.tap = live.message if live is not None else None  # events and the URDF, as they are written
         bag.write_config_event()
     write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
     blocks = _Blocks(bag, state_topic(law), core.state_labels(), truth, BLOCK_TICKS) if recording else None
+    watching = recording and (live is not None or spec.pace > 0)
+    if watching:
+        blocks.live = live
+        blocks.pacer = Pacer(spec.pace) if spec.pace > 0 else None
 
     def event(_source: str, _event: str, _stamp: int, **fields) -> None:
         write("events", encode_string(ev.make_event(_source, _event, _stamp, **fields)), _stamp)
@@ -336,14 +368,20 @@ def run_inprocess(spec, config: dict):
     next_task_ns = task_schedule[0].stamp_ns if task_schedule else sys.maxsize
     next_disturbance_ns = schedule[0].stamp_ns if schedule else sys.maxsize
     block = BLOCK_TICKS
+    next_watch = WATCH_TICKS if watching else sys.maxsize
+    if watching and blocks.pacer is not None:
+        blocks.pacer.start(0)
     fast = _FastTicks.for_run(plant, core, blocks, substeps, truth)
     try:
         tick = 0
         while tick < n_ticks:
+            if tick >= next_watch:
+                blocks.watch()
+                next_watch = tick + WATCH_TICKS
             if fast is not None and core.is_active and plant.steps_plainly():
                 # Compiled ticks up to the next task event, disturbance or full block (the general path
                 # below handles those ticks, as it does every tick of the runs the fast path cannot run).
-                stop = min(n_ticks, -(-next_task_ns // period_ns), -(-next_disturbance_ns // physics_ns))
+                stop = min(n_ticks, -(-next_task_ns // period_ns), -(-next_disturbance_ns // physics_ns), next_watch)
                 if recording:
                     if blocks.n_measured == block:
                         blocks.flush()

@@ -16,12 +16,16 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from panda_bench_sim.contract import events as ev
+from panda_bench_sim.contract.bag_format import has_ground_truth
+from panda_bench_sim.contract.cdr import stamp_from_cdr
 from panda_bench_sim.contract.config import parameter_file, parameters_from_command
-from panda_bench_sim.contract.qos import LATCHED_ALL_QOS
+from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS
+from panda_bench_sim.contract.topics import EFFORT_COMMAND, GROUND_TRUTH, JOINT_STATES, ROBOT_DESCRIPTION
 from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
 
 from .run_model import EXTERNAL, RunResult, RunSpec
@@ -65,8 +69,11 @@ class GraphRun:
     NODES = ("recorder_node", "sim_node", "controller_node", "task_node")
     CONTAINER = "container"
 
-    def __init__(self, spec: RunSpec, config: dict):
-        self.spec, self.config = spec, config
+    def __init__(self, spec: RunSpec, config: dict, live=None):
+        self.spec, self.config, self.live = spec, config, live
+        # --live: the launcher reads joint_states and effort_command too, so the sim and the checks wait for one
+        # more subscriber
+        self._watchers = 1 if live is not None else 0
         self.external = spec.controller == EXTERNAL
         self.procs: dict[str, subprocess.Popen] = {}
         self.events: list[dict] = []
@@ -88,9 +95,9 @@ class GraphRun:
                f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
                "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}", "-p", f"clock_rate:={float(s.clock_rate)!r}",
                # no /tf: nobody outside the run's own domain would see it (--live draws the arm from joint_states)
-               "-p", "tf_rate:=0.0",
+               "-p", "tf_rate:=0.0", "-p", f"pace:={float(s.pace)!r}",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
-               "-p", "required_state_subscribers:=2", "-p", "required_clock_subscribers:=3",
+               "-p", f"required_state_subscribers:={2 + self._watchers}", "-p", "required_clock_subscribers:=3",
                # and the nodes' own word that nothing they read or write can be lost any more (a user's
                # external node says nothing: the launcher waits for its endpoints instead)
                "-p", "required_ready:=[task_node, recorder_node]" if self.external
@@ -159,6 +166,8 @@ class GraphRun:
             progress_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                                       reliability=ReliabilityPolicy.BEST_EFFORT)
             node.create_subscription(Clock, "clock", on_clock, progress_qos, raw=True)
+            if self.live is not None:
+                self._watch(node)
             for name, cmd in self._commands(str(config_file)).items():
                 log = open(log_dir / f"{name}.log", "w")
                 self.procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
@@ -181,8 +190,9 @@ class GraphRun:
             checks = {
                 "sim_node/start service": lambda: start.service_is_ready(),
                 f"joint_states subscribers ({own})":
-                    lambda: node.count_subscribers("joint_states") >= (1 if self.external else 2),
-                "effort_command subscribers (sim, recorder)": lambda: node.count_subscribers("effort_command") >= 2,
+                    lambda: node.count_subscribers("joint_states") >= (1 if self.external else 2) + self._watchers,
+                "effort_command subscribers (sim, recorder)":
+                    lambda: node.count_subscribers("effort_command") >= 2 + self._watchers,
                 f"reference_trajectory subscribers ({own})":
                     lambda: node.count_subscribers("reference_trajectory") >= (1 if self.external else 2),
                 "reference_trajectory publisher (task)": lambda: node.count_publishers("reference_trajectory") >= 1,
@@ -300,9 +310,23 @@ class GraphRun:
     def _on_signal(self, signum, frame) -> None:
         self._stop_requested = f"interrupted by {signal.Signals(signum).name}"
 
+    def _watch(self, node) -> None:
+        """--live: the run's streams into the live view, from best-effort readers (the viewer takes what it
+        can; a reliable one would hold the sim's writers back), and the URDF from the latched topic."""
+        live = self.live
+        qos = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+        streams = (JOINT_STATES, EFFORT_COMMAND) + ((GROUND_TRUTH,) if has_ground_truth(self.config) else ())
+        for topic in streams:
+            node.create_subscription(JointState, topic, lambda data, t=topic: live.message(t, stamp_from_cdr(data),
+                                                                                          data), qos, raw=True)
+        node.create_subscription(String, ROBOT_DESCRIPTION, lambda data: live.message(ROBOT_DESCRIPTION, 0, data),
+                                 LATCHED_QOS, raw=True)
+
     def _on_event(self, msg) -> None:
         event = ev.parse_event(msg.data)
         self.events.append(event)
+        if self.live is not None:
+            self.live.event(event)
         if event.get("event") == ev.RUN_FINISHED and event.get("source") == "sim":
             self.finished = event
 

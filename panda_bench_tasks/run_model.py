@@ -14,6 +14,7 @@ from panda_bench_controllers.registry import resolve_controller
 from panda_bench_sim import scenario as sc
 from panda_bench_sim.contract.config import ConfigError, clock_interval_steps
 from panda_bench_sim.core import load_preset, urdf_for_preset
+from panda_bench_sim.pacing import check_pace
 
 from .task import load_task, task_summary
 
@@ -46,6 +47,8 @@ class RunSpec:
     record: bool = True
     quiet: bool = False
     clock_rate: float = 100.0  # Hz of /clock in sim time (0 = every physics step); every stamp carries sim time
+    live_port: int | None = None  # --live: serve a Foxglove WebSocket connection on this port (0 = any free one)
+    pace: float = 0.0  # --pace: hold the run to this multiple of real time (0 = as fast as it goes)
     config: dict = field(default_factory=dict)
 
     @property
@@ -146,6 +149,17 @@ def prepare(spec: RunSpec) -> dict:
             controller["variant"] = ref.variant
     if spec.mode not in ("lockstep", "free_run"):
         raise ConfigError("--mode", spec.mode, "expected lockstep or free_run")
+    try:
+        check_pace(spec.pace, "--pace")
+    except ValueError:
+        raise ConfigError("--pace", str(spec.pace), "must be a finite number >= 0 (1 = real time, 0 = unpaced)") \
+            from None
+    if spec.pace > 0 and spec.mode == "free_run":
+        raise ConfigError("--pace", str(spec.pace), "free_run already runs at the wall clock's rate; pace is for "
+                          "lockstep")
+    if spec.live_port is not None and (isinstance(spec.live_port, bool) or not isinstance(spec.live_port, int)
+                                       or not 0 <= spec.live_port <= 65535):
+        raise ConfigError("--live-port", str(spec.live_port), "expected a TCP port 0..65535 (0 = any free port)")
     preset = load_preset(spec.plant)
     urdf_for_preset(preset)  # a malformed URDF fails here, before any process starts
     scenario = sc.load_scenario(spec.scenario)

@@ -14,7 +14,8 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     out = tmp_path / "perf.json"
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
-    for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile"):
+    for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile",
+                "g_live"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
     engines = figures["b_engines"]["per_engine"]
@@ -34,6 +35,10 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
         assert row["tick_us_recording"] > 0 and row["bare_step_us"] > 0
         assert row["ratio_to_ceiling_cpu"] == pytest.approx(row["bare_step_us"] / row["tick_us_recording"], rel=0.01)
         assert sum(row["us_per_tick"].values()) == pytest.approx(row["tick_us_recording"], rel=0.01)
+    live = figures["g_live"]["median"]
+    assert set(live) == {"plain", "small_blocks", "live_no_client", "live_one_client"}
+    assert live["live_no_client"]["messages_sent"] >= 1  # the URDF; nothing else is built while nobody watches
+    assert live["live_one_client"]["messages_received"] >= live["live_one_client"]["messages_sent"] > 50
 
 
 def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):

@@ -19,7 +19,7 @@ LAYERS: dict[str, list[str]] = {
     "panda_bench_sim": [
         "contract", "contract.panda", "contract.config", "contract.events", "contract.topics", "contract.compiled",
         "contract.cdr", "contract.qos", "contract.trajectory", "contract.messages", "contract.bag_format",
-        "", "kinematics", "dynamics", "scenario", "core", "ros_io", "tf", "node",
+        "", "kinematics", "dynamics", "scenario", "core", "pacing", "ros_io", "tf", "node",
     ],
     # controller cores, their registry and gain files, controller_node
     "panda_bench_controllers": [
@@ -33,7 +33,7 @@ LAYERS: dict[str, list[str]] = {
     ],
     # orchestration: the run model at the bottom, the engines on it, then studies and tuning, the CLI on top
     "panda_bench_tasks": [
-        "", "task", "bag", "run_model", "task_node", "recorder", "container", "engine", "graph", "runner",
+        "", "task", "bag", "run_model", "live", "task_node", "recorder", "container", "engine", "graph", "runner",
         "executors", "study", "tuning", "cli",
     ],
 }

@@ -117,6 +117,36 @@ class JointStateEncoder:
         return sec * NS_PER_S + nanosec, [buf[o:o + 8 * self._n].view(np.float64).copy() for o in self.offsets]
 
 
+class TFMessageEncoder:
+    """tf2_msgs/TFMessage CDR for a fixed list of (parent, child) frames, filled in place per message: every
+    transform stamped alike, translations and rotations (x, y, z, w) from (n, 3) and (n, 4) arrays."""
+
+    def __init__(self, frames: list[tuple[str, str]]):
+        buf = bytearray(b"\x00\x01\x00\x00")
+        buf += STRING_LEN.pack(len(frames))
+        self._stamps: list[int] = []
+        self._values: list[int] = []
+        for parent, child in frames:
+            _align(buf, 4)
+            self._stamps.append(len(buf))
+            buf += b"\x00" * 8
+            _cdr_string(buf, parent)
+            _cdr_string(buf, child)
+            _align(buf, 8)
+            self._values.append(len(buf))
+            buf += b"\x00" * 56  # translation x, y, z; rotation x, y, z, w
+        self._template = buf
+
+    def encode(self, stamp: int, translations: np.ndarray, rotations: np.ndarray) -> bytes:
+        buf = self._template
+        sec_nsec = STAMP.pack(*divmod(int(stamp), NS_PER_S))
+        values = np.ascontiguousarray(np.hstack([translations, rotations]), dtype="<f8")
+        for k, (at_stamp, at_values) in enumerate(zip(self._stamps, self._values)):
+            buf[at_stamp:at_stamp + 8] = sec_nsec
+            buf[at_values:at_values + 56] = values[k].tobytes()
+        return bytes(buf)
+
+
 def encode_clock(stamp: int) -> bytes:
     """rosgraph_msgs/Clock CDR."""
     return b"\x00\x01\x00\x00" + STAMP.pack(*divmod(int(stamp), NS_PER_S))

@@ -8,7 +8,8 @@
 (c) the suite's wall time with each engine (the paper study, ``panda-bench suite --engine E``);
 (d) recorder throughput and memory over a long sim-time run;
 (e) analysis time of a 60 s bag;
-(f) the in-process tick by part (CPU µs per tick; test/perf/profile_engine.py).
+(f) the in-process tick by part (CPU µs per tick; test/perf/profile_engine.py);
+(g) what ``--live`` costs per tick, unwatched and with one Foxglove client (test/perf/bench_live.py).
 
 Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
@@ -29,6 +30,7 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
     if p not in sys.path:
         sys.path.insert(0, p)
 
+import bench_live  # noqa: E402
 import bench_physics  # noqa: E402
 import bench_recorder  # noqa: E402
 import profile_engine  # noqa: E402
@@ -161,6 +163,7 @@ def main(argv=None) -> dict:
         figures["e_analysis"] = analysis_time(1.0 if quick else 60.0, work)
         figures["f_inprocess_profile"] = profile_engine.profile(0.2 if quick else 3.0, 200 if quick else 3000,
                                                                 controllers)
+        figures["g_live"] = bench_live.measure(0.5 if quick else 10.0, 1 if quick else 5)
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -216,6 +219,7 @@ def _print_table(f: dict) -> None:
           f"full report with figures {e['full_report_with_figures_s']} s")
     print("\n(f) in-process tick by part, CPU µs per tick (test/perf/profile_engine.py)")
     profile_engine.print_profile(f["f_inprocess_profile"])
+    bench_live.print_figures(f["g_live"])
 
 
 if __name__ == "__main__":
