@@ -233,3 +233,28 @@ def test_recorder_node_records_each_stamp_once(graph, tmp_path):
     assert _topic(bag, "/joint_states") == ticks and _topic(bag, "/ground_truth/joint_states") == ticks
     assert _topic(bag, "/effort_command") == [(0, answer), (1_000_000, cmd1), (1_000_000, stranger)]
     assert _topic(bag, "/aic/state") == [(0, s_answer), (10_000_000, s_10)]
+
+
+def test_tf_encoder_writes_rosbags_bytes_and_the_recorder_reads_its_stamp(tmp_path):
+    """TFMessageEncoder (--live's /tf) against rosbags' serializer for frame names of every padding length; the
+    bag's log time of a TFMessage is its first transform's stamp (record_tf)."""
+    from panda_bench_sim.contract.cdr import TFMessageEncoder, typestore
+
+    ts = typestore()
+    M = ts.types
+    frames = [("panda_link0", "panda_link1"), ("a", "bc"), ("def", "ghij"), ("k" * 5, "l" * 6)]
+    rng = np.random.default_rng(4)
+    translations, rotations = rng.normal(size=(4, 3)), rng.normal(size=(4, 4))
+    stamp = 12_345_678_901
+    ref = M["tf2_msgs/msg/TFMessage"](transforms=[M["geometry_msgs/msg/TransformStamped"](
+        header=M["std_msgs/msg/Header"](stamp=M["builtin_interfaces/msg/Time"](sec=12, nanosec=345_678_901),
+                                        frame_id=parent), child_frame_id=child,
+        transform=M["geometry_msgs/msg/Transform"](
+            translation=M["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
+            rotation=M["geometry_msgs/msg/Quaternion"](x=r[0], y=r[1], z=r[2], w=r[3])))
+        for (parent, child), t, r in zip(frames, translations, rotations)])
+    data = TFMessageEncoder(frames).encode(stamp, translations, rotations)
+    assert data == bytes(ts.serialize_cdr(ref, "tf2_msgs/msg/TFMessage"))
+    bag = RunBag(tmp_path / "bag", "aic", {}, tf=True)
+    assert bag.write("/tf", data) == stamp
+    bag.close()
