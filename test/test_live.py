@@ -128,7 +128,8 @@ def check_live_view(watched: Watched, bag: dict, engine: str) -> None:
     frames = got["/tf"]
     stamps = np.array([s for s, _ in frames])
     # (one per 20 ms slot of sim time: the first sample at or after each multiple of the period)
-    assert len(frames) >= 40 and np.all(np.diff(stamps // 20_000_000) >= 1), stamps
+    assert len(frames) >= (60 if engine == "inprocess" else 20), stamps  # the graph's may skip (see below)
+    assert np.all(np.diff(stamps // 20_000_000) >= 1), stamps
     for stamp, msg in frames:
         assert all(t.header.stamp.sec * 10**9 + t.header.stamp.nanosec == stamp for t in msg.transforms)
         assert_chain_is_the_forward_kinematics(kin, {t.child_frame_id: t for t in msg.transforms},
@@ -138,19 +139,20 @@ def check_live_view(watched: Watched, bag: dict, engine: str) -> None:
     for topic in ("/joint_states", "/effort_command"):
         sent = watched.messages[topic]
         slots = np.array([s for s, _ in sent]) // 10_000_000
-        assert len(sent) >= 80 and np.all(np.diff(slots) >= 1), (topic, slots)
+        assert len(sent) >= (120 if engine == "inprocess" else 40) and np.all(np.diff(slots) >= 1), (topic, slots)
         recorded_bytes = {t: raw for t, raw, _ in bag[topic]}
         assert all(recorded_bytes[s] == d for s, d in sent), topic
 
     # the push (0.8 s to 0.9 s): an arrow at each /tf frame within it, its tip on panda_link7's CoM, then deleted
-    # at its end. (In the graph the sim's start event and the state of its stamp come on two topics, in either
-    # order, and the launcher's best-effort readers may drop a frame when it falls behind.)
+    # at its end. In the graph the sim's events and its states come on two topics, in either order, and the
+    # launcher's best-effort readers skip frames when it falls behind: a frame before the start event is drawn
+    # without the arrow, one after the end but before the end event with it (deleted when the event comes).
     markers = got["/disturbance_markers"]
     shown = [(s, m) for s, m in markers if m.markers[0].action == 0]
     expected = [s for s in range(800_000_000, 900_000_000, 20_000_000) if s in dict(frames)]
     if engine == "inprocess":
         assert [s for s, _ in shown] == expected, [s for s, _ in markers]
-    assert len(shown) >= 2 and {s for s, _ in shown} <= set(expected), [s for s, _ in markers]
+    assert shown and all(s >= 800_000_000 for s, _ in shown), [s for s, _ in markers]
     for s, m in shown:
         tip = m.markers[0].points[1]
         np.testing.assert_allclose([tip.x, tip.y, tip.z], kin.com_position(np.array(recorded[s][1].position),
