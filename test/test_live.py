@@ -1,18 +1,15 @@
 """``panda-bench run --live``: a Foxglove WebSocket client against a real run, in process and as the node graph.
 
-The client is the ``websockets`` library speaking the Foxglove WebSocket protocol as the Foxglove app does
-(subprotocol ``foxglove.sdk.v1``: serverInfo and advertise as JSON, subscribe, binary message data); it
-subscribes to every channel and keeps what arrives until the server closes at the end of the run. What it
+The client is ``tools/live_watch.py`` (the ``websockets`` library speaking the Foxglove WebSocket protocol as
+the Foxglove app does: subprotocol ``foxglove.sdk.v1``, serverInfo and advertise as JSON, subscribe, binary
+message data); it subscribes to every channel and keeps what arrives until the server closes at the run's end. What it
 received is then checked against the run's bag: /tf against the forward kinematics of the recorded state at
 each frame's stamp, /joint_states against the recorded bytes, the push arrows against the pushed link's CoM.
 """
 from __future__ import annotations
 
-import asyncio
-import json
 import os
 import re
-import struct
 import subprocess
 import sys
 import threading
@@ -20,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import websockets
 from frames import SHORT_TASK, assert_chain_is_the_forward_kinematics
 from rosbags.highlevel import AnyReader
 
@@ -28,49 +24,15 @@ from panda_bench_sim.contract.cdr import typestore
 from panda_bench_sim.kinematics import Kinematics
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "tools"))
+from live_watch import watch  # noqa: E402  (the client of tools/live_watch.py)
+
 TOPICS = {"/robot_description": "std_msgs/msg/String", "/tf": "tf2_msgs/msg/TFMessage",
           "/joint_states": "sensor_msgs/msg/JointState", "/effort_command": "sensor_msgs/msg/JointState",
           "/disturbance_markers": "visualization_msgs/msg/MarkerArray", "/rosout": "rcl_interfaces/msg/Log"}
 
 
-class Watched:
-    """What one client received: channels as advertised, messages per topic, broadcast times."""
-
-    def __init__(self):
-        self.channels: dict[int, dict] = {}
-        self.messages: dict[str, list[tuple[int, bytes]]] = {}
-        self.times: list[int] = []
-        self.server_info: dict = {}
-
-
-async def _client(url: str, watched: Watched, timeout: float) -> None:
-    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-        subscriptions: dict[int, str] = {}
-        try:
-            async with asyncio.timeout(timeout):
-                async for frame in ws:
-                    if isinstance(frame, str):
-                        msg = json.loads(frame)
-                        if msg["op"] == "serverInfo":
-                            watched.server_info = msg
-                        elif msg["op"] == "advertise":
-                            subs = []
-                            for ch in msg["channels"]:
-                                watched.channels[ch["id"]] = ch
-                                sub_id = len(subscriptions) + 1
-                                subscriptions[sub_id] = ch["topic"]
-                                subs.append({"id": sub_id, "channelId": ch["id"]})
-                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                    elif frame[0] == 0x01:  # message data: subscription id, log time, payload
-                        sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-                        watched.messages.setdefault(subscriptions[sub_id], []).append((log_time, bytes(frame[13:])))
-                    elif frame[0] == 0x02:  # time
-                        watched.times.append(struct.unpack_from("<Q", frame, 1)[0])
-        except websockets.ConnectionClosed:
-            pass  # the run is over: the server stopped
-
-
-def watch_run(tmp_path: Path, engine: str, name: str) -> tuple[Watched, subprocess.CompletedProcess]:
+def watch_run(tmp_path: Path, engine: str, name: str):
     """``panda-bench run --live --pace 1`` with one client connected from the printed URL to the server's end."""
     task = tmp_path / "live.yaml"
     task.write_text(SHORT_TASK)
@@ -89,8 +51,7 @@ def watch_run(tmp_path: Path, engine: str, name: str) -> tuple[Watched, subproce
     assert url, "".join(err)
     drain = threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True)
     drain.start()
-    watched = Watched()
-    asyncio.run(_client(url, watched, timeout=240))
+    watched = watch(url, timeout=240)
     out = proc.stdout.read()
     proc.wait(timeout=60)
     drain.join(timeout=5)
@@ -105,7 +66,7 @@ def bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes, object]]]:
     return out
 
 
-def check_live_view(watched: Watched, bag: dict, engine: str) -> None:
+def check_live_view(watched, bag: dict, engine: str) -> None:
     ts = typestore()
     # Every topic of an exported bag, with its ROS 2 schema and CDR: the shipped layout works as for a bag.
     advertised = {ch["topic"]: ch for ch in watched.channels.values()}

@@ -17,8 +17,6 @@ Usage: ``python test/perf/bench_live.py [--duration S] [--repeat N]``.
 from __future__ import annotations
 
 import argparse
-import asyncio
-import json
 import shutil
 import statistics
 import subprocess
@@ -32,6 +30,9 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from bench_physics import machine_facts  # noqa: E402
+
+sys.path.insert(0, str(REPO / "tools"))
+from live_watch import watch  # noqa: E402
 
 from panda_bench_sim.contract.bag_format import has_ground_truth  # noqa: E402
 from panda_bench_tasks.engine import run_inprocess  # noqa: E402
@@ -56,24 +57,9 @@ class _Client:
         self.received = int(out.split()[-1]) if out.split() else 0
 
 
-async def _client_main(url: str) -> None:
-    import websockets  # lazy: the test extra's client, only for this benchmark
-
-    received = 0
-    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-        try:
-            async for frame in ws:
-                if isinstance(frame, str):
-                    msg = json.loads(frame)
-                    if msg["op"] == "advertise":
-                        subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]]
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                        print("subscribed", flush=True)
-                else:
-                    received += 1
-        except websockets.ConnectionClosed:
-            pass
-    print(received, flush=True)
+def _client_main(url: str) -> None:
+    watched = watch(url, 600.0, on_subscribed=lambda: print("subscribed", flush=True))
+    print(sum(len(m) for m in watched.messages.values()) + len(watched.times), flush=True)
 
 
 def one_run(out: Path, k: int, duration: float, how: str) -> dict:
@@ -124,7 +110,7 @@ def measure(duration: float = 10.0, repeat: int = 3) -> dict:
 
 def main(argv=None) -> dict:
     if argv is None and sys.argv[1:2] == ["--client"]:  # the client process of a live_one_client run
-        asyncio.run(_client_main(sys.argv[2]))
+        _client_main(sys.argv[2])
         return {}
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0, help="sim seconds per run (default 10)")
