@@ -185,7 +185,10 @@ def test_param_set_topic_pub_and_a_stranger_command_on_a_running_launch(cli, tmp
     shown = yaml.safe_load(tf.stdout.split("\n---")[0])["transforms"]
     assert [t["child_frame_id"] for t in shown] == [f"panda_link{k}" for k in range(1, 8)], shown
     assert [t["header"]["frame_id"] for t in shown] == [f"panda_link{k}" for k in range(7)]
-    static = ros2(cli, "topic", "echo", "--once", "/tf_static", "tf2_msgs/msg/TFMessage", timeout=60)  # latched
+    # latched, as a tf listener reads it (an echo left to guess the QoS may start volatile: the one message is
+    # then never delivered)
+    static = ros2(cli, "topic", "echo", "--once", "--qos-durability", "transient_local", "--qos-reliability",
+                  "reliable", "/tf_static", "tf2_msgs/msg/TFMessage", timeout=60)
     assert static.returncode == 0 and "child_frame_id: panda_link8" in static.stdout, static.stdout + static.stderr
     # /diagnostics at 1 Hz of wall clock from the sim and the controller, as the controller manager reports
     statuses: dict[str, dict] = {}
@@ -299,3 +302,121 @@ def assert_tf_is_the_forward_kinematics(topics: dict, state_stamps: list[int]) -
         assert all(tr.header.stamp.sec * 10**9 + tr.header.stamp.nanosec == t for tr in msg.transforms)
         assert_chain_is_the_forward_kinematics(kin, {tr.child_frame_id: tr for tr in msg.transforms} | static,
                                                q_at[t], t)
+
+
+def test_sigint_leaves_a_failed_closed_bag_and_namespaces_keep_runs_apart(cli, tmp_path):
+    task = tmp_path / "long.yaml"
+    task.write_text(_long_task(10.0))
+    runs = {}
+    for ns in ("a", "b"):
+        events = listen(cli, f"/{ns}/events")
+        log = tmp_path / f"{ns}.log"
+        args = ("controller:=aic", f"task:={task}", f"output:={tmp_path / ns}", f"namespace:={ns}")
+        runs[ns] = (launch(cli, log, *args), events, log)
+    cli.spin_until(lambda: all(seen(e, ev.RUN_STARTED) for _, e, _ in runs.values()), 180, "both runs started")
+    time.sleep(1.0)
+    for proc, _, log in runs.values():
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C of the terminal: the launch and its nodes
+    for proc, _, log in runs.values():
+        wait_exit(proc, log, 60)
+    for ns in ("a", "b"):
+        topics, meta = read_bag(tmp_path / ns)
+        status = parse_metadata_json(meta["custom_data"]["panda_bench_status"])
+        assert status["status"] == "failed", status
+        assert all(topic.startswith(f"/{ns}/") for topic in topics), sorted(topics)
+        stamps = [t for t, _, _ in topics[f"/{ns}/joint_states"]]
+        assert stamps == [k * 1_000_000 for k in range(len(stamps))] and len(stamps) > 100  # one sim, no other's
+
+
+def test_ros2_run_startup_type_errors_are_one_line(cli):
+    cases = {("stop_time:=abc",): "parameter 'stop_time': expected double, got 'abc'",
+             ("physics_step:=1",): "parameter 'physics_step': expected double, got '1' (write it with a decimal point)",
+             ("physics_step:=5.0",): "parameter 'physics_step': Parameter physics_step out of range"}
+    for params, expected in cases.items():
+        args = ["run", "panda_bench_sim", "sim_node", "--ros-args"] + [a for p in params for a in ("-p", p)]
+        result = ros2(cli, *args)
+        lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+        assert result.returncode == 2 and len(lines) == 1, (result.returncode, result.stderr)
+        assert lines[0].startswith("sim_node: " + expected), lines
+
+
+def test_topic_echo_shows_a_paused_sims_state(cli):
+    """`ros2 run` a sim and nothing else: it stays paused and `ros2 topic echo --once /joint_states` shows
+    the pose it stands in at sim time 0 (repeated at paused_state_rate, 10 Hz by default)."""
+    from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE
+
+    sim = subprocess.Popen([ROS2, "run", "panda_bench_sim", "sim_node"], env=cli.cli_env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, start_new_session=True)
+    cli.__dict__.setdefault("launches", []).append(sim)  # the fixture stops it
+    echo = ros2(cli, "topic", "echo", "--once", "/joint_states", "sensor_msgs/msg/JointState", timeout=90)
+    assert echo.returncode == 0, echo.stdout + echo.stderr
+    msg = yaml.safe_load(echo.stdout.split("\n---")[0])
+    assert msg["header"]["stamp"] == {"sec": 0, "nanosec": 0} and msg["name"] == list(JOINT_NAMES)
+    np.testing.assert_allclose(msg["position"], READY_POSE, atol=1e-12)
+    assert msg["velocity"] == [0.0] * 7 and msg["effort"] == [0.0] * 7
+    clock = ros2(cli, "topic", "echo", "--once", "/clock", "rosgraph_msgs/msg/Clock", timeout=90)
+    assert clock.returncode == 0, clock.stdout + clock.stderr
+    assert yaml.safe_load(clock.stdout.split("\n---")[0])["clock"] == {"sec": 0, "nanosec": 0}
+    rate = ros2(cli, "param", "get", "/sim_node", "paused_state_rate")
+    assert "Double value is: 10.0" in rate.stdout, rate.stdout + rate.stderr
+    fixed = ros2(cli, "param", "set", "/sim_node", "paused_state_rate", "1.0")
+    assert "Trying to set a read-only parameter: paused_state_rate" in fixed.stderr, fixed.stderr
+
+
+def test_a_running_daemon_does_not_delay_the_end_of_a_root_namespace_launch(cli, tmp_path):
+    """The recorder asks only the run's own nodes for parameters, never the CLI daemon's hidden node."""
+    started = ros2(cli, "daemon", "start")
+    assert started.returncode == 0, started.stdout + started.stderr
+    assert ros2(cli, "node", "list").returncode == 0  # the daemon is up and has seen the graph
+    task = tmp_path / "short.yaml"
+    task.write_text(SHORT_TASK)
+    events = listen(cli, "events")
+    log = tmp_path / "launch.log"
+    proc = launch(cli, log, "controller:=aic", f"task:={task}", f"output:={tmp_path / 'bag'}")
+    cli.spin_until(lambda: seen(events, ev.RUN_FINISHED), 240, "run_finished")
+    finished = time.monotonic()
+    wait_exit(proc, log, 60)
+    assert time.monotonic() - finished < 5.0, log.read_text()[-3000:]
+    assert proc.returncode == 0 and "no parameters from" not in log.read_text(), log.read_text()[-3000:]
+    _, meta = read_bag(tmp_path / "bag")
+    config = parse_metadata_json(meta["custom_data"]["panda_bench"])
+    assert set(config["nodes"]) == {"/sim_node", "/controller_node", "/task_node"}
+
+
+@pytest.mark.parametrize("argument, line", [("controller:=nope", "controller: 'nope': unknown controller"),
+                                            ("seed:=abc", "sim_node: parameter 'seed': expected integer")])
+def test_a_launch_with_a_bad_argument_exits_non_zero_and_leaves_no_bag(cli, tmp_path, argument, line):
+    log = tmp_path / "launch.log"
+    out = tmp_path / "bag"
+    proc = launch(cli, log, argument, "task:=pick_and_place", f"output:={out}")
+    wait_exit(proc, log, 120)
+    text = log.read_text()
+    assert proc.returncode != 0, text[-3000:]
+    assert line in text, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
+    assert not out.exists()  # the corrected command can use the same output
+
+
+def test_the_launch_file_offers_every_built_in_controller(cli):
+    from panda_bench_controllers.registry import CONTROLLERS
+
+    shown = ros2(cli, "launch", "panda_bench_tasks", "bench.launch.py", "--show-args")
+    assert shown.returncode == 0, shown.stdout + shown.stderr
+    text = " ".join(shown.stdout.split())
+    assert all(name in text for name in CONTROLLERS), text
+
+
+def test_autostart_without_required_ready_waits_for_a_controller(cli, tmp_path):
+    events = listen(cli, "events")
+    sim = subprocess.Popen([ROS2, "run", "panda_bench_sim", "sim_node", "--ros-args", "-p", "autostart:=true",
+                            "-p", "stop_time:=0.5"], env=cli.cli_env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, start_new_session=True)
+    cli.__dict__.setdefault("launches", []).append(sim)
+    time.sleep(8.0)  # longer than the 5 s lockstep timeout: a sim that had started would have failed by now
+    assert not seen(events, ev.RUN_STARTED) and not seen(events, ev.RUN_FINISHED)
+    ctl = subprocess.Popen([ROS2, "run", "panda_bench_controllers", "controller_node"], env=cli.cli_env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                           start_new_session=True)
+    cli.launches.append(ctl)
+    cli.spin_until(lambda: seen(events, ev.RUN_FINISHED), 120, "run_finished")
+    assert seen(events, ev.RUN_FINISHED)[0]["status"] == "completed", seen(events, ev.RUN_FINISHED)
