@@ -202,7 +202,8 @@ class ControllerNode(Node):
         n = self.required_subscribers
         if (self._has_reference and self.effort_pub.get_subscription_count() >= n
                 and self.state_pub.get_subscription_count() >= n - 1):
-            self.event("controller_ready", 0)
+            # with its state decimation: the recorder then knows how many <controller>/state messages the run has
+            self.event("controller_ready", 0, state_decimation=self.state_decimation)
             self._ready_timer.cancel()
 
     def event(self, event: str, stamp: int, **fields) -> None:

@@ -341,7 +341,7 @@ def run_inprocess(spec, config: dict, live=None):
     write("robot_description", encode_string(plant.robot_description()), 0)
     write("reference_trajectory", ros_to_cdr(traj_msg, "trajectory_msgs/msg/JointTrajectory"), 0)
     event("controller_node", "reference_received", 0, controller=label, points=len(traj_msg.points))
-    event("controller_node", "controller_ready", 0, controller=label)
+    event("controller_node", "controller_ready", 0, controller=label, state_decimation=STATE_DECIMATION)
     # The scenario's drawn pushes come first, as in sim_node (scheduled at its start, before any message).
     schedule = sim_pushes(plant.draws)
     for w in task.disturbances:

@@ -149,6 +149,8 @@ class RecorderNode(Node):
                         else self._writer_for(topic))
             self.subscriptions_by_topic[topic] = self.create_subscription(msg_type, topic, callback, qos, raw=True)
         self.expected: dict[str, int] | None = None
+        self.state_name = state_topic(controller)
+        self._state_decimation = 0  # from the controller's controller_ready (0: unknown, e.g. an external node)
         self.task_finished = False
         self.finished_wall: float | None = None
         self.done = False
@@ -292,6 +294,8 @@ class RecorderNode(Node):
             self.started = True
             if self.gather and not self._gathering:
                 self._gather_node_parameters()  # the run is wired: every node of it is up and discovered
+        elif kind == "controller_ready" and isinstance(event.get("state_decimation"), int):
+            self._state_decimation = event["state_decimation"]
         elif kind == ev.RUN_FINISHED and event.get("source") == "sim":
             self.bag.set_status(event)
             ticks = int(event.get("ticks", 0))
@@ -299,6 +303,10 @@ class RecorderNode(Node):
                              "clock": int(event.get("clock_messages", int(event.get("physics_steps", 0)) + 1))}
             if self.ground_truth:
                 self.expected[GROUND_TRUTH] = ticks
+            # <controller>/state at ticks 0, d, 2d, …: on its own topic it may come after the last joint_states
+            d = self._state_decimation
+            if d and ticks > 0:
+                self.expected[self.state_name] = (ticks - 1) // d + 1
             self.finished_wall = time.monotonic()
         elif kind == ev.TASK_FINISHED:
             self.task_finished = True
