@@ -191,6 +191,11 @@ class Controller:
     MODEL_METHODS: ClassVar[tuple[str, ...]] = ()
     #: The model is needed only to follow a trajectory (the effort controller forwards commands without).
     MODEL_OPTIONAL: ClassVar[bool] = False
+    #: The torque interfaces the law's effort means something on (panda_bench_sim.scenario.INTERFACES): "raw",
+    #: the motor torque, and "fci", Franka's torque without gravity and friction. A law taking both gets, on
+    #: fci, a nominal model without gravity and friction, so a model-based law drops those terms by itself;
+    #: one that adds them from anywhere else declares ("raw",).
+    INTERFACES: ClassVar[tuple[str, ...]] = ("raw", "fci")
     #: A plugin's own default gain file, relative to the directory of the class's module (built-ins
     #: use config/controllers/<name>[.<plant>].yaml); None = the declared defaults.
     GAINS_FILE: ClassVar[str | None] = None

@@ -18,6 +18,7 @@ from typing import Any, Mapping
 
 from panda_bench_sim.contract.config import ConfigError, data_dir, load_yaml, ros_parameters
 from panda_bench_sim.core import nominal_model
+from panda_bench_sim.scenario import resolve_scenario
 
 from .base import Controller
 from .registry import ControllerRef, resolve_controller
@@ -77,6 +78,16 @@ def _nominal_model_for(cls: type[Controller], plant: str, scenario=None):
     return nominal_model(plant, scenario)
 
 
+def check_interface(ref: ControllerRef, scenario=None, key: str = "scenario") -> None:
+    """ConfigError (naming ``key`` and the scenario) when the scenario's torque interface is not one the law
+    declares (``Controller.INTERFACES``)."""
+    resolved = None if scenario is None else resolve_scenario(scenario)
+    interface = "raw" if resolved is None else resolved.interface
+    if interface not in ref.cls.INTERFACES:
+        raise ConfigError(key, resolved.name, f"its torque interface is {interface}, but {ref.name} expects "
+                          f"{' or '.join(ref.cls.INTERFACES)} (the class's INTERFACES)")
+
+
 def build_controller(controller: str, plant: str = "gaz2019", gains_file: str | Path | None = None,
                      overrides: Mapping[str, Any] | None = None, model=None,
                      scenario=None) -> tuple[Controller, dict, str]:
@@ -88,6 +99,7 @@ def build_controller(controller: str, plant: str = "gaz2019", gains_file: str | 
     a path; None = ideal).
     """
     ref: ControllerRef = resolve_controller(controller)
+    check_interface(ref, scenario)
     path = Path(gains_file) if gains_file else default_gains_file(controller, plant)
     params = load_gains(path, controller)
     source = str(path) if path is not None else f"{ref.cls.__qualname__} defaults"

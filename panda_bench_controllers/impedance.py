@@ -1,4 +1,5 @@
-"""Joint impedance controller: Franka's joint impedance law with the nominal model's Coriolis and gravity."""
+"""Joint impedance controller: Franka's joint impedance law with the nominal model's Coriolis (and gravity, on the
+raw interface)."""
 from __future__ import annotations
 
 import numpy as np
@@ -44,7 +45,8 @@ class JointImpedanceController(Controller):
     model at the measured state: Coriolis, centrifugal and gravity terms, no
     inertia feedforward and no friction compensation (the robot's own
     controller hides its friction; here the spring and damper absorb it), so
-    the arm is a spring-damper around the reference. Defaults: Franka's
+    the arm is a spring-damper around the reference. On the fci interface the model has no gravity (the robot
+    adds it), so the term is Coriolis only: franka_example_controllers' law exactly. Defaults: Franka's
     published stiffness and damping (docs/reference.md, Published gains). A positions-only
     (step) reference is a setpoint (q̇_d = 0).
     """

@@ -411,13 +411,18 @@ class PandaModel(_ModelQueries):
     :attr:`kernel_arrays` from their own compiled code. ``link_dynamics`` stays PyBullet's.
     """
 
-    def __init__(self, preset: PlantPreset, payload=None):
+    def __init__(self, preset: PlantPreset, payload=None, interface: str = "raw"):
         self.preset = preset
+        self.interface = interface
         self._bullet = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
         source = str(preset.urdf_path)
+        # On Franka's torque interface the robot adds gravity and friction itself: the dynamics a controller
+        # commands there are the rigid body's without either (docs/design.md, Torque interface).
+        fci = interface == "fci"
+        losses = loss_terms(None, np.zeros(N_JOINTS)) if fci else loss_terms(preset.friction_phi,
+                                                                              preset.joint_damping)
         try:
-            model = rigid_body_model(self._bullet.root, loss_terms(preset.friction_phi, preset.joint_damping),
-                                     source, GRAVITY)
+            model = rigid_body_model(self._bullet.root, losses, source, 0.0 if fci else GRAVITY)
         except ValueError as exc:  # names the URDF, the joint or link: one line for the user
             self._bullet.close()
             raise ConfigError(source, "", str(exc).removeprefix(f"{source}: ")) from None
@@ -473,9 +478,12 @@ class PandaModel(_ModelQueries):
 
 def nominal_model(plant: str, scenario=None) -> PandaModel:
     """The controllers' model of a run: the preset's published parameters, plus the scenario's payload
-    when it is ``known`` (``scenario``: a Scenario, a name or a path; None = ideal)."""
-    payload = None if scenario is None else resolve_scenario(scenario).payload
-    return PandaModel(load_preset(plant), payload if payload is not None and payload.known else None)
+    when it is ``known`` (``scenario``: a Scenario, a name or a path; None = ideal); on the scenario's fci
+    interface without gravity and friction, which the robot adds (:class:`PandaModel`)."""
+    resolved = None if scenario is None else resolve_scenario(scenario)
+    payload = None if resolved is None else resolved.payload
+    return PandaModel(load_preset(plant), payload if payload is not None and payload.known else None,
+                      "raw" if resolved is None else resolved.interface)
 
 
 class PandaPlant(_ModelQueries):
@@ -511,6 +519,14 @@ class PandaPlant(_ModelQueries):
         self.preset = preset  # the plant's own parameters (nominal_preset: what the controllers are told)
         self.physics_step = physics_step
         self.gravity_compensation = gravity_compensation
+        self.interface = "raw" if scenario is None else scenario.interface
+        self._internal = None  # fci: the robot's internal model (gravity, friction), the nominal one
+        if self.interface == "fci":
+            if gravity_compensation:
+                raise ValueError("gravity_compensation and the fci interface would both add gravity: choose one")
+            known = scenario.payload if scenario.payload is not None and scenario.payload.known else None
+            self._internal = PandaModel(self.nominal_preset, known)
+            self._internal_losses = loss_terms(self.nominal_preset.friction_phi, self.nominal_preset.joint_damping)
         self._bullet = _Bullet(preset, physics_step, link_scales, payloads)
         self._urdf_changes = (link_scales, payloads)
         self._client = self._bullet.client
@@ -546,6 +562,9 @@ class PandaPlant(_ModelQueries):
         self.clear_wrench()
         self.steps = 0
         self._read(check=False)  # a state set on purpose is not a divergence; stepping from it may be
+        self._sent = np.zeros(N_JOINTS)  # fci: the last command as the robot took it (libfranka's τ_J_d)
+        if self._internal is not None:  # held: the robot compensates gravity from the start
+            self._command = self._compensation()
         self._applied = self._clamp(self._command)
         # A reset restarts the scenario's noise streams and delay line: a reset run repeats a fresh one.
         sc = self.scenario
@@ -585,7 +604,7 @@ class PandaPlant(_ModelQueries):
         tau = np.array(tau, dtype=float)  # a copy: the caller may reuse its array
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"effort command must have {N_JOINTS} values, got shape {tau.shape}")
-        if self._actuation is None and self.preset.effort_limit == "hard":
+        if self._actuation is None and self.preset.effort_limit == "hard" and self._internal is None:
             applied = np.empty(N_JOINTS)
             if not clamp_hard_into(tau, self.tau_limit, applied):  # the in-process engine's fast path clamps so too
                 raise ValueError("effort command contains NaN or infinite values")
@@ -593,11 +612,22 @@ class PandaPlant(_ModelQueries):
             return applied
         if not np.isfinite(tau).all():
             raise ValueError("effort command contains NaN or infinite values")
-        if self._actuation is not None:  # delay, torque noise, torque-rate limit (once per control tick)
-            tau = self._actuation.apply(tau, self._applied)
+        fci = self._internal is not None
+        if self._actuation is not None:  # delay, noise, command filter, rate limit (once per control tick)
+            tau = self._actuation.apply(tau, self._sent if fci else self._applied)
+        if fci:  # the robot adds its model's gravity and friction to the command it took
+            self._sent = tau
+            tau = tau + self._compensation()
         self._command = tau
         self._applied = self._clamp(tau)
         return self._applied
+
+    def _compensation(self) -> np.ndarray:
+        """fci: what the robot adds to the command, its internal (nominal) model's g(q) + friction(q̇) at the
+        state of this tick (a mismatched plant's difference to it is left for the controller)."""
+        losses = np.empty(N_JOINTS)
+        joint_losses_into(self._internal_losses, self._qd, losses)
+        return self._internal.gravity(self._q) + losses
 
     def _clamp(self, tau: np.ndarray) -> np.ndarray:
         lim = self.tau_limit
@@ -660,9 +690,10 @@ class PandaPlant(_ModelQueries):
     # -- the compiled tick's interface (panda_bench_tasks.engine) ---------------------------
     def steps_plainly(self) -> bool:
         """Whether a control tick is exactly the compiled tick's arithmetic: exact sensors and actuation
-        (no noise, delay or rate limit), the hard effort clamp, no gravity compensation, no held wrench."""
+        (no noise, delay, filter or rate limit), the hard effort clamp, no gravity compensation (the option's
+        or the fci interface's), no held wrench."""
         return (self._sensors is None and self._actuation is None and self.preset.effort_limit == "hard"
-                and not self.gravity_compensation and self._wrench_link is None)
+                and not self.gravity_compensation and self._internal is None and self._wrench_link is None)
 
     @property
     def bullet_ids(self) -> tuple[int, int, list[int]]:
@@ -712,6 +743,8 @@ class PandaPlant(_ModelQueries):
 
     def close(self) -> None:
         self._bullet.close()
+        if self._internal is not None:
+            self._internal.close()
 
     def __enter__(self):
         return self

@@ -157,8 +157,11 @@ class SimNode(Node):
         self.preset = load_preset(p["plant"])
         self.scenario = sc.load_scenario(p["scenario"])
         seed = sc.check_seed(p["seed"], f"{src}: seed")
-        self.plant = PandaPlant(self.preset, p["physics_step"], p["gravity_compensation"], scenario=self.scenario,
-                                seed=seed, control_period=p["control_period"])
+        try:
+            self.plant = PandaPlant(self.preset, p["physics_step"], p["gravity_compensation"], scenario=self.scenario,
+                                    seed=seed, control_period=p["control_period"])
+        except ValueError as exc:  # an option the scenario excludes (gravity_compensation on fci)
+            raise ConfigError(src, "gravity_compensation", str(exc)) from None
         self.q0 = sc.initial_pose(q0, self.plant.draws)
         self.mode = p["mode"]
         if p["pace"] > 0 and self.mode == "free_run":

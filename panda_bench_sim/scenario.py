@@ -75,9 +75,12 @@ PUSH_STAMP_NS = 1_000_000  # drawn push times are whole milliseconds
 OFFSET_MARGIN = 0.01  # rad inside the joint limits for an offset start pose
 PUSHABLE_LINKS = LINK_NAMES[1:]
 
-_TOP_KEYS = {"description", "sensors", "actuation", "mismatch", "payload", "pushes", "initial_offset"}
+_TOP_KEYS = {"description", "interface", "sensors", "actuation", "mismatch", "payload", "pushes", "initial_offset"}
+# What the controller's effort_command means (docs/design.md, Torque interface): raw = the motor torque;
+# fci = Franka's torque interface, the torque without gravity and friction (the plant adds its internal model's).
+INTERFACES = ("raw", "fci")
 _SENSOR_KEYS = {"position_noise_std", "velocity_noise_std", "position_resolution", "velocity_estimate"}
-_ACTUATION_KEYS = {"delay_ticks", "torque_rate_limit", "torque_noise_std"}
+_ACTUATION_KEYS = {"delay_ticks", "torque_rate_limit", "torque_noise_std", "command_filter_hz"}
 _MISMATCH_KEYS = {"mass_scale", "com_scale", "inertia_scale", "mass_range", "com_range", "inertia_range",
                   "friction_scale", "damping_scale"}
 _PAYLOAD_KEYS = {"mass", "com", "inertia", "known"}
@@ -116,15 +119,18 @@ class SensorModel:
 
 @dataclass(frozen=True)
 class Actuation:
-    """Between the controller's command and the motors: delay, additive noise, torque-rate limit."""
+    """Between the controller's command and the motors: delay, additive noise, libfranka's low-pass filter,
+    effort and torque-rate limits."""
 
     delay_ticks: int = 0
     torque_rate_limit: float | None = None  # N·m/s
     torque_noise_std: np.ndarray = field(default_factory=_zeros)
+    command_filter_hz: float | None = None  # libfranka's first-order low-pass of the command (its default: 100)
 
     @property
     def exact(self) -> bool:
-        return self.delay_ticks == 0 and self.torque_rate_limit is None and not self.torque_noise_std.any()
+        return (self.delay_ticks == 0 and self.torque_rate_limit is None and not self.torque_noise_std.any()
+                and self.command_filter_hz is None)
 
 
 @dataclass(frozen=True)
@@ -180,6 +186,7 @@ class Scenario:
     source: str
     text: str
     description: str = ""
+    interface: str = "raw"  # INTERFACES
     sensors: SensorModel = field(default_factory=SensorModel)
     actuation: Actuation = field(default_factory=Actuation)
     mismatch: Mismatch = field(default_factory=Mismatch)
@@ -299,7 +306,10 @@ def load_scenario(name_or_path: str) -> Scenario:
 
     a = _section(data, "actuation", _ACTUATION_KEYS, path)
     rate = a.get("torque_rate_limit")
+    cutoff_cmd = a.get("command_filter_hz")
     actuation = Actuation(
+        command_filter_hz=None if cutoff_cmd is None else as_float(cutoff_cmd, path, "actuation.command_filter_hz",
+                                                                   min_value=0.0, exclusive_min=True),
         delay_ticks=_whole(a.get("delay_ticks", 0), path, "actuation.delay_ticks",
                            what="a whole number of control ticks"),
         torque_rate_limit=None if rate is None else as_float(rate, path, "actuation.torque_rate_limit",
@@ -367,6 +377,7 @@ def load_scenario(name_or_path: str) -> Scenario:
 
     return Scenario(name=path.stem, source=str(path), text=text,
                     description=as_str(data.get("description", ""), path, "description"),
+                    interface=as_str(data.get("interface", "raw"), path, "interface", INTERFACES),
                     sensors=sensors, actuation=actuation, mismatch=mismatch, payload=payload, pushes=pushes,
                     initial_offset=as_vector(data.get("initial_offset", 0.0), path, "initial_offset", N_JOINTS,
                                              min_value=0.0))
@@ -495,7 +506,9 @@ class SensorRuntime:
 
 
 class ActuationRuntime:
-    """Command → torque at the motors, once per control tick: delay, noise, effort limits, rate limit."""
+    """Command → torque at the motors, once per control tick: delay, noise, libfranka's low-pass filter, effort
+    limits, rate limit (the filter and the limit in libfranka's order: ``franka::lowpassFilter`` on the command
+    and the last one sent, then ``franka::limitRate``)."""
 
     def __init__(self, model: Actuation, seed: int, control_period: float, tau_limit: np.ndarray):
         self.model = model
@@ -507,9 +520,13 @@ class ActuationRuntime:
         self._max_step = None if model.torque_rate_limit is None else model.torque_rate_limit * control_period
         self._lim = tau_limit
         self._neg_lim = -tau_limit
+        # libfranka's lowpassFilter: y = a·x + (1 − a)·y_last, a = Δt / (Δt + 1 / (2π f_c)).
+        cutoff = model.command_filter_hz
+        self.filter_gain = None if cutoff is None else control_period / (control_period + 1.0 / (2 * math.pi * cutoff))
 
     def apply(self, tau: np.ndarray, previous: np.ndarray) -> np.ndarray:
-        """The torque to hold for this tick given the command stamped now and the torque applied last tick."""
+        """The torque to hold for this tick given the command stamped now and the one sent last tick
+        (``previous``: on the raw interface the torque applied, on fci the command without gravity)."""
         if self._queue:
             self._queue.append(tau)
             tau = self._queue.pop(0)
@@ -519,6 +536,8 @@ class ActuationRuntime:
                 self._k = 0
             tau = tau + self._block[self._k]
             self._k += 1
+        if self.filter_gain is not None:
+            tau = self.filter_gain * tau + (1.0 - self.filter_gain) * previous
         if self._max_step is not None:
             # Limit first, then the rate: both hold on every tick (previous is within the limits).
             tau = np.minimum(np.maximum(tau, self._neg_lim), self._lim)

@@ -9,7 +9,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from panda_bench_controllers.gains import default_gains_file, load_gains
+from panda_bench_controllers.gains import check_interface, default_gains_file, load_gains
 from panda_bench_controllers.registry import resolve_controller
 from panda_bench_sim import scenario as sc
 from panda_bench_sim.contract.config import ConfigError, clock_interval_steps
@@ -163,6 +163,8 @@ def prepare(spec: RunSpec) -> dict:
     preset = load_preset(spec.plant)
     urdf_for_preset(preset)  # a malformed URDF fails here, before any process starts
     scenario = sc.load_scenario(spec.scenario)
+    if spec.controller != EXTERNAL:
+        check_interface(ref, scenario, "--scenario")
     seed = sc.check_seed(spec.seed)
     draws = sc.draw(scenario, seed)
     task = load_task(spec.task)

@@ -7,10 +7,12 @@ the closed-loop controllers, the reference code's step goal. The error (max over
 to 4 s after it, without leaving the joint limits. The numbers come from the gain files' comments
 (config/controllers/*.yaml; tools/tune_check.py runs the same loop over every pose pair).
 """
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from panda_bench_controllers.gains import build_controller, default_gains_file
 from panda_bench_sim.contract.panda import P1_LEFT_BIN, P2_PLACE, Q_MAX, Q_MIN
@@ -66,18 +68,19 @@ CASES = [
 ]
 
 
-def closed_loop(controller: str, plant_name: str, q0, traj, n: int, pushes=()):
-    """Plant core + controller core from rest at ``q0`` for ``n`` ticks; ``pushes``: (tick, link, force).
+def closed_loop(controller: str, plant_name: str, q0, traj, n: int, pushes=(), scenario=None):
+    """Plant core + controller core from rest at ``q0`` for ``n`` ticks; ``pushes``: (tick, link, force);
+    ``scenario`` (a Scenario): the controller reads the scenario's measurement.
 
-    Returns the positions after each tick (n, 7), whether they left the joint limits, and the gains' source.
+    Returns the true positions after each tick (n, 7), whether they left the joint limits, and the gains' source.
     """
-    plant = PandaPlant(load_preset(plant_name))
+    plant = PandaPlant(load_preset(plant_name), scenario=scenario, seed=0, control_period=H)
     pushes = {tick: (link, force) for tick, link, force in pushes}
     try:
-        ctl, _, source = build_controller(controller, plant_name)
+        ctl, _, source = build_controller(controller, plant_name, scenario=scenario)
         plant.reset(q0)
         ctl.set_reference(traj)
-        q, qd, _ = plant.state()
+        q, qd, _ = plant.measure()
         ctl.activate(0.0, q, qd)
         qs = np.empty((n, 7))
         for k in range(n):
@@ -85,8 +88,8 @@ def closed_loop(controller: str, plant_name: str, q0, traj, n: int, pushes=()):
                 plant.set_wrench(*pushes[k])
             plant.set_effort(ctl.update(k * H, q, qd))
             plant.step()
-            q, qd, _ = plant.state()
-            qs[k] = q
+            qs[k] = plant.state()[0]
+            q, qd, _ = plant.measure()
     finally:
         plant.close()
     return qs, bool((qs < Q_MIN - 1e-3).any() or (qs > Q_MAX + 1e-3).any()), source
@@ -172,3 +175,31 @@ def test_open_loop_effort_is_a_negative_control():
     # The same push: feedforward alone has nothing to bring the arm back.
     t_after, err, _ = held_under_push("joint_effort_controller.open_loop", *PUSHES[0], hold=1.0)
     assert err[t_after >= 0.9].min() > 0.01
+
+
+@pytest.mark.parametrize("controller, mismatch", [("joint_effort_controller", True),
+                                                  ("computed_torque_controller", False)])
+def test_model_based_laws_do_not_sag_at_the_start_on_the_realistic_plant(controller, mismatch):
+    """On Franka's torque interface (realistic_fci: fci, 100 Hz command filter, 1000 N·m/s on the command) the arm
+    is held from the first tick: over the 0.5 s before the move the true pose stays within 1e-3 rad of P1. On
+    the raw interface the same plant lets the model-based laws sag while the rate limit ramps their gravity
+    torque up from 0 (the control: more than 1e-3 rad). Computed torque is checked without the scenario's
+    mismatch: with it (seed 0), the robot's nominal compensation is off by the drawn masses and CT's soft
+    wrist stiffness (M₆₆·Kp) leaves joint 6 at 0.026 rad after 0.5 s on either interface, an error of the
+    model, not of the start."""
+    from panda_bench_sim.scenario import load_scenario
+
+    traj = quintic_move(T0, MOVE, P1_LEFT_BIN, P2_PLACE)
+    realistic = load_scenario("realistic_fci")
+    assert realistic.interface == "fci" and realistic.actuation.command_filter_hz == 100.0
+    same = yaml.safe_load(Path(realistic.source).read_text()), yaml.safe_load(Path(load_scenario(
+        "realistic").source).read_text())
+    assert all(same[0][key] == same[1][key] for key in ("sensors", "mismatch"))  # realistic's plant, on fci
+    if not mismatch:
+        realistic = dataclasses.replace(realistic, mismatch=load_scenario("ideal").mismatch)
+    qs, _, _ = closed_loop(controller, "gaz2019", P1_LEFT_BIN, traj, int(T0 / H), scenario=realistic)
+    assert np.abs(qs - P1_LEFT_BIN).max() < 1e-3
+    raw = dataclasses.replace(realistic, interface="raw",
+                              actuation=dataclasses.replace(realistic.actuation, command_filter_hz=None))
+    qs_raw, _, _ = closed_loop(controller, "gaz2019", P1_LEFT_BIN, traj, int(T0 / H), scenario=raw)
+    assert np.abs(qs_raw - P1_LEFT_BIN).max() > 1e-3

@@ -894,3 +894,34 @@ def test_live_gain_change_is_validated_and_refused_whole(value, words):
         core.set_parameters({"d": [5.0] * 7, "p": value})
     np.testing.assert_array_equal(core.params["p"], p)
     np.testing.assert_array_equal(core.params["d"], make_controller("joint_position_controller").validate({})["d"])
+
+
+RAW_ONLY = '''
+from panda_bench_controllers.effort import JointEffortController
+
+
+class RawOnlyEffort(JointEffortController):
+    """Adds a gravity torque of its own making: meaningful on the raw interface only."""
+    name = "raw_only_effort"
+    INTERFACES = ("raw",)
+'''
+
+
+def test_a_law_declaring_raw_only_is_refused_on_an_fci_scenario_with_one_line(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from panda_bench_controllers.gains import build_controller
+    from panda_bench_tasks.run_model import RunSpec, prepare
+
+    (tmp_path / "raw_only_module.py").write_text(RAW_ONLY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    spec = "raw_only_module:RawOnlyEffort"
+    build_controller(spec, scenario="ideal")  # raw: accepted
+    with pytest.raises(ConfigError) as exc:
+        build_controller(spec, scenario="realistic_fci")
+    assert str(exc.value) == ("scenario: realistic_fci: its torque interface is fci, but raw_only_effort expects "
+                              "raw (the class's INTERFACES)")
+    with pytest.raises(ConfigError, match="--scenario: realistic_fci: its torque interface is fci"):
+        prepare(RunSpec(spec, "pick_and_place", scenario="realistic_fci", out=Path(tmp_path)))
+    for name in CONTROLLERS:  # every built-in runs on both
+        assert set(resolve_controller(name).cls.INTERFACES) == {"raw", "fci"}

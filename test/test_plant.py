@@ -429,3 +429,145 @@ def test_robot_description_is_the_simulated_urdf_with_its_payload(tmp_path):
     (joint,) = [j for j in root.iter("joint") if j.get("name") == "panda_payload_joint"]
     assert joint.find("parent").get("link") == "panda_link8"
     assert set(Path(tempfile.gettempdir()).glob("panda_bench_payload_*")) == before  # no temp file left
+
+
+# ------------------------------------------------------------------------- Franka's torque interface (fci)
+def _fci_scenario(tmp_path, extra: str = ""):
+    from panda_bench_sim.scenario import load_scenario
+
+    path = tmp_path / "fci.yaml"
+    path.write_text("interface: fci\n" + extra)
+    return load_scenario(str(path))
+
+
+def test_fci_holds_the_ideal_arm_still_under_a_zero_command(tmp_path):
+    """On the fci interface the plant adds its internal model's gravity and friction: a zero command holds the
+    ideal arm (the internal model is the plant) still; on the raw interface the same command lets it fall."""
+    fci = PandaPlant(load_preset("gaz2019"), scenario=_fci_scenario(tmp_path))
+    try:
+        fci.reset(READY_POSE)
+        np.testing.assert_allclose(fci.state()[2], fci.gravity(READY_POSE), atol=1e-9)  # held from the start
+        worst = 0.0
+        for _ in range(2000):
+            fci.set_effort(np.zeros(7))
+            fci.step()
+            worst = max(worst, np.abs(fci.state()[0] - READY_POSE).max())
+        assert worst < 1e-9, worst
+    finally:
+        fci.close()
+    raw = PandaPlant(load_preset("gaz2019"))
+    try:
+        raw.reset(READY_POSE)
+        for _ in range(200):
+            raw.set_effort(np.zeros(7))
+            raw.step()
+        assert np.abs(raw.state()[0] - READY_POSE).max() > 0.01
+    finally:
+        raw.close()
+
+
+def test_fci_adds_the_nominal_models_gravity_and_friction_not_the_plants(tmp_path):
+    """With a mismatched plant the compensation is still the internal (nominal) model's: applied − command is
+    g_nominal(q) + friction_nominal(q̇) at the tick's true state, exactly."""
+    from panda_bench_sim.dynamics import joint_losses_into, loss_terms
+
+    scenario = _fci_scenario(tmp_path, "mismatch:\n  mass_scale: 1.1\n  friction_scale: 1.5\n")
+    preset = load_preset("gaz2019")
+    plant, model = PandaPlant(preset, scenario=scenario), PandaModel(preset)
+    try:
+        plant.reset(READY_POSE, qd=np.linspace(-0.5, 0.5, 7))
+        rng = np.random.default_rng(5)
+        for _ in range(20):
+            q, qd, _ = plant.state()
+            command = rng.normal(0.0, 3.0, 7)
+            applied = plant.set_effort(command)
+            losses = np.empty(7)
+            joint_losses_into(loss_terms(preset.friction_phi, preset.joint_damping), qd, losses)
+            np.testing.assert_allclose(applied - command, model.gravity(q) + losses, rtol=0, atol=1e-12)
+            assert np.abs(plant.gravity(q) - model.gravity(q)).max() > 0.1  # the plant itself is heavier
+            plant.step()
+    finally:
+        plant.close()
+        model.close()
+
+
+def test_libfranka_command_filter_step_response(tmp_path):
+    """franka::lowpassFilter at 1 kHz, 100 Hz: y_k = a x + (1 − a) y_{k−1}, a = Δt / (Δt + 1 / (2π·100))."""
+    from panda_bench_sim.scenario import ActuationRuntime
+
+    scenario = _fci_scenario(tmp_path, "actuation:\n  command_filter_hz: 100.0\n")
+    runtime = ActuationRuntime(scenario.actuation, 0, 0.001, np.full(7, 87.0))
+    a = 0.001 / (0.001 + 1.0 / (2 * math.pi * 100.0))
+    y = np.zeros(7)
+    out = []
+    for _ in range(20):
+        y = runtime.apply(np.ones(7), y)
+        out.append(y[0])
+    np.testing.assert_allclose(out, 1.0 - (1.0 - a) ** np.arange(1, 21), rtol=1e-15)
+    # the discrete pole (1 − a) is the continuous time constant's: −Δt / ln(1 − a) = 2.05 ms at 100 Hz
+    assert -0.001 / math.log(1.0 - a) == pytest.approx(2.05e-3, abs=0.01e-3)
+
+
+def test_fci_rate_limit_holds_on_the_command_without_gravity(tmp_path):
+    """libfranka's order: filter, then 1000 N·m/s on the command the robot takes; the gravity it adds is not
+    rate limited (the arm is held from the first tick)."""
+    scenario = _fci_scenario(tmp_path, "actuation:\n  command_filter_hz: 100.0\n  torque_rate_limit: 1000.0\n")
+    plant, model = PandaPlant(load_preset("gaz2019"), scenario=scenario), PandaModel(load_preset("gaz2019"))
+    try:
+        plant.reset(READY_POSE)
+        sent = []
+        step = np.array([8.0, 8.0, 8.0, 8.0, 1.0, 1.0, 1.0])
+        for k in range(60):
+            q, qd, _ = plant.state()
+            applied = plant.set_effort(step if k < 30 else -step)
+            sent.append(applied - model.gravity(q) - _losses(plant, qd))
+            plant.step()
+        steps = np.abs(np.diff(np.vstack([np.zeros(7)] + sent), axis=0))
+        assert steps.max() <= 1.0 + 1e-9  # 1000 N·m/s × 1 ms
+        # the filtered 8 N·m step rises faster than the limit: limited; the 1 N·m one (0.39 N·m a tick) is not
+        np.testing.assert_allclose(steps[:5, :4], 1.0, rtol=1e-9)
+        assert steps[:5, 4:].max() < 0.4
+        assert np.abs(sent[29] - step).max() < 1e-3 and np.abs(sent[59] + step).max() < 1e-3  # and reached
+    finally:
+        plant.close()
+        model.close()
+
+
+def _losses(plant, qd):
+    from panda_bench_sim.dynamics import joint_losses_into, loss_terms
+
+    out = np.empty(7)
+    joint_losses_into(loss_terms(plant.nominal_preset.friction_phi, plant.nominal_preset.joint_damping), qd, out)
+    return out
+
+
+def test_the_fci_model_has_no_gravity_and_no_friction(tmp_path):
+    """A controller's nominal model on fci: the rigid body's M q̈ + c, what the robot leaves to the controller."""
+    from panda_bench_sim.core import nominal_model
+
+    fci, raw = nominal_model("gaz2019", _fci_scenario(tmp_path)), nominal_model("gaz2019")
+    try:
+        rng = np.random.default_rng(2)
+        for _ in range(5):
+            q, qd, qdd = rng.uniform(Q_MIN, Q_MAX), rng.normal(0, 1, 7), rng.normal(0, 3, 7)
+            assert np.all(fci.gravity(q) == 0.0)
+            expected = raw.rigid_body_inverse_dynamics(q, qd, qdd) - raw.gravity(q)
+            np.testing.assert_allclose(fci.inverse_dynamics(q, qd, qdd), expected, rtol=1e-12, atol=1e-10)
+            np.testing.assert_allclose(fci.rigid_body_inverse_dynamics(q, qd, qdd), expected, rtol=1e-12, atol=1e-10)
+    finally:
+        fci.close()
+        raw.close()
+
+
+def test_gravity_compensation_and_fci_are_refused_together(tmp_path):
+    with pytest.raises(ValueError, match="would both add gravity"):
+        PandaPlant(load_preset("gaz2019"), gravity_compensation=True, scenario=_fci_scenario(tmp_path))
+
+
+def test_an_unknown_interface_names_the_key(tmp_path):
+    from panda_bench_sim.scenario import load_scenario
+
+    path = tmp_path / "bad.yaml"
+    path.write_text("interface: torque\n")
+    with pytest.raises(ConfigError, match="interface"):
+        load_scenario(str(path))

@@ -12,7 +12,7 @@ from panda_bench_sim import scenario as sc
 from panda_bench_sim.contract.panda import READY_POSE
 from panda_bench_sim.core import PandaPlant, load_preset, nominal_model
 
-SHIPPED = ("ideal", "sensor_noise", "delay", "payload", "mismatch", "realistic")
+SHIPPED = ("ideal", "sensor_noise", "delay", "payload", "mismatch", "realistic", "realistic_fci")
 # 0.3 s: hold the ready pose, a small 0.1 s move, hold (the cheapest task that runs every controller).
 HOLD_TASK = """
 description: hold, small move, hold
@@ -54,6 +54,8 @@ def test_shipped_scenarios_load_with_a_sourced_comment(name):
     ("sensors: {position_noise_std: -1.0e-4}\n", "sensors.position_noise_std[0]", "must be >= 0.0"),
     ("sensors: {velocity_noise_std: [0, 0, 0, -1, 0, 0, 0]}\n", "sensors.velocity_noise_std[3]", "must be >= 0.0"),
     ("actuation: {delay_ticks: 2.5}\n", "actuation.delay_ticks", "whole number of control ticks"),
+    ("actuation: {command_filter_hz: 0}\n", "actuation.command_filter_hz", "must be > 0"),
+    ("interface: torque\n", "interface", "expected one of raw, fci"),
     ("payload: {mass: 1.0, com: [0, 0, 0.1], inertia: {ixx: 0.01, iyy: 0.01, izz: 0.01, ixy: 0.02}}\n",
      "payload.inertia", "not positive definite"),
     ("payload: {mass: 1.0, com: [0, 0, 0.1], inertia: {ixx: 0.001, iyy: 0.001, izz: 0.01}}\n",

@@ -233,9 +233,11 @@ dwell: 0.1
 """
 
 
-# The realistic plant plus everything else that is drawn: torque noise, two random pushes, a start offset.
+# The realistic plant on the fci interface with libfranka's command path, plus everything else that is drawn:
+# torque noise, two random pushes, a start offset.
 DRAWN = """
 actuation:
+  command_filter_hz: 100.0
   torque_rate_limit: 1000.0
   torque_noise_std: 0.01
 pushes:
@@ -259,7 +261,7 @@ def realistic_bags(tmp_path_factory):
     task.write_text(SHORT_TASK)
     text = load_scenario("realistic").text
     scenario = folder / "drawn.yaml"
-    scenario.write_text(text[:text.index("actuation:")] + text[text.index("mismatch:"):] + DRAWN)
+    scenario.write_text("interface: fci\n" + text[:text.index("actuation:")] + text[text.index("mismatch:"):] + DRAWN)
     bags = {}
     for engine, seed, name in (("graph", 3, "drawn"), ("inprocess", 3, "drawn"), ("inprocess", 3, "realistic"),
                                ("inprocess", 4, "realistic")):
