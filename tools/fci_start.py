@@ -19,6 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from panda_bench_analysis.bag import load_bag  # noqa: E402
 from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
+from panda_bench_sim.scenario import load_scenario  # noqa: E402
 from panda_bench_tasks.run_model import RunSpec  # noqa: E402
 from panda_bench_tasks.runner import run_one  # noqa: E402
 
@@ -27,21 +28,32 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=0.5, help="the window from t = 0 (default 0.5 s)")
     parser.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    parser.add_argument("--no-filter", action="store_true", help="also realistic_fci without libfranka's command "
+                        "filter (its command_filter_hz line removed)")
+    parser.add_argument("--controllers", nargs="*", default=list(CONTROLLERS), help="default: every built-in")
     args = parser.parse_args(argv)
     out = Path(tempfile.mkdtemp(prefix="panda_bench_fci_"))
+    scenarios = ["realistic", "realistic_fci"]
+    if args.no_filter:
+        text = load_scenario("realistic_fci").text
+        unfiltered = out / "realistic_fci_no_filter.yaml"
+        unfiltered.write_text("".join(line for line in text.splitlines(keepends=True)
+                                      if not line.lstrip().startswith("command_filter_hz:")))
+        scenarios.append(str(unfiltered))
     print(f"pick_and_place, first {args.seconds:g} s, seed {args.seed}: max over joints and samples of |q - q_ref| "
           f"(truth)")
-    print(f"{'controller':28s} {'scenario':14s} {'max error rad':>14s} {'at t s':>8s} {'joint':>6s}  status")
-    for controller in CONTROLLERS:
-        for scenario in ("realistic", "realistic_fci"):
+    print(f"{'controller':28s} {'scenario':26s} {'max error rad':>14s} {'at t s':>8s} {'joint':>6s}  status")
+    for controller in args.controllers:
+        for scenario in scenarios:
             result = run_one(RunSpec(controller, "pick_and_place", scenario=scenario, seed=args.seed, out=out,
-                                     name=f"{controller}-{scenario}", duration=args.seconds, engine="inprocess",
+                                     name=f"{controller}-{Path(scenario).stem}", duration=args.seconds,
+                                     engine="inprocess",
                                      quiet=True))
             run = load_bag(result.bag)
             err = np.abs(run.q - run.q_ref)
             k, j = np.unravel_index(int(np.argmax(err)), err.shape)
             status = result.status + (f" ({result.reason[:60]})" if result.reason else "")
-            print(f"{controller:28s} {scenario:14s} {err.max():14.2e} {run.t[k]:8.3f} {j + 1:6d}  {status}")
+            print(f"{controller:28s} {Path(scenario).stem:26s} {err.max():14.2e} {run.t[k]:8.3f} {j + 1:6d}  {status}")
     return 0
 
 
