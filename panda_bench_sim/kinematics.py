@@ -200,6 +200,18 @@ class Kinematics:
             v += np.cross(axis, p - origin) * QD[:, qi:qi + 1]
         return v
 
+    def angular_velocities_many(self, Q, QD, link: str = FLANGE_LINK) -> np.ndarray:
+        """(N, 3) world angular velocities of ``link``: ω = Σ q̇_j a_j over the joints above it (a_j the
+        joint axes in the world frame)."""
+        self._check_link(link)
+        Q, QD = self._as_samples(Q), self._as_samples(QD)
+        frames: list = []
+        self._frames(Q, link, frames)
+        w = np.zeros((Q.shape[0], 3))
+        for axis, _, qi in frames:
+            w += axis * QD[:, qi:qi + 1]
+        return w
+
     def link_frames_many(self, Q) -> dict[str, np.ndarray]:
         """``{link: (N, 4, 4)}`` world transforms of every link."""
         Q = self._as_samples(Q)
