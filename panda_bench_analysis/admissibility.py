@@ -5,7 +5,7 @@ velocity, acceleration and jerk, torque and torque rate, and the flange's transl
 speed. :func:`first_violations` returns, per limit, the first sample beyond it; :func:`verdict` the
 earliest of those the robot acts on under torque control (``in_torque_control``). A run with no such
 violation is admissible. Acceleration and jerk bind libfranka's motion generators, so they are reported and
-do not count.
+do not count. A value counts as beyond its limit past a relative 1e-9 (a limiter's output sits on it).
 
 Conventions are those of :mod:`panda_bench_analysis.metrics`: ``t`` strictly increasing seconds, signals
 ``(N, 7)`` in joint order, ValueError naming the argument for malformed input. Derivatives are finite
@@ -105,26 +105,27 @@ def _joint_signal(x, n: int, name: str) -> np.ndarray:
     return x
 
 
-def first_violations(t, q, qd, tau, limits: dict[str, Limit], tau_command=None, ee_v=None,
-                     ee_w=None) -> dict[str, Violation | None]:
-    """Per limit, the first sample beyond it (or None). ``tau``: the applied torque; ``tau_command`` (optional):
-    the commanded one, checked against the same torque and rate limits; ``ee_v``, ``ee_w`` (optional, (N, 3)):
-    the flange's linear and angular velocity (e.g. ``Kinematics.velocities_many`` / ``angular_velocities_many``)."""
+def first_violations(t, q, qd, tau, limits: dict[str, Limit], tau_sent=None, ee_v=None, ee_w=None,
+                     check_rate: bool = True) -> dict[str, Violation | None]:
+    """Per limit, the first sample beyond it (or None). ``tau``: the joint torque (its range is checked);
+    ``tau_sent``: the command as the robot receives it, whose rate is checked (default ``tau``; on Franka's
+    torque interface the command without gravity); ``check_rate`` False: the rate is compliant by construction
+    (libfranka's limitRate) and not checked; ``ee_v``, ``ee_w`` (optional, (N, 3)): the flange's linear and
+    angular velocity (``Kinematics.velocities_many`` / ``angular_velocities_many``)."""
     t = np.asarray(t, dtype=float)
     if t.ndim != 1 or t.size < 3 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise ValueError("t: expected at least 3 finite, strictly increasing times")
     n = t.size
     q, qd, tau = (_joint_signal(x, n, name) for x, name in ((q, "q"), (qd, "qd"), (tau, "tau")))
+    sent = tau if tau_sent is None else _joint_signal(tau_sent, n, "tau_sent")
     dt = np.diff(t)[:, None]
     acc = np.diff(qd, axis=0) / dt
     jerk = np.diff(acc, axis=0) / dt[1:]
     candidates: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {
         "joint_position": [(t, q)], "joint_velocity": [(t, qd)], "joint_acceleration": [(t[1:], acc)],
-        "joint_jerk": [(t[2:], jerk)], "torque": [(t, tau)], "torque_rate": [(t[1:], np.diff(tau, axis=0) / dt)]}
-    if tau_command is not None:
-        cmd = _joint_signal(tau_command, n, "tau_command")
-        candidates["torque"].append((t, cmd))
-        candidates["torque_rate"].append((t[1:], np.diff(cmd, axis=0) / dt))
+        "joint_jerk": [(t[2:], jerk)], "torque": [(t, tau)]}
+    if check_rate:
+        candidates["torque_rate"] = [(t[1:], np.diff(sent, axis=0) / dt)]
     for name, v in (("ee_translation_velocity", ee_v), ("ee_rotation_velocity", ee_w)):
         if v is not None:
             v = np.asarray(v, dtype=float)
@@ -139,10 +140,15 @@ def first_violations(t, q, qd, tau, limits: dict[str, Limit], tau_command=None, 
     return out
 
 
+# A limit held exactly by a limiter (the plant's 1000 N·m/s rate limit) must not trip on its last bit.
+RELATIVE_TOLERANCE = 1e-9
+
+
 def _first(name: str, limit: Limit, ts: np.ndarray, x: np.ndarray) -> Violation | None:
     upper = limit.upper
     lower = limit.lower if limit.lower is not None else -upper
-    beyond = (x > upper) | (x < lower) | ~np.isfinite(x)
+    slack = RELATIVE_TOLERANCE * np.maximum(np.abs(upper), np.abs(lower))
+    beyond = (x > upper + slack) | (x < lower - slack) | ~np.isfinite(x)
     if not beyond.any():
         return None
     k, j = _first_index(beyond)

@@ -27,11 +27,12 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from panda_bench_sim.contract.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
@@ -40,6 +41,7 @@ from panda_bench_sim.kinematics import Kinematics
 
 from . import metrics as m
 from . import stats
+from .admissibility import first_violations, load_limits, verdict
 from .bag import Disturbance, Results, RunData
 
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
@@ -550,6 +552,51 @@ def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, floa
     }
 
 
+@lru_cache(maxsize=1)
+def _robot_limits() -> dict:
+    return load_limits()  # config/robot/panda_limits.yaml, read once
+
+
+def _admissibility(run: RunData, kin) -> dict:
+    """Would a real Panda accept the run: the first violation of each robot limit, from the truth, and the
+    verdict over the limits torque control enforces (docs/design.md, Admissibility).
+
+    What the robot would have received decides the torque-rate check: on the raw interface the applied
+    torque, from tick 1 (the raw plant starts from τ = 0, which no robot does: it holds itself); on fci the
+    command, unless the scenario rate-limits it as libfranka does (then it complies by construction)."""
+    limits = _robot_limits()
+    scenario = _scenario_data(run)
+    fci = scenario.get("interface") == "fci"
+    limited = (scenario.get("actuation") or {}).get("torque_rate_limit") is not None
+    k = 0 if fci else 1
+    if run.t.size - k < 3:
+        return {"admissible": None, "first_violation": "too short to check", "violations": {}, "torque_rate_on": ""}
+    commanded = run.command if run.command.shape == run.tau.shape and np.array_equal(run.command_t, run.t) else None
+    sent = commanded if fci else run.tau
+    rate_on = ("not checked: rate-limited as by libfranka" if fci and limited else
+               "not checked: no effort_command" if sent is None else
+               "effort_command (fci: without gravity)" if fci else "applied torque, from tick 1")
+    q, qd = run.q[k:], run.qd[k:]
+    found = first_violations(run.t[k:], q, qd, run.tau[k:], limits, tau_sent=None if sent is None else sent[k:],
+                             ee_v=kin.velocities_many(q, qd), ee_w=kin.angular_velocities_many(q, qd),
+                             check_rate=not (fci and limited) and sent is not None)
+    first = verdict(found, limits)
+    return {"admissible": first is None, "first_violation": "" if first is None else str(first),
+            "violations": {name: None if v is None else asdict(v) for name, v in found.items()},
+            "torque_rate_on": rate_on}
+
+
+def _scenario_data(run: RunData) -> dict:
+    """The run's scenario as recorded (its file's text in the bag's configuration); {} for the ideal plant."""
+    scenario = run.config.get("scenario")
+    text = scenario.get("text") if isinstance(scenario, dict) else None
+    try:
+        data = yaml.safe_load(text) if text else {}
+    except yaml.YAMLError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, tracking: dict, dist: list[dict]) -> dict:
     moves = [s for s in segs if s["kind"] == "move"]
     ttr = np.array([s["all"]["time_to_reach_s"] for s in moves], dtype=float)
@@ -617,6 +664,7 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
         warn.append(note)
     energy = _energy_metrics(run, gravity)
     tracking = _tracking_metrics(run, ee, ee_ref)
+    admissibility = _admissibility(run, kin)
 
     if baseline is not None:
         base_q = baseline.q[np.searchsorted(baseline.stamp_ns, run.stamp_ns)]
@@ -646,8 +694,10 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
         "truncated": run.truncated, "duration_s": run.duration, "ticks": int(run.t.size),
         "control_period_s": run.control_period, "reference_interpolation": run.reference.interpolation,
         "ee_link": link, "urdf": urdf, "push_baseline": base_name, "warnings": warn,
-        "summary": _summary(run, segs, jitter, energy, tracking, dist),
-        "segments": segs, "tracking": tracking, "jitter": jitter, "energy": energy, "disturbances": dist,
+        "summary": {**_summary(run, segs, jitter, energy, tracking, dist),
+                    "admissible": admissibility["admissible"], "first_violation": admissibility["first_violation"]},
+        "admissibility": admissibility, "segments": segs, "tracking": tracking, "jitter": jitter, "energy": energy,
+        "disturbances": dist,
         "parameters": params.as_dict(),
     }
     return RunAnalysis(run, metrics, segments, ee, ee_ref, base_q, base_ee, base_name, windows)
@@ -735,6 +785,7 @@ class SuiteAnalysis:
                 "deviation_iae_mean_rad_s": _nanmean([x["deviation_iae_mean_rad_s"] for x in s if x["pushes"]]),
                 "recovery_50_mean_s": _nanmean([x["recovery_50_mean_s"] for x in s if x["pushes"]]),
                 "recovery_90_mean_s": _nanmean([x["recovery_90_mean_s"] for x in s if x["pushes"]]),
+                "admissible_runs": sum(x["admissible"] is True for x in s),
             }
         return out
 

@@ -37,9 +37,17 @@ def runs_table(suite: SuiteAnalysis) -> Table:
                      "truth" if mt.get("state_source") == "ground_truth/joint_states" else "joint_states",
                      str(mt["engine"] or "—"), mt["status"] + (" (truncated)" if mt["truncated"] else ""),
                      fmt(mt["duration_s"], 4), str(mt["ticks"]), mt["reference_interpolation"], mt["push_baseline"],
-                     notes])
+                     _admissible(mt["summary"]), notes])
     return Table(["run", "controller", "task", "plant", "scenario (seed)", "accuracy on", "engine", "status",
-                  "duration (s)", "ticks", "reference", "push baseline", "notes"], rows)
+                  "duration (s)", "ticks", "reference", "push baseline", "admissible (config/robot/panda_limits.yaml)",
+                  "notes"], rows)
+
+
+def _admissible(summary: dict) -> str:
+    """"yes", or the first limit a real Panda would have stopped the run at (admissibility.verdict)."""
+    if summary.get("admissible") is None:
+        return summary.get("first_violation") or "—"
+    return "yes" if summary["admissible"] else f"no: {summary['first_violation']}"
 
 
 _SUMMARY_COLUMNS = [
@@ -87,10 +95,11 @@ def comparison_table(suite: SuiteAnalysis) -> Table:
                      fmt(s["overshoot_max_pct"]), fmt(s["tv_rate_Nm_s"]), fmt(s["hf_ratio"]),
                      fmt(s["saturation_ratio"]), fmt(s["effort_energy_N2m2s"]),
                      f"{s['pushes_recovered']}/{s['pushes']}" if s["pushes"] else "—",
-                     fmt(s["response_time_mean_s"]), fmt(s["peak_deviation_max_rad"])])
+                     fmt(s["response_time_mean_s"]), fmt(s["peak_deviation_max_rad"]),
+                     f"{s['admissible_runs']}/{s['runs']}"])
     wide = Table(["controller", "runs", "tasks", "moves reached", "time to reach (s)", "RMSE (rad)", "EE RMSE (mm)",
                   "SSE max (rad)", "overshoot max (%)", "TV (N·m/s)", "HF ratio", "saturation", "∫τ² (N²m²s)",
-                  "pushes recovered", "response (s)", "peak deviation (rad)"], rows)
+                  "pushes recovered", "response (s)", "peak deviation (rad)", "admissible on a real Panda"], rows)
     return wide.transposed("means over each controller's completed runs (worst value for maxima); one column per "
                            "controller")
 

@@ -42,7 +42,7 @@ def test_a_slow_smooth_run_trips_nothing(limits):
     q, qd, tau = smooth_run()
     kin = Kinematics.from_urdf(data_dir("urdf") / "panda.urdf")
     v, w = kin.velocities_many(q, qd), kin.angular_velocities_many(q, qd)
-    found = first_violations(T, q, qd, tau, limits, tau_command=tau, ee_v=v, ee_w=w)
+    found = first_violations(T, q, qd, tau, limits, tau_sent=tau, ee_v=v, ee_w=w)
     assert set(found) == set(limits) and not any(found.values()), found
     assert verdict(found, limits) is None
 
@@ -84,20 +84,24 @@ def test_each_joint_limit_trips_its_check_first_where_and_when_it_is_broken(limi
     assert str(v).startswith(f"{limit} on panda_joint{joint + 1}: ")
 
 
-def test_commanded_torque_and_flange_speeds_are_checked(limits):
+def test_the_rate_is_checked_on_what_the_robot_receives_and_flange_speeds(limits):
     q, qd, tau = smooth_run()
-    cmd = tau.copy()
-    cmd[2000:, 4] = -12.5
+    sent = tau - 10.0  # e.g. fci: the command without gravity
+    sent[2000:, 4] -= 1.5  # a 1.5 N·m step in one tick
     v = np.zeros((T.size, 3))
     v[1200:, 0] = 1.8
     w = np.zeros((T.size, 3))
     w[2500:, 2] = 2.6
-    found = first_violations(T, q, qd, tau, limits, tau_command=cmd, ee_v=v, ee_w=w)
-    assert (found["torque"].where, found["torque"].bound, found["torque"].t) == ("panda_joint5", -12.0, 2.0)
+    found = first_violations(T, q, qd, tau, limits, tau_sent=sent, ee_v=v, ee_w=w)
+    assert (found["torque_rate"].where, found["torque_rate"].bound, found["torque_rate"].t) == ("panda_joint5",
+                                                                                                -1000.0, 2.0)
+    assert found["torque"] is None  # the joint torque itself stays in range
     assert found["ee_translation_velocity"].t == pytest.approx(1.2) and found["ee_translation_velocity"].where == \
         "flange"
     assert found["ee_rotation_velocity"].value == pytest.approx(2.6)
     assert verdict(found, limits).limit == "ee_translation_velocity"  # the earliest counted
+    unchecked = first_violations(T, q, qd, tau, limits, tau_sent=sent, check_rate=False)
+    assert "torque_rate" in unchecked and unchecked["torque_rate"] is None
 
 
 def test_angular_velocity_is_the_frame_derivative():
@@ -121,3 +125,34 @@ def test_bad_limits_files_name_the_key(tmp_path):
         path.write_text(text.replace(old, new))
         with pytest.raises(ConfigError, match=re.escape(key)):
             load_limits(path)
+
+
+def test_the_analysis_says_per_run_whether_a_real_panda_would_accept_it(tmp_path):
+    """Whole runs: the raw ideal Gazebo plant lets the position PID's command jump faster than 1000 N·m/s
+    (not admissible, the rate named); on Franka's interface, rate-limited as by libfranka, the effort
+    controller's run is admissible; both say so in the report's tables."""
+    from frames import SHORT_TASK
+
+    from panda_bench_analysis.analysis import analyze_run, load_parameters
+    from panda_bench_analysis.bag import load_bag
+    from panda_bench_tasks.run_model import RunSpec
+    from panda_bench_tasks.runner import run_one
+
+    task = tmp_path / "short.yaml"
+    task.write_text(SHORT_TASK)
+    params = load_parameters()
+    cases = {("joint_position_controller", "gazebo_reference", "ideal"): False,
+             ("joint_effort_controller", "gaz2019", "realistic_fci"): True}
+    for (controller, plant, scenario), admissible in cases.items():
+        result = run_one(RunSpec(controller, str(task), plant=plant, scenario=scenario, out=tmp_path, quiet=True,
+                                 engine="inprocess"))
+        assert result.status == "completed", result.reason
+        metrics = analyze_run(load_bag(result.bag), params).metrics
+        adm = metrics["admissibility"]
+        assert adm["admissible"] is admissible and metrics["summary"]["admissible"] is admissible, adm
+        if admissible:
+            assert adm["torque_rate_on"] == "not checked: rate-limited as by libfranka"
+        else:
+            assert adm["first_violation"].startswith("torque_rate on panda_joint") and adm["violations"][
+                "torque_rate"]["t"] < 0.01, adm
+            assert adm["torque_rate_on"] == "applied torque, from tick 1"
