@@ -14,88 +14,12 @@ use the truth, not a noisy measurement.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 
-from panda_bench_sim.contract.config import ConfigError, as_bool, check_keys, data_dir, load_yaml
-from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS
+from panda_bench_sim.contract.panda import N_JOINTS
+from panda_bench_sim.limits import UNITS, Limit, Violation, first_beyond, load_limits
 
-__all__ = ["Limit", "Violation", "load_limits", "first_violations", "verdict", "LIMITS_FILE"]
-
-LIMITS_FILE = Path("robot") / "panda_limits.yaml"
-JOINT_LIMITS = ("joint_position", "joint_velocity", "joint_acceleration", "joint_jerk", "torque", "torque_rate")
-FLANGE_LIMITS = ("ee_translation_velocity", "ee_rotation_velocity")
-UNITS = {"joint_position": "rad", "joint_velocity": "rad/s", "joint_acceleration": "rad/s²", "joint_jerk": "rad/s³",
-         "torque": "N·m", "torque_rate": "N·m/s", "ee_translation_velocity": "m/s", "ee_rotation_velocity": "rad/s"}
-
-
-@dataclass(frozen=True)
-class Limit:
-    """One limit: ``upper`` per joint (7) or for the flange (1); ``lower`` for joint positions only (else
-    −upper, a magnitude bound)."""
-
-    name: str
-    upper: np.ndarray
-    lower: np.ndarray | None
-    in_torque_control: bool
-
-    @property
-    def unit(self) -> str:
-        return UNITS[self.name]
-
-
-@dataclass(frozen=True)
-class Violation:
-    """The first sample of a run beyond one limit."""
-
-    limit: str
-    where: str  # a joint name, or "flange"
-    value: float
-    bound: float
-    t: float
-
-    def __str__(self) -> str:
-        return (f"{self.limit} on {self.where}: {self.value:.4g} {UNITS[self.limit]} beyond {self.bound:g} at "
-                f"t = {self.t:.3f} s")
-
-
-def load_limits(path: str | Path | None = None) -> dict[str, Limit]:
-    """The limits file (default ``config/robot/panda_limits.yaml``), every key checked (ConfigError naming it)."""
-    path = Path(path) if path is not None else data_dir("config") / LIMITS_FILE
-    data = load_yaml(path)
-    check_keys(data, set(JOINT_LIMITS + FLANGE_LIMITS), path)
-    out = {}
-    for name in JOINT_LIMITS + FLANGE_LIMITS:
-        if name not in data:
-            raise ConfigError(path, name, "missing")
-        entry = data[name]
-        if not isinstance(entry, dict):
-            raise ConfigError(path, name, f"expected a mapping with max (and min) and in_torque_control, got {entry!r}")
-        allowed = {"min", "max", "in_torque_control"} if name == "joint_position" else {"max", "in_torque_control"}
-        check_keys(entry, allowed, path, f"{name}.")
-        n = N_JOINTS if name in JOINT_LIMITS else 1
-        upper = _values(entry.get("max"), n, path, f"{name}.max")
-        lower = _values(entry.get("min"), n, path, f"{name}.min") if name == "joint_position" else None
-        if lower is None and name == "joint_position":
-            raise ConfigError(path, f"{name}.min", "missing")
-        if lower is None and np.any(upper <= 0):
-            raise ConfigError(path, f"{name}.max", "must be > 0 (a magnitude bound)")
-        if lower is not None and np.any(lower >= upper):
-            raise ConfigError(path, f"{name}.min", "must be below max on every joint")
-        out[name] = Limit(name, upper, lower, as_bool(entry.get("in_torque_control", True), path,
-                                                        f"{name}.in_torque_control"))
-    return out
-
-
-def _values(value, n: int, path, key: str) -> np.ndarray | None:
-    if value is None:
-        return None
-    arr = np.atleast_1d(np.asarray(value, dtype=float)) if not isinstance(value, (str, bool)) else None
-    if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ConfigError(path, key, f"expected {n} finite number{'s' if n > 1 else ''}, got {value!r}")
-    return arr
+__all__ = ["Limit", "Violation", "UNITS", "load_limits", "first_violations", "verdict"]
 
 
 def _joint_signal(x, n: int, name: str) -> np.ndarray:
@@ -134,37 +58,10 @@ def first_violations(t, q, qd, tau, limits: dict[str, Limit], tau_sent=None, ee_
             candidates[name] = [(t, np.linalg.norm(v, axis=1)[:, None])]
     out: dict[str, Violation | None] = {}
     for name, limit in limits.items():
-        found = [_first(name, limit, ts, x) for ts, x in candidates.get(name, [])]
+        found = [first_beyond(name, limit, ts, x) for ts, x in candidates.get(name, [])]
         found = [v for v in found if v is not None]
         out[name] = min(found, key=lambda v: v.t) if found else None
     return out
-
-
-# A limit held exactly by a limiter (the plant's 1000 N·m/s rate limit) must not trip on its last bit.
-RELATIVE_TOLERANCE = 1e-9
-
-
-def _first(name: str, limit: Limit, ts: np.ndarray, x: np.ndarray) -> Violation | None:
-    upper = limit.upper
-    lower = limit.lower if limit.lower is not None else -upper
-    slack = RELATIVE_TOLERANCE * np.maximum(np.abs(upper), np.abs(lower))
-    beyond = (x > upper + slack) | (x < lower - slack) | ~np.isfinite(x)
-    if not beyond.any():
-        return None
-    k, j = _first_index(beyond)
-    value = float(x[k, j])
-    if upper.size > 1:
-        bound = float(lower[j]) if value < lower[j] else float(upper[j])
-    else:
-        bound = float(upper[0])
-    where = JOINT_NAMES[j] if upper.size > 1 else "flange"
-    return Violation(name, where, value, bound, float(ts[k]))
-
-
-def _first_index(beyond: np.ndarray) -> tuple[int, int]:
-    """(sample, column) of the first True, the lowest column at the earliest sample."""
-    k = int(np.flatnonzero(beyond.any(axis=1))[0])
-    return k, int(np.flatnonzero(beyond[k])[0])
 
 
 def verdict(violations: dict[str, Violation | None], limits: dict[str, Limit]) -> Violation | None:

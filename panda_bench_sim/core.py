@@ -32,6 +32,8 @@ from .dynamics import (
     rigid_body_into,
     rigid_body_model,
 )
+from .kinematics import Kinematics
+from .limits import ReflexMonitor, load_limits
 from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, resolve_scenario, scaled_losses
 
 
@@ -114,8 +116,16 @@ def clamp_hard_into(tau, limit, out):
     return True
 
 
-class SimulationDiverged(RuntimeError):
+class RunStopped(RuntimeError):
+    """The plant ended the run: the physics diverged, or the robot's reflexes stopped the arm."""
+
+
+class SimulationDiverged(RunStopped):
     """The physics produced a non-finite state or a velocity far beyond the joint limits."""
+
+
+class ReflexStop(RunStopped):
+    """A limit the robot enforces was broken (scenario ``reflexes: stop``); the message names it."""
 
 
 @dataclass(frozen=True)
@@ -529,6 +539,12 @@ class PandaPlant(_ModelQueries):
             self._internal_losses = loss_terms(self.nominal_preset.friction_phi, self.nominal_preset.joint_damping)
         self._bullet = _Bullet(preset, physics_step, link_scales, payloads)
         self._urdf_changes = (link_scales, payloads)
+        self._reflexes = None  # reflexes: stop: the robot's check of its limits every control tick
+        if scenario is not None and scenario.reflexes == "stop":
+            self._reflexes = ReflexMonitor(load_limits(), Kinematics.from_string(self.robot_description(),
+                                                                                 "the plant's URDF"),
+                                           self.control_period, scenario.interface == "fci",
+                                           scenario.actuation.torque_rate_limit is not None)
         self._client = self._bullet.client
         self._body = self._bullet.body
         self._joints = self._bullet.joints
@@ -563,6 +579,8 @@ class PandaPlant(_ModelQueries):
         self.steps = 0
         self._read(check=False)  # a state set on purpose is not a divergence; stepping from it may be
         self._sent = np.zeros(N_JOINTS)  # fci: the last command as the robot took it (libfranka's τ_J_d)
+        if self._reflexes is not None:
+            self._reflexes.reset()
         if self._internal is not None:  # held: the robot compensates gravity from the start
             self._command = self._compensation()
         self._applied = self._clamp(self._command)
@@ -604,7 +622,8 @@ class PandaPlant(_ModelQueries):
         tau = np.array(tau, dtype=float)  # a copy: the caller may reuse its array
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"effort command must have {N_JOINTS} values, got shape {tau.shape}")
-        if self._actuation is None and self.preset.effort_limit == "hard" and self._internal is None:
+        if (self._actuation is None and self.preset.effort_limit == "hard" and self._internal is None
+                and self._reflexes is None):
             applied = np.empty(N_JOINTS)
             if not clamp_hard_into(tau, self.tau_limit, applied):  # the in-process engine's fast path clamps so too
                 raise ValueError("effort command contains NaN or infinite values")
@@ -620,6 +639,11 @@ class PandaPlant(_ModelQueries):
             tau = tau + self._compensation()
         self._command = tau
         self._applied = self._clamp(tau)
+        if self._reflexes is not None:
+            found = self._reflexes.check(self.steps * self.physics_step, self._q, self._qd, self._applied,
+                                         self._sent if fci else self._applied)
+            if found is not None:
+                raise ReflexStop(f"reflex: {found}")
         return self._applied
 
     def _compensation(self) -> np.ndarray:
@@ -693,7 +717,8 @@ class PandaPlant(_ModelQueries):
         (no noise, delay, filter or rate limit), the hard effort clamp, no gravity compensation (the option's
         or the fci interface's), no held wrench."""
         return (self._sensors is None and self._actuation is None and self.preset.effort_limit == "hard"
-                and not self.gravity_compensation and self._internal is None and self._wrench_link is None)
+                and not self.gravity_compensation and self._internal is None and self._reflexes is None
+                and self._wrench_link is None)
 
     @property
     def bullet_ids(self) -> tuple[int, int, list[int]]:

@@ -63,7 +63,7 @@ from .contract import events as ev
 from .contract.cdr import JointStateEncoder, encode_clock, encode_string
 from .contract.config import ConfigError, clock_interval_steps
 from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
-from .core import PandaPlant, SimulationDiverged, load_preset
+from .core import PandaPlant, ReflexStop, RunStopped, load_preset
 from .kinematics import Kinematics
 from .pacing import Pacer
 from .ros_io import descriptor, make_executor, run_node, spin_until_stopped, wall_timer
@@ -410,7 +410,7 @@ class SimNode(Node):
                 # /clock at its rate, and always after the run's last step (clock_interval_steps).
                 if self.physics_steps % self.clock_every == 0 or (last_tick and k == self.substeps - 1):
                     self._publish_clock()
-        except SimulationDiverged as exc:
+        except RunStopped as exc:  # diverged (a reflex stops at the command, below)
             self.error(str(exc))
             return
         self.tick += 1
@@ -477,13 +477,23 @@ class SimNode(Node):
                 self._first_command = np.array(tau, dtype=float)
             if self._diagnostics_timer is not None and self._last_publish_wall is not None:
                 self._waits.append(time.monotonic() - self._last_publish_wall)
-            self.plant.set_effort(tau)
-            self._advance()
+            if self._set_effort(tau):
+                self._advance()
         else:
-            self.plant.set_effort(tau)
+            if not self._set_effort(tau):
+                return
             published = self._published_wall.pop(stamp, None)
             if published is not None:  # command latency: joint_states out → its answer in
                 self._latencies.append(time.monotonic() - published)
+
+    def _set_effort(self, tau: np.ndarray) -> bool:
+        """Hand the command to the plant; False when the robot's reflexes stopped the run on it."""
+        try:
+            self.plant.set_effort(tau)
+        except ReflexStop as exc:
+            self.error(str(exc))
+            return False
+        return True
 
     def reject(self, problem: str) -> None:
         """A command that cannot be applied. rclpy does not say which publisher sent a message, so the

@@ -75,10 +75,14 @@ PUSH_STAMP_NS = 1_000_000  # drawn push times are whole milliseconds
 OFFSET_MARGIN = 0.01  # rad inside the joint limits for an offset start pose
 PUSHABLE_LINKS = LINK_NAMES[1:]
 
-_TOP_KEYS = {"description", "interface", "sensors", "actuation", "mismatch", "payload", "pushes", "initial_offset"}
+_TOP_KEYS = {"description", "interface", "reflexes", "sensors", "actuation", "mismatch", "payload", "pushes",
+             "initial_offset"}
 # What the controller's effort_command means (docs/design.md, Torque interface): raw = the motor torque;
 # fci = Franka's torque interface, the torque without gravity and friction (the plant adds its internal model's).
 INTERFACES = ("raw", "fci")
+# What the plant does at the first violation of a limit the robot enforces (config/robot/panda_limits.yaml):
+# off = nothing (the analysis still judges the run), stop = end the run there, as the robot's reflexes do.
+REFLEXES = ("off", "stop")
 _SENSOR_KEYS = {"position_noise_std", "velocity_noise_std", "position_resolution", "velocity_estimate"}
 _ACTUATION_KEYS = {"delay_ticks", "torque_rate_limit", "torque_noise_std", "command_filter_hz"}
 _MISMATCH_KEYS = {"mass_scale", "com_scale", "inertia_scale", "mass_range", "com_range", "inertia_range",
@@ -187,6 +191,7 @@ class Scenario:
     text: str
     description: str = ""
     interface: str = "raw"  # INTERFACES
+    reflexes: str = "off"  # REFLEXES
     sensors: SensorModel = field(default_factory=SensorModel)
     actuation: Actuation = field(default_factory=Actuation)
     mismatch: Mismatch = field(default_factory=Mismatch)
@@ -378,6 +383,7 @@ def load_scenario(name_or_path: str) -> Scenario:
     return Scenario(name=path.stem, source=str(path), text=text,
                     description=as_str(data.get("description", ""), path, "description"),
                     interface=as_str(data.get("interface", "raw"), path, "interface", INTERFACES),
+                    reflexes=as_str(data.get("reflexes", "off"), path, "reflexes", REFLEXES),
                     sensors=sensors, actuation=actuation, mismatch=mismatch, payload=payload, pushes=pushes,
                     initial_offset=as_vector(data.get("initial_offset", 0.0), path, "initial_offset", N_JOINTS,
                                              min_value=0.0))

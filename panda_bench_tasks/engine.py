@@ -50,7 +50,7 @@ from panda_bench_sim.core import (
     ROW_QD,
     ROW_QD_DIVERGED,
     PandaPlant,
-    SimulationDiverged,
+    RunStopped,
     clamp_hard_into,
     load_preset,
     read_joint_states,
@@ -470,7 +470,7 @@ def run_inprocess(spec, config: dict, live=None):
             te = task_schedule[next_task_event]
             event("task", te.event, te.stamp_ns, **te.fields)
             next_task_event += 1
-    except (SimulationDiverged, _Failed) as exc:
+    except (RunStopped, _Failed) as exc:  # diverged, or a reflex stopped the arm
         status, reason = "failed", str(exc)
     except BaseException as exc:  # KeyboardInterrupt or a bug: the bag still closes, readable, marked failed
         status, reason = "failed", f"{type(exc).__name__}: {exc}"

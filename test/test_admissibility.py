@@ -1,6 +1,7 @@
 """Admissibility (panda_bench_analysis.admissibility): every limit of config/robot/panda_limits.yaml trips its
 check on a hand-built run, and nothing trips on a slow smooth one."""
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +157,35 @@ def test_the_analysis_says_per_run_whether_a_real_panda_would_accept_it(tmp_path
             assert adm["first_violation"].startswith("torque_rate on panda_joint") and adm["violations"][
                 "torque_rate"]["t"] < 0.01, adm
             assert adm["torque_rate_on"] == "applied torque, from tick 1"
+
+
+def test_reflexes_stop_a_run_at_the_first_violation_in_both_engines_with_the_reason(tmp_path):
+    """franka_strict (realistic_fci + reflexes: stop): the open-loop feedforward leaves joint 6's range at about
+    1.7 s of pick and place; the plant stops the run there, in process and in the node graph alike, the reason
+    in the bag; the analysis of the stopped bag finds the same violation. A controller within the limits
+    completes the same scenario."""
+    from test_launcher import payloads
+
+    from panda_bench_analysis.analysis import analyze_run, load_parameters
+    from panda_bench_analysis.bag import load_bag
+    from panda_bench_tasks.run_model import RunSpec
+    from panda_bench_tasks.runner import run_one
+
+    stopped = {}
+    for engine in ("inprocess", "graph"):
+        result = run_one(RunSpec("joint_effort_controller.open_loop", "pick_and_place", scenario="franka_strict",
+                                 out=tmp_path / engine, quiet=True, engine=engine, duration=2.5))
+        assert result.status == "failed", result
+        assert result.reason.startswith("reflex: joint_position on panda_joint6: "), result.reason
+        stopped[engine] = result
+    assert stopped["inprocess"].reason == stopped["graph"].reason  # the same violation at the same time
+    assert "at t = 1.6" in stopped["inprocess"].reason, stopped["inprocess"].reason
+    a, b = Path(stopped["inprocess"].bag), Path(stopped["graph"].bag)
+    assert payloads(a, "/ground_truth/joint_states") == payloads(b, "/ground_truth/joint_states")
+    run = load_bag(a)
+    assert run.run_status == "failed" and run.failure_reason == stopped["inprocess"].reason
+    adm = analyze_run(run, load_parameters()).metrics["admissibility"]
+    assert "reflex: " + adm["first_violation"] == run.failure_reason  # the robot's check is the analysis'
+    fine = run_one(RunSpec("joint_effort_controller", "pick_and_place", scenario="franka_strict", out=tmp_path,
+                           quiet=True, engine="inprocess", duration=2.5))
+    assert fine.status == "completed", fine.reason

@@ -19,7 +19,7 @@ LAYERS: dict[str, list[str]] = {
     "panda_bench_sim": [
         "contract", "contract.panda", "contract.config", "contract.events", "contract.topics", "contract.compiled",
         "contract.cdr", "contract.qos", "contract.trajectory", "contract.messages", "contract.bag_format",
-        "", "kinematics", "dynamics", "scenario", "core", "pacing", "ros_io", "tf", "node",
+        "", "kinematics", "dynamics", "limits", "scenario", "core", "pacing", "ros_io", "tf", "node",
     ],
     # controller cores, their registry and gain files, controller_node
     "panda_bench_controllers": [
