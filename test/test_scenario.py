@@ -86,7 +86,8 @@ def test_unknown_scenario_name_and_negative_seed_exit_2(tmp_path, hold_task, cap
 
     assert launcher.main(["run", "--controller", "aic", "--task", str(hold_task), "--scenario", "no_such",
                           "--out", str(tmp_path)]) == 2
-    assert "config/scenarios: no_such: unknown scenario name; known: delay, ideal, mismatch" in capsys.readouterr().err
+    assert "config/scenarios: no_such: unknown scenario name; known: delay, franka_strict, ideal, mismatch" in \
+        capsys.readouterr().err
     assert launcher.main(["run", "--controller", "aic", "--task", str(hold_task), "--seed", "-1",
                           "--out", str(tmp_path)]) == 2
     assert "--seed: -1: seed must be a whole number >= 0" in capsys.readouterr().err
