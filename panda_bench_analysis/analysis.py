@@ -577,8 +577,9 @@ def _admissibility(run: RunData, kin) -> dict:
                "not checked: no effort_command" if sent is None else
                "effort_command (fci: without gravity)" if fci else "applied torque, from tick 1")
     q, qd = run.q[k:], run.qd[k:]
+    ee_v, ee_w = kin.twists_many(q, qd)
     found = first_violations(run.t[k:], q, qd, run.tau[k:], limits, tau_sent=None if sent is None else sent[k:],
-                             ee_v=kin.velocities_many(q, qd), ee_w=kin.angular_velocities_many(q, qd),
+                             ee_v=ee_v, ee_w=ee_w,
                              check_rate=not (fci and limited) and sent is not None)
     first = verdict(found, limits)
     return {"admissible": first is None, "first_violation": "" if first is None else str(first),

@@ -179,10 +179,12 @@ class Kinematics:
         self._check_link(link)
         return self.positions_many(Q, link, self._coms.get(link, np.zeros(3)))
 
-    def velocities_many(self, Q, QD, link: str = FLANGE_LINK, offset=None) -> np.ndarray:
-        """(N, 3) world linear velocities of a point fixed in ``link`` (its origin, or ``offset`` / ``"com"``).
+    def twists_many(self, Q, QD, link: str = FLANGE_LINK, offset=None) -> tuple[np.ndarray, np.ndarray]:
+        """((N, 3) linear velocity of a point fixed in ``link`` (its origin, or ``offset`` / ``"com"``), (N, 3)
+        angular velocity of ``link``), world frame, from one pass over the joints above it.
 
-        Exact (geometric Jacobian): v = Σ_j q̇_j a_j × (p − o_j) over the joints above the link.
+        Exact (geometric Jacobian): v = Σ_j q̇_j a_j × (p − o_j), ω = Σ_j q̇_j a_j (a_j the joint axes in the
+        world frame).
         """
         self._check_link(link)
         Q = self._as_samples(Q)
@@ -195,22 +197,20 @@ class Kinematics:
         R, p = self._frames(Q, link, frames)
         if offset is not None:
             p = p + R @ np.asarray(offset, dtype=float)
-        v = np.zeros_like(p)
+        v, w = np.zeros_like(p), np.zeros_like(p)
         for axis, origin, qi in frames:
-            v += np.cross(axis, p - origin) * QD[:, qi:qi + 1]
-        return v
+            qd = QD[:, qi:qi + 1]
+            v += np.cross(axis, p - origin) * qd
+            w += axis * qd
+        return v, w
+
+    def velocities_many(self, Q, QD, link: str = FLANGE_LINK, offset=None) -> np.ndarray:
+        """(N, 3) world linear velocities of a point fixed in ``link`` (:meth:`twists_many`)."""
+        return self.twists_many(Q, QD, link, offset)[0]
 
     def angular_velocities_many(self, Q, QD, link: str = FLANGE_LINK) -> np.ndarray:
-        """(N, 3) world angular velocities of ``link``: ω = Σ q̇_j a_j over the joints above it (a_j the
-        joint axes in the world frame)."""
-        self._check_link(link)
-        Q, QD = self._as_samples(Q), self._as_samples(QD)
-        frames: list = []
-        self._frames(Q, link, frames)
-        w = np.zeros((Q.shape[0], 3))
-        for axis, _, qi in frames:
-            w += axis * QD[:, qi:qi + 1]
-        return w
+        """(N, 3) world angular velocities of ``link`` (:meth:`twists_many`)."""
+        return self.twists_many(Q, QD, link)[1]
 
     def link_frames_many(self, Q) -> dict[str, np.ndarray]:
         """``{link: (N, 4, 4)}`` world transforms of every link."""

@@ -120,8 +120,6 @@ def _first_index(beyond: np.ndarray) -> tuple[int, int]:
     return k, int(np.flatnonzero(beyond[k])[0])
 
 
-
-
 class ReflexMonitor:
     """The robot's reflexes, once per control tick: the first violation of a limit torque control enforces
     (``in_torque_control``) at the tick's true state, the torque it applies and the command it receives.
@@ -156,11 +154,10 @@ class ReflexMonitor:
                 found = first_beyond("torque_rate", self.limits["torque_rate"], ts, ((sent - last) / self.dt)[None])
                 if found is not None:
                     return found
-        Q, QD = np.asarray(q, dtype=float)[None], np.asarray(qd, dtype=float)[None]
-        for name, speed in (("ee_translation_velocity", self.kin.velocities_many),
-                            ("ee_rotation_velocity", self.kin.angular_velocities_many)):
+        v, w = self.kin.twists_many(np.asarray(q, dtype=float)[None], np.asarray(qd, dtype=float)[None])
+        for name, speed in (("ee_translation_velocity", v), ("ee_rotation_velocity", w)):
             if name in self.limits:
-                found = first_beyond(name, self.limits[name], ts, np.linalg.norm(speed(Q, QD), axis=1)[:, None])
+                found = first_beyond(name, self.limits[name], ts, np.linalg.norm(speed, axis=1)[:, None])
                 if found is not None:
                     return found
         return None

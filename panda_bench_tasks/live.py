@@ -46,6 +46,7 @@ from panda_bench_sim.contract.topics import (
     STRING_TYPE,
     TF,
     TF_TYPE,
+    absolute,
 )
 from panda_bench_sim.kinematics import Kinematics
 
@@ -65,6 +66,13 @@ class _Due:
     def __init__(self, rate_hz: float):
         self.period = int(round(1e9 / rate_hz))
         self.next = 0
+
+    def due(self, stamp: int) -> bool:
+        """One sample (the graph's messages, 1 kHz): whether it is sent; advances like :meth:`indices`."""
+        if stamp < self.next:
+            return False
+        self.next = (stamp // self.period + 1) * self.period
+        return True
 
     def indices(self, stamps: np.ndarray) -> list[int]:
         out, k = [], 0
@@ -88,7 +96,8 @@ class _Push:
 
 
 class LiveView:
-    """A Foxglove WebSocket server showing one run; feed it with :meth:`message` / :meth:`messages`."""
+    """A Foxglove WebSocket server showing one run; feed it with :meth:`message` (a message's bytes: the
+    node graph's streams, an in-process run's events and URDF) and :meth:`states` (an in-process run's ticks)."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", truth: bool = False, name: str = "run"):
         import foxglove  # lazy: foxglove-sdk loads only for --live
@@ -124,7 +133,7 @@ class LiveView:
         self._topics = {}  # Foxglove's (absolute) name → the topic's name here
         for topic, msgtype in ((ROBOT_DESCRIPTION, STRING_TYPE), (TF, TF_TYPE), (JOINT_STATES, JOINT_STATE_TYPE),
                                (EFFORT_COMMAND, JOINT_STATE_TYPE), (MARKERS, MARKER_TYPE), (ROSOUT, LOG_TYPE)):
-            name_ = topic if topic.startswith("/") else "/" + topic
+            name_ = topic if topic.startswith("/") else absolute(topic)
             self._topics[name_] = topic
             schema = foxglove.Schema(name=msgtype, encoding="ros2msg",
                                      data=self._ts.generate_msgdef(msgtype, ros_version=2)[0].encode())
@@ -147,13 +156,12 @@ class LiveView:
             self.description(string_from_cdr(data))
         elif topic in self._encoders or topic == self._pose_topic:
             with self._lock:
-                stamps = np.array([stamp_ns], dtype=np.int64)
-                if topic in self._encoders and self._state_due[topic].indices(stamps) and self._watched(topic):
+                if topic in self._encoders and self._state_due[topic].due(stamp_ns) and self._watched(topic):
                     self._log(topic, bytes(data), stamp_ns)
-                if topic == self._pose_topic and self._tf_due.indices(stamps):
-                    decoded = self._decoder.decode(data)
+                if topic == self._pose_topic and self._tf_due.due(stamp_ns):
+                    decoded = self._decoder.decode(data)  # only a sample /tf shows is decoded
                     if decoded is not None:
-                        self._poses(stamps, decoded[1][0].reshape(1, -1))
+                        self._poses(np.array([stamp_ns], dtype=np.int64), decoded[1][0].reshape(1, -1))
 
     def states(self, stamps: np.ndarray, q, qd, effort, command, pose_q) -> None:
         """Ticks an in-process run has just computed: (n, 7) rows of ``joint_states`` (q, q̇, effort), of

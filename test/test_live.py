@@ -155,3 +155,16 @@ def test_live_options_are_checked_with_one_line(tmp_path):
                            env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=120)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and line in lines[0], (args, r.stderr)
+
+
+def test_one_sample_at_a_time_sends_what_a_block_sends():
+    """The graph's messages come one by one (_Due.due), an in-process run's in blocks (_Due.indices): for the
+    same stamps, with samples missing, both send the same ones."""
+    from panda_bench_tasks.live import _Due
+
+    stamps = np.sort(np.random.default_rng(3).choice(np.arange(0, 3_000) * 1_000_000, 1_700, replace=False))
+    single = _Due(50.0)
+    one_by_one = [k for k, s in enumerate(stamps.tolist()) if single.due(s)]
+    block = _Due(50.0)
+    in_blocks = [k + lo for lo in range(0, stamps.size, 10) for k in block.indices(stamps[lo:lo + 10])]
+    assert one_by_one == in_blocks and len(one_by_one) > 100
