@@ -143,7 +143,7 @@ def test_the_analysis_says_per_run_whether_a_real_panda_would_accept_it(tmp_path
     task.write_text(SHORT_TASK)
     params = load_parameters()
     cases = {("joint_position_controller", "gazebo_reference", "ideal"): False,
-             ("joint_effort_controller", "gaz2019", "realistic_fci"): True}
+             ("joint_effort_controller", "gaz2019", "realistic"): True}
     for (controller, plant, scenario), admissible in cases.items():
         result = run_one(RunSpec(controller, str(task), plant=plant, scenario=scenario, out=tmp_path, quiet=True,
                                  engine="inprocess"))
@@ -160,7 +160,7 @@ def test_the_analysis_says_per_run_whether_a_real_panda_would_accept_it(tmp_path
 
 
 def test_reflexes_stop_a_run_at_the_first_violation_in_both_engines_with_the_reason(tmp_path):
-    """franka_strict (realistic_fci + reflexes: stop): the open-loop feedforward leaves joint 6's range at about
+    """franka_strict (realistic + reflexes: stop): the open-loop feedforward leaves joint 6's range at about
     1.7 s of pick and place; the plant stops the run there, in process and in the node graph alike, the reason
     in the bag; the analysis of the stopped bag finds the same violation. A controller within the limits
     completes the same scenario."""

@@ -134,7 +134,7 @@ def test_gazebo_reference_gain_files_are_the_reference_code():
         for key, value in ctl.params.items():
             np.testing.assert_array_equal(value, defaults[key], err_msg=f"{controller}.{key}")
     # ... and the gaz2019 files differ from them only where the comments say they were tuned.
-    tuned = {"aic": {"beta", "k_mu"}, "mrac": {"zeta", "alpha1", "e01", "e02", "e11", "e12", "f01", "f02"}}
+    tuned = {"aic": {"beta", "k_mu", "k_a"}, "mrac": {"zeta", "alpha1", "e01", "e02", "e11", "e12", "f01", "f02"}}
     for controller, keys in tuned.items():
         ctl, _, _ = build_controller(controller, "gaz2019")
         defaults = ctl.validate({})
@@ -177,29 +177,36 @@ def test_open_loop_effort_is_a_negative_control():
     assert err[t_after >= 0.9].min() > 0.01
 
 
-@pytest.mark.parametrize("controller, mismatch", [("joint_effort_controller", True),
-                                                  ("computed_torque_controller", False)])
-def test_model_based_laws_do_not_sag_at_the_start_on_the_realistic_plant(controller, mismatch):
-    """On Franka's torque interface (realistic_fci: fci, 100 Hz command filter, 1000 N·m/s on the command) the arm
-    is held from the first tick: over the 0.5 s before the move the true pose stays within 1e-3 rad of P1. On
-    the raw interface the same plant lets the model-based laws sag while the rate limit ramps their gravity
-    torque up from 0 (the control: more than 1e-3 rad). Computed torque is checked without the scenario's
-    mismatch: with it (seed 0), the robot's nominal compensation is off by the drawn masses and CT's soft
-    wrist stiffness (M₆₆·Kp) leaves joint 6 at 0.026 rad after 0.5 s on either interface, an error of the
-    model, not of the start."""
+@pytest.mark.parametrize("controller, mismatch, noise_bound", [("joint_effort_controller", True, 1e-3),
+                                                               ("computed_torque_controller", False, 1.5e-3)])
+def test_model_based_laws_do_not_sag_at_the_start_on_the_realistic_plant(controller, mismatch, noise_bound):
+    """On Franka's torque interface (realistic: fci, 1000 N·m/s on the command; also behind libfranka's 100 Hz
+    command filter, realistic_libfranka) the arm is held from the first tick: over the 0.5 s before the move
+    the true pose stays within 1e-3 rad of P1. On the raw interface the same plant lets the model-based laws
+    sag while the rate limit ramps their gravity torque up from 0 (the control: more than 1e-3 rad).
+    Computed torque is checked without the scenario's mismatch: with it (seed 0), the robot's nominal
+    compensation is off by the drawn masses and CT's soft wrist stiffness (M₆₆·Kp) leaves joint 6 at 0.026 rad
+    after 0.5 s on either interface, an error of the model, not of the start. Without the filter its stiff
+    gains turn the sensor noise into up to 1.1e-3 rad (joints 5, 6); with exact sensors it holds P1 to 1e-9."""
     from panda_bench_sim.scenario import load_scenario
 
     traj = quintic_move(T0, MOVE, P1_LEFT_BIN, P2_PLACE)
-    realistic = load_scenario("realistic_fci")
-    assert realistic.interface == "fci" and realistic.actuation.command_filter_hz == 100.0
-    same = yaml.safe_load(Path(realistic.source).read_text()), yaml.safe_load(Path(load_scenario(
-        "realistic").source).read_text())
-    assert all(same[0][key] == same[1][key] for key in ("sensors", "mismatch"))  # realistic's plant, on fci
+    realistic, filtered = load_scenario("realistic"), load_scenario("realistic_libfranka")
+    assert realistic.interface == filtered.interface == "fci"
+    assert realistic.actuation.command_filter_hz is None and filtered.actuation.command_filter_hz == 100.0
+    same = [yaml.safe_load(Path(load_scenario(name).source).read_text())
+            for name in ("realistic", "realistic_libfranka", "realistic_raw")]
+    assert all(same[0][key] == other[key] for key in ("sensors", "mismatch") for other in same[1:])
     if not mismatch:
         realistic = dataclasses.replace(realistic, mismatch=load_scenario("ideal").mismatch)
-    qs, _, _ = closed_loop(controller, "gaz2019", P1_LEFT_BIN, traj, int(T0 / H), scenario=realistic)
-    assert np.abs(qs - P1_LEFT_BIN).max() < 1e-3
-    raw = dataclasses.replace(realistic, interface="raw",
-                              actuation=dataclasses.replace(realistic.actuation, command_filter_hz=None))
+        filtered = dataclasses.replace(filtered, mismatch=realistic.mismatch)
+        exact = dataclasses.replace(realistic, sensors=load_scenario("ideal").sensors)
+        qs, _, _ = closed_loop(controller, "gaz2019", P1_LEFT_BIN, traj, int(T0 / H), scenario=exact)
+        assert np.abs(qs - P1_LEFT_BIN).max() < 1e-9
+    for fci, bound in ((realistic, noise_bound), (filtered, 1e-3)):
+        qs, _, _ = closed_loop(controller, "gaz2019", P1_LEFT_BIN, traj, int(T0 / H), scenario=fci)
+        assert np.abs(qs - P1_LEFT_BIN).max() < bound, fci.name
+    raw = dataclasses.replace(realistic, interface="raw")
+    assert load_scenario("realistic_raw").interface == "raw"
     qs_raw, _, _ = closed_loop(controller, "gaz2019", P1_LEFT_BIN, traj, int(T0 / H), scenario=raw)
     assert np.abs(qs_raw - P1_LEFT_BIN).max() > 1e-3

@@ -918,10 +918,10 @@ def test_a_law_declaring_raw_only_is_refused_on_an_fci_scenario_with_one_line(tm
     spec = "raw_only_module:RawOnlyEffort"
     build_controller(spec, scenario="ideal")  # raw: accepted
     with pytest.raises(ConfigError) as exc:
-        build_controller(spec, scenario="realistic_fci")
-    assert str(exc.value) == ("scenario: realistic_fci: its torque interface is fci, but raw_only_effort expects "
+        build_controller(spec, scenario="realistic")
+    assert str(exc.value) == ("scenario: realistic: its torque interface is fci, but raw_only_effort expects "
                               "raw (the class's INTERFACES)")
-    with pytest.raises(ConfigError, match="--scenario: realistic_fci: its torque interface is fci"):
-        prepare(RunSpec(spec, "pick_and_place", scenario="realistic_fci", out=Path(tmp_path)))
+    with pytest.raises(ConfigError, match="--scenario: realistic: its torque interface is fci"):
+        prepare(RunSpec(spec, "pick_and_place", scenario="realistic", out=Path(tmp_path)))
     for name in CONTROLLERS:  # every built-in runs on both
         assert set(resolve_controller(name).cls.INTERFACES) == {"raw", "fci"}

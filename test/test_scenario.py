@@ -12,7 +12,8 @@ from panda_bench_sim import scenario as sc
 from panda_bench_sim.contract.panda import READY_POSE
 from panda_bench_sim.core import PandaPlant, load_preset, nominal_model
 
-SHIPPED = ("ideal", "sensor_noise", "delay", "payload", "mismatch", "realistic", "realistic_fci", "franka_strict")
+SHIPPED = ("ideal", "sensor_noise", "delay", "payload", "mismatch", "realistic", "realistic_raw", "realistic_libfranka",
+           "franka_strict")
 # 0.3 s: hold the ready pose, a small 0.1 s move, hold (the cheapest task that runs every controller).
 HOLD_TASK = """
 description: hold, small move, hold

@@ -233,7 +233,7 @@ dwell: 0.1
 """
 
 
-# The realistic plant on the fci interface with libfranka's command path, plus everything else that is drawn:
+# The realistic plant (fci) with libfranka's default command filter, plus everything else that is drawn:
 # torque noise, two random pushes, a start offset.
 DRAWN = """
 actuation:
@@ -261,7 +261,7 @@ def realistic_bags(tmp_path_factory):
     task.write_text(SHORT_TASK)
     text = load_scenario("realistic").text
     scenario = folder / "drawn.yaml"
-    scenario.write_text("interface: fci\n" + text[:text.index("actuation:")] + text[text.index("mismatch:"):] + DRAWN)
+    scenario.write_text(text[:text.index("actuation:")] + text[text.index("mismatch:"):] + DRAWN)
     bags = {}
     for engine, seed, name in (("graph", 3, "drawn"), ("inprocess", 3, "drawn"), ("inprocess", 3, "realistic"),
                                ("inprocess", 4, "realistic")):

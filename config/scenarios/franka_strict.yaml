@@ -1,10 +1,10 @@
-# realistic_fci (Franka's torque interface with libfranka's command filter and rate limit, realistic's sensors
-# and mismatch; sources there) with the robot's reflexes on: the run ends at the first violation of a limit
+# realistic (Franka's torque interface as franka_ros2 commands it, rate limit on the command, realistic's
+# sensors and mismatch; sources there) with the robot's reflexes on: the run ends at the first violation of a limit
 # the robot enforces under torque control (config/robot/panda_limits.yaml: joint position and velocity, joint
 # torque range, the rate of the command it receives, the flange's speeds), as a real Panda stops with a
 # reflex error. The reason goes into the bag (run_finished, status failed). Acceleration and jerk limits bind
 # motion generators only and are not checked here.
-description: realistic_fci with the robot's reflexes (the run stops at the first limit a real Panda enforces)
+description: realistic with the robot's reflexes (the run stops at the first limit a real Panda enforces)
 interface: fci
 reflexes: stop
 sensors:
@@ -13,7 +13,6 @@ sensors:
   velocity_estimate:
     cutoff_hz: 200.0                # first-order low-pass of the finite difference
 actuation:
-  command_filter_hz: 100.0          # libfranka's low-pass of the command
   torque_rate_limit: 1000.0         # N·m/s, on the command (fci: without gravity)
 mismatch:
   mass_range: 0.05
