@@ -563,14 +563,21 @@ def _admissibility(run: RunData, kin) -> dict:
 
     What the robot would have received decides the torque-rate check: on the raw interface the applied
     torque, from tick 1 (the raw plant starts from τ = 0, which no robot does: it holds itself); on fci the
-    command, unless the scenario rate-limits it as libfranka does (then it complies by construction)."""
+    command, unless the scenario rate-limits it as libfranka does (then it complies by construction).
+
+    ``answer_latency``: on an engine with a node graph, the sim's record of each answer's wall-clock latency
+    against the 1 ms slot (:func:`panda_bench_sim.limits.answer_latency`); reported, not counted in the
+    verdict: it measures this machine's Python and DDS stack, not the law (None: the in-process engine
+    calls the law directly)."""
     limits = _robot_limits()
+    latency = run.status.get("answer_latency") if run.status else None
     scenario = _scenario_data(run)
     fci = scenario.get("interface") == "fci"
     limited = (scenario.get("actuation") or {}).get("torque_rate_limit") is not None
     k = 0 if fci else 1
     if run.t.size - k < 3:
-        return {"admissible": None, "first_violation": "too short to check", "violations": {}, "torque_rate_on": ""}
+        return {"admissible": None, "first_violation": "too short to check", "violations": {}, "torque_rate_on": "",
+                "answer_latency": latency}
     commanded = run.command if run.command.shape == run.tau.shape and np.array_equal(run.command_t, run.t) else None
     sent = commanded if fci else run.tau
     rate_on = ("not checked: rate-limited as by libfranka" if fci and limited else
@@ -584,7 +591,14 @@ def _admissibility(run: RunData, kin) -> dict:
     first = verdict(found, limits)
     return {"admissible": first is None, "first_violation": "" if first is None else str(first),
             "violations": {name: None if v is None else asdict(v) for name, v in found.items()},
-            "torque_rate_on": rate_on}
+            "torque_rate_on": rate_on, "answer_latency": latency}
+
+
+def _latency_summary(latency: dict | None) -> dict:
+    """The summary's answer-latency fields (NaN and None without a node graph)."""
+    if not latency:
+        return {"answer_latency_p99_us": float("nan"), "answer_slot_misses": None}
+    return {"answer_latency_p99_us": latency["p99_us"], "answer_slot_misses": latency["misses"]}
 
 
 def _scenario_data(run: RunData) -> dict:
@@ -696,7 +710,8 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
         "control_period_s": run.control_period, "reference_interpolation": run.reference.interpolation,
         "ee_link": link, "urdf": urdf, "push_baseline": base_name, "warnings": warn,
         "summary": {**_summary(run, segs, jitter, energy, tracking, dist),
-                    "admissible": admissibility["admissible"], "first_violation": admissibility["first_violation"]},
+                    "admissible": admissibility["admissible"], "first_violation": admissibility["first_violation"],
+                    **_latency_summary(admissibility["answer_latency"])},
         "admissibility": admissibility, "segments": segs, "tracking": tracking, "jitter": jitter, "energy": energy,
         "disturbances": dist,
         "parameters": params.as_dict(),

@@ -31,7 +31,14 @@ from panda_bench_sim.contract.config import ConfigError
 from .analysis import DEFINITIONS, SuiteAnalysis, analyze_results, load_parameters
 from .bag import BagError, load_results
 from .figures import write_figures
-from .study_stats import comparison_tables, description_tables, figure_runs, study_stats
+from .study_stats import (
+    admissibility_rates,
+    admissibility_table,
+    comparison_tables,
+    description_tables,
+    figure_runs,
+    study_stats,
+)
 from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
 from .tables import (
     comparison_table,
@@ -253,8 +260,10 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     figs = write_figures(suite, out / "figures")
     files = write_machine_readable(suite, out)
     st = study_stats(suite)
+    admissible = admissibility_rates(suite, st.settings.confidence)
     stats_file = out / "statistics.json"
-    stats_file.write_text(json.dumps(strict_jsonable(st.as_dict()), indent=1, allow_nan=False) + "\n")
+    stats_file.write_text(json.dumps(strict_jsonable({**st.as_dict(), "admissibility": admissible}), indent=1,
+                                     allow_nan=False) + "\n")
     files.append(stats_file)
     res = suite.results
     doc = Doc()
@@ -344,6 +353,8 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
               "does not.")
         for t in comparison_tables(st):
             doc.table(t)
+        doc.h(3, "4.3 Admissible on a real Panda")
+        doc.table(admissibility_table(admissible, b.confidence))
 
     doc.h(2, "5. Robustness: the paper's Table 1 and Table 2")
     doc.p("'force applied at' = onset of each push (sim time, s); 'response time' = push duration + recovery time "

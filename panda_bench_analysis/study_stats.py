@@ -368,6 +368,53 @@ def comparison_tables(st: StudyStats) -> list:
     return out
 
 
+def admissibility_rates(suite: SuiteAnalysis, confidence: float = 0.95) -> list[dict]:
+    """Per task, scenario and controller (label): the share of runs a real Panda would accept
+    (:mod:`.admissibility`'s verdict), every run one trial, failed runs included (a diverged run is judged on
+    what it did before), with its Wilson interval; the limit that most often came first, and the graph
+    engine's worst p99 answer latency and the runs with an answer later than the 1 ms slot."""
+    groups: dict[tuple[str, str, str], list] = {}
+    for ras in suite.by_controller().values():
+        for ra in ras:
+            groups.setdefault((ra.run.task, scenario_of(ra.run), label_of(ra.run)), []).append(ra)
+    out = []
+    for (task, scen, label), ras in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "ideal",
+                                                                           kv[0][1])):
+        judged = [ra.metrics["admissibility"] for ra in ras if ra.metrics["admissibility"]["admissible"] is not None]
+        firsts: dict[str, int] = {}
+        for adm in judged:
+            if not adm["admissible"]:
+                name = adm["first_violation"].split(" on ", 1)[0]
+                firsts[name] = firsts.get(name, 0) + 1
+        latencies = [ra.metrics["admissibility"].get("answer_latency") for ra in ras]
+        latencies = [x for x in latencies if x]
+        r = stats.wilson(sum(bool(adm["admissible"]) for adm in judged), len(judged), confidence)
+        out.append({"task": task, "scenario": scen, "controller": label, "runs": len(ras), **r.as_dict(),
+                    "first_limits": dict(sorted(firsts.items(), key=lambda kv: -kv[1])),
+                    "latency_runs": len(latencies),
+                    "answer_latency_p99_max_us": max((x["p99_us"] for x in latencies), default=math.nan),
+                    "runs_with_slot_misses": sum(x["misses"] > 0 for x in latencies)})
+    return out
+
+
+def admissibility_table(rows: list[dict], confidence: float = 0.95) -> Table:
+    """The admissible rate per controller, task and scenario (:func:`admissibility_rates`)."""
+    body = []
+    for r in rows:
+        first = ", ".join(f"{name} ({k})" for name, k in r["first_limits"].items()) or "—"
+        latency = (f"{fmt(r['answer_latency_p99_max_us'])} µs; {r['runs_with_slot_misses']}/{r['latency_runs']}"
+                   if r["latency_runs"] else "not measured (in process)")
+        body.append([r["task"], r["scenario"], display(r["controller"]), str(r["runs"]),
+                     f"{r['k']}/{r['n']} = {fmt(r['rate'])}" if r["n"] else "—",
+                     _interval(r["ci_low"], r["ci_high"]) if r["n"] else "—", first, latency])
+    return Table(["task", "scenario", "controller", "runs", "admissible", f"{confidence:.0%} interval (Wilson)",
+                  "first limit broken (runs)", "answer latency: worst p99; runs with a miss of the 1 ms slot"],
+                 body, "Would a real Panda accept the run (config/robot/panda_limits.yaml, the limits torque control "
+                       "enforces)? Every run is one trial, failed runs included. Answer latency (node graph "
+                       "only): wall clock from joint_states out to the command in, on this machine; reported, "
+                       "not counted in the verdict.")
+
+
 def figure_runs(suite: SuiteAnalysis) -> list:
     """The runs that get figures of their own: all of them, or in a study with several seeds the lowest seed of
     each controller, task and scenario (the other seeds are in the interval figures and the tables)."""

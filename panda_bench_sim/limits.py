@@ -16,7 +16,8 @@ import numpy as np
 from .contract.config import ConfigError, as_bool, check_keys, data_dir, load_yaml
 from .contract.panda import JOINT_NAMES, N_JOINTS
 
-__all__ = ["Limit", "Violation", "load_limits", "first_beyond", "ReflexMonitor", "LIMITS_FILE", "UNITS"]
+__all__ = ["Limit", "Violation", "load_limits", "first_beyond", "ReflexMonitor", "answer_latency", "LIMITS_FILE",
+           "UNITS"]
 
 LIMITS_FILE = Path("robot") / "panda_limits.yaml"
 JOINT_LIMITS = ("joint_position", "joint_velocity", "joint_acceleration", "joint_jerk", "torque", "torque_rate")
@@ -161,3 +162,22 @@ class ReflexMonitor:
                 if found is not None:
                     return found
         return None
+
+
+def answer_latency(waits_s, slot_s: float) -> dict:
+    """Each controller answer's wall-clock latency (s, from its ``joint_states`` going out to the command
+    coming in) against the robot's slot (``slot_s``, the control period: libfranka expects the command of a
+    1 kHz cycle within that cycle). The percentiles (``numpy.percentile``, linear) and the extreme in µs, the
+    count of answers later than the slot (``misses``) and the longest run of consecutive ones."""
+    w = np.asarray(waits_s, dtype=float)
+    if w.ndim != 1 or w.size == 0:
+        raise ValueError(f"answer latencies must be a non-empty 1-D array, got shape {w.shape}")
+    late = w > slot_s
+    longest = run = 0
+    for miss in late:
+        run = run + 1 if miss else 0
+        longest = max(longest, run)
+    p50, p99 = np.percentile(w, [50.0, 99.0]) * 1e6
+    return {"answers": int(w.size), "slot_us": slot_s * 1e6, "p50_us": float(p50), "p99_us": float(p99),
+            "max_us": float(w.max() * 1e6), "mean_us": float(w.mean() * 1e6), "misses": int(late.sum()),
+            "longest_miss_run": int(longest)}

@@ -65,6 +65,7 @@ from .contract.config import ConfigError, clock_interval_steps
 from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
 from .core import PandaPlant, ReflexStop, RunStopped, load_preset
 from .kinematics import Kinematics
+from .limits import answer_latency
 from .pacing import Pacer
 from .ros_io import descriptor, make_executor, run_node, spin_until_stopped, wall_timer
 from .tf import MISSING_TF2_MSGS, TfBroadcaster, tf_message_type
@@ -249,7 +250,7 @@ class SimNode(Node):
         self._next_disturbance = 0
         self._active_disturbance = None
         self._last_publish_wall = None
-        self._latencies: list[float] = []
+        self._latencies: list[float] = []  # wall s from each joint_states going out to its answer, this run
         self._published_wall: dict[int, float] = {}  # free-run: stamp → wall time of its joint_states
         self._missed = 0
         self._command_stamp_ns = None
@@ -325,10 +326,10 @@ class SimNode(Node):
                   "clock_messages": self.clock_messages}
         if reason:
             fields["reason"] = reason
-        if self.mode == "free_run" and self._latencies:
-            lat = np.array(self._latencies) * 1e6
-            fields.update(missed_deadlines=self._missed, latency_mean_us=float(lat.mean()),
-                          latency_p99_us=float(np.percentile(lat, 99)), latency_max_us=float(lat.max()))
+        if self.mode == "free_run":
+            fields["missed_deadlines"] = self._missed
+        if self._latencies:  # wall clock: the one part of the bag that differs between two runs
+            fields["answer_latency"] = answer_latency(self._latencies, self.period_ns * 1e-9)
         self.event(ev.RUN_FINISHED, **fields)
         self.get_logger().info(f"run {status} at t = {self.now_ns * 1e-9:.3f} s after {self.tick} ticks"
                                + (f": {reason}" if reason else ""))
@@ -391,8 +392,9 @@ class SimNode(Node):
         self.state_pub.publish(measured)
 
     def _publish_state(self, messages: tuple[bytes | None, bytes] | None = None) -> None:
-        self._send_state(*(self._state_messages() if messages is None else messages))
-        self._last_publish_wall = time.monotonic()
+        messages = self._state_messages() if messages is None else messages
+        self._last_publish_wall = time.monotonic()  # the answer's latency includes sending the state
+        self._send_state(*messages)
         if self.mode == "free_run":
             self._published_wall[self.now_ns] = self._last_publish_wall
             if len(self._published_wall) > 1000:  # answers older than a second are not coming
@@ -475,8 +477,11 @@ class SimNode(Node):
                 return
             if self.tick == 0:
                 self._first_command = np.array(tau, dtype=float)
-            if self._diagnostics_timer is not None and self._last_publish_wall is not None:
-                self._waits.append(time.monotonic() - self._last_publish_wall)
+            if self._last_publish_wall is not None:
+                wait = time.monotonic() - self._last_publish_wall
+                self._latencies.append(wait)
+                if self._diagnostics_timer is not None:
+                    self._waits.append(wait)
             if self._set_effort(tau):
                 self._advance()
         else:

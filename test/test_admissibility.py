@@ -179,6 +179,16 @@ def test_reflexes_stop_a_run_at_the_first_violation_in_both_engines_with_the_rea
         assert result.reason.startswith("reflex: joint_position on panda_joint6: "), result.reason
         stopped[engine] = result
     assert stopped["inprocess"].reason == stopped["graph"].reason  # the same violation at the same time
+    # The node graph times each answer against the 1 ms slot (in process there is nothing to time).
+    graph_run, inprocess_run = load_bag(Path(stopped["graph"].bag)), load_bag(Path(stopped["inprocess"].bag))
+    latency = graph_run.status["answer_latency"]
+    assert latency["answers"] == graph_run.t.size and latency["slot_us"] == 1000.0
+    assert 0 < latency["p50_us"] <= latency["p99_us"] <= latency["max_us"]
+    assert 0 <= latency["longest_miss_run"] <= latency["misses"] <= latency["answers"]
+    assert "answer_latency" not in inprocess_run.status
+    graph_adm = analyze_run(graph_run, load_parameters()).metrics
+    assert graph_adm["admissibility"]["answer_latency"] == latency
+    assert graph_adm["summary"]["answer_latency_p99_us"] == latency["p99_us"]
     assert "at t = 1.6" in stopped["inprocess"].reason, stopped["inprocess"].reason
     a, b = Path(stopped["inprocess"].bag), Path(stopped["graph"].bag)
     assert payloads(a, "/ground_truth/joint_states") == payloads(b, "/ground_truth/joint_states")
@@ -189,3 +199,17 @@ def test_reflexes_stop_a_run_at_the_first_violation_in_both_engines_with_the_rea
     fine = run_one(RunSpec("joint_effort_controller", "pick_and_place", scenario="franka_strict", out=tmp_path,
                            quiet=True, engine="inprocess", duration=2.5))
     assert fine.status == "completed", fine.reason
+
+
+def test_answer_latency_counts_the_answers_later_than_the_slot():
+    """Percentiles as numpy's, the misses and the longest run of consecutive misses; empty input is an error."""
+    from panda_bench_sim.limits import answer_latency
+
+    waits = np.array([0.2, 1.5, 1.2, 0.9, 1.0, 3.0, 2.0, 1.1, 0.1]) * 1e-3
+    lat = answer_latency(waits, 1e-3)
+    assert lat["answers"] == 9 and lat["misses"] == 5 and lat["longest_miss_run"] == 3  # 1.0 ms is in the slot
+    assert lat["p50_us"] == pytest.approx(np.percentile(waits, 50) * 1e6)
+    assert lat["p99_us"] == pytest.approx(np.percentile(waits, 99) * 1e6) and lat["max_us"] == pytest.approx(3000.0)
+    assert answer_latency(waits, 5e-3)["misses"] == 0
+    with pytest.raises(ValueError, match="non-empty"):
+        answer_latency([], 1e-3)

@@ -173,6 +173,18 @@ def test_study_report_has_intervals_over_the_seeds(local_study):
     assert len(list((out / "report" / "figures").glob("intervals_*.png"))) == 2  # one per task × scenario
     spread = {(d["controller"], d["scenario"]): d for d in data["descriptions"] if d["metric"] == "tv_rate_Nm_s"}
     assert spread[("aic", "realistic")]["ci_low"] < spread[("aic", "realistic")]["ci_high"]
+    # The admissible rate per controller and group: every run one trial, its Wilson interval, in process no
+    # answer latency; the same counts as the runs' own verdicts.
+    metrics = json.loads((out / "report" / "metrics.json").read_text())["runs"]
+    verdicts = {}
+    for m in metrics:
+        verdicts.setdefault((m["controller"], m["scenario"]), []).append(m["summary"]["admissible"])
+    rows = {(r["controller"], r["scenario"]): r for r in data["admissibility"]}
+    assert set(rows) == set(verdicts) and len(rows) == 4
+    for key, row in rows.items():
+        assert (row["runs"], row["n"], row["k"]) == (3, 3, sum(v is True for v in verdicts[key])), key
+        assert row["ci_low"] <= row["rate"] <= row["ci_high"] and row["latency_runs"] == 0
+    assert "4.3 Admissible on a real Panda" in report and "not measured (in process)" in report
 
 
 def test_ray_executor_gives_the_same_bags_and_summary(local_study, tmp_path):

@@ -3,7 +3,8 @@
 
 For every run bag under each results folder: the verdict of ``panda_bench_analysis.admissibility``
 (config/robot/panda_limits.yaml, the limits torque control enforces) and the first violation of every limit,
-the motion-generator ones (acceleration, jerk) included as "reported". E.g. after
+the motion-generator ones (acceleration, jerk) included as "reported", and on the node graph each answer's
+wall-clock latency against the 1 ms slot (reported). E.g. after
 ``panda-bench suite --scenario realistic --out R --engine inprocess``.
 """
 from __future__ import annotations
@@ -30,6 +31,11 @@ def main(argv=None) -> int:
             adm = analyze_run(run, params).metrics["admissibility"]
             verdict = "admissible" if adm["admissible"] else f"NOT admissible: {adm['first_violation']}"
             print(f"{run.name:48s} {run.run_status:10s} {verdict}")
+            lat = adm["answer_latency"]
+            if lat:
+                print(f"{'':60s} answer latency: p50 {lat['p50_us']:.0f} µs, p99 {lat['p99_us']:.0f} µs, max "
+                      f"{lat['max_us']:.0f} µs over {lat['answers']} answers; {lat['misses']} later than the "
+                      f"{lat['slot_us']:.0f} µs slot (longest run {lat['longest_miss_run']}) (reported)")
             for name, v in adm["violations"].items():
                 if v is not None:
                     counted = "" if limits[name].in_torque_control else " (reported: binds motion generators)"
