@@ -184,6 +184,7 @@ RECOVERY_FRACTIONS = (0.5, 0.9)
 #: (e.g. time_to_reach_max_s when a move never reached its target, push metrics without pushes).
 SUMMARY_METRICS = {
     "moves_reached": "1", "time_to_reach_mean_s": "s", "time_to_reach_max_s": "s", "ee_time_to_reach_mean_s": "s",
+    "time_to_reach_charged_mean_s": "s",
     "rise_time_mean_s": "s", "settling_time_rel_mean_s": "s", "overshoot_max_pct": "%",
     "steady_state_error_max_rad": "rad", "ee_steady_state_error_max_m": "m", "rmse_rad": "rad", "ee_rmse_m": "m",
     "iae_rad_s": "rad·s", "itae_rad_s2": "rad·s²", "ise_rad2_s": "rad²·s", "cycle_time_s": "s",
@@ -203,6 +204,9 @@ DEFINITIONS = [
     ("time to reach", "time from the segment start until max over joints |q_target − q| ≤ abs_band_rad and stays "
      "there until the segment ends (first sample after the last violation); per joint the same with that joint "
      "alone (= absolute-band settling time); end effector: ‖FK(q_target) − FK(q)‖ ≤ ee_band_m"),
+    ("time to reach, misses charged", "the mean time to reach over every move, a move that never reached its "
+     "target counted as its whole segment length (the plain mean is over reached moves only; the moves reached "
+     "stand beside it)"),
     ("time to reach after the reference", "the lag behind the reference: time from the reference's arrival at "
      "the target (the end of a quintic move; the goal switch itself for a step schedule) until max over joints "
      "|q_target − q| ≤ abs_band_rad and stays there until the segment ends; 0 when within the band by then. "
@@ -616,6 +620,9 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
     moves = [s for s in segs if s["kind"] == "move"]
     ttr = np.array([s["all"]["time_to_reach_s"] for s in moves], dtype=float)
     reached = int(np.isfinite(ttr).sum())
+    # a missed move is charged its whole segment (the longest it could have taken), so misses cannot make a
+    # controller look faster
+    charged = np.where(np.isfinite(ttr), ttr, [s["t_end"] - s["t_start"] for s in moves]) if moves else ttr
     last = segs[-1] if segs else None
     cycle = math.nan
     if last is not None and not math.isnan(last["all"]["time_to_reach_s"]):
@@ -624,8 +631,9 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
     lag = [s["all"]["time_to_reach_after_reference_s"] for s in moves]
     resp = np.array([d["all"]["response_time_s"] for d in dist], dtype=float)
     return {
-        "moves": len(moves), "moves_reached": reached,
+        "moves": len(moves), "moves_reached": reached, "moves_all_reached": bool(moves) and reached == len(moves),
         "time_to_reach_mean_s": _nanmean(ttr), "time_to_reach_max_s": _strict_max(ttr),
+        "time_to_reach_charged_mean_s": _nanmean(charged),
         "time_to_reach_after_reference_mean_s": _nanmean(lag),
         "time_to_reach_after_reference_max_s": _strict_max(lag),
         "ee_time_to_reach_mean_s": _nanmean([s["ee"]["time_to_reach_s"] for s in moves]),
