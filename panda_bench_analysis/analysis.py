@@ -194,7 +194,7 @@ SUMMARY_METRICS = {
     "ee_peak_deviation_max_m": "m",
     "time_to_reach_after_reference_mean_s": "s", "hp_rms_Nm": "N·m", "hp_tv_rate_Nm_s": "N·m/s",
     "gravity_free_energy_N2m2s": "N²·m²·s", "deviation_iae_mean_rad_s": "rad·s", "recovery_50_mean_s": "s",
-    "recovery_90_mean_s": "s",
+    "recovery_90_mean_s": "s", "push_tv_excess_mean_Nm_s": "N·m/s",
 }
 
 DEFINITIONS = [
@@ -238,8 +238,13 @@ DEFINITIONS = [
     ("energy", "∫τ²dt (effort energy) and ∫|τ q̇|dt (mechanical work) of the applied torque; all joints = sum"),
     ("energy above gravity", "∫(τ − g(q))²dt with g(q) the gravity torque of the measured pose from the plant "
      "preset's model, so holding the arm up does not dominate; all joints = sum"),
-    ("push deviation", "d(t) = q_base(t) − q(t), with q_base the same controller's undisturbed run of the same "
-     "reference (when the results hold one), else q_d(t); end effector: ‖FK(q_base) − FK(q)‖"),
+    ("push deviation", "d(t) = q_base(t) − q(t), with q_base the run's undisturbed twin (the same controller, "
+     "gains, plant, scenario and seed with the pushes off, run beside it: panda-bench run, suite and study do; "
+     "--no-twin skips it), else q_d(t) — then the deviation holds the controller's own tracking lag; end "
+     "effector: ‖FK(q_base) − FK(q)‖"),
+    ("push torque excess", "total variation rate of the applied torque from push onset to the window's end "
+     "minus the twin's over the same samples: what the push added, not the noise floor; all joints = sum; "
+     "— without a twin"),
     ("peak deviation", "max |d| from push onset to the end of the recovery window (push end + recovery_timeout_s, "
      "cut at the next push; with the reference as baseline also at the next goal segment)"),
     ("recovery time", "time from the push's end until every joint's |d| ≤ recovery_band_rad holds to the end of "
@@ -524,7 +529,9 @@ def _push_window(run: RunData, d: Disturbance, segments: list[Segment], p: Analy
 
 
 def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, float], dev: np.ndarray,
-                         ee_dev: np.ndarray, p: AnalysisParameters) -> dict:
+                         ee_dev: np.ndarray, p: AnalysisParameters, base_tau: np.ndarray | None = None) -> dict:
+    """One push's metrics; ``dev`` and ``ee_dev`` against the baseline; ``base_tau`` the twin's applied torque at
+    the run's stamps (None: no twin, so no torque excess)."""
     mp = p.metrics
     t = run.t
     t_off, t_end = window
@@ -538,6 +545,9 @@ def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, floa
     mask = (t >= d.t_on) & (t <= t_end)
     sat = m.saturation_ratio(run.tau[mask], TAU_MAX, mp.saturation_tol) if mask.any() else np.full(N_JOINTS, np.nan)
     tv = (m.total_variation_rate(t[mask], run.tau[mask]) if mask.sum() > 1 else np.full(N_JOINTS, np.nan))
+    # what the push added to the torque's variation: the window's TV minus the twin's over the same samples
+    excess = (tv - m.total_variation_rate(t[mask], base_tau[mask]) if base_tau is not None and mask.sum() > 1
+              else np.full(N_JOINTS, np.nan))
     ee_peak = m.peak_deviation(t, ee_dev, d.t_on, t_end)
     ee_rec = m.recovery_time(t, ee_dev, t_off, mp.ee_band_m, timeout)
     duration = t_off - d.t_on
@@ -546,12 +556,13 @@ def _disturbance_metrics(run: RunData, d: Disturbance, window: tuple[float, floa
         "t_on": d.t_on, "t_off": d.t_off, "duration_s": duration, "window_end": t_end, "source": d.source,
         "joint": {"peak_deviation_rad": _per_joint(peak), "recovery_time_s": _per_joint(rec_j),
                   "iae_rad_s": _per_joint(diae), "saturation_ratio": _per_joint(sat),
-                  "tv_rate_Nm_s": _per_joint(tv)},
+                  "tv_rate_Nm_s": _per_joint(tv), "tv_rate_excess_Nm_s": _per_joint(excess)},
         "all": {"peak_deviation_rad": _nanmax(peak), "peak_joint": _worst_joint(peak), "recovery_time_s": rec,
                 "response_time_s": duration + rec if not math.isnan(rec) else math.nan,
                 "recovered": not math.isnan(rec), "iae_rad_s": float(np.sum(diae)), **frac,
                 "saturation_ratio": _nanmax(sat), "tv_rate_Nm_s": float(np.nansum(tv)) if np.isfinite(tv).any()
-                else math.nan},
+                else math.nan,
+                "tv_rate_excess_Nm_s": float(np.sum(excess)) if np.isfinite(excess).all() else math.nan},
         "ee": {"peak_deviation_m": ee_peak, "recovery_time_s": ee_rec, "recovered": not math.isnan(ee_rec)},
     }
 
@@ -665,6 +676,7 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
         "response_times_s": resp.tolist(),
         "peak_deviation_max_rad": _nanmax([d["all"]["peak_deviation_rad"] for d in dist]),
         "ee_peak_deviation_max_m": _nanmax([d["ee"]["peak_deviation_m"] for d in dist]),
+        "push_tv_excess_mean_Nm_s": _nanmean([d["all"]["tv_rate_excess_Nm_s"] for d in dist]),
     }
 
 
@@ -690,11 +702,12 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
     admissibility = _admissibility(run, kin)
 
     if baseline is not None:
-        base_q = baseline.q[np.searchsorted(baseline.stamp_ns, run.stamp_ns)]
+        at = np.searchsorted(baseline.stamp_ns, run.stamp_ns)
+        base_q, base_tau = baseline.q[at], baseline.tau[at]
         base_ee = kin.positions_many(base_q, link)
         base_name = baseline.name
     else:
-        base_q, base_ee, base_name = run.q_ref, ee_ref, "reference"
+        base_q, base_ee, base_name, base_tau = run.q_ref, ee_ref, "reference", None
     dev = base_q - run.q
     ee_dev = np.linalg.norm(base_ee - ee, axis=1)
     windows, dist = [], []
@@ -703,7 +716,7 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
             continue
         w = _push_window(run, d, segments, params, clip_at_segment=baseline is None)
         windows.append(w)
-        dist.append(_disturbance_metrics(run, d, w, dev, ee_dev, params))
+        dist.append(_disturbance_metrics(run, d, w, dev, ee_dev, params, base_tau))
 
     cfg = run.config
     controller_cfg = cfg.get("controller") if isinstance(cfg.get("controller"), dict) else {}
@@ -738,12 +751,15 @@ def _same_reference(a: RunData, b: RunData) -> bool:
 
 
 def find_baseline(run: RunData, candidates: list[RunData]) -> RunData | None:
-    """The undisturbed twin of a run with pushes: same controller, parameters, plant and reference, no pushes,
-    covering every stamp of ``run`` (lockstep runs on one schedule share their stamps)."""
+    """The undisturbed twin of a run with pushes: the run recorded as its twin (``twin_of``, see
+    :mod:`panda_bench_tasks.twins`), else any run of the same controller, parameters, plant, scenario, seed and
+    reference without pushes; either covering every stamp of ``run`` (lockstep runs on one schedule share
+    their stamps)."""
     if not run.disturbances:
         return None
     ctrl = run.config.get("controller")
-    for c in candidates:
+    ordered = sorted(candidates, key=lambda c: c.twin_of != run.name)  # its own twin first
+    for c in ordered:
         if (c is run or c.disturbances or c.controller != run.controller or c.plant != run.plant
                 or c.scenario != run.scenario or c.seed != run.seed):
             continue
@@ -766,6 +782,7 @@ class SuiteAnalysis:
     runs: list[RunAnalysis]
     errors: list[tuple[str, str]]   # (bag, problem) for runs whose metrics could not be computed
     failed: list[dict]
+    twins: list[str] = field(default_factory=list)  # undisturbed twins, used as push baselines only
     # What is computed from the runs once and reused by several sections (the study statistics).
     derived: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -830,11 +847,14 @@ def _controller_order(name: str) -> tuple[int, str]:
 
 
 def analyze_results(results: Results, params: AnalysisParameters) -> SuiteAnalysis:
-    """Analyse every loaded run; a run whose metrics fail is reported, never fatal."""
+    """Analyse every loaded run; a run whose metrics fail is reported, never fatal. Undisturbed twins
+    (``twin_of``) are their runs' push baselines, not runs of their own: they enter no table or statistic."""
     runs, errors = [], []
-    for run in sorted(results.runs, key=lambda r: (_controller_order(r.controller), r.task, r.name)):
+    own = [r for r in results.runs if not r.twin_of]
+    for run in sorted(own, key=lambda r: (_controller_order(r.controller), r.task, r.name)):
         try:
             runs.append(analyze_run(run, params, find_baseline(run, results.runs)))
         except Exception as exc:  # one bad run must not hide the others
             errors.append((str(run.path), f"metrics failed: {type(exc).__name__}: {exc}"))
-    return SuiteAnalysis(results, params, runs, errors, results.failed_runs())
+    twins = sorted(r.name for r in results.runs if r.twin_of)
+    return SuiteAnalysis(results, params, runs, errors, results.failed_runs(), twins)

@@ -228,6 +228,11 @@ class RunData:
         return self.config.get("seed")
 
     @property
+    def twin_of(self) -> str:
+        """The pushed run this one is the undisturbed twin of ("" for any other run)."""
+        return str(self.config.get("twin_of") or "")
+
+    @property
     def run_status(self) -> str:
         """``"completed"``, ``"failed"`` or ``"unknown"`` (no run_finished recorded: crashed or cut off)."""
         if not self.status:

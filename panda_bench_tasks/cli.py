@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from panda_bench_analysis.export import main as export_bag_main
@@ -20,10 +21,11 @@ from panda_bench_sim.contract.config import ConfigError
 
 from .executors import EXECUTORS
 from .live import DEFAULT_PORT
-from .run_model import ENGINES, EXTERNAL, RunResult, RunSpec
+from .run_model import ENGINES, EXTERNAL, RunResult, RunSpec, prepare
 from .runner import run_one
 from .study import SUITE_STUDY, load_study, override, run_study
 from .tuning import TuningError, prepare_tuning, tune
+from .twins import twin_spec
 
 EXIT_CONFIG = 2
 
@@ -53,6 +55,9 @@ def _add_run_options(p: argparse.ArgumentParser, study: bool = False) -> None:
                    "one loop, "
                    "no DDS")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--no-twin", action="store_true", help="no undisturbed twin for a run with pushes (by default "
+                   "each such run also runs once with its pushes off, the same seed otherwise, named <run>-twin, and "
+                   "the analysis measures every push effect against it)")
 
 
 def _add_study_options(p: argparse.ArgumentParser) -> None:
@@ -76,9 +81,16 @@ def cmd_run(args) -> int:
                    external_timeout=args.external_timeout, domain_id=args.domain_id,
                    live_port=(DEFAULT_PORT if args.live_port is None else args.live_port) if args.live else None,
                    pace=args.pace)
-    result = run_one(spec)
-    _print_results([result])
-    return 0 if result.status == "completed" else 1
+    prepare(spec)  # every input checked before anything is written
+    # An external node answers one run; its twin would need the user to start it again.
+    twin = None if args.no_twin or args.controller == EXTERNAL else twin_spec(spec)
+    if twin is not None:
+        prepare(twin)  # the twin's configuration (and its bag path) checked before either run starts
+    results = [run_one(spec)]
+    if twin is not None:
+        results.append(run_one(replace(twin, live_port=None)))
+    _print_results(results)
+    return 0 if all(r.status == "completed" for r in results) else 1
 
 
 def cmd_suite(args) -> int:
@@ -96,7 +108,7 @@ def cmd_study(args) -> int:
 def _run_study(study, args) -> int:
     outcome = run_study(study, args.out, jobs=args.jobs, executor=args.executor, address=args.address,
                         quiet=args.quiet, duration=args.duration, mode=args.mode,
-                        lockstep_timeout=args.lockstep_timeout, engine=args.engine)
+                        lockstep_timeout=args.lockstep_timeout, engine=args.engine, twins=not args.no_twin)
     _print_results(outcome.results)
     failed = sum(r.status != "completed" for r in outcome.results)
     print(f"study {study.name}: {len(outcome.results)} runs ({len(outcome.skipped)} complete before, {failed} failed), "

@@ -61,7 +61,7 @@ def make_executor(name: str, *, jobs: int | None = None, address: str | None = N
 def _failed(spec, reason: str):
     return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "failed",
                      reason, str(spec.bag_path) if spec.bag_path.exists() else "", engine=spec.engine,
-                     scenario=spec.scenario, seed=spec.seed)
+                     scenario=spec.scenario, seed=spec.seed, twin_of=spec.twin_of or "")
 
 
 def run_guarded(spec):

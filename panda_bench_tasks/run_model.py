@@ -49,6 +49,7 @@ class RunSpec:
     clock_rate: float = 100.0  # Hz of /clock in sim time (0 = every physics step); every stamp carries sim time
     live_port: int | None = None  # --live: serve a Foxglove WebSocket connection on this port (0 = any free one)
     pace: float = 0.0  # --pace: hold the run to this multiple of real time (0 = as fast as it goes)
+    twin_of: str | None = None  # the pushed run this one is the undisturbed twin of (panda_bench_tasks.twins)
     config: dict = field(default_factory=dict)
 
     @property
@@ -92,6 +93,7 @@ class RunResult:
     scenario: str = "ideal"
     seed: int = 0
     run_cpu_s: float = 0.0  # in-process engine: CPU time of the stepping (a figure less sensitive to machine load)
+    twin_of: str = ""  # the pushed run this one is the undisturbed twin of
 
     @property
     def rtf(self) -> float:
@@ -174,7 +176,7 @@ def prepare(spec: RunSpec) -> dict:
     clock_interval_steps(spec.clock_rate, 1_000_000, "--clock-rate", "")
     if spec.record and spec.bag_path.exists():
         raise ConfigError(str(spec.bag_path), "--out", "bag path exists; a run never overwrites a bag")
-    return {
+    config = {
         "version": VERSION,
         "robot": "panda",
         "engine": spec.engine,
@@ -191,6 +193,9 @@ def prepare(spec: RunSpec) -> dict:
         "clock_rate_hz": float(spec.clock_rate),
         "disturbance_messages": len(task.disturbances),
     }
+    if spec.twin_of:  # only twins carry the key, so every other bag's configuration is as it was
+        config["twin_of"] = spec.twin_of
+    return config
 
 
 def write_summary(out: Path, results: list[RunResult], wall: float) -> None:

@@ -25,5 +25,5 @@ def run_one(spec: RunSpec) -> RunResult:
     finally:
         if live is not None:
             live.close()
-    result.scenario, result.seed = spec.scenario, spec.seed
+    result.scenario, result.seed, result.twin_of = spec.scenario, spec.seed, spec.twin_of or ""
     return result

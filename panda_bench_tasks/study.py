@@ -26,6 +26,7 @@ from panda_bench_tasks.run_model import RunResult, RunSpec, prepare, write_summa
 from panda_bench_tasks.task import load_task
 
 from .executors import make_executor
+from .twins import with_twins
 
 STUDY_KEYS = {"description", "controllers", "tasks", "scenarios", "seeds", "plant"}
 CONTROLLER_KEYS = {"controller", "gains", "label"}
@@ -338,11 +339,13 @@ class StudyOutcome:
 
 
 def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local", address: str | None = None,
-              quiet: bool = False, **options) -> StudyOutcome:
+              quiet: bool = False, twins: bool = True, **options) -> StudyOutcome:
     """Run every run of ``study`` not already complete in ``out``; returns the results in study order.
 
     Every run is validated before the first one starts (ConfigError), incomplete bags of an earlier attempt
-    are removed and rerun, summary.json/summary.md are rewritten after every finished run.
+    are removed and rerun, summary.json/summary.md are rewritten after every finished run. ``twins``: every
+    run with pushes gets its undisturbed twin (:mod:`.twins`), scheduled after the study's own runs and
+    counted in the progress.
     """
 
     out = Path(out)
@@ -351,6 +354,11 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
     for spec in specs:  # every configuration is checked before the first run starts
         config = prepare(replace(spec, record=False))
         states[spec.run_name] = bag_state(spec, config)
+    if twins:  # derived from valid runs: their files are written only now
+        own = len(specs)
+        specs = with_twins(specs)
+        for spec in specs[own:]:
+            states[spec.run_name] = bag_state(spec, prepare(replace(spec, record=False)))
     previous = _previous_results(out)
     out.mkdir(parents=True, exist_ok=True)
     by_name: dict[str, RunResult] = {}
@@ -419,4 +427,4 @@ def _result_from_bag(spec):
     sim = ticks * (config or {}).get("control_period_ns", 1_000_000) * 1e-9
     return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "completed", "",
                      str(spec.bag_path), sim, 0.0, (config or {}).get("engine", spec.engine), 0.0,
-                     scenario=spec.scenario, seed=spec.seed)
+                     scenario=spec.scenario, seed=spec.seed, twin_of=spec.twin_of or "")
