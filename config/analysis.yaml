@@ -7,14 +7,15 @@ metrics:                      # -> panda_bench_analysis.metrics.MetricParameters
   rel_band: 0.02              # relative settling band, fraction of the step (0.02 = 2 %)
   ee_band_m: 0.001            # end-effector band for time to reach and recovery, m
   steady_window_s: 0.5        # steady-state error = mean |q_target - q| over the last part of a segment, s
-  hf_cutoff_hz: 10.0          # jitter: share of applied-torque power above this frequency (Welch), and the
-                              # cut-off of the high-pass jitter (RMS and total variation of the torque above it), Hz
+  hf_cutoff_hz: 10.0          # jitter: the cut-off of the high-pass jitter (RMS, share and total variation of
+                              # the applied torque above it) and the lowest frequency of the dominant one, Hz
   highpass_order: 4           # order of that Butterworth high-pass (zero-phase, applied forwards and backwards)
-  welch_nperseg: 1024         # Welch segment length, samples (clipped to the signal)
-  dominant_fmin_hz: 0.5       # lowest frequency considered for the dominant oscillation, Hz
+  welch_nperseg: 1024         # Welch segment length of the dominant frequency, samples (clipped to the signal)
   recovery_band_rad: 0.01     # a push is recovered when every joint's deviation is back in this band and stays, rad
   recovery_timeout_s: 3.0     # ... within this time after the push ends, s
   saturation_tol: 1.0e-9      # |tau| >= tau_max - tol counts as saturated, N·m
+  startup_s: 0.5              # chatter (high-pass RMS, HF share) leaves out the first startup_s of a run, s ...
+  transient_s: 0.5            # ... and transient_s after each move's start and each push's end (reported apart), s
 
 analysis:                     # how the analysis applies the metrics
   rise_low: 0.1               # rise time from this fraction of the step ...

@@ -193,6 +193,7 @@ SUMMARY_METRICS = {
     "recovery_time_mean_s": "s", "response_time_mean_s": "s", "peak_deviation_max_rad": "rad",
     "ee_peak_deviation_max_m": "m",
     "time_to_reach_after_reference_mean_s": "s", "hp_rms_Nm": "N·m", "hp_tv_rate_Nm_s": "N·m/s",
+    "transient_hp_rms_Nm": "N·m",
     "gravity_free_energy_N2m2s": "N²·m²·s", "deviation_iae_mean_rad_s": "rad·s", "recovery_50_mean_s": "s",
     "recovery_90_mean_s": "s", "push_tv_excess_mean_Nm_s": "N·m/s",
 }
@@ -225,14 +226,19 @@ DEFINITIONS = [
     ("jitter: total variation rate", "Σ|τ_{k+1} − τ_k| / duration of the applied torque at the full control rate; "
      "all joints = sum"),
     ("jitter: RMS of τ̇", "sqrt(mean ((τ_{k+1} − τ_k)/Δt)²); all joints = worst joint"),
-    ("jitter: high-frequency ratio", "share of the Welch PSD (welch_nperseg samples, Hann, mean removed) of the "
-     "applied torque above hf_cutoff_hz; all joints = worst joint"),
-    ("jitter: high-pass RMS and total variation", "RMS and total variation rate of the applied torque after a "
-     "zero-phase Butterworth high-pass (highpass_order, cut-off hf_cutoff_hz, scipy.signal.sosfiltfilt): chatter "
-     "and ringing without the slow torque that follows the motion, so it does not grow with the motion itself; "
-     "all joints = worst joint (RMS), sum (total variation)"),
-    ("jitter: dominant frequency", "largest Welch PSD peak at or above dominant_fmin_hz (parabolic refinement); "
-     "reported for the joint with the highest high-frequency ratio"),
+    ("jitter: high-pass RMS (the chatter; primary)", "RMS of the applied torque after a zero-phase Butterworth "
+     "high-pass (highpass_order, cut-off hf_cutoff_hz, scipy.signal.sosfiltfilt over the whole run), N·m, over "
+     "the steady samples only: outside the first startup_s, the transient_s after each move's start and each push "
+     "until transient_s after its end. Absolute, so a controller is not ranked by its own total power; all "
+     "joints = worst joint (named)"),
+    ("jitter: transient high-pass RMS", "the same RMS over the windows the chatter leaves out (start-up, move "
+     "starts, pushes): the jumps a controller makes there, reported apart"),
+    ("jitter: high-frequency share", "Σ hp² / Σ τ² over the steady samples (time domain, τ not detrended, so the "
+     "torque that moves and holds the arm stays in the denominator); all joints = worst joint"),
+    ("jitter: high-pass total variation", "Σ|hp_{k+1} − hp_k| over consecutive steady samples / their duration; "
+     "all joints = sum"),
+    ("jitter: dominant frequency", "largest Welch PSD peak at or above hf_cutoff_hz (parabolic refinement): the "
+     "chatter's frequency, not the motion's; reported for the joint with the highest high-pass RMS"),
     ("saturation ratio", "fraction of samples with |τ| ≥ τ_max − saturation_tol (τ_max = 87/12 N·m); all joints = "
      "worst joint"),
     ("energy", "∫τ²dt (effort energy) and ∫|τ q̇|dt (mechanical work) of the applied torque; all joints = sum"),
@@ -449,27 +455,51 @@ def _reference_arrival(run: RunData, seg: Segment) -> float:
     return float(run.t[seg.i0 + min(k, seg.i1 - seg.i0 - 1)])
 
 
-def _jitter_metrics(run: RunData, p: AnalysisParameters) -> dict:
+def _transient_windows(run: RunData, segments: list[Segment], p: AnalysisParameters) -> list[tuple[float, float]]:
+    """Where the torque is expected to jump, not chatter: the start-up, each move's start, each push until
+    transient_s after it ends."""
+    mp = p.metrics
+    t0 = float(run.t[0])
+    out = [(t0, t0 + mp.startup_s)]
+    out += [(s.t_start, s.t_start + mp.transient_s) for s in segments if s.kind == "move"]
+    out += [(d.t_on, (d.t_off if d.t_off is not None else float(run.t[-1])) + mp.transient_s)
+            for d in run.disturbances]
+    return out
+
+
+def _jitter_metrics(run: RunData, segments: list[Segment], p: AnalysisParameters) -> dict:
+    """Jitter of the applied torque. The chatter measures (high-pass RMS, its share, its total variation)
+    are taken over the steady samples only, outside :func:`_transient_windows`; the high-pass RMS over those
+    windows is reported as ``transient_hp_rms_Nm``. Total variation, RMS of τ̇ and saturation cover the run."""
     mp = p.metrics
     t, tau = run.t, run.tau
     tv = m.total_variation_rate(t, tau)
     rr = m.rms_rate(t, tau)
-    hf = m.high_frequency_ratio(t, tau, mp.hf_cutoff_hz, mp.welch_nperseg)
-    dom = m.dominant_frequency(t, tau, mp.dominant_fmin_hz)
     sat = m.saturation_ratio(tau, TAU_MAX, mp.saturation_tol)
-    hp = m.highpass(t, tau, mp.hf_cutoff_hz, mp.highpass_order)
-    hp_rms = np.sqrt(np.mean(hp * hp, axis=0))
-    hp_tv = m.total_variation_rate(t, hp)
-    worst_hf = _worst_joint(hf)
+    hp = np.asarray(m.highpass(t, tau, mp.hf_cutoff_hz, mp.highpass_order))  # on the whole run, then masked
+    transient = m.windows_mask(t, _transient_windows(run, segments, p))
+    steady = ~transient
+    nan = np.full(N_JOINTS, np.nan)
+    hp_rms = np.sqrt(np.mean(hp[steady] ** 2, axis=0)) if steady.any() else nan
+    hp_rms_transient = np.sqrt(np.mean(hp[transient] ** 2, axis=0)) if transient.any() else nan
+    share = m.highpass_share(tau, hp, steady) if steady.any() else nan
+    # total variation of the chatter per second of steady time: the jumps across a window's edge left out
+    step = np.abs(np.diff(hp, axis=0))[steady[1:] & steady[:-1]]
+    steady_s = step.shape[0] * run.control_period if step.size else 0.0
+    hp_tv = step.sum(axis=0) / steady_s if steady_s > 0 else nan
+    dom = m.dominant_frequency(t, tau, mp.hf_cutoff_hz, mp.welch_nperseg)  # the chatter's, not the motion's
+    worst = _worst_joint(hp_rms)
     return {
-        "joint": {"tv_rate_Nm_s": _per_joint(tv), "rms_rate_Nm_s": _per_joint(rr), "hf_ratio": _per_joint(hf),
+        "joint": {"tv_rate_Nm_s": _per_joint(tv), "rms_rate_Nm_s": _per_joint(rr), "hf_ratio": _per_joint(share),
                   "dominant_hz": _per_joint(dom), "saturation_ratio": _per_joint(sat),
-                  "hp_rms_Nm": _per_joint(hp_rms), "hp_tv_rate_Nm_s": _per_joint(hp_tv)},
+                  "hp_rms_Nm": _per_joint(hp_rms), "hp_tv_rate_Nm_s": _per_joint(hp_tv),
+                  "transient_hp_rms_Nm": _per_joint(hp_rms_transient)},
         "all": {"tv_rate_Nm_s": float(np.sum(tv)), "tv_worst_joint": _worst_joint(tv),
-                "rms_rate_Nm_s": _nanmax(rr), "hf_ratio": _nanmax(hf), "hf_worst_joint": worst_hf,
-                "dominant_hz": (float(dom[JOINT_NAMES.index(worst_hf)]) if worst_hf else math.nan),
-                "saturation_ratio": _nanmax(sat), "hp_rms_Nm": _nanmax(hp_rms), "hp_rms_worst_joint":
-                _worst_joint(hp_rms), "hp_tv_rate_Nm_s": float(np.sum(hp_tv))},
+                "rms_rate_Nm_s": _nanmax(rr), "hf_ratio": _nanmax(share), "hf_worst_joint": _worst_joint(share),
+                "dominant_hz": (float(dom[JOINT_NAMES.index(worst)]) if worst else math.nan),
+                "saturation_ratio": _nanmax(sat), "hp_rms_Nm": _nanmax(hp_rms), "hp_rms_worst_joint": worst,
+                "hp_tv_rate_Nm_s": float(np.sum(hp_tv)), "transient_hp_rms_Nm": _nanmax(hp_rms_transient),
+                "steady_s": float(steady.sum() * run.control_period)},
     }
 
 
@@ -665,6 +695,7 @@ def _summary(run: RunData, segs: list[dict], jitter: dict, energy: dict, trackin
         "effort_energy_N2m2s": energy["all"]["effort_energy_N2m2s"], "work_J": energy["all"]["work_J"],
         "gravity_free_energy_N2m2s": energy["all"]["gravity_free_energy_N2m2s"],
         "hp_rms_Nm": jitter["all"]["hp_rms_Nm"], "hp_rms_worst_joint": jitter["all"]["hp_rms_worst_joint"],
+        "transient_hp_rms_Nm": jitter["all"]["transient_hp_rms_Nm"],
         "hp_tv_rate_Nm_s": jitter["all"]["hp_tv_rate_Nm_s"],
         "deviation_iae_mean_rad_s": _nanmean([d["all"]["iae_rad_s"] for d in dist]),
         "recovery_50_mean_s": _nanmean([d["all"]["recovery_50_s"] for d in dist]),
@@ -693,7 +724,7 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
     segments = goal_segments(run, params)
     targets = kin.positions_many(np.array([s.target for s in segments]).reshape(-1, N_JOINTS), link)
     segs = [_segment_metrics(run, s, ee, ee_ref, targets[k], params) for k, s in enumerate(segments)]
-    jitter = _jitter_metrics(run, params)
+    jitter = _jitter_metrics(run, segments, params)
     gravity, note = _gravity_torque(run)
     if note:
         warn.append(note)

@@ -61,6 +61,8 @@ __all__ = [
     "highpass",
     "highpass_rms",
     "highpass_tv_rate",
+    "highpass_share",
+    "windows_mask",
     "dominant_frequency",
     "peak_deviation",
     "recovery_time",
@@ -100,20 +102,23 @@ class MetricParameters:
     steady_window_s : float
         Window at the end of a segment for the steady-state error, s (0.5).
     hf_cutoff_hz : float
-        Cutoff for :func:`high_frequency_ratio` and the high-pass jitter
-        (:func:`highpass_rms`, :func:`highpass_tv_rate`), Hz (10.0).
+        Cutoff of the high-pass jitter (:func:`highpass_rms`, :func:`highpass_share`,
+        :func:`highpass_tv_rate`) and the lowest frequency the analysis gives
+        :func:`dominant_frequency`, Hz (10.0).
     highpass_order : int
         Order of the Butterworth high-pass of the jitter measures (4).
     welch_nperseg : int
-        Welch segment length in samples (1024; clipped to the signal length).
-    dominant_fmin_hz : float
-        Lowest frequency considered by :func:`dominant_frequency`, Hz (0.5).
+        Welch segment length of :func:`dominant_frequency`, samples (1024; clipped to the signal length).
     recovery_band_rad : float
         Band for :func:`recovery_time` after a disturbance, rad (0.01).
     recovery_timeout_s : float
         Window after the disturbance ends in which recovery must happen, s (3.0).
     saturation_tol : float
         Tolerance for :func:`saturation_ratio`, N·m (1e-9).
+    startup_s : float
+        Start-up window the chatter measures leave out, s from the first sample (0.5).
+    transient_s : float
+        Window after each move's start and after each push's end the chatter measures leave out, s (0.5).
     """
 
     abs_band_rad: float = 0.01
@@ -123,10 +128,11 @@ class MetricParameters:
     hf_cutoff_hz: float = 10.0
     highpass_order: int = 4
     welch_nperseg: int = 1024
-    dominant_fmin_hz: float = 0.5
     recovery_band_rad: float = 0.01
     recovery_timeout_s: float = 3.0
     saturation_tol: float = 1e-9
+    startup_s: float = 0.5
+    transient_s: float = 0.5
 
     def as_dict(self) -> dict:
         """Return the parameters as a plain ``{name: value}`` dict."""
@@ -790,6 +796,44 @@ def highpass_rms(t, tau, cutoff_hz=10.0, order=4):
     hp = np.asarray(highpass(t, tau, cutoff_hz, order))
     hp2 = hp if hp.ndim == 2 else hp[:, None]
     return _out(np.sqrt(np.mean(hp2 * hp2, axis=0)), hp.ndim == 1)
+
+
+def highpass_share(tau, hp, mask=None):
+    """Share of the torque's energy above the cut-off, in the time domain: ``Σ hp_k² / Σ τ_k²``.
+
+    ``hp`` is :func:`highpass` of ``tau``; sums over the samples where ``mask`` is True (default all). The
+    signal is not detrended, so the slow torque that moves and holds the arm stays in the denominator (a
+    per-segment-detrended spectrum would drop it and inflate the share).
+
+    Returns
+    -------
+    float or ndarray, shape (J,)
+        In [0, 1] up to the filter's ripple; NaN where ``Σ τ²`` is 0 or no sample is selected.
+    """
+    tau, hp = np.asarray(tau, dtype=float), np.asarray(hp, dtype=float)
+    if tau.shape != hp.shape:
+        raise ValueError(f"tau and hp must have the same shape, got {tau.shape} and {hp.shape}")
+    sel = np.ones(tau.shape[0], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    t2 = tau[sel] if tau.ndim == 2 else tau[sel][:, None]
+    h2 = hp[sel] if hp.ndim == 2 else hp[sel][:, None]
+    num, den = np.sum(h2 * h2, axis=0), np.sum(t2 * t2, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+    return _out(share, tau.ndim == 1)
+
+
+def windows_mask(t, windows):
+    """Samples inside any of ``windows`` (``(start, end)`` pairs, s, half-open ``[start, end)``).
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+    """
+    t = np.asarray(t, dtype=float)
+    inside = np.zeros(t.shape, dtype=bool)
+    for start, end in windows:
+        inside |= (t >= start) & (t < end)
+    return inside
 
 
 def highpass_tv_rate(t, tau, cutoff_hz=10.0, order=4):

@@ -452,8 +452,8 @@ def test_metric_parameters():
     assert d == {
         "abs_band_rad": 0.01, "rel_band": 0.02, "ee_band_m": 0.001,
         "steady_window_s": 0.5, "hf_cutoff_hz": 10.0, "highpass_order": 4, "welch_nperseg": 1024,
-        "dominant_fmin_hz": 0.5, "recovery_band_rad": 0.01,
-        "recovery_timeout_s": 3.0, "saturation_tol": 1e-9,
+        "recovery_band_rad": 0.01, "recovery_timeout_s": 3.0, "saturation_tol": 1e-9, "startup_s": 0.5,
+        "transient_s": 0.5,
     }
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.rel_band = 0.05
