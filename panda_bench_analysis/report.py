@@ -34,6 +34,8 @@ from .figures import write_figures
 from .study_stats import (
     admissibility_rates,
     admissibility_table,
+    claims_rows,
+    claims_table,
     comparison_tables,
     description_tables,
     figure_runs,
@@ -262,7 +264,8 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     st = study_stats(suite)
     admissible = admissibility_rates(suite, st.settings.confidence)
     stats_file = out / "statistics.json"
-    stats_file.write_text(json.dumps(strict_jsonable({**st.as_dict(), "admissibility": admissible}), indent=1,
+    stats_file.write_text(json.dumps(strict_jsonable({**st.as_dict(), "admissibility": admissible,
+                                                      "claims": claims_rows(suite)}), indent=1,
                                      allow_nan=False) + "\n")
     files.append(stats_file)
     res = suite.results
@@ -393,15 +396,25 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
           "carries the number it rests on; 'why' names what differs between their setup and ours (band, push "
           "length, schedule).")
     if st.repeated:
-        doc.p(f"With repeated runs each comparative claim is judged on its {st.settings.confidence:.0%} interval: "
-              "paired differences between two controllers on the same task, scenario and seed (pooled over all "
-              "of them), Wilson intervals for rates, bootstrap intervals for the response times. 'reproduced' only "
-              "where the interval excludes the other answer, 'not reproduced' where it excludes the claim, "
-              "'inconclusive' where it contains both.")
+        alpha = 1 - st.settings.confidence
+        doc.p(f"With repeated runs each claim is split into its parts and each part judged on its "
+              f"{st.settings.confidence:.0%} interval and its test: paired differences between two controllers on "
+              "the same task, scenario and seed (pooled over all of them) with the Student-t interval of the mean "
+              "(the bootstrap BCa interval undercovers at these n) and the Wilcoxon signed-rank test, its p "
+              "Holm-adjusted over the claim's own tests; 'the same' and 'within a factor 2' as equivalence tests "
+              "(TOST); rates per run (a run reaches all its moves or not), Wilson over the runs. A part holds only "
+              f"where its interval excludes the other answer and its adjusted p ≤ {alpha:.2g}; 'reproduced' when "
+              "every part holds, 'partly' or 'not reproduced' when a part is contradicted (named), 'too few seeds "
+              f"to decide' when the smallest adjusted p these n can reach exceeds {alpha:.2g} (with the seeds it "
+              "would take), 'inconclusive' otherwise. Table 7.1 lists every part.")
     else:
         doc.p("The runs are single samples (one seed each): the verdicts compare single numbers, without "
               "intervals, and say nothing about how sure they are.")
     doc.table(paper_comparison(suite))
+    claims = claims_table(suite)
+    if claims is not None:
+        doc.h(3, "7.1 Claims, tests and verdicts")
+        doc.table(claims)
 
     doc.h(2, "8. Metric definitions and parameters")
     doc.table(Table(["metric", "definition"], [[k, v] for k, v in DEFINITIONS]))

@@ -3,9 +3,10 @@
 Plain functions of arrays (no bags, no report), every choice stated in the
 result so a reader can redo it:
 
-* :func:`describe` — n, mean, median, standard deviation and a bootstrap
+* :func:`describe` — n, mean, median, standard deviation, a bootstrap
   confidence interval of the mean (``scipy.stats.bootstrap``, BCa, a stated
-  number of resamples and seed);
+  number of resamples and seed) and beside it the Student-t interval
+  (:func:`t_interval`);
 * :func:`wilson` — the Wilson score interval of a rate k/n (moves reached,
   pushes recovered), via ``scipy.stats.binomtest``;
 * :func:`paired` — two controllers on the same seeds: the paired Wilcoxon
@@ -13,7 +14,17 @@ result so a reader can redo it:
   difference and the matched-pairs rank-biserial correlation, each with a
   paired bootstrap interval;
 * :func:`holm` — Holm's step-down adjustment of a family of p-values;
-* :func:`direction` — what an interval says about "a < b".
+* :func:`direction` — what an interval says about "a < b";
+* :func:`signed_rank` — the Wilcoxon signed-rank p of one sample of differences (two- or one-sided);
+* :func:`wilcoxon_floor`, :func:`holm_floor`, :func:`pairs_needed` — the smallest p a signed-rank test
+  (and Holm over a family of m of them) can reach with n pairs, and the n it takes to reach a level;
+* :func:`wilson_min_n` — the fewest trials whose Wilson lower bound can reach a level at all.
+
+Which interval decides: BCa undercovers at the n a study uses (simulated in test/test_stats.py for a
+nominal 95 %: 86 % at n = 6 and 92 % at n = 20 on normal data, 85 % at n = 6 on lognormal data), the
+t-interval keeps its coverage (95 % and 94 % on normal data, where it is exact; 91 % at n = 6 on the
+lognormal). The claims (:mod:`.study_stats`) therefore use the t-interval of the mean (of the paired
+differences); BCa is reported beside it.
 
 With fewer than two samples there is no interval: the functions return NaN
 bounds, and the report says the numbers are single samples.
@@ -28,7 +39,8 @@ import numpy as np
 from scipy import stats
 
 __all__ = ["BootstrapSettings", "Description", "Rate", "Paired", "describe", "wilson", "paired", "holm",
-           "direction", "pairs_by_key"]
+           "direction", "pairs_by_key", "t_interval", "signed_rank", "wilcoxon_floor", "holm_floor", "pairs_needed",
+           "wilson_min_n"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,8 @@ class Description:
     std: float        # sample standard deviation (ddof 1); NaN for n < 2
     ci_low: float     # bootstrap interval of the mean; NaN for n < 2
     ci_high: float
+    t_ci_low: float = math.nan   # Student-t interval of the mean (:func:`t_interval`); NaN for n < 2
+    t_ci_high: float = math.nan
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -86,6 +100,8 @@ class Paired:
     statistic: float             # Wilcoxon signed-rank statistic (scipy's: the smaller rank sum)
     p_value: float               # two-sided; 1.0 when every difference is zero, NaN for n < 1
     p_holm: float = math.nan     # Holm-adjusted within its family (set by the caller with holm())
+    diff_t_low: float = math.nan   # Student-t interval of the mean difference (:func:`t_interval` of a − b)
+    diff_t_high: float = math.nan
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -128,7 +144,21 @@ def describe(values, settings: BootstrapSettings = DEFAULT) -> Description:
         return Description(0, math.nan, math.nan, math.nan, math.nan, math.nan)
     lo, hi = _bootstrap((x,), np.mean, settings)
     std = float(np.std(x, ddof=1)) if x.size > 1 else math.nan
-    return Description(int(x.size), float(np.mean(x)), float(np.median(x)), std, lo, hi)
+    t_lo, t_hi = t_interval(x, settings.confidence)
+    return Description(int(x.size), float(np.mean(x)), float(np.median(x)), std, lo, hi, t_lo, t_hi)
+
+
+def t_interval(values, confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean of the finite values: mean ± t(1 − (1 − confidence)/2, n − 1)·s/√n.
+
+    Exact for normal data at any n ≥ 2 (the bootstrap's BCa interval is not: it undercovers at small n);
+    (NaN, NaN) for n < 2, (mean, mean) when every value is the same."""
+    x = _finite(values)
+    if x.size < 2:
+        return math.nan, math.nan
+    mean = float(np.mean(x))
+    half = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * np.std(x, ddof=1) / math.sqrt(x.size))
+    return mean - half, mean + half
 
 
 def wilson(k: int, n: int, confidence: float = 0.95) -> Rate:
@@ -177,7 +207,64 @@ def paired(a, b, settings: BootstrapSettings = DEFAULT) -> Paired:
     else:
         res = stats.wilcoxon(a, b, alternative="two-sided")
         stat, p = float(res.statistic), float(res.pvalue)
-    return Paired(n, mean_d, d_lo, d_hi, rb, rb_lo, rb_hi, stat, p)
+    t_lo, t_hi = t_interval(d, settings.confidence)
+    return Paired(n, mean_d, d_lo, d_hi, rb, rb_lo, rb_hi, stat, p, diff_t_low=t_lo, diff_t_high=t_hi)
+
+
+def signed_rank(d, alternative: str = "two-sided") -> float:
+    """Wilcoxon signed-rank p of the differences ``d`` against 0 (``scipy.stats.wilcoxon``, zeros dropped);
+    ``alternative`` "greater": d is above 0. 1.0 when every difference is 0, NaN without a finite one."""
+    x = _finite(d)
+    if x.size == 0:
+        return math.nan
+    if np.all(x == 0):
+        return 1.0
+    return float(stats.wilcoxon(x, alternative=alternative).pvalue)
+
+
+def wilcoxon_floor(n: int, alternative: str = "two-sided") -> float:
+    """The smallest p the Wilcoxon signed-rank test can give with ``n`` non-zero differences (every difference
+    of one sign): 2/2^n two-sided, 1/2^n one-sided, as scipy's exact test (n ≤ 50); beyond 50 pairs scipy
+    uses the normal approximation (no continuity correction), and so does this. 1.0 for n < 1.
+
+    With n = 6 seeds the two-sided test cannot go below 0.031, whatever the data."""
+    n = int(n)
+    if n < 1:
+        return 1.0
+    sides = 2.0 if alternative == "two-sided" else 1.0
+    if n <= 50:
+        return min(1.0, sides / 2.0 ** n)
+    z = (n * (n + 1) / 4) / math.sqrt(n * (n + 1) * (2 * n + 1) / 24)
+    return min(1.0, sides * float(stats.norm.sf(z)))
+
+
+def holm_floor(n: int, m: int, alternative: str = "two-sided") -> float:
+    """The smallest Holm-adjusted p a family of ``m`` signed-rank tests on ``n`` pairs each can reach:
+    Holm multiplies the smallest p by m (and the adjusted p-values never fall below it), so
+    m × :func:`wilcoxon_floor` (n), capped at 1. Three pairs of controllers on 6 seeds: 3 × 0.031 = 0.094."""
+    return min(1.0, max(int(m), 1) * wilcoxon_floor(n, alternative))
+
+
+def pairs_needed(m: int = 1, alpha: float = 0.05, alternative: str = "two-sided") -> int:
+    """The fewest pairs n with :func:`holm_floor` (n, m) ≤ ``alpha``: the seeds a claim tested by ``m``
+    signed-rank tests needs before it can be decided at all (two-sided, α = 0.05: 6 for one test, 7 for
+    three)."""
+    n = 1
+    while holm_floor(n, m, alternative) > alpha:
+        n += 1
+    return n
+
+
+def wilson_min_n(level: float, confidence: float = 0.95) -> int:
+    """The fewest trials n whose Wilson lower bound reaches ``level`` when every trial succeeds.
+
+    At k = n the Wilson lower bound is n/(n + z²), so n ≥ level·z²/(1 − level): at 95 % confidence 73 trials
+    for a level of 0.95, 16 for 0.8, 4 for 0.5. Below it no outcome can show the rate is at least ``level``."""
+    z = float(stats.norm.ppf(0.5 + confidence / 2))
+    n = max(1, math.ceil(level * z * z / (1.0 - level) - 1e-9))
+    while wilson(n, n, confidence).ci_low < level:  # guard the rounding
+        n += 1
+    return n
 
 
 def holm(p_values) -> np.ndarray:

@@ -3,36 +3,66 @@
 Runs are grouped by task and scenario; within a group each controller (its
 label: the controller, or the gain file when a study gave it another) has one
 run per seed. Per group and controller every summary metric gets
-:func:`.stats.describe` (mean, median, bootstrap interval of the mean), the
-rates (moves reached, pushes recovered) get Wilson intervals, and every pair of
-controllers is compared on the seeds both ran (:func:`.stats.paired`, Holm over
-the pairs of one metric in one group). :func:`claim_evidence` judges the
-paper's comparative claims on the paired intervals pooled over every task,
-scenario and seed both controllers ran: a claim "agrees" only where the
-interval excludes the other answer. With one seed per controller and group
-there is nothing to put an interval on: :attr:`StudyStats.repeated` is False
-and the report says the numbers are single samples.
+:func:`.stats.describe` (mean, median, the Student-t interval of the mean and,
+beside it, the bootstrap BCa interval). Rates are per run: a run reaches all
+its moves or not, recovers from all its pushes or not, and the share of runs
+gets a Wilson interval over the runs. The moves and pushes of one run are not
+independent trials, so they are never pooled as such (their totals stand
+beside the rate). Every pair of controllers is compared on the seeds both ran
+(:func:`.stats.paired`, Holm over the pairs of one metric in one group).
+
+:func:`claim_evidence` judges the paper's claims (report section 7). Each claim
+is split into the parts it asserts (:class:`Part`), on samples pooled over
+every task, scenario and seed the controllers ran; α = 1 − confidence:
+
+* a comparative part ("MRAC faster than AIC") rests on the paired differences:
+  their Student-t interval of the mean (it keeps its coverage at n = 6, BCa
+  does not: :mod:`.stats`) and the Wilcoxon signed-rank test (two-sided), its
+  p Holm-adjusted over the claim's own tests (the family: the tested parts of
+  one claim). Supported only where the interval excludes the other answer AND
+  the adjusted p ≤ α; contradicted where the interval excludes the claim and
+  the adjusted p ≤ α; "too few seeds" where the smallest adjusted p the family
+  can reach at this n (:func:`.stats.holm_floor`) exceeds α, with the seeds it
+  would need; else unclear.
+* an equivalence part ("the same time", "within a factor 2") is TOST: the
+  interval inside the stated range and both one-sided signed-rank tests against
+  its ends (p = the larger), Holm over the family.
+* a rate part ("reach the poses", "joint 2 worst") is a share of runs with its
+  Wilson interval against a stated level: supported where the lower bound ≥
+  the level, contradicted where the upper bound < the level, "too few runs"
+  below the :func:`.stats.wilson_min_n` runs that could ever show it.
+
+A claim agrees when every part is supported; a contradicted part makes it
+"partly" (or "disagrees" when no part is supported); otherwise it is "too few
+seeds" when a part could not be decided at this n, else inconclusive. The
+verdict names the parts that failed. :func:`claims_table` lists every part.
+With one seed per controller and group there is nothing to put an interval
+on: :attr:`StudyStats.repeated` is False and the report says the numbers are
+single samples.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from . import stats
-from .analysis import PAPER_LABELS, SuiteAnalysis
+from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, SuiteAnalysis
 from .table_format import PAPER_TABLE, Table, fmt
 
 # Summary metrics described per controller: (summary key, label, unit).
 METRICS = [
-    ("time_to_reach_mean_s", "time to reach", "s"),
+    ("time_to_reach_charged_mean_s", "time to reach, a missed move charged its segment length", "s"),
+    ("time_to_reach_mean_s", "time to reach (reached moves only)", "s"),
     ("cycle_time_s", "cycle time", "s"),
     ("rmse_rad", "tracking RMSE", "rad"),
     ("ee_rmse_m", "EE tracking RMSE", "m"),
     ("steady_state_error_max_rad", "worst steady-state error", "rad"),
     ("overshoot_max_pct", "worst overshoot", "%"),
+    ("hp_rms_Nm", "high-pass torque RMS (worst joint)", "N·m"),
     ("tv_rate_Nm_s", "torque total variation", "N·m/s"),
     ("hf_ratio", "HF power ratio", "1"),
     ("saturation_ratio", "saturation ratio", "1"),
@@ -42,14 +72,56 @@ METRICS = [
     ("push_tv_rate_Nm_s", "torque total variation during pushes", "N·m/s"),
 ]
 # Metrics compared pairwise (a table row per pair of controllers).
-PAIRWISE = ["time_to_reach_mean_s", "rmse_rad", "tv_rate_Nm_s", "hf_ratio", "effort_energy_N2m2s",
-            "response_time_mean_s"]
+PAIRWISE = ["time_to_reach_charged_mean_s", "time_to_reach_mean_s", "rmse_rad", "hp_rms_Nm", "tv_rate_Nm_s",
+            "hf_ratio", "effort_energy_N2m2s", "response_time_mean_s"]
 # Panels of the interval figure: (summary key, axis label).
-FIGURE_METRICS = [("time_to_reach_mean_s", "time to reach (s)"), ("rmse_rad", "tracking RMSE (rad)"),
-                  ("tv_rate_Nm_s", "torque total variation (N·m/s)"), ("hf_ratio", "HF power ratio"),
-                  ("effort_energy_N2m2s", "effort energy (N²·m²·s)"), ("response_time_mean_s", "push response (s)")]
+FIGURE_METRICS = [("time_to_reach_charged_mean_s", "time to reach, misses charged (s)"),
+                  ("rmse_rad", "tracking RMSE (rad)"), ("hp_rms_Nm", "high-pass torque RMS (N·m)"),
+                  ("hf_ratio", "HF power ratio"), ("effort_energy_N2m2s", "effort energy (N²·m²·s)"),
+                  ("response_time_mean_s", "push response (s)")]
 BASIC = ("joint_effort_controller", "joint_position_controller", "joint_velocity_controller")
-ACCURACY_RATE = 0.95  # "reaches the poses": the Wilson lower bound of moves reached is at least this
+ADVANCED = ("aic", "mrac")
+# "Reaches the poses": the share of runs that reach every move is at least this (its Wilson lower bound);
+# 16 runs per controller can show it at 95 % (stats.wilson_min_n), the 73 a level of 0.95 takes no study has.
+ACCURACY_RATE = 0.8
+MAJORITY = 0.5         # "joint 2 worst", "above on every joint": in most runs (Wilson lower bound ≥ 0.5)
+MUCH_MORE = 2.0        # "much more": the geometric mean of the paired ratios is at least this
+SAME_TIME = (0.2, 0.1)  # "the same time": the paired difference within ±max(20 % of the pooled mean, 0.1 s)
+JITTER = "hp_rms_Nm"   # the jitter metric of the claims (does not grow with the motion's own slow torque)
+TIME = "time_to_reach_charged_mean_s"  # the time-to-reach metric of the claims (misses charged)
+
+# The paper's claims (Zhang & Liu 2021), as section 7 words them.
+CLAIM_TEXT = {
+    "accuracy": "All five controllers reach the poses (accuracy)",
+    "basic_same_time": "The three basic controllers take the same time to reach the poses",
+    "basic_jitter": "Position and velocity PID jitter visibly in effort (position worst, all joints, whole task); "
+                    "the effort controller shows none",
+    "mrac_faster": "MRAC completes the cycle faster than AIC (about 20 s vs 30 s)",
+    "mrac_jitter": "MRAC jitters much more than AIC (joint 2 worst)",
+    "aic_smoother_push": "AIC reacts more smoothly to the force than MRAC",
+    "response_times": "Response times after the force: effort 0.3, position 0.1, velocity 0.2, AIC 0.3, MRAC 0.1 s",
+}
+# What each metric of the claims is (the claims table's definitions).
+CLAIM_METRICS = {
+    "moves_all_reached": "a run reaches every one of its moves (every joint within abs_band_rad of the target "
+                         "until the segment ends) or not; the share of runs, each run one trial, tasks and "
+                         "scenarios pooled",
+    TIME: "per run, the mean time to reach over its moves, a missed move charged its whole segment length (the "
+          "penalty, so misses cannot look fast); paired on task, scenario and seed",
+    JITTER: "per run, the RMS of the high-passed applied torque (above hf_cutoff_hz), largest over the joints; "
+            "paired on task, scenario and seed",
+    "hp_rms_Nm per joint": "per run and joint, the RMS of the high-passed applied torque; the share of seed pairs "
+                           "where the first controller is above the second on all seven joints",
+    "hp_rms_worst_joint": "per run, the joint with the largest high-pass torque RMS; the share of runs where it is "
+                          "panda_joint2",
+    "push_tv_rate_Nm_s": "per run, the applied torque's total variation rate in the push windows, mean over its "
+                         "pushes; paired on task, scenario and seed",
+    "push_tv_excess_mean_Nm_s": "per run, what its pushes added to the applied torque's total variation rate: the "
+                                "push window's minus the same-seed undisturbed twin's, mean over its pushes; paired "
+                                "on task, scenario and seed",
+    "response_time_mean_s": "per run, push duration + time until every joint is back within the recovery band, "
+                            "mean over its pushes",
+}
 
 
 def scenario_of(run) -> str:
@@ -57,6 +129,93 @@ def scenario_of(run) -> str:
     if isinstance(s, dict):
         return str(s.get("name") or "ideal")
     return str(s) if isinstance(s, str) and s else "ideal"
+
+
+def scenario_data(run) -> dict:
+    """The run's scenario as recorded (its YAML text in the run's configuration); {} for the ideal plant."""
+    s = run.config.get("scenario")
+    text = s.get("text") if isinstance(s, dict) else None
+    try:
+        data = yaml.safe_load(text) if text else {}
+    except yaml.YAMLError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _values(v) -> str:
+    """A scenario number or per-joint list, as the text shows it."""
+    def one(x: float) -> str:
+        return f"{x:.4g}" if abs(x) >= 1 else f"{x:.3g}"
+
+    if isinstance(v, (list, tuple)):
+        vals = sorted({float(x) for x in v})
+        return one(vals[0]) if len(vals) == 1 else f"{one(vals[0])}–{one(vals[-1])}"
+    return one(float(v))
+
+
+def _nonzero(v) -> bool:
+    if isinstance(v, (list, tuple)):
+        return any(isinstance(x, (int, float)) and x != 0 for x in v)
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v != 0
+
+
+def scenario_effects(data: dict) -> tuple[list[str], list[str]]:
+    """What a scenario (:func:`scenario_data`) puts between the controller and the plant: (noise: sensor noise,
+    quantization, torque noise; other: the velocity estimate, delay, rate limit, command filter, interface)."""
+    sensors = data.get("sensors") if isinstance(data.get("sensors"), dict) else {}
+    act = data.get("actuation") if isinstance(data.get("actuation"), dict) else {}
+    noise, other = [], []
+    for key, text, unit in (("position_noise_std", "position noise σ", "rad"),
+                            ("velocity_noise_std", "velocity noise σ", "rad/s"),
+                            ("position_resolution", "position quantization", "rad")):
+        if _nonzero(sensors.get(key)):
+            noise.append(f"{text} {_values(sensors[key])} {unit}")
+    if _nonzero(act.get("torque_noise_std")):
+        noise.append(f"torque noise σ {_values(act['torque_noise_std'])} N·m")
+    est = sensors.get("velocity_estimate")
+    if isinstance(est, dict):
+        other.append(f"velocity estimated from the measured positions ({_values(est.get('cutoff_hz', 0))} Hz "
+                     "low-pass)")
+    if _nonzero(act.get("delay_ticks")):
+        other.append(f"command delay {act['delay_ticks']} tick(s)")
+    if _nonzero(act.get("torque_rate_limit")):
+        other.append(f"torque-rate limit {_values(act['torque_rate_limit'])} N·m/s")
+    if _nonzero(act.get("command_filter_hz")):
+        other.append(f"command low-pass {_values(act['command_filter_hz'])} Hz")
+    if data.get("interface"):
+        other.append(f"interface {data['interface']}")
+    return noise, other
+
+
+def plant_text(runs) -> str:
+    """What the scenarios of ``runs`` (RunAnalysis or Run objects) say about where chatter can come from,
+    generated from their recorded YAML: never "no sensor noise" on a scenario that has some, and no claim
+    either way for a scenario whose definition the runs do not carry."""
+    seen: dict[str, tuple] = {}
+    for r in runs:
+        run = getattr(r, "run", r)
+        name = scenario_of(run)
+        if name in seen:
+            continue
+        s = run.config.get("scenario")
+        recorded = isinstance(s, dict) and bool(s.get("text"))
+        seen[name] = scenario_effects(scenario_data(run)) if recorded or name == "ideal" else None
+    if not seen:
+        return ""
+    described = []
+    for name, eff in sorted(seen.items()):
+        if eff is None:
+            described.append(f"{name}: its definition is not recorded with the runs")
+        else:
+            described.append(f"{name}: " + (", ".join(eff[0] + eff[1]) or "exact sensors, no torque noise"))
+    text = "scenario " + "; ".join(described)
+    if any(eff is not None and eff[0] for eff in seen.values()):
+        return text + " — so chatter can come from the measurement noise the loop amplifies, not only from the " \
+                      "loop itself (derivative kicks on steps, saturation)"
+    if any(eff is None for eff in seen.values()):
+        return text + " — so these runs cannot say whether sensor noise adds to the chatter"
+    return text + " — no sensor or torque noise, so chatter can only come from the loop itself (derivative " \
+                  "kicks on steps, saturation)"
 
 
 def seed_of(run) -> int:
@@ -88,6 +247,34 @@ def display(label: str) -> str:
     return PAPER_LABELS.get(label, label)
 
 
+def all_reached(summary: dict) -> bool | None:
+    """Did the run reach every one of its moves? None when it had none."""
+    n = int(summary.get("moves") or 0)
+    if n <= 0:
+        return None
+    v = summary.get("moves_all_reached")
+    return v if isinstance(v, bool) else int(summary.get("moves_reached") or 0) == n
+
+
+def all_recovered(summary: dict) -> bool | None:
+    """Did the run recover from every one of its pushes? None when it had none."""
+    n = int(summary.get("pushes") or 0)
+    return None if n <= 0 else int(summary.get("pushes_recovered") or 0) == n
+
+
+# Per-run rates: (what, the run's outcome, its sub-events (k key, n key) reported beside it).
+RATES = [("runs reaching every move", all_reached, "moves_reached", "moves"),
+         ("runs recovering from every push", all_recovered, "pushes_recovered", "pushes")]
+
+
+def run_rate(summaries: list[dict], outcome, confidence: float = 0.95) -> stats.Rate:
+    """The share of runs whose ``outcome`` (:func:`all_reached`, :func:`all_recovered`) is True, among those
+    where it is defined, with its Wilson interval: every run one trial."""
+    got = [outcome(s) for s in summaries]
+    got = [g for g in got if g is not None]
+    return stats.wilson(sum(got), len(got), confidence)
+
+
 @dataclass
 class StudyStats:
     settings: stats.BootstrapSettings
@@ -104,8 +291,8 @@ class StudyStats:
         """Some controller ran a task and scenario with more than one seed."""
         return any(len(v) > 1 for v in self.values.values())
 
-    def samples(self, label: str, key: str, pushed_only: bool = False) -> dict[tuple, float]:
-        """{(task, scenario, seed): value} of one controller over every group: the pairing key of the claims."""
+    def runs(self, label: str, pushed_only: bool = False) -> dict[tuple, object]:
+        """{(task, scenario, seed): RunAnalysis} of one controller over every group: the pairing key."""
         out = {}
         for (lab, task, scen), by_seed in self.values.items():
             if lab != label:
@@ -113,11 +300,17 @@ class StudyStats:
             for seed, ra in by_seed.items():
                 if pushed_only and not ra.metrics["disturbances"]:
                     continue
-                out[(task, scen, seed)] = metric_value(ra, key)
+                out[(task, scen, seed)] = ra
         return out
+
+    def samples(self, label: str, key: str, pushed_only: bool = False) -> dict[tuple, float]:
+        """{(task, scenario, seed): value} of one controller over every group: the pairing key of the claims."""
+        return {k: metric_value(ra, key) for k, ra in self.runs(label, pushed_only).items()}
 
     def as_dict(self) -> dict:
         return {"bootstrap": self.settings.as_dict(), "repeated": self.repeated,
+                "intervals": "t: Student-t interval of the mean (the claims use it); ci: bootstrap "
+                             f"{self.settings.method} beside it; rates: Wilson over runs",
                 "groups": [{"task": t, "scenario": s, "seeds": self.seeds[(t, s)]} for t, s in self.groups],
                 "descriptions": self.descriptions, "rates": self.rates, "comparisons": self.comparisons}
 
@@ -149,12 +342,13 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
                     out.descriptions.append({"task": task, "scenario": scen, "controller": c, "metric": key,
                                              "label": name, "unit": unit, **d.as_dict()})
             s = [ra.metrics["summary"] for ra in runs.values()]
-            for rate, k_key, n_key in (("moves reached", "moves_reached", "moves"),
-                                       ("pushes recovered", "pushes_recovered", "pushes")):
-                n = sum(int(x[n_key]) for x in s)
-                if n:
-                    r = stats.wilson(sum(int(x[k_key]) for x in s), n, settings.confidence)
-                    out.rates.append({"task": task, "scenario": scen, "controller": c, "what": rate, **r.as_dict()})
+            for what, outcome, k_key, n_key in RATES:
+                r = run_rate(s, outcome, settings.confidence)
+                if r.n:
+                    out.rates.append({"task": task, "scenario": scen, "controller": c, "what": what, "unit": "runs",
+                                      **r.as_dict(), "events": n_key,
+                                      "events_k": sum(int(x.get(k_key) or 0) for x in s),
+                                      "events_n": sum(int(x.get(n_key) or 0) for x in s)})
         for key in PAIRWISE:
             family = []
             for i, a in enumerate(present):
@@ -174,13 +368,44 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
 
 # ---------------------------------------------------------------------------------- claims (report section 7)
 @dataclass(frozen=True)
+class Part:
+    """One part of a claim, how it was decided and what it says (a row of :func:`claims_table`)."""
+
+    claim: str                 # CLAIM_TEXT key
+    part: str                  # what this part asserts, e.g. "MRAC < AIC"
+    metric: str                # CLAIM_METRICS key
+    test: str                  # how it is decided
+    n: int                     # pairs, runs or runs with pushes (``unit``)
+    unit: str
+    estimate: float            # mean (difference), geometric-mean ratio or rate, as shown
+    ci_low: float
+    ci_high: float
+    interval: str              # which interval: Student-t of the mean / Wilson over runs
+    p: float = math.nan        # the test's p (for the claim); NaN for a rate
+    p_holm: float = math.nan   # Holm-adjusted over the claim's family
+    p_against: float = math.nan       # Holm-adjusted p of the test against the claim (TOST parts; else = p_holm)
+    family: int = 0            # tests in the claim's Holm family
+    p_floor: float = math.nan  # the smallest adjusted p the family can reach at this n
+    needed: int = 0            # the n this part needs before it can be decided (pairs or runs)
+    groups: int = 1            # task × scenario groups the pairs come from
+    state: str = "no interval"  # supported / contradicted / unclear / too few / no interval
+    detail: str = ""           # the numbers, as the verdict text shows them
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
 class Evidence:
-    verdict: str   # agrees / disagrees / partly / inconclusive / cannot compare
-    text: str
+    verdict: str   # agrees / disagrees / partly / too few seeds / inconclusive / cannot compare
+    text: str      # the numbers of every part
+    parts: tuple = ()
+    why: str = ""  # which parts failed or could not be decided, and why
 
 
 def _combine(parts: list[str]) -> str:
-    """Several sub-claims: all supported → agrees; some contradicted → partly (or disagrees if none supported)."""
+    """A claim's parts: all supported → agrees; some contradicted → partly (disagrees if none supported); else
+    too few seeds when a part could not be decided at this n, else inconclusive."""
     if not parts or all(p == "no interval" for p in parts):
         return "cannot compare"
     yes, no = parts.count("supported"), parts.count("contradicted")
@@ -188,6 +413,8 @@ def _combine(parts: list[str]) -> str:
         return "agrees"
     if no:
         return "partly" if yes else "disagrees"
+    if "too few" in parts:
+        return "too few seeds"
     return "inconclusive"
 
 
@@ -201,115 +428,373 @@ def _interval(lo: float, hi: float) -> str:
     return f"[{_fmt(lo)}, {_fmt(hi)}]"
 
 
-def _ordered(st: StudyStats, a: str, b: str, key: str, claim: str, pushed_only: bool = False) -> tuple[str, str]:
-    """Sub-claim ``a < b`` (claim "<") or ``a > b`` (">") on the paired difference's interval."""
-    _, xa, xb = stats.pairs_by_key(st.samples(a, key, pushed_only), st.samples(b, key, pushed_only))
-    p = stats.paired(xa, xb, st.settings)
-    says = stats.direction(p.diff_ci_low, p.diff_ci_high)
-    want = "a < b" if claim == "<" else "a > b"
-    state = ("no interval" if says == "no interval" else "supported" if says == want
-             else "unclear" if says == "unclear" else "contradicted")
-    return state, (f"{display(a)} − {display(b)} = {_fmt(p.mean_difference)} {_interval(p.diff_ci_low, p.diff_ci_high)}"
-                   f" (n = {p.n} pairs, Wilcoxon p = {_fmt(p.p_value)})")
+@dataclass
+class _Test:
+    """A tested part before Holm: the sample x whose mean the claim puts inside (low, high)."""
+
+    part: str
+    metric: str
+    x: np.ndarray
+    low: float                 # the claim: low < mean(x) < high (one end infinite: an ordering)
+    high: float
+    label: str                 # "MRAC − AIC"
+    unit: str = "pairs"
+    keys: tuple = ()           # the (task, scenario, seed) keys of x
+    ratio: bool = False        # x is a log ratio: shown as exp
+
+
+def _paired_x(st: StudyStats, a: str, b: str, key: str, pushed_only: bool = False, log: bool = False):
+    keys, xa, xb = stats.pairs_by_key(st.samples(a, key, pushed_only), st.samples(b, key, pushed_only))
+    if log:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.log(xa) - np.log(xb)
+    else:
+        x = xa - xb
+    keep = np.isfinite(x)
+    return tuple(k for k, ok in zip(keys, keep) if ok), x[keep]
+
+
+def _order(st: StudyStats, a: str, b: str, key: str, claim: str, pushed_only: bool = False) -> _Test:
+    """The part ``a < b`` (claim "<") or ``a > b`` (">") on the paired differences."""
+    keys, x = _paired_x(st, a, b, key, pushed_only)
+    low, high = (-math.inf, 0.0) if claim == "<" else (0.0, math.inf)
+    return _Test(f"{display(a)} {claim} {display(b)}", key, x, low, high, f"{display(a)} − {display(b)}", keys=keys)
+
+
+def _groups(keys) -> int:
+    return max(1, len({k[:2] for k in keys}))
+
+
+def _seeds_text(needed: int, groups: int, unit: str) -> str:
+    if groups <= 1:
+        return f"needs ≥ {needed} seeds"
+    return (f"needs ≥ {needed} {unit} (≥ {math.ceil(needed / groups)} seeds in each of the {groups} task × "
+            "scenario groups)")
+
+
+def _decide(claim: str, tests: list[_Test], st: StudyStats) -> list[Part]:
+    """Intervals, tests and Holm over one claim's family; the state of each part."""
+    conf = st.settings.confidence
+    alpha = 1.0 - conf
+    p_for, p_against, alts, ivs = [], [], [], []
+    for t in tests:
+        lo, hi = stats.t_interval(t.x, conf)
+        ivs.append((lo, hi))
+        if math.isinf(t.low) or math.isinf(t.high):  # an ordering: one two-sided test at the boundary
+            edge = t.high if math.isinf(t.low) else t.low
+            p = stats.signed_rank(t.x - edge) if t.x.size else math.nan
+            p_for.append(p)
+            p_against.append(p)
+            alts.append("two-sided")
+        else:  # TOST: above the low end and below the high end; against: beyond the end the mean is past
+            if t.x.size:
+                p_for.append(max(stats.signed_rank(t.x - t.low, "greater"), stats.signed_rank(t.x - t.high, "less")))
+                m = float(np.mean(t.x))
+                p_against.append(stats.signed_rank(t.x - t.high, "greater") if m > t.high else
+                                 stats.signed_rank(t.x - t.low, "less") if m < t.low else 1.0)
+            else:
+                p_for.append(math.nan)
+                p_against.append(math.nan)
+            alts.append("greater")
+    h_for, h_against = stats.holm(p_for), stats.holm(p_against)
+    m = int(np.isfinite(np.asarray(p_for, dtype=float)).sum())
+    n_max = max((t.x.size for t in tests), default=0)
+    out = []
+    for t, (lo, hi), p, hf, ha, alt in zip(tests, ivs, p_for, h_for, h_against, alts):
+        n = int(t.x.size)
+        floor = max(stats.holm_floor(n_max, m, alt), stats.wilcoxon_floor(n, alt))
+        needed = stats.pairs_needed(max(m, 1), alpha, alt)
+        groups = _groups(t.keys)
+        finite = n >= 2 and math.isfinite(lo) and math.isfinite(hi)
+        ordering = alt == "two-sided"  # the claim's range has one end: the interval must exclude it
+        inside = finite and ((t.low < lo and hi < t.high) if ordering else (t.low <= lo and hi <= t.high))
+        outside = finite and (hi < t.low or lo > t.high)
+        if not finite:
+            state = "no interval"
+        elif inside and hf <= alpha:
+            state = "supported"
+        elif outside and ha <= alpha:
+            state = "contradicted"
+        elif floor > alpha:
+            state = "too few"
+        else:
+            state = "unclear"
+        show = np.exp if t.ratio else (lambda v: v)
+        est = float(show(np.mean(t.x))) if n else math.nan
+        slo, shi = (float(show(lo)), float(show(hi))) if math.isfinite(lo) else (lo, hi)
+        if ordering:
+            tested = f"Wilcoxon p = {_fmt(p)}, Holm p = {_fmt(float(hf))} over {m}"
+        else:
+            tested = f"TOST p = {_fmt(p)}, Holm p = {_fmt(float(hf))} over {m}"
+            if outside:
+                tested += f"; beyond the range: Holm p = {_fmt(float(ha))}"
+        detail = f"{t.label} = {_fmt(est)} {_interval(slo, shi)} (n = {n} {t.unit}, {tested})"
+        if state == "too few":
+            detail += (f"; n = {n} {t.unit}: smallest attainable Holm p = {floor:.2g} > {alpha:.2g}, "
+                       + _seeds_text(needed, groups, t.unit))
+        kind = ("Student-t interval of the mean log ratio (shown as the ratio)" if t.ratio
+                else "Student-t interval of the mean")
+        test = ("Wilcoxon signed-rank, two-sided" if alt == "two-sided"
+                else "TOST: two one-sided Wilcoxon signed-rank tests at the range's ends")
+        out.append(Part(claim, t.part, t.metric, f"{test}; Holm over the claim's {m} test(s)", n, t.unit, est,
+                        slo, shi, kind, float(p), float(hf), float(ha), m, floor, needed, groups, state, detail))
+    return out
+
+
+def _rate(claim: str, part: str, metric: str, k: int, n: int, level: float, conf: float, unit: str,
+          what: str) -> Part:
+    """A rate part: k of n runs, Wilson, against ``level``."""
+    w = stats.wilson(k, n, conf)
+    needed = stats.wilson_min_n(level, conf)
+    if n == 0:
+        state = "no interval"
+    elif w.ci_low >= level:
+        state = "supported"
+    elif w.ci_high < level:
+        state = "contradicted"
+    elif n < needed:
+        state = "too few"
+    else:
+        state = "unclear"
+    detail = f"{what} {k}/{n} {_interval(w.ci_low, w.ci_high)} (Wilson; claim: ≥ {level:g})"
+    if state == "too few":
+        detail += f"; n = {n} {unit}: the Wilson lower bound cannot reach {level:g} below {needed} {unit}"
+    return Part(claim, part, metric, f"Wilson lower bound ≥ {level:g} (needs ≥ {needed} {unit})", n, unit, w.rate,
+                w.ci_low, w.ci_high, f"Wilson score over {unit}", needed=needed, state=state, detail=detail)
+
+
+def _evidence(parts: list[Part], intro: str, alpha: float) -> Evidence | None:
+    """A claim's verdict from its parts (those with data; None when no part has any)."""
+    parts = [p for p in parts if p.n > 0]
+    if not parts:
+        return None
+    states = [p.state for p in parts]
+    verdict = _combine(states)
+    why = []
+    failed = [p for p in parts if p.state == "contradicted"]
+    if failed:
+        why.append("failed: " + "; ".join(f"{p.part} ({p.detail})" for p in failed))
+    few = [p for p in parts if p.state == "too few"]
+    if few:
+        by_reason: dict[str, list[str]] = {}
+        for p in few:
+            reason = (f"n = {p.n} {p.unit}: smallest attainable Holm p = {p.p_floor:.2g} > "
+                      f"{alpha:.2g}; {_seeds_text(p.needed, p.groups, p.unit)}" if math.isfinite(p.p_floor)
+                      else f"n = {p.n} {p.unit}: needs ≥ {p.needed} {p.unit}")
+            by_reason.setdefault(reason, []).append(p.part)
+        why.append("undecided at this n: " + "; ".join(f"{', '.join(names)} ({reason})"
+                                                          for reason, names in by_reason.items()))
+    unclear = [p for p in parts if p.state == "unclear"]
+    if unclear:
+        why.append("unclear: " + ", ".join(p.part for p in unclear))
+    text = intro + "; ".join(f"{p.part}: {p.detail} → {p.state}" for p in parts)
+    return Evidence(verdict, text, tuple(parts), "; ".join(why))
+
+
+def _all_joints_above(st: StudyStats, a: str, b: str, key: str = JITTER) -> tuple[int, int]:
+    """Seed pairs where ``a``'s per-joint ``key`` is above ``b``'s on every joint: (k, n)."""
+    ra_a, ra_b = st.runs(a), st.runs(b)
+    k = n = 0
+    for pair in sorted(set(ra_a) & set(ra_b)):
+        ja = ra_a[pair].metrics.get("jitter", {}).get("joint", {}).get(key) or {}
+        jb = ra_b[pair].metrics.get("jitter", {}).get("joint", {}).get(key) or {}
+        joints = sorted(set(ja) & set(jb))
+        va = np.array([ja[j] for j in joints], dtype=float)
+        vb = np.array([jb[j] for j in joints], dtype=float)
+        if not joints or not (np.all(np.isfinite(va)) and np.all(np.isfinite(vb))):
+            continue
+        n += 1
+        k += bool(np.all(va > vb))
+    return k, n
+
+
+def _short(joint: str) -> str:
+    return joint.replace("panda_joint", "j") if joint else "—"
 
 
 def claim_evidence(suite: SuiteAnalysis) -> dict[str, Evidence]:
-    """The paper's claims judged on intervals (empty when the runs are single samples)."""
+    """The paper's claims judged part by part (empty when the runs are single samples); cached per suite."""
     st = study_stats(suite)
+    cached = suite.derived.get("claim_evidence")
+    if cached is not None and cached[0] == st.settings:
+        return cached[1]
+    out = {k: e for k, e in _claim_evidence(st).items() if e is not None}
+    suite.derived["claim_evidence"] = (st.settings, out)
+    return out
+
+
+def _claim_evidence(st: StudyStats) -> dict[str, Evidence | None]:
     if not st.repeated:
         return {}
-    conf = f"{st.settings.confidence:.0%}"
+    conf = st.settings.confidence
+    alpha = 1.0 - conf
     have = set(st.controllers)
-    out: dict[str, Evidence] = {}
+    out: dict[str, Evidence | None] = {}
 
-    # accuracy: every controller reaches (almost) every pose
-    parts, texts = [], []
+    # accuracy: the share of runs that reach every move, per controller of the paper's five
+    parts, extra = [], []
     for c in st.controllers:
-        k = sum(r["k"] for r in st.rates if r["controller"] == c and r["what"] == "moves reached")
-        n = sum(r["n"] for r in st.rates if r["controller"] == c and r["what"] == "moves reached")
-        if not n:
+        got = [all_reached(ra.metrics["summary"]) for ra in st.runs(c).values()]
+        got = [g for g in got if g is not None]
+        if not got:
             continue
-        w = stats.wilson(k, n, st.settings.confidence)
-        parts.append("supported" if w.ci_low >= ACCURACY_RATE else "contradicted" if w.ci_high < ACCURACY_RATE
-                     else "unclear")
-        texts.append(f"{display(c)} {k}/{n} {_interval(w.ci_low, w.ci_high)}")
-    if texts:
-        out["accuracy"] = Evidence(_combine(parts), f"moves reached, Wilson {conf}: " + "; ".join(texts)
-                                   + f" (agrees where the lower bound ≥ {ACCURACY_RATE:g})")
+        if c not in BASIC + ADVANCED:
+            if c not in NEGATIVE_CONTROLS:
+                extra.append(f"{display(c)} {sum(got)}/{len(got)}")
+            continue
+        parts.append(_rate("accuracy", f"{display(c)} reaches every pose", "moves_all_reached", sum(got), len(got),
+                           ACCURACY_RATE, conf, "runs", "runs reaching every move"))
+    if parts:
+        beyond = f" (beyond the paper, not counted: {'; '.join(extra)})" if extra else ""
+        out["accuracy"] = _evidence(parts, f"share of runs that reach every move, Wilson over runs{beyond}: ", alpha)
 
-    # the basic controllers take the same time to reach: equivalence within a margin
+    # the basic controllers take the same time to reach: equivalence within a margin (TOST)
     basic = [c for c in BASIC if c in have]
-    pooled = [v for c in basic for v in st.samples(c, "time_to_reach_mean_s").values() if math.isfinite(v)]
+    pooled = [v for c in basic for v in st.samples(c, TIME).values() if math.isfinite(v)]
     if len(basic) >= 2 and pooled:
-        margin = max(0.2 * float(np.mean(pooled)), 0.1)
-        parts, texts = [], []
+        margin = max(SAME_TIME[0] * float(np.mean(pooled)), SAME_TIME[1])
+        tests = []
         for i, a in enumerate(basic):
             for b in basic[i + 1:]:
-                _, xa, xb = stats.pairs_by_key(st.samples(a, "time_to_reach_mean_s"),
-                                               st.samples(b, "time_to_reach_mean_s"))
-                p = stats.paired(xa, xb, st.settings)
-                lo, hi = p.diff_ci_low, p.diff_ci_high
-                if not (math.isfinite(lo) and math.isfinite(hi)):
-                    parts.append("no interval")
-                elif -margin <= lo and hi <= margin:
-                    parts.append("supported")
-                elif lo > margin or hi < -margin:
-                    parts.append("contradicted")
-                else:
-                    parts.append("unclear")
-                texts.append(f"{display(a)} − {display(b)} = {_fmt(p.mean_difference)} {_interval(lo, hi)} s "
-                             f"(n = {p.n})")
-        out["basic_same_time"] = Evidence(_combine(parts), f"paired differences of the time to reach, {conf}: "
-                                          + "; ".join(texts) + f"; same = interval within ±{_fmt(margin)} s")
+                keys, x = _paired_x(st, a, b, TIME)
+                tests.append(_Test(f"{display(a)} = {display(b)} (±{_fmt(margin)} s)", TIME, x, -margin, margin,
+                                   f"{display(a)} − {display(b)} (s)", keys=keys))
+        out["basic_same_time"] = _evidence(_decide("basic_same_time", tests, st),
+                                           f"paired differences of the time to reach (misses charged), same = "
+                                           f"within ±{_fmt(margin)} s: ", alpha)
 
-    # jitter of the basic controllers: position worst, effort smoothest
-    subs = [(a, b, ">") for a, b in (("joint_position_controller", "joint_velocity_controller"),
-                                     ("joint_position_controller", "joint_effort_controller"))
-            if a in have and b in have]
+    # jitter of the basic controllers: position worst, effort smoothest, position above effort on every joint
+    tests = [_order(st, a, b, JITTER, ">") for a, b in (("joint_position_controller", "joint_velocity_controller"),
+                                                        ("joint_position_controller", "joint_effort_controller"))
+             if a in have and b in have]
     if "joint_effort_controller" in have and "joint_velocity_controller" in have:
-        subs.append(("joint_effort_controller", "joint_velocity_controller", "<"))
-    if subs:
-        res = [_ordered(st, a, b, "tv_rate_Nm_s", cl) for a, b, cl in subs]
-        out["basic_jitter"] = Evidence(_combine([r[0] for r in res]), f"torque total variation (N·m/s), paired {conf}: "
-                                       + "; ".join(f"{t} → {s}" for s, t in res))
+        tests.append(_order(st, "joint_effort_controller", "joint_velocity_controller", JITTER, "<"))
+    if tests:
+        parts = _decide("basic_jitter", tests, st)
+        if "joint_position_controller" in have and "joint_effort_controller" in have:
+            k, n = _all_joints_above(st, "joint_position_controller", "joint_effort_controller")
+            if n:
+                parts.append(_rate("basic_jitter", "position above effort on every joint (in most seed pairs)",
+                                   "hp_rms_Nm per joint", k, n, MAJORITY, conf, "pairs", "pairs above on all joints"))
+        out["basic_jitter"] = _evidence(parts, "high-pass torque RMS (N·m), paired: ", alpha)
 
     if "aic" in have and "mrac" in have:
-        s, t = _ordered(st, "mrac", "aic", "time_to_reach_mean_s", "<")
-        out["mrac_faster"] = Evidence(_combine([s]), f"time to reach (s), paired {conf}: {t}")
-        s, t = _ordered(st, "mrac", "aic", "tv_rate_Nm_s", ">")
-        out["mrac_jitter"] = Evidence(_combine([s]), f"torque total variation (N·m/s), paired {conf}: {t}")
-        s, t = _ordered(st, "aic", "mrac", "push_tv_rate_Nm_s", "<", pushed_only=True)
-        out["aic_smoother_push"] = Evidence(_combine([s]), f"torque total variation during pushes (N·m/s), "
-                                                           f"paired {conf}: {t}")
+        parts = _decide("mrac_faster", [_order(st, "mrac", "aic", TIME, "<")], st)
+        misses = ", ".join(
+            f"{display(c)} {sum(bool(all_reached(ra.metrics['summary'])) for ra in st.runs(c).values())}/"
+            f"{len(st.runs(c))} runs reach every move" for c in ("mrac", "aic"))
+        out["mrac_faster"] = _evidence(parts, f"time to reach, a missed move charged its segment length (s), paired "
+                                              f"({misses}): ", alpha)
 
-    # response times within a factor of two of the paper's
-    parts, texts = [], []
+        keys, x = _paired_x(st, "mrac", "aic", JITTER, log=True)
+        tests = [_Test(f"MRAC ≥ {MUCH_MORE:g}× AIC (much more)", JITTER, x, math.log(MUCH_MORE), math.inf,
+                       "MRAC / AIC", keys=keys, ratio=True)]
+        parts = _decide("mrac_jitter", tests, st)
+        worst = [ra.metrics["summary"].get("hp_rms_worst_joint") for ra in st.runs("mrac").values()]
+        worst = [w for w in worst if w]
+        if worst:
+            counts = {w: worst.count(w) for w in sorted(set(worst))}
+            seen = ", ".join(f"{_short(w)} {k}" for w, k in sorted(counts.items(), key=lambda kv: -kv[1]))
+            parts.append(_rate("mrac_jitter", "joint 2 worst (in most runs)", "hp_rms_worst_joint",
+                               counts.get("panda_joint2", 0), len(worst), MAJORITY, conf, "runs",
+                               f"MRAC's worst joint per run: {seen}; j2 worst in"))
+        out["mrac_jitter"] = _evidence(parts, "high-pass torque RMS, paired ratio (geometric mean): ", alpha)
+
+        # against the twins where the runs have them (what the push added), else the window's own TV
+        key = ("push_tv_excess_mean_Nm_s" if any(math.isfinite(v) for v in st.samples(
+            "aic", "push_tv_excess_mean_Nm_s", pushed_only=True).values()) else "push_tv_rate_Nm_s")
+        parts = _decide("aic_smoother_push", [_order(st, "aic", "mrac", key, "<", pushed_only=True)], st)
+        out["aic_smoother_push"] = _evidence(parts, ("torque total variation the pushes added over the twin (N·m/s), "
+                                                     "paired: " if key != "push_tv_rate_Nm_s" else
+                                                     "torque total variation during pushes (N·m/s; no twins), "
+                                                     "paired: "), alpha)
+
+    # response times within a factor of two of the paper's (TOST per controller, Holm over the controllers)
+    tests = []
     for c, (_, paper) in PAPER_TABLE.items():
         if c not in have:
             continue
-        v = [x for x in st.samples(c, "response_time_mean_s", pushed_only=True).values()]
-        d = stats.describe(v, st.settings)
-        if d.n < 2:
-            parts.append("no interval")
-            continue
-        lo, hi = paper / 2, paper * 2
-        parts.append("supported" if lo <= d.ci_low and d.ci_high <= hi else
-                     "contradicted" if d.ci_low > hi or d.ci_high < lo else "unclear")
-        texts.append(f"{display(c)} {_fmt(d.mean)} {_interval(d.ci_low, d.ci_high)} s (paper {paper:g} s, n = {d.n})")
-    if texts:
-        out["response_times"] = Evidence(_combine(parts), f"mean response time, bootstrap {conf}: " + "; ".join(texts)
-                                         + "; agrees where the interval lies within a factor 2 of the paper's")
+        s = st.samples(c, "response_time_mean_s", pushed_only=True)
+        keys = tuple(k for k, v in s.items() if math.isfinite(v))
+        x = np.array([s[k] for k in keys], dtype=float)
+        tests.append(_Test(f"{display(c)} within [{paper / 2:g}, {paper * 2:g}] s (paper {paper:g} s)",
+                           "response_time_mean_s", x, paper / 2, paper * 2, f"{display(c)} mean (s)",
+                           unit="runs with pushes", keys=keys))
+    if tests:
+        out["response_times"] = _evidence(_decide("response_times", tests, st), "mean response time per run: ",
+                                          alpha)
     return out
 
 
 def judge(row: list[str], evidence: dict[str, Evidence], claim: str) -> list[str]:
-    """A section-7 row [paper, ours, verdict, why] with its verdict replaced by the interval's, when there is one."""
+    """A section-7 row [paper, ours, verdict, why] with its verdict replaced by the intervals', when there are
+    some: the verdict word, and which parts failed or could not be decided."""
     e = evidence.get(claim)
     if e is None:
         return row
-    word = {"agrees": "reproduced", "disagrees": "not reproduced", "cannot compare": "not testable here"}.get(
-        e.verdict, e.verdict)  # the report's vocabulary (issue 11); "partly" and "inconclusive" stay
-    return [row[0], f"{row[1]} — intervals: {e.text}", f"{word} (on the intervals)", row[3]]
+    return [row[0], f"{row[1]} — intervals: {e.text}", verdict_text(e), row[3]]
+
+
+VERDICT_WORDS = {"agrees": "reproduced", "disagrees": "not reproduced", "cannot compare": "not testable here",
+                 "too few seeds": "too few seeds to decide"}  # the report's vocabulary; "partly", "inconclusive" stay
+
+
+def verdict_text(e: Evidence) -> str:
+    word = VERDICT_WORDS.get(e.verdict, e.verdict)
+    return f"{word} (on the intervals" + (f"; {e.why})" if e.why else ")")
+
+
+def claims_rows(suite: SuiteAnalysis) -> list[dict]:
+    """Every part of every claim judged on the intervals (statistics.json's "claims"): the part's numbers, its
+    claim's words, verdict and what failed."""
+    rows = []
+    for key, e in claim_evidence(suite).items():
+        for p in e.parts:
+            rows.append({"claim_text": CLAIM_TEXT[key], **p.as_dict(), "definition": CLAIM_METRICS.get(p.metric, ""),
+                         "claim_verdict": e.verdict, "claim_verdict_text": verdict_text(e)})
+    return rows
+
+
+_STATE_WORDS = {"supported": "supported", "contradicted": "contradicted", "unclear": "unclear",
+                "no interval": "no interval"}
+
+
+def claims_table(suite: SuiteAnalysis) -> Table | None:
+    """One row per part of each claim: metric and definition, n, interval, adjusted p, what the part says and the
+    claim's verdict; None when the runs are single samples."""
+    evidence = claim_evidence(suite)
+    if not evidence:
+        return None
+    st = study_stats(suite)
+    conf = st.settings.confidence
+    rows = []
+    for key, e in evidence.items():
+        verdict = VERDICT_WORDS.get(e.verdict, e.verdict)
+        for p in e.parts:
+            if p.state == "too few":
+                says = f"too few {'seeds' if math.isfinite(p.p_floor) else p.unit} (needs ≥ {p.needed} {p.unit})"
+            else:
+                says = _STATE_WORDS[p.state]
+            if math.isfinite(p.p) and p.state == "contradicted" and p.p_against != p.p_holm:
+                pcol = (f"{_fmt(p.p_against)} beyond the range (TOST {_fmt(p.p_holm)}; Holm over {p.family}; "
+                        f"smallest attainable {p.p_floor:.2g})")
+            elif math.isfinite(p.p):
+                pcol = (f"{_fmt(p.p_holm)} (raw {_fmt(p.p)}; Holm over {p.family}; smallest attainable "
+                        f"{p.p_floor:.2g})")
+            else:
+                pcol = "— (a rate)"
+            rows.append([CLAIM_TEXT[key], p.part, f"{p.metric}: {CLAIM_METRICS.get(p.metric, '')}",
+                         f"{p.n} {p.unit}", f"{_fmt(p.estimate)} {_interval(p.ci_low, p.ci_high)} ({p.interval})",
+                         pcol, says, verdict])
+    return Table(["claim (paper)", "part", "metric: definition", "n", f"estimate [{conf:.0%} interval]",
+                  "p (Holm-adjusted)", "part says", "claim verdict (section 7)"], rows,
+                 f"Every claim of section 7 split into its parts, judged on the repeated runs: comparisons paired on "
+                 f"task, scenario and seed (pooled), with the Student-t interval of the mean (BCa undercovers at "
+                 f"small n) and the Wilcoxon signed-rank test, Holm over the claim's own tests; equivalences as TOST; "
+                 f"rates per run (each run one trial) with Wilson intervals. A part is supported only where its "
+                 f"interval excludes the other answer and its adjusted p ≤ {1 - conf:.2g}; 'too few' where the "
+                 f"smallest attainable adjusted p at this n exceeds {1 - conf:.2g} (or no rate at this n could "
+                 f"reach the level), with the n it would need.")
 
 
 # ---------------------------------------------------------------------------------- report tables
@@ -318,7 +803,8 @@ def _group_title(task: str, scenario: str) -> str:
 
 
 def description_tables(st: StudyStats) -> list:
-    """Per group: every metric per controller (n, mean, median, interval) and the rates with Wilson intervals."""
+    """Per group: every metric per controller (n, mean, median, t and BCa intervals) and the per-run rates with
+    Wilson intervals."""
     conf = f"{st.settings.confidence:.0%}"
     out = []
     for task, scen in st.groups:
@@ -326,19 +812,26 @@ def description_tables(st: StudyStats) -> list:
         for d in st.descriptions:
             if (d["task"], d["scenario"]) != (task, scen):
                 continue
-            ci = _interval(d["ci_low"], d["ci_high"]) if d["n"] > 1 else "single sample"
+            one = d["n"] < 2
             rows.append([display(d["controller"]), d["label"], d["unit"], str(d["n"]), fmt(d["mean"]),
-                         fmt(d["median"]), fmt(d["std"]), ci])
+                         fmt(d["median"]), fmt(d["std"]),
+                         "single sample" if one else _interval(d["t_ci_low"], d["t_ci_high"]),
+                         "single sample" if one else _interval(d["ci_low"], d["ci_high"])])
         for r in st.rates:
             if (r["task"], r["scenario"]) != (task, scen):
                 continue
-            rows.append([display(r["controller"]), r["what"], "1", str(r["n"]), f"{r['k']}/{r['n']} = {fmt(r['rate'])}",
-                         "—", "—", _interval(r["ci_low"], r["ci_high"]) + " (Wilson)"])
+            rows.append([display(r["controller"]), f"{r['what']} ({r['events']}: {r['events_k']}/{r['events_n']})",
+                         "1", str(r["n"]), f"{r['k']}/{r['n']} = {fmt(r['rate'])}", "—", "—",
+                         _interval(r["ci_low"], r["ci_high"]) + " (Wilson over runs)", "—"])
         seeds = st.seeds[(task, scen)]
-        out.append(Table(["controller", "metric", "unit", "n", "mean", "median", "std", f"{conf} interval of the mean"],
+        out.append(Table(["controller", "metric", "unit", "n", "mean", "median", "std", f"{conf} t interval",
+                          f"{conf} bootstrap interval"],
                          rows, f"{_group_title(task, scen)}: {len(seeds)} seed(s) ({', '.join(map(str, seeds))}); "
-                               f"intervals: bootstrap ({st.settings.method}, {st.settings.resamples} resamples, seed "
-                               f"{st.settings.seed}) for means, Wilson score for rates"))
+                               "intervals of the mean: Student-t (the claims use it: it keeps its coverage at small "
+                               f"n) and bootstrap ({st.settings.method}, {st.settings.resamples} resamples, seed "
+                               f"{st.settings.seed}; undercovers at small n); rates per run (a run reaches every "
+                               "move or not, recovers from every push or not), Wilson score over the runs, the "
+                               "moves or pushes beside them (not independent trials)"))
     return out
 
 
@@ -352,19 +845,31 @@ def comparison_tables(st: StudyStats) -> list:
         for c in st.comparisons:
             if (c["task"], c["scenario"]) != (task, scen):
                 continue
-            says = stats.direction(c["diff_ci_low"], c["diff_ci_high"])
+            says = stats.direction(c["diff_t_low"], c["diff_t_high"])
             says = {"a < b": f"{display(c['a'])} lower", "a > b": f"{display(c['a'])} higher"}.get(says, says)
             rows.append([names.get(c["metric"], c["metric"]), display(c["a"]), display(c["b"]), str(c["n"]),
-                         fmt(c["mean_difference"]), _interval(c["diff_ci_low"], c["diff_ci_high"]),
+                         fmt(c["mean_difference"]), _interval(c["diff_t_low"], c["diff_t_high"]),
+                         _interval(c["diff_ci_low"], c["diff_ci_high"]),
                          fmt(c["rank_biserial"]), _interval(c["rb_ci_low"], c["rb_ci_high"]), fmt(c["statistic"]),
                          fmt(c["p_value"]), fmt(c["p_holm"]), says])
         if rows:
-            out.append(Table(["metric", "A", "B", "pairs", "mean A − B", f"{conf} interval", "rank-biserial r",
-                              f"{conf} interval", "Wilcoxon W", "p", "p (Holm)", "interval says"], rows,
+            fam = [c for c in st.comparisons if (c["task"], c["scenario"]) == (task, scen)]
+            m = max(sum(1 for c in fam if c["metric"] == key) for key in {c["metric"] for c in fam})
+            n = max(c["n"] for c in fam)
+            floor = stats.holm_floor(n, m)
+            alpha = 1 - st.settings.confidence
+            attainable = (f"with {n} pairs and {m} pair(s) of controllers per metric the smallest attainable Holm p "
+                          f"is {floor:.2g}" + (f" > {alpha:.2g}: no pair can be told apart at this n, needs ≥ "
+                                               f"{stats.pairs_needed(m, alpha)} seeds" if floor > alpha else ""))
+            out.append(Table(["metric", "A", "B", "pairs", "mean A − B", f"{conf} t interval",
+                              f"{conf} bootstrap interval", "rank-biserial r", f"{conf} interval", "Wilcoxon W", "p",
+                              "p (Holm)", "t interval says"], rows,
                              f"{_group_title(task, scen)}: paired on seeds; Wilcoxon signed-rank (two-sided), Holm "
-                             "over the pairs of each metric; r = (R+ − R−)/(R+ + R−) of the differences A − B; "
-                             f"intervals: paired bootstrap ({st.settings.method}, {st.settings.resamples} resamples, "
-                             f"seed {st.settings.seed})"))
+                             f"over the pairs of each metric ({attainable}); "
+                             "r = (R+ − R−)/(R+ + R−) of the differences A − B; "
+                             "intervals of the mean difference: Student-t and paired bootstrap "
+                             f"({st.settings.method}, {st.settings.resamples} resamples, seed {st.settings.seed}); "
+                             "r's interval: paired bootstrap"))
     return out
 
 

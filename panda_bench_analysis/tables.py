@@ -19,7 +19,7 @@ import numpy as np
 from panda_bench_sim.contract.panda import JOINT_NAMES
 
 from .analysis import NEGATIVE_CONTROLS, UNITS, RunAnalysis, SuiteAnalysis
-from .study_stats import claim_evidence, judge
+from .study_stats import CLAIM_TEXT, JITTER, MUCH_MORE, TIME, all_reached, claim_evidence, judge, plant_text
 from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
 
 BASIC = ("joint_effort_controller", "joint_position_controller", "joint_velocity_controller")
@@ -306,13 +306,21 @@ def _verdict(hits: int, n: int) -> str:
     return "reproduced" if hits == n else "partly" if hits else "not reproduced"
 
 
+def _then(text: str) -> str:
+    return f"; {text}" if text else ""
+
+
 def paper_comparison(suite: SuiteAnalysis) -> Table:
     """The paper's findings (docs/reference.md, Paper numbers), each confronted with our numbers (completed runs).
 
     Verdict: "reproduced", "partly", "not reproduced" or "not testable here", always with the number it
-    rests on; "why" says where the difference comes from our setup (band, push length, schedule). With
-    repeated runs (several seeds) a comparative claim's verdict comes from its confidence interval
-    (:func:`.study_stats.claim_evidence`): "reproduced" only where the interval excludes the other answer.
+    rests on; "why" says where the difference comes from our setup (band, push length, schedule) and, for the
+    jitter claims, what the runs' scenarios put between controller and plant (:func:`.study_stats.plant_text`,
+    generated from the recorded scenarios). Every part of a claim is checked (the worst joint included) and the
+    verdict names the parts that failed. With repeated runs (several seeds) the verdict comes from the parts'
+    intervals and Holm-adjusted tests (:func:`.study_stats.claim_evidence`): "reproduced" only where every
+    part's interval excludes the other answer and its adjusted p ≤ α; "too few seeds to decide" where the
+    smallest attainable adjusted p exceeds α.
     """
     evidence = claim_evidence(suite)
     groups = suite.by_controller(completed_only=True)
@@ -342,18 +350,26 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     def mean_of(ras, key):
         return _agg(ras, key)
 
-    # 1. accuracy
+    # 1. accuracy: per run (a run reaches every move or not), the moves beside it
     paper5 = [c for c in BASIC + ADVANCED if c in present]
-    reached = {c: (sum(int(ra.metrics["summary"]["moves_reached"]) for ra in groups[c]),
-                   sum(int(ra.metrics["summary"]["moves"]) for ra in groups[c])) for c in paper5}
-    ours = "; ".join(f"{display_label(c)} {a}/{b}" for c, (a, b) in reached.items()) or "no runs"
+
+    def runs_reaching(ras):
+        got = [all_reached(ra.metrics["summary"]) for ra in ras]
+        got = [g for g in got if g is not None]
+        return sum(got), len(got)
+
+    reached = {c: runs_reaching(groups[c]) for c in paper5}
+    ours = "; ".join(f"{display_label(c)} {a}/{b} runs (moves {_reached(groups[c])})"
+                     for c, (a, b) in reached.items()) or "no runs"
     extra = [c for c in present if c not in paper5]
     if extra:
-        ours += " (beyond the paper: " + "; ".join(f"{display_label(c)} {_reached(groups[c])}" for c in groups
-                                                   if c in extra) + ")"
+        ours += " (beyond the paper: " + "; ".join(
+            f"{display_label(c)} {'/'.join(map(str, runs_reaching(groups[c])))} runs" for c in groups
+            if c in extra) + ")"
     hits = sum(a == b and b > 0 for a, b in reached.values())
-    rows.append(["All five controllers reach the poses (accuracy)", f"moves reached within the band, every task: "
-                 f"{ours}", _verdict(hits, len(reached)) + f" ({hits}/{len(reached)} reach every pose)",
+    rows.append([CLAIM_TEXT["accuracy"], "runs that reached every move within the band, every task (moves "
+                 f"reached beside): {ours}",
+                 _verdict(hits, len(reached)) + f" ({hits}/{len(reached)} reach every pose in every run)",
                  f"'reached' = every joint within {band} rad of the target until the segment ends — a stricter, "
                  "measured criterion than the paper's visual check; the effort controller is the inverse-dynamics "
                  "feedforward plus a joint PD, as the paper's setup fed its JointEffortController; the open-loop "
@@ -366,23 +382,22 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         if c in present:
             ras, which = step_or_all(c)
             used.add(which)
-            ttr[c] = mean_of(ras, "time_to_reach_mean_s")
-    vals = [v for v in ttr.values() if math.isfinite(v)]
+            ttr[c] = (mean_of(ras, TIME), _reached(ras))
+    vals = [v for v, _ in ttr.values() if math.isfinite(v)]
     if len(vals) >= 2:
         spread = max(vals) - min(vals)
         same = spread <= max(0.2 * float(np.mean(vals)), 0.1)
-        never = [display_label(c) for c, v in ttr.items() if not math.isfinite(v)]
-        verdict = ("reproduced" if same and not never else "partly" if same else "not reproduced")
-        verdict += f" (spread {fmt(spread)} s)"
-        ours = ", ".join(f"{display_label(c)} {fmt(v)} s" for c, v in ttr.items()) + f" (spread {fmt(spread)} s)"
-        if never:
-            ours += f"; {', '.join(never)} reached no pose within the band"
+        verdict = ("reproduced" if same else "not reproduced") + f" (spread {fmt(spread)} s)"
+        ours = (", ".join(f"{display_label(c)} {fmt(v)} s (moves reached {r})" for c, (v, r) in ttr.items())
+                + f" (spread {fmt(spread)} s)")
     else:
-        verdict, ours = "not testable here", ", ".join(f"{display_label(c)} {fmt(v)} s" for c, v in ttr.items()) or "—"
+        verdict, ours = "not testable here", ", ".join(f"{display_label(c)} {fmt(v)} s"
+                                                       for c, (v, _) in ttr.items()) or "—"
     if missing(BASIC):
         ours += f"; {missing(BASIC)}"
-    rows.append(["The three basic controllers take the same time to reach the poses",
-                 f"mean time to reach ({'step schedule, from the goal switch' if used == {'step'} else 'all runs'}): "
+    rows.append([CLAIM_TEXT["basic_same_time"],
+                 f"mean time to reach, a missed move charged its whole segment length "
+                 f"({'step schedule, from the goal switch' if used == {'step'} else 'all runs'}): "
                  f"{ours}", verdict,
                  "measured on the paper's goal switching (pick_and_place_step) where present: there it is each "
                  "loop's bandwidth; on the smooth quintic schedule the move time sets it for any controller that "
@@ -390,7 +405,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     rows[-1] = judge(rows[-1], evidence, "basic_same_time")
 
     # 3. jitter of the basic controllers, measured on the high-passed torque (does not grow with the motion)
-    hp = {c: _mean(suite, c, "hp_rms_Nm") for c in BASIC if c in present}
+    hp = {c: _mean(suite, c, JITTER) for c in BASIC if c in present}
     tv = {c: _mean(suite, c, "tv_rate_Nm_s") for c in BASIC if c in present}
     if len(hp) >= 2 and all(math.isfinite(v) for v in hp.values()):
         order = sorted(hp, key=hp.get, reverse=True)
@@ -409,25 +424,25 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                 + "; total variation: " + ", ".join(f"{display_label(c)} {fmt(tv[c])} N·m/s" for c in order))
     else:
         verdict, ours = "not testable here", missing(BASIC) or "—"
-    rows.append(["Position and velocity PID jitter visibly in effort (position worst, all joints, whole task); "
-                 "the effort controller shows none", ours, verdict,
+    rows.append([CLAIM_TEXT["basic_jitter"], ours, verdict,
                  effort_note + "; jitter is ranked by the RMS of the high-passed torque, which the motion's own "
-                 "slow torque does not inflate (total variation beside it); our plant has no sensor noise, so "
-                 "chatter can only come from the loop itself (derivative kicks on steps, saturation)"])
+                 "slow torque does not inflate (total variation beside it)"
+                 + _then(plant_text([ra for c in BASIC for ra in groups.get(c, [])]))])
     rows[-1] = judge(rows[-1], evidence, "basic_jitter")
 
     # 4. MRAC faster than AIC
     a_r, a_w = step_or_all("aic")
     m_r, m_w = step_or_all("mrac")
-    a_t, m_t = mean_of(a_r, "time_to_reach_mean_s"), mean_of(m_r, "time_to_reach_mean_s")
+    a_t, m_t = mean_of(a_r, TIME), mean_of(m_r, TIME)
     if math.isfinite(a_t) and math.isfinite(m_t):
         verdict = ("reproduced" if m_t < a_t else "not reproduced") + f" (MRAC {fmt(m_t)} s vs AIC {fmt(a_t)} s)"
-        ours = (f"mean time to reach ({'step schedule' if a_w == m_w == 'step' else 'all runs'}): MRAC {fmt(m_t)} s, "
-                f"AIC {fmt(a_t)} s")
+        ours = (f"mean time to reach, a missed move charged its segment length "
+                f"({'step schedule' if a_w == m_w == 'step' else 'all runs'}): MRAC {fmt(m_t)} s (moves reached "
+                f"{_reached(m_r)}), AIC {fmt(a_t)} s (moves reached {_reached(a_r)})")
     else:
         verdict = "not testable here"
         ours = missing(ADVANCED) or f"time to reach: MRAC {fmt(m_t)} s, AIC {fmt(a_t)} s (not reached)"
-    rows.append(["MRAC completes the cycle faster than AIC (about 20 s vs 30 s)", ours, verdict,
+    rows.append([CLAIM_TEXT["mrac_faster"], ours, verdict,
                  "the paper ran AIC and MRAC on different schedules (goals every 6 s vs 3 s, "
                  "docs/reference.md, Poses and schedule), which "
                  "alone gives 30 s vs 20 s, so the cycle time itself is not testable here (every controller gets "
@@ -435,23 +450,28 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     rows[-1] = judge(rows[-1], evidence, "mrac_faster")
 
     # 5. MRAC jitters more than AIC, joint 2 worst
-    a_hp, m_hp = _mean(suite, "aic", "hp_rms_Nm"), _mean(suite, "mrac", "hp_rms_Nm")
-    worst = sorted({ra.metrics["summary"]["hp_rms_worst_joint"] for ra in groups.get("mrac", [])
-                    if ra.metrics["summary"].get("hp_rms_worst_joint")})
+    a_hp, m_hp = _mean(suite, "aic", JITTER), _mean(suite, "mrac", JITTER)
+    worst = [ra.metrics["summary"].get("hp_rms_worst_joint") for ra in groups.get("mrac", [])]
+    worst = [w for w in worst if w]
+    seen = ", ".join(f"{_short(w)} in {worst.count(w)}/{len(worst)} runs"
+                     for w in sorted(set(worst), key=lambda w: -worst.count(w))) or "—"
     if math.isfinite(a_hp) and math.isfinite(m_hp):
-        more = m_hp > a_hp
-        j2 = worst == ["panda_joint2"]
-        verdict = ("reproduced" if more and j2 else "partly" if more or j2 else "not reproduced")
-        verdict += f" (MRAC {fmt(m_hp)} vs AIC {fmt(a_hp)} N·m; worst {', '.join(_short(w) for w in worst) or '—'})"
+        checks = [(f"much more (≥ {MUCH_MORE:g}×: {fmt(m_hp / a_hp if a_hp > 0 else math.inf)}×)",
+                   m_hp >= MUCH_MORE * a_hp),
+                  (f"joint 2 worst (worst: {seen})", bool(worst) and worst.count("panda_joint2") == len(worst))]
+        verdict = _verdict(sum(ok for _, ok in checks), len(checks))
+        verdict += " (" + "; ".join(f"{name} {'✓' if ok else '✗'}" for name, ok in checks) + ")"
         ours = (f"high-pass torque RMS MRAC {fmt(m_hp)} N·m vs AIC {fmt(a_hp)} N·m (total variation MRAC "
                 f"{fmt(_mean(suite, 'mrac', 'tv_rate_Nm_s'))} vs AIC {fmt(_mean(suite, 'aic', 'tv_rate_Nm_s'))} "
-                f"N·m/s); MRAC's worst joint {', '.join(_short(w) for w in worst) or '—'}")
+                f"N·m/s); MRAC's worst joint: {seen}")
     else:
         verdict, ours = "not testable here", missing(ADVANCED) or "—"
-    rows.append(["MRAC jitters much more than AIC (joint 2 worst)", ours, verdict,
+    rows.append([CLAIM_TEXT["mrac_jitter"], ours, verdict,
                  effort_note + "; MRAC's adaptive gains grow with the running error sums (reference code's quirks "
                  "kept, docs/reference.md, MRAC), gains as in the reference code "
-                 "unless config/controllers says otherwise"])
+                 "unless config/controllers says otherwise; 'much more' = at least "
+                 f"{MUCH_MORE:g}× the high-pass torque RMS"
+                 + _then(plant_text([ra for c in ADVANCED for ra in groups.get(c, [])]))])
     rows[-1] = judge(rows[-1], evidence, "mrac_jitter")
 
     # 6. AIC reacts more smoothly to the force
@@ -460,18 +480,27 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
         v = [x for x in v if x is not None and isinstance(x, (int, float)) and math.isfinite(x)]
         return float(np.mean(v)) if v else math.nan
 
-    a_w, m_w = push_mean("aic", "tv_rate_Nm_s"), push_mean("mrac", "tv_rate_Nm_s")
+    # against the twin, what the push added to the torque's variation; without twins the window's own TV,
+    # which holds the controller's noise floor
+    twins = all(ra.metrics["push_baseline"] != "reference" for c in ADVANCED for ra in groups.get(c, [])
+                if ra.metrics["disturbances"])
+    key = "tv_rate_excess_Nm_s" if twins else "tv_rate_Nm_s"
+    what = ("torque total variation the push added (the push window's minus the same-seed twin's)" if twins
+            else "torque total variation during the pushes (no twins: the noise floor included)")
+    a_w, m_w = push_mean("aic", key), push_mean("mrac", key)
     a_p, m_p = push_mean("aic", "peak_deviation_m", "ee"), push_mean("mrac", "peak_deviation_m", "ee")
     if math.isfinite(a_w) and math.isfinite(m_w):
         verdict = ("reproduced" if a_w < m_w else "not reproduced") + f" (AIC {fmt(a_w)} vs MRAC {fmt(m_w)} N·m/s)"
-        ours = (f"torque total variation during the pushes: AIC {fmt(a_w)} N·m/s, MRAC {fmt(m_w)} N·m/s; "
-                f"EE peak deviation AIC {fmt(a_p, scale=1e3)} mm, MRAC {fmt(m_p, scale=1e3)} mm")
+        ours = (f"{what}: AIC {fmt(a_w)} N·m/s, MRAC {fmt(m_w)} N·m/s; EE peak deviation "
+                f"{'against the twin' if twins else 'against the reference'} AIC {fmt(a_p, scale=1e3)} mm, "
+                f"MRAC {fmt(m_p, scale=1e3)} mm")
     else:
         verdict = "not testable here"
         ours = missing(ADVANCED) or "no pushes recorded for AIC and MRAC"
-    rows.append(["AIC reacts more smoothly to the force than MRAC", ours, verdict,
-                 "'smoothly' measured as the torque's total variation in the push window; the push is the task's "
-                 "(link, magnitude, duration), the same for every controller"])
+    rows.append([CLAIM_TEXT["aic_smoother_push"], ours, verdict,
+                 "'smoothly' measured as the torque's total variation the push adds over the undisturbed twin "
+                 "(the same controller, plant and seed without the push); the push is the task's or the scenario's "
+                 "draw, the same for every controller of a seed"])
     rows[-1] = judge(rows[-1], evidence, "aic_smoother_push")
 
     # 7. response times
@@ -479,11 +508,13 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     for c, (_, paper) in PAPER_TABLE.items():
         if c not in present:
             continue
-        n += 1
         ours_c = _mean(suite, c, "response_time_mean_s")
         r90 = _mean(suite, c, "recovery_90_mean_s")
+        pushed = any(ra.metrics["disturbances"] for ra in groups[c])
+        n += pushed  # a controller without pushes is not counted; one that never recovered counts as a miss
         if not math.isfinite(ours_c):
-            parts.append(f"{display_label(c)} — (paper {paper} s; 90 % of the peak recovered after {fmt(r90, 2)} s)")
+            parts.append(f"{display_label(c)} — (paper {paper} s; 90 % of the peak recovered after {fmt(r90, 2)} s"
+                         + ("" if pushed else "; no pushes") + ")")
             continue
         agree += 0.5 <= ours_c / paper <= 2.0
         parts.append(f"{display_label(c)} {fmt(ours_c, 2)} s (paper {paper} s; 90 % of the peak after {fmt(r90, 2)} s)")
@@ -496,8 +527,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
                      if against_ref else "")
     push_s = sorted({round(d["duration_s"], 3) for ras in groups.values() for ra in ras
                      for d in ra.metrics["disturbances"]})
-    rows.append(["Response times after the force: effort 0.3, position 0.1, velocity 0.2, AIC 0.3, MRAC 0.1 s",
-                 "; ".join(parts) or "no pushes", verdict,
+    rows.append([CLAIM_TEXT["response_times"], "; ".join(parts) or "no pushes", verdict,
                  f"our setup differs: response = push duration ({', '.join(fmt(v) for v in push_s) or '—'} s here, "
                  "against the paper's instantaneous force of unknown size) + time until every joint is back within "
                  f"{suite.params.metrics.recovery_band_rad} rad of the undisturbed motion (a fixed band: a small push "

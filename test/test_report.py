@@ -105,11 +105,12 @@ def test_segments_are_labelled_from_the_task_events(tmp_path):
 
 
 def test_jitter_metrics_see_the_torque_chatter(tmp_path):
-    """The synthetic torque is a 3 Hz sine plus a 500 Hz ±0.05 N·m square wave (alternating 0 / 0.1)."""
+    """The synthetic torque is a 3 Hz sine plus a 500 Hz ±0.05 N·m square wave (alternating 0 / 0.1): the
+    dominant frequency above the cut-off is the square wave's."""
     bag, src = write_synthetic(tmp_path / "run", n=2000, push=False)
     ra = analyze_run(load_bag(bag), PARAMS)
     j = ra.metrics["jitter"]["joint"]
-    assert j["dominant_hz"]["panda_joint3"] == pytest.approx(3.0, rel=0.02)
+    assert j["dominant_hz"]["panda_joint3"] == pytest.approx(500.0, rel=0.01)  # the chatter, not the 3 Hz motion
     # Total variation: the square wave alone gives 0.1 per tick on top of the sine's 4·amplitude·f.
     t = src["stamps_ns"] / NS
     tv_expected = np.sum(np.abs(np.diff(src["tau"][:, 0]))) / (t[-1] - t[0])
@@ -307,7 +308,7 @@ def test_machine_readable_outputs(report):
         rows = list(csv.DictReader(f))
     keys = {(r["run"], r["scope"], r["metric"]) for r in rows}
     params = {r["metric"]: r["value"] for r in rows if r["scope"] == "parameter"}
-    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 20
+    assert params["abs_band_rad"] == "0.01" and params["hf_cutoff_hz"] == "10.0" and len(params) == 21
     for metric in ["time_to_reach_s", "rise_time_s", "settling_time_rel_s", "overshoot_pct",
                    "steady_state_error_rad", "iae_rad_s", "ise_rad2_s", "itae_rad_s2", "rmse_rad"]:
         assert ("position_push", "segment", metric) in keys
@@ -364,8 +365,8 @@ def test_paper_comparison_verdicts_follow_the_numbers(tmp_path):
     def suite_with(chatter: dict):
         root = tmp_path / "_".join(f"{k[6:9]}{v}" for k, v in chatter.items())
         for ctrl, amp in chatter.items():
-            src = synthetic_run(n=600, push=False)
-            wave = 5.0 * np.sin(np.linspace(0, 3, 600)) + amp * (np.arange(600) % 2)
+            src = synthetic_run(n=1500, push=False)  # the chatter is judged after the start-up and the move's start
+            wave = 5.0 * np.sin(np.linspace(0, 7.5, 1500)) + amp * (np.arange(1500) % 2)
             src["tau"] = np.repeat(wave[:, None], 7, axis=1)
             write_run_bag(root / ctrl, config=config_for(controller=ctrl), **src)
         return analyze_results(load_results(root), PARAMS)
@@ -522,12 +523,13 @@ def test_schedule_table_and_time_to_reach_after_the_reference(tmp_path):
 
     move = (0.1, 0.3)
     for ctrl in ("joint_effort_controller", "joint_effort_controller.open_loop"):
-        src = synthetic_run(n=800, push=False, move=move)
+        # 1.5 s: the chatter measures need steady samples after the start-up, the move's start and the push
+        src = synthetic_run(n=1500, push=False, move=move)
         write_run_bag(tmp_path / f"{ctrl}-quintic", config=config_for(controller=ctrl), **src)
-        step = synthetic_run(n=800, push=False, move=move)
+        step = synthetic_run(n=1500, push=False, move=move)
         step["trajectory"] = step_schedule([move[0]], [GOAL], q_start=READY_POSE)
         write_run_bag(tmp_path / f"{ctrl}-step", config=config_for(controller=ctrl), **step)
-        pushed = synthetic_run(n=800, push=True, move=move)
+        pushed = synthetic_run(n=1500, push=True, move=move)
         write_run_bag(tmp_path / f"{ctrl}-push", config=config_for(controller=ctrl), **pushed)
     suite = analyze_results(load_results(tmp_path), PARAMS)
     for ra in suite.runs:

@@ -50,6 +50,73 @@ def test_single_sample_and_constant_sample():
     assert stats.describe([], FAST).n == 0
 
 
+def test_t_interval_hand_values():
+    # mean 3.5, s = sqrt(3.5), t(0.975, 5) = 2.570582: half-width 2.570582·1.870829/sqrt(6) = 1.963314
+    d = stats.describe([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], FAST)
+    assert (d.t_ci_low, d.t_ci_high) == pytest.approx((1.536686, 5.463314), abs=1e-6)
+    ref = sps.t.interval(0.95, 5, loc=3.5, scale=sps.sem([1, 2, 3, 4, 5, 6]))
+    assert stats.t_interval([1, 2, 3, 4, 5, 6]) == pytest.approx(ref)
+    assert stats.t_interval([2.0, 2.0, 2.0]) == (2.0, 2.0) and all(map(math.isnan, stats.t_interval([1.0])))
+    p = stats.paired([2.0, 4.0, 0.0, 9.0], [1.0, 2.0, 3.0, 5.0], FAST)
+    assert (p.diff_t_low, p.diff_t_high) == pytest.approx(stats.t_interval([1.0, 2.0, -3.0, 4.0]))
+
+
+# Coverage of "95 %" intervals of the mean, simulated with a fixed seed (issue 21: BCa covers 82-87 % at n = 6).
+# Measured here (1000 samples for t, 300 for BCa with 999 resamples):
+#   normal(1, 0.5)       n = 6:  t 0.95, BCa 0.86      n = 20: t 0.94, BCa 0.92
+#   lognormal(0, 0.5)    n = 6:  t 0.91, BCa 0.85      n = 20: t 0.92, BCa 0.92
+# The t-interval keeps its coverage on normal data at any n (it is exact there); on skewed data it undercovers
+# a little at n = 6, less than BCa, which is why the claims use it.
+@pytest.mark.parametrize("n", [6, 20])
+def test_t_interval_keeps_its_coverage_at_small_n_and_bca_does_not(n):
+    rng = np.random.default_rng(20240 + n)
+    normal = rng.normal(1.0, 0.5, (1000, n))
+    lo, hi = zip(*(stats.t_interval(x) for x in normal))
+    t_cover = np.mean((np.array(lo) <= 1.0) & (1.0 <= np.array(hi)))
+    assert 0.93 <= t_cover <= 0.97, t_cover  # 1000 samples: ±0.014 is two standard errors of 0.95
+    few = stats.BootstrapSettings(resamples=999, seed=3)
+    bca_cover = np.mean([(lambda d: d.ci_low <= 1.0 <= d.ci_high)(stats.describe(x, few)) for x in normal[:300]])
+    assert bca_cover < t_cover and (bca_cover < 0.9 if n == 6 else bca_cover < 0.935), bca_cover
+    mu = math.exp(0.5 ** 2 / 2)  # the mean of lognormal(0, 0.5): skewed, the harder case
+    skewed = rng.lognormal(0.0, 0.5, (1000, n))
+    lo, hi = zip(*(stats.t_interval(x) for x in skewed))
+    t_skew = np.mean((np.array(lo) <= mu) & (mu <= np.array(hi)))
+    assert t_skew >= 0.9, t_skew
+    if n == 6:
+        bca_skew = np.mean([(lambda d: d.ci_low <= mu <= d.ci_high)(stats.describe(x, few)) for x in skewed[:300]])
+        assert bca_skew < 0.88 < t_skew, bca_skew
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 6, 7, 10, 20, 50, 51, 60])
+def test_wilcoxon_floor_is_scipy_on_differences_of_one_sign(n):
+    d = np.arange(1.0, n + 1.0)  # all positive, no ties, no zeros: the most extreme ranks
+    with np.errstate(all="ignore"):
+        two = sps.wilcoxon(d).pvalue
+        one = sps.wilcoxon(d, alternative="greater").pvalue
+    assert stats.wilcoxon_floor(n) == pytest.approx(two, rel=1e-9)
+    assert stats.wilcoxon_floor(n, "greater") == pytest.approx(one, rel=1e-9)
+    assert stats.signed_rank(d) == pytest.approx(two) and stats.signed_rank(-d, "less") == pytest.approx(one)
+    assert stats.wilcoxon_floor(6) == pytest.approx(0.03125)
+
+
+def test_holm_floor_and_the_pairs_a_family_needs():
+    # three pairs of controllers on 6 seeds, each every difference of one sign: 3 × 0.03125 = 0.094
+    p6 = sps.wilcoxon(np.arange(1.0, 7.0)).pvalue
+    assert min(stats.holm([p6, p6, p6])) == pytest.approx(stats.holm_floor(6, 3)) == pytest.approx(0.09375)
+    assert stats.holm_floor(7, 3) == pytest.approx(0.046875) and stats.holm_floor(3, 1) == 0.25
+    assert stats.pairs_needed(1) == 6 and stats.pairs_needed(3) == 7 and stats.pairs_needed(91) == 12
+    assert stats.pairs_needed(3, alternative="greater") == 6  # 3/2^6 = 0.047
+    for m in (1, 2, 3, 5, 10, 91):
+        n = stats.pairs_needed(m)
+        assert stats.holm_floor(n, m) <= 0.05 < stats.holm_floor(n - 1, m)
+
+
+def test_wilson_min_n():
+    # the "all reach the poses" rule of the issue: a Wilson lower bound ≥ 0.95 takes 73 trials, all successes
+    assert stats.wilson_min_n(0.95) == 73 and stats.wilson(73, 73).ci_low >= 0.95 > stats.wilson(72, 72).ci_low
+    assert stats.wilson_min_n(0.8) == 16 and stats.wilson_min_n(0.5) == 4
+
+
 def test_wilson_hand_values():
     # z = 1.959964: centre (0.8 + z²/20)/(1 + z²/10) = 0.716740, half-width
     # z/(1 + z²/10)·sqrt(0.8·0.2/10 + z²/400) = 0.226578
@@ -113,16 +180,18 @@ class _Run:
 class _RunAnalysis:
     def __init__(self, controller, seed, **summary):
         self.run = _Run(controller, seed)
-        base = {"moves": 20, "moves_reached": 20, "pushes": 0, "pushes_recovered": 0}
+        base = {"moves": 20, "moves_reached": 20, "moves_all_reached": True, "pushes": 0, "pushes_recovered": 0,
+                "hp_rms_worst_joint": "panda_joint2"}
         self.metrics = {"summary": {**base, **summary}, "disturbances": []}
 
 
 class _Suite:
-    """The slice of SuiteAnalysis the study statistics read: completed runs grouped by controller, parameters."""
+    """The slice of SuiteAnalysis the study statistics read: completed runs grouped by controller, parameters
+    (also test_claims')."""
 
-    def __init__(self, runs):
+    def __init__(self, runs, settings=FAST):
         self.runs = runs
-        self.params = type("P", (), {"statistics": FAST})()
+        self.params = type("P", (), {"statistics": settings})()
         self.derived = {}
 
     def by_controller(self, completed_only=False):
@@ -135,9 +204,9 @@ class _Suite:
 def _suite(mrac_offset: float, seeds=SEEDS) -> _Suite:
     runs = []
     for k in seeds:
-        runs.append(_RunAnalysis("aic", k, time_to_reach_mean_s=FAST_S[k] + 1.0, tv_rate_Nm_s=10.0 + NOISE[k]))
-        runs.append(_RunAnalysis("mrac", k, time_to_reach_mean_s=FAST_S[k] + 1.0 + mrac_offset + NOISE[k],
-                                 tv_rate_Nm_s=50.0 + 3 * NOISE[k]))
+        runs.append(_RunAnalysis("aic", k, time_to_reach_charged_mean_s=FAST_S[k] + 1.0, hp_rms_Nm=10.0 + NOISE[k]))
+        runs.append(_RunAnalysis("mrac", k, time_to_reach_charged_mean_s=FAST_S[k] + 1.0 + mrac_offset + NOISE[k],
+                                 hp_rms_Nm=50.0 + 3 * NOISE[k]))
     return _Suite(runs)
 
 
@@ -149,22 +218,30 @@ def test_claims_agree_only_where_the_interval_says_so(offset, verdict):
     assert study_stats(suite).repeated
     ev = claim_evidence(suite)
     assert ev["mrac_faster"].verdict == verdict, ev["mrac_faster"].text
-    assert ev["mrac_jitter"].verdict == "agrees"  # 50 vs 10 N·m/s on every seed
-    assert ev["accuracy"].verdict == "agrees"  # 160/160 moves: Wilson lower bound 160/(160 + z²) = 0.977
+    assert ev["mrac_jitter"].verdict == "agrees"  # 50 vs 10 N·m on every seed (5×), joint 2 worst in 8/8 runs
+    # 8 of 8 runs reach every move: the Wilson lower bound 8/(8 + z²) = 0.68 cannot reach 0.8 below 16 runs
+    assert ev["accuracy"].verdict == "too few seeds" and "needs ≥ 16 runs" in ev["accuracy"].why
     assert "n = 8 pairs" in ev["mrac_faster"].text
 
 
-def test_accuracy_claim_uses_the_wilson_bound():
+def test_accuracy_claim_uses_the_wilson_bound_over_runs():
     from panda_bench_analysis.study_stats import claim_evidence
 
-    suite = _suite(0.0)
+    suite = _suite(0.0, seeds=range(8))
     for ra in suite.runs:
-        if ra.run.controller == "mrac" and ra.run.config["seed"] < 3:
-            ra.metrics["summary"]["moves_reached"] = 3  # 109/160 reached: Wilson upper bound below 0.95
+        if ra.run.controller == "mrac" and ra.run.config["seed"] < 6:
+            ra.metrics["summary"].update(moves_reached=19, moves_all_reached=False)  # 2 of 8 runs reach every move
     ev = claim_evidence(suite)
-    assert ev["accuracy"].verdict == "partly" and "MRAC 109/160" in ev["accuracy"].text
-    few = _suite(0.0, seeds=[0, 1])  # 40/40 reached: lower bound 40/(40 + z²) = 0.912 < 0.95
-    assert claim_evidence(few)["accuracy"].verdict == "inconclusive"
+    # MRAC 2/8 runs: Wilson upper bound 0.59 < 0.8, contradicted on 8 runs; AIC 8/8: too few runs to show it
+    assert ev["accuracy"].verdict == "disagrees", ev["accuracy"].text
+    assert ev["accuracy"].why.startswith("failed: MRAC reaches every pose (runs reaching every move 2/8")
+    assert "AIC reaches every pose (n = 8 runs: needs ≥ 16 runs)" in ev["accuracy"].why
+    # 5 of 8: upper bound 0.86 ≥ 0.8 and fewer than 16 runs: no verdict either way
+    for ra in suite.runs:
+        if ra.run.controller == "mrac" and 3 <= ra.run.config["seed"] < 6:
+            ra.metrics["summary"].update(moves_reached=20, moves_all_reached=True)
+    suite.derived.clear()
+    assert claim_evidence(suite)["accuracy"].verdict == "too few seeds"
 
 
 def test_single_seed_gives_no_intervals():

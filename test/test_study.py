@@ -205,7 +205,7 @@ def test_killed_worker_fails_only_its_run_and_a_rerun_completes_it(tmp_path):
     path = write_study(tmp_path, "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseeds: 2\n")
     out = tmp_path / "out"
     args = ("study", str(path), "--out", str(out), "--jobs", "2", "--engine", "inprocess", "--duration", "8",
-            "--no-report")
+            "--no-report", "--no-twin")  # the twins' scheduling is test_twins'; here: four runs, one killed
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
