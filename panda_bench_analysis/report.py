@@ -361,12 +361,17 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
 
     doc.h(2, "5. Robustness: the paper's Table 1 and Table 2")
     doc.p("'force applied at' = onset of each push (sim time, s); 'response time' = push duration + recovery time "
-          "(until every joint is back within the recovery band of the undisturbed motion and stays), per push.")
+          "(until every joint is back within the recovery band of the undisturbed motion and stays), per push. "
+          "The undisturbed motion is the run's twin where it has one (the same controller, gains, plant, scenario "
+          "and seed with the pushes off; "
+          + (f"{len(suite.twins)} twins here" if suite.twins else "none here: push effects are against the "
+             "reference and include each controller's own tracking lag") + "); the detail table's last column "
+          "names each push's baseline.")
     for t in paper_tables(suite):
         doc.table(t)
     pt = push_table(suite)
     if pt.rows:
-        doc.table(Table(pt.headers, pt.rows, "every push in detail", pt.keep))
+        doc.table(pt)
 
     doc.h(2, "6. Figures per run")
     drawn = figure_runs(suite)

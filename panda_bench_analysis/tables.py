@@ -248,10 +248,12 @@ def push_table(suite: SuiteAnalysis) -> Table:
                          fmt(e["peak_deviation_m"], scale=1e3), fmt(a["recovery_time_s"]),
                          fmt(a["response_time_s"]), fmt(a["recovered"]), fmt(e["recovery_time_s"]),
                          fmt(a["iae_rad_s"]), fmt(a["saturation_ratio"]), fmt(a["tv_rate_Nm_s"]),
-                         ra.metrics["push_baseline"]])
+                         fmt(a.get("tv_rate_excess_Nm_s", math.nan)), ra.metrics["push_baseline"]])
     return Table(["controller / run", "push", "link", "force (N)", "onset (s)", "duration (s)",
                   "peak deviation (rad, joint)", "EE peak (mm)", "recovery (s)", "response (s)", "recovered",
-                  "EE recovery (s)", "IAE (rad·s)", "saturation", "TV in window (N·m/s)", "baseline"], rows, keep=2)
+                  "EE recovery (s)", "IAE (rad·s)", "saturation", "TV in window (N·m/s)",
+                  "TV added over the twin (N·m/s)", "baseline"], rows,
+                 "every push in detail", keep=2)
 
 
 def segment_table(ra: RunAnalysis) -> Table:
@@ -271,12 +273,13 @@ def segment_table(ra: RunAnalysis) -> Table:
 
 def jitter_table(ra: RunAnalysis) -> Table:
     j = ra.metrics["jitter"]["joint"]
-    rows = [[name, fmt(j["tv_rate_Nm_s"][name]), fmt(j["rms_rate_Nm_s"][name]), fmt(j["hf_ratio"][name]),
-             fmt(j["dominant_hz"][name]), fmt(j["saturation_ratio"][name]),
-             fmt(ra.metrics["energy"]["joint"]["effort_energy_N2m2s"][name]),
+    rows = [[name, fmt(j["hp_rms_Nm"][name]), fmt(j["transient_hp_rms_Nm"][name]), fmt(j["tv_rate_Nm_s"][name]),
+             fmt(j["rms_rate_Nm_s"][name]), fmt(j["hf_ratio"][name]), fmt(j["dominant_hz"][name]),
+             fmt(j["saturation_ratio"][name]), fmt(ra.metrics["energy"]["joint"]["effort_energy_N2m2s"][name]),
              fmt(ra.metrics["energy"]["joint"]["work_J"][name])] for name in JOINT_NAMES]
-    return Table(["joint", "TV (N·m/s)", "RMS τ̇ (N·m/s)", "HF ratio", "dominant (Hz)", "saturation",
-                  "∫τ² (N²m²s)", "work (J)"], rows,
+    return Table(["joint", "chatter: high-pass RMS, steady (N·m)", "high-pass RMS, transients (N·m)", "TV (N·m/s)",
+                  "RMS τ̇ (N·m/s)", "HF share", "dominant above cut-off (Hz)", "saturation", "∫τ² (N²m²s)",
+                  "work (J)"], rows,
                  f"{display_label(ra.run.controller)} / {ra.run.task} / {ra.name}: "
                  "applied-torque jitter and energy per joint")
 

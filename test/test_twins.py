@@ -140,5 +140,10 @@ def test_a_study_schedules_one_twin_per_pushed_run_and_counts_it(tmp_path, capsy
     assert [r["twin_of"] for r in summary["runs"]] == ["", ""] + [r.run for r in outcome.results[:2]]
     suite = analyze_results(load_results(tmp_path / "out"), load_parameters())
     assert [ra.metrics["push_baseline"] for ra in suite.runs] == [r.run + "-twin" for r in outcome.results[:2]]
+    from panda_bench_analysis.report import analyze
+
+    report = (analyze(tmp_path / "out").parent / "report.md").read_text()
+    assert "2 twins here" in report and "joint_position_controller-short-realistic-s1-twin |" in report
+    assert "TV added over the twin" in report
     again = run_study(load_study(path), tmp_path / "out", jobs=1, engine="inprocess", quiet=True)
     assert sorted(again.skipped) == sorted(r.run for r in outcome.results)  # a rerun finds every bag complete
