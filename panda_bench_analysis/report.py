@@ -339,9 +339,10 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     else:
         b = st.settings
         doc.p(f"Per task and scenario, each controller's runs over the seeds: n, mean, median, sample standard "
-              f"deviation and the {b.confidence:.0%} bootstrap interval of the mean (scipy.stats.bootstrap, "
-              f"{b.method}, {b.resamples} resamples, seed {b.seed}); rates (moves reached, pushes recovered) with "
-              "Wilson score intervals. Completed runs only.")
+              f"deviation, the {b.confidence:.0%} Student-t interval of the mean (the one the claims use: it keeps "
+              f"its coverage at small n) and the bootstrap interval beside it (scipy.stats.bootstrap, "
+              f"{b.method}, {b.resamples} resamples, seed {b.seed}); rates per run (a run reaches all its moves, or "
+              "recovers from all its pushes, or not) with Wilson score intervals over the runs. Completed runs only.")
         for t in description_tables(st):
             doc.table(t)
         for (task, scen), paths in figs.get("intervals", {}).items():
