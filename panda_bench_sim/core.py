@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import sys
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from .contract.config import ConfigError, as_float, as_str, as_vector, check_key
 from .contract.panda import JOINT_NAMES, N_JOINTS, QD_MAX
 from .dynamics import (
     GRAVITY,
+    MODEL_ROWS,
     inverse_dynamics_into,
     joint_losses_into,
     loss_terms,
@@ -34,7 +36,19 @@ from .dynamics import (
 )
 from .kinematics import Kinematics
 from .limits import ReflexMonitor, load_limits
-from .scenario import ActuationRuntime, Draws, Scenario, SensorRuntime, draw, resolve_scenario, scaled_losses
+from .scenario import (
+    CT_ACTUATION,
+    CT_FCI,
+    ActuationRuntime,
+    Draws,
+    Scenario,
+    SensorRuntime,
+    actuate_into,
+    compiled_arrays,
+    draw,
+    resolve_scenario,
+    scaled_losses,
+)
 
 
 def _import_pybullet():
@@ -66,7 +80,11 @@ ROW_Q = 7            # joint positions, rad
 ROW_QD = 8           # joint velocities, rad/s
 ROW_QD_DIVERGED = 9  # the divergence bound on |q̇|, rad/s
 ROW_COMMAND = 10     # the controller's last command, N·m
-FAST_TICK_ROWS = 11
+FAST_TICK_ROWS = 11  # the rows of the plain tick; a scenario's tick reads these too, and:
+ROW_SENT = 11        # fci: the last command the robot took (before its gravity and friction), N·m
+ROW_INTERNAL_LOSSES = 12  # fci: the five rows of the internal model's joint losses ...
+ROW_INTERNAL_MODEL = 17   # ... and its rigid-body model (dynamics.MODEL_ROWS rows)
+SCENARIO_TICK_ROWS = ROW_INTERNAL_MODEL + MODEL_ROWS
 
 
 @njit(cache=True)
@@ -114,6 +132,37 @@ def clamp_hard_into(tau, limit, out):
         x = lo if x < lo else x
         out[j] = limit[j] if x > limit[j] else x
     return True
+
+
+@njit(cache=True)
+def scenario_effort_into(tau, plant_rows, runtime, counts, noise):
+    """:meth:`PandaPlant.set_effort` of a finite command ``tau`` on a plant with the hard clamp and no reflexes,
+    compiled, on the compiled tick's rows (``ROW_*``) and the scenario runtime's arrays
+    (:mod:`~panda_bench_sim.scenario`): the actuation (delay, noise, filter, rate limit), on fci the internal
+    model's gravity and friction at the true state, the clamp; the same operations in the same order."""
+    n = tau.shape[0]
+    fci = counts[CT_FCI] != 0
+    x = np.empty(n)
+    if counts[CT_ACTUATION]:
+        previous = plant_rows[ROW_SENT] if fci else plant_rows[ROW_APPLIED]
+        actuate_into(tau, previous, plant_rows[ROW_LIMIT], runtime, counts, noise, x)
+    else:
+        for j in range(n):
+            x[j] = tau[j]
+    if fci:  # the robot adds its model's g(q) + friction(q̇) to the command it took (PandaPlant._compensation)
+        q, qd = plant_rows[ROW_Q], plant_rows[ROW_QD]
+        gravity = np.empty(n)
+        zeros = np.zeros(n)
+        rigid_body_into(plant_rows[ROW_INTERNAL_MODEL:ROW_INTERNAL_MODEL + MODEL_ROWS], q, zeros, zeros, True,
+                        gravity)
+        losses = np.empty(n)
+        joint_losses_into(plant_rows[ROW_INTERNAL_LOSSES:ROW_INTERNAL_MODEL], qd, losses)
+        for j in range(n):
+            plant_rows[ROW_SENT, j] = x[j]
+            x[j] = x[j] + (gravity[j] + losses[j])
+    for j in range(n):
+        plant_rows[ROW_COMMAND, j] = x[j]
+    clamp_hard_into(x, plant_rows[ROW_LIMIT], plant_rows[ROW_APPLIED])
 
 
 class RunStopped(RuntimeError):
@@ -713,12 +762,40 @@ class PandaPlant(_ModelQueries):
 
     # -- the compiled tick's interface (panda_bench_tasks.engine) ---------------------------
     def steps_plainly(self) -> bool:
-        """Whether a control tick is exactly the compiled tick's arithmetic: exact sensors and actuation
+        """Whether a control tick is exactly the plain compiled tick's arithmetic: exact sensors and actuation
         (no noise, delay, filter or rate limit), the hard effort clamp, no gravity compensation (the option's
         or the fci interface's), no held wrench."""
-        return (self._sensors is None and self._actuation is None and self.preset.effort_limit == "hard"
-                and not self.gravity_compensation and self._internal is None and self._reflexes is None
+        return (self._sensors is None and self._actuation is None and self._internal is None
+                and self.compiles_ticks())
+
+    def compiles_ticks(self) -> bool:
+        """Whether a control tick is a compiled tick's arithmetic, the plain one (:meth:`steps_plainly`) or the
+        scenario's (the sensor model, actuation, the fci interface: :meth:`fast_tick_scenario`): the hard
+        effort clamp, no gravity compensation option, no reflexes, no held wrench."""
+        return (self.preset.effort_limit == "hard" and not self.gravity_compensation and self._reflexes is None
                 and self._wrench_link is None)
+
+    def fast_tick_scenario(self, arrays=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """The scenario runtimes' state as the compiled tick's arrays (runtime, counts, noise; in ``arrays``
+        from an earlier call, or new ones; layout in :mod:`~panda_bench_sim.scenario`), and how many ticks
+        they cover: a compiled segment ends where a noise block does (the runtimes draw the next)."""
+        delay = 0 if self._actuation is None else self._actuation.model.delay_ticks
+        runtime, counts, noise = compiled_arrays(delay) if arrays is None else arrays
+        counts[:] = 0
+        counts[CT_FCI] = self._internal is not None
+        ticks = sys.maxsize
+        if self._sensors is not None:
+            ticks = min(ticks, self._sensors.to_compiled(runtime, counts, noise))
+        if self._actuation is not None:
+            ticks = min(ticks, self._actuation.to_compiled(runtime, counts, noise))
+        return runtime, counts, noise, ticks
+
+    def adopt_fast_tick_scenario(self, runtime: np.ndarray, counts: np.ndarray) -> None:
+        """Take the runtimes' state compiled ticks left in the arrays of :meth:`fast_tick_scenario`."""
+        if self._sensors is not None:
+            self._sensors.adopt_compiled(runtime, counts)
+        if self._actuation is not None:
+            self._actuation.adopt_compiled(runtime, counts)
 
     @property
     def bullet_ids(self) -> tuple[int, int, list[int]]:
@@ -727,7 +804,7 @@ class PandaPlant(_ModelQueries):
 
     def fast_tick_rows(self, out: np.ndarray | None = None) -> np.ndarray:
         """The plant's state as the compiled tick's rows (``ROW_*``), in ``out`` or a new array."""
-        rows = np.zeros((FAST_TICK_ROWS, N_JOINTS)) if out is None else out
+        rows = np.zeros((SCENARIO_TICK_ROWS, N_JOINTS)) if out is None else out
         rows[ROW_APPLIED] = self._applied
         rows[ROW_LIMIT] = self.tau_limit
         rows[ROW_LOSSES:ROW_LOSSES_END] = self._losses
@@ -735,6 +812,10 @@ class PandaPlant(_ModelQueries):
         rows[ROW_QD] = self._qd
         rows[ROW_QD_DIVERGED] = self._qd_diverged
         rows[ROW_COMMAND] = self._command
+        if self._internal is not None:
+            rows[ROW_SENT] = self._sent
+            rows[ROW_INTERNAL_LOSSES:ROW_INTERNAL_MODEL] = self._internal_losses
+            rows[ROW_INTERNAL_MODEL:] = self._internal.kernel_arrays
         return rows
 
     def adopt_fast_tick(self, rows: np.ndarray, steps: int, commanded: bool) -> None:
@@ -744,6 +825,8 @@ class PandaPlant(_ModelQueries):
         self._applied = rows[ROW_APPLIED].copy()
         if commanded:
             self._command = rows[ROW_COMMAND].copy()
+            if self._internal is not None:
+                self._sent = rows[ROW_SENT].copy()
         self.steps = steps
 
     def raise_diverged(self) -> None:

@@ -53,10 +53,12 @@ File format (unknown keys are errors; every section optional):
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .contract.compiled import njit
 from .contract.config import ConfigError, as_bool, as_float, as_str, as_vector, check_keys, load_yaml, resolve_named
 from .contract.panda import LINK_NAMES, N_JOINTS, Q_MAX, Q_MIN
 
@@ -456,6 +458,95 @@ def resolve_scenario(value) -> Scenario:
 
 
 # ---------------------------------------------------------------------------------------- runtime
+# The runtimes as the in-process engine's compiled tick reads and writes them (``to_compiled`` /
+# ``adopt_compiled`` below, :func:`measure_into`, :func:`actuate_into`): three arrays,
+#   runtime (RT_DELAY + delay_ticks, 7) float: the parameters, the estimate's state and the delay line;
+#   counts (CT_COUNT,) int64: what is on, the noise blocks' next rows, the delay line's oldest entry;
+#   noise (3, NOISE_BLOCK, 7) float: the current blocks of position, velocity and torque noise, as drawn
+#   (the runtimes draw them; a compiled segment ends where a block does, so the draws are the general loop's).
+RT_PARAMS = 0      # [resolution, 1 / resolution, a / h, 1 − a (the estimate), filter gain, rate step, 0]
+RT_Q_PREV = 1      # the previous measured position (the estimate's finite difference)
+RT_V_FILTERED = 2  # the estimated velocity
+RT_DELAY = 3       # the delay line's delay_ticks rows: a ring, counts[CT_DELAY_HEAD] the oldest command
+(CT_SENSORS, CT_POSITION_NOISE, CT_VELOCITY_NOISE, CT_QUANTIZE, CT_ESTIMATE, CT_Q_PREV, CT_SENSOR_K,
+ CT_ACTUATION, CT_DELAY, CT_DELAY_HEAD, CT_TORQUE_NOISE, CT_ACTUATION_K, CT_FILTER, CT_RATE_LIMIT,
+ CT_FCI, CT_COUNT) = range(16)
+NOISE_POSITION, NOISE_VELOCITY, NOISE_TORQUE = 0, 1, 2
+
+
+def compiled_arrays(delay_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(runtime, counts, noise) for the compiled tick, all off (see the layout above)."""
+    return (np.zeros((RT_DELAY + delay_ticks, N_JOINTS)), np.zeros(CT_COUNT, dtype=np.int64),
+            np.zeros((3, NOISE_BLOCK, N_JOINTS)))
+
+
+@njit(cache=True)
+def measure_into(q, qd, runtime, counts, noise, qm, qdm):
+    """:meth:`SensorRuntime.measure` compiled: ``qm``, ``qdm`` = the measurement of the true ``q``, ``qd``,
+    with the same operations in the same order (so the same bits); the caller ensures the noise block
+    has a row left (``SensorRuntime.to_compiled``)."""
+    n = q.shape[0]
+    k = counts[CT_SENSOR_K]
+    counts[CT_SENSOR_K] = k + 1
+    for j in range(n):
+        qm[j] = q[j] + noise[NOISE_POSITION, k, j] if counts[CT_POSITION_NOISE] else q[j]
+    if counts[CT_QUANTIZE]:
+        resolution, inverse = runtime[RT_PARAMS, 0], runtime[RT_PARAMS, 1]
+        for j in range(n):
+            qm[j] = np.rint(qm[j] * inverse) * resolution
+    if counts[CT_ESTIMATE]:
+        alpha_over_h, one_minus_alpha = runtime[RT_PARAMS, 2], runtime[RT_PARAMS, 3]
+        previous, v = runtime[RT_Q_PREV], runtime[RT_V_FILTERED]
+        if counts[CT_Q_PREV]:
+            for j in range(n):
+                v[j] = v[j] * one_minus_alpha + (qm[j] - previous[j]) * alpha_over_h
+        counts[CT_Q_PREV] = 1
+        for j in range(n):
+            previous[j] = qm[j]
+            qdm[j] = v[j]
+    else:
+        for j in range(n):
+            qdm[j] = qd[j] + noise[NOISE_VELOCITY, k, j] if counts[CT_VELOCITY_NOISE] else qd[j]
+
+
+@njit(cache=True)
+def actuate_into(tau, previous, limit, runtime, counts, noise, out):
+    """:meth:`ActuationRuntime.apply` compiled: ``out`` = the torque to hold for the command ``tau`` given the
+    one sent last tick (``previous``) and the effort limit, with the same operations in the same order."""
+    n = tau.shape[0]
+    d = counts[CT_DELAY]
+    if d > 0:  # the ring's oldest entry goes out, the new command takes its row
+        row = RT_DELAY + counts[CT_DELAY_HEAD]
+        for j in range(n):
+            out[j] = runtime[row, j]
+            runtime[row, j] = tau[j]
+        counts[CT_DELAY_HEAD] = (counts[CT_DELAY_HEAD] + 1) % d
+    else:
+        for j in range(n):
+            out[j] = tau[j]
+    if counts[CT_TORQUE_NOISE]:
+        k = counts[CT_ACTUATION_K]
+        counts[CT_ACTUATION_K] = k + 1
+        for j in range(n):
+            out[j] = out[j] + noise[NOISE_TORQUE, k, j]
+    if counts[CT_FILTER]:
+        gain = runtime[RT_PARAMS, 4]
+        rest = 1.0 - gain
+        for j in range(n):
+            out[j] = gain * out[j] + rest * previous[j]
+    if counts[CT_RATE_LIMIT]:
+        step = runtime[RT_PARAMS, 5]
+        for j in range(n):  # numpy's maximum and minimum (finite values): the limit, then the rate
+            lo = -limit[j]
+            x = out[j]
+            x = x if x >= lo else lo
+            x = x if x <= limit[j] else limit[j]
+            dx = x - previous[j]
+            dx = dx if dx >= -step else -step
+            dx = dx if dx <= step else step
+            out[j] = previous[j] + dx
+
+
 class SensorRuntime:
     """The per-tick sensor model: one call of :meth:`measure` per control tick (the published sample)."""
 
@@ -510,6 +601,38 @@ class SensorRuntime:
             qdm = qd + self._vel_block[k] if self._vel_std is not None else qd.copy()
         return qm, qdm
 
+    def to_compiled(self, runtime: np.ndarray, counts: np.ndarray, noise: np.ndarray) -> int:
+        """Write this runtime into the compiled tick's arrays (the next noise block drawn first if it is due,
+        as :meth:`measure` would draw it); returns how many ticks its noise block still covers."""
+        if self._k == NOISE_BLOCK:
+            self._refill()
+        k = self._k
+        counts[CT_SENSORS] = 1
+        counts[CT_SENSOR_K] = k
+        counts[CT_POSITION_NOISE] = self._pos_std is not None
+        counts[CT_VELOCITY_NOISE] = self._vel_std is not None
+        counts[CT_QUANTIZE] = self._resolution is not None
+        counts[CT_ESTIMATE] = self._estimate
+        counts[CT_Q_PREV] = self._q_prev is not None
+        if self._resolution is not None:
+            runtime[RT_PARAMS, 0:2] = self._resolution, self._inv_resolution
+        if self._estimate:
+            runtime[RT_PARAMS, 2:4] = self._alpha_over_h, self._one_minus_alpha
+            runtime[RT_Q_PREV] = 0.0 if self._q_prev is None else self._q_prev
+            runtime[RT_V_FILTERED] = self._v_filtered
+        if self._pos_std is not None:
+            noise[NOISE_POSITION, k:] = self._pos_block[k:]
+        if self._vel_std is not None:
+            noise[NOISE_VELOCITY, k:] = self._vel_block[k:]
+        return NOISE_BLOCK - k
+
+    def adopt_compiled(self, runtime: np.ndarray, counts: np.ndarray) -> None:
+        """Take the state compiled ticks left in the arrays: this runtime goes on from there."""
+        self._k = int(counts[CT_SENSOR_K])
+        if self._estimate:
+            self._q_prev = runtime[RT_Q_PREV].copy() if counts[CT_Q_PREV] else None
+            self._v_filtered = runtime[RT_V_FILTERED].copy()
+
 
 class ActuationRuntime:
     """Command → torque at the motors, once per control tick: delay, noise, libfranka's low-pass filter, effort
@@ -538,8 +661,7 @@ class ActuationRuntime:
             tau = self._queue.pop(0)
         if self._noise_std is not None:
             if self._k == NOISE_BLOCK:
-                self._block = self._rng.standard_normal((NOISE_BLOCK, N_JOINTS)) * self._noise_std
-                self._k = 0
+                self._refill()
             tau = tau + self._block[self._k]
             self._k += 1
         if self.filter_gain is not None:
@@ -549,6 +671,43 @@ class ActuationRuntime:
             tau = np.minimum(np.maximum(tau, self._neg_lim), self._lim)
             tau = previous + np.minimum(np.maximum(tau - previous, -self._max_step), self._max_step)
         return tau
+
+    def _refill(self) -> None:
+        self._block = self._rng.standard_normal((NOISE_BLOCK, N_JOINTS)) * self._noise_std
+        self._k = 0
+
+    def to_compiled(self, runtime: np.ndarray, counts: np.ndarray, noise: np.ndarray) -> int:
+        """Write this runtime into the compiled tick's arrays (``runtime`` has a row per delayed tick; the next
+        noise block drawn first if it is due, as :meth:`apply` would); returns how many ticks its noise
+        block still covers (no limit without noise)."""
+        d = len(self._queue)
+        counts[CT_ACTUATION] = 1
+        counts[CT_DELAY] = d
+        counts[CT_DELAY_HEAD] = 0
+        for m, tau in enumerate(self._queue):  # oldest first
+            runtime[RT_DELAY + m] = tau
+        counts[CT_FILTER] = self.filter_gain is not None
+        if self.filter_gain is not None:
+            runtime[RT_PARAMS, 4] = self.filter_gain
+        counts[CT_RATE_LIMIT] = self._max_step is not None
+        if self._max_step is not None:
+            runtime[RT_PARAMS, 5] = self._max_step
+        counts[CT_TORQUE_NOISE] = self._noise_std is not None
+        if self._noise_std is None:
+            return sys.maxsize
+        if self._k == NOISE_BLOCK:
+            self._refill()
+        counts[CT_ACTUATION_K] = self._k
+        noise[NOISE_TORQUE, self._k:] = self._block[self._k:]
+        return NOISE_BLOCK - self._k
+
+    def adopt_compiled(self, runtime: np.ndarray, counts: np.ndarray) -> None:
+        """Take the state compiled ticks left in the arrays: this runtime goes on from there."""
+        d = len(self._queue)
+        head = int(counts[CT_DELAY_HEAD])
+        self._queue = [runtime[RT_DELAY + (head + m) % d].copy() for m in range(d)]
+        if self._noise_std is not None:
+            self._k = int(counts[CT_ACTUATION_K])
 
 
 def scaled_losses(joint_damping: np.ndarray, friction_phi: np.ndarray | None, mismatch: Mismatch):

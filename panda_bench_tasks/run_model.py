@@ -94,6 +94,7 @@ class RunResult:
     seed: int = 0
     run_cpu_s: float = 0.0  # in-process engine: CPU time of the stepping (a figure less sensitive to machine load)
     twin_of: str = ""  # the pushed run this one is the undisturbed twin of
+    compiled_ticks: int = 0  # in-process engine: the control ticks its compiled tick ran (the rest: the general loop)
 
     @property
     def rtf(self) -> float:
