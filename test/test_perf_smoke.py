@@ -15,7 +15,7 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
     for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile",
-                "g_live"):
+                "g_live", "h_realistic"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
     engines = figures["b_engines"]["per_engine"]
@@ -39,6 +39,9 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     assert set(live) == {"plain", "small_blocks", "live_no_client", "live_one_client"}
     assert live["live_no_client"]["messages_sent"] >= 1  # the URDF; nothing else is built while nobody watches
     assert live["live_one_client"]["messages_received"] >= live["live_one_client"]["messages_sent"] > 50
+    for row in figures["h_realistic"]["per_controller"].values():
+        assert set(row) == {"general", "compiled"} and row["general"]["compiled_share"] == 0
+        assert row["compiled"]["compiled_share"] > 0.9 and row["compiled"]["ratio_to_ceiling"] > 0
 
 
 def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):
@@ -66,3 +69,16 @@ def test_bench_model_times_the_model_based_laws_and_the_model(tmp_path, capsys):
     assert all(us > 0 for us in figures["model"].values())  # the compiled call from a kernel included
     printed = capsys.readouterr().out
     assert all(name in printed for name in bench_model.CONTROLLERS) and "inverse_dynamics_in_kernel" in printed
+
+
+def test_bench_realistic_compares_the_general_loop_and_the_compiled_tick(tmp_path, capsys):
+    import bench_realistic
+
+    out = tmp_path / "realistic.json"
+    figures = bench_realistic.main(["--duration", "0.2", "--repeat", "1", "--controllers", "joint_position_controller",
+                                    "--json", str(out)])
+    assert json.loads(out.read_text()) == figures
+    row = figures["per_controller"]["joint_position_controller"]
+    assert row["general"]["compiled_share"] == 0 and row["compiled"]["compiled_share"] > 0.9
+    assert all(row[p]["ratio_to_ceiling"] > 0 and row[p]["completed"] == 1 for p in ("general", "compiled"))
+    assert "joint_position_controller" in capsys.readouterr().out

@@ -9,7 +9,9 @@
 (d) recorder throughput and memory over a long sim-time run;
 (e) analysis time of a 60 s bag;
 (f) the in-process tick by part (CPU µs per tick; test/perf/profile_engine.py);
-(g) what ``--live`` costs per tick, unwatched and with one Foxglove client (test/perf/bench_live.py).
+(g) what ``--live`` costs per tick, unwatched and with one Foxglove client (test/perf/bench_live.py);
+(h) the ``realistic`` in-process loop's ratio to the bare-step ceiling per controller, the general loop
+    against the compiled tick (test/perf/bench_realistic.py).
 
 Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
@@ -32,6 +34,7 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
 
 import bench_live  # noqa: E402
 import bench_physics  # noqa: E402
+import bench_realistic  # noqa: E402
 import bench_recorder  # noqa: E402
 import profile_engine  # noqa: E402
 
@@ -164,6 +167,8 @@ def main(argv=None) -> dict:
         figures["f_inprocess_profile"] = profile_engine.profile(0.2 if quick else 3.0, 200 if quick else 3000,
                                                                 controllers)
         figures["g_live"] = bench_live.measure(0.5 if quick else 10.0, 1 if quick else 5)
+        figures["h_realistic"] = bench_realistic.measure(0.3 if quick else 10.0, 1 if quick else 3,
+                                                         controllers=controllers)
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -220,6 +225,7 @@ def _print_table(f: dict) -> None:
     print("\n(f) in-process tick by part, CPU µs per tick (test/perf/profile_engine.py)")
     profile_engine.print_profile(f["f_inprocess_profile"])
     bench_live.print_figures(f["g_live"])
+    bench_realistic.print_figures(f["h_realistic"])
 
 
 if __name__ == "__main__":
