@@ -168,7 +168,7 @@ def tick_finish(i, t_ns, q, qd, tau, plant_rows, rows, stamps):
     return TICK_OK, net_torques(plant_rows[ROW_LOSSES:ROW_LOSSES_END], applied, qd)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined into the generated tick: a call less per tick
 def scenario_tick_read(i, t_ns, states, plant_rows, runtime, counts, noise, rows, stamps, truth):
     """The start of a compiled tick on a scenario's plant: :func:`tick_read`, then (sensors not exact) the
     truth into ``truth`` at row ``i`` and the measurement (``PandaPlant.measure``), and the measurement into
@@ -195,7 +195,7 @@ def scenario_tick_read(i, t_ns, states, plant_rows, runtime, counts, noise, rows
     return ok, q, qd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def scenario_tick_finish(i, tau, plant_rows, runtime, counts, noise, rows):
     """The end of a compiled tick on a scenario's plant, after the law: the command into the block at row
     ``i``, then ``PandaPlant.set_effort`` (:func:`~panda_bench_sim.core.scenario_effort_into`) and the torques
