@@ -74,6 +74,33 @@ def test_compiled_scenario_ticks_write_the_general_loops_bag(tmp_path, monkeypat
         assert ticks == 1000 * (DURATION.get(scenario) or 2.1)
 
 
+EVERYTHING = """
+description: every sensor and actuation effect at once (no shipped scenario has torque noise or both noises)
+interface: {interface}
+sensors:
+  position_noise_std: [1.0e-4, 2.0e-4, 1.0e-4, 2.0e-4, 1.0e-4, 2.0e-4, 1.0e-4]
+  velocity_noise_std: 3.0e-3
+  position_resolution: 1.0e-5
+actuation:
+  delay_ticks: 3
+  torque_noise_std: 0.2
+  command_filter_hz: 200.0
+  torque_rate_limit: 2000.0
+"""
+
+
+@pytest.mark.parametrize("interface", ["raw", "fci"])
+@pytest.mark.parametrize("controller", ["joint_impedance_controller", "mrac"])
+def test_every_effect_at_once_on_the_compiled_tick(tmp_path, monkeypatch, controller, interface):
+    path = tmp_path / "everything.yaml"
+    path.write_text(EVERYTHING.format(interface=interface))
+    runs = run_both(tmp_path, monkeypatch, controller, str(path))
+    (fast, fast_msgs, _), (general, general_msgs, _) = runs["fast"], runs["general"]
+    assert fast.status == general.status == "completed", fast.reason
+    assert fast_msgs == general_msgs
+    assert fast.compiled_ticks > 0.85 * len(fast_msgs["/joint_states"])
+
+
 def test_franka_strict_keeps_the_general_loop(tmp_path, monkeypatch):
     """Reflexes (the robot's check of its limits every tick, with the flange's speed) are not compiled."""
     runs = run_both(tmp_path, monkeypatch, "joint_position_controller", "franka_strict")
