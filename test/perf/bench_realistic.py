@@ -4,10 +4,11 @@ loop (every tick through the plant's and the scenario runtimes' numpy code) and 
 model, the actuation and the fci interface inside the law's compiled tick).
 
 Each run: ``pick_and_place`` on ``realistic`` (fci, noise, quantization, velocity estimate, rate limit,
-mismatch), lockstep 1 kHz, recording on, after a warm-up run (numba cache); right before it the bare
-``stepSimulation`` ceiling under the same load (test/perf/run_perf.py's ``ceiling_rtf``), so the ratio
-holds across machines. Wall-clock and CPU-time ratios (CPU time is less disturbed by other load), the
-median of ``--repeat`` runs; ``compiled`` says what share of the ticks the compiled tick ran.
+mismatch), lockstep 1 kHz, recording on, after a warm-up run (numba cache); right before and right after
+it the bare ``stepSimulation`` ceiling under the same load (as test/perf/run_perf.py's ``ceiling_rtf``,
+averaged), so the ratio holds across machines. Wall-clock and CPU-time ratios (CPU time is less disturbed
+by other load), the median of ``--repeat`` runs; ``compiled`` says what share of the ticks the compiled
+tick ran.
 
 Usage: ``python test/perf/bench_realistic.py [--duration S] [--repeat N] [--scenario NAME]
 [--controllers C ...] [--json PATH]``. No assertions: this measures, the unit tests judge.
@@ -52,11 +53,14 @@ def one_run(controller: str, scenario: str, path: str, duration: float, out: Pat
     if path == "general":
         engine._FastTicks.for_run = classmethod(lambda *a: None)
     try:
-        wall_ceiling, cpu_ceiling = ceiling(time.perf_counter_ns), ceiling(time.process_time_ns)
+        before = ceiling(time.perf_counter_ns), ceiling(time.process_time_ns)
         r = run_one(RunSpec(controller, TASK, out=out, name=name, duration=duration, scenario=scenario,
                             engine="inprocess", quiet=True))
+        after = ceiling(time.perf_counter_ns), ceiling(time.process_time_ns)
     finally:
         engine._FastTicks.for_run = real_for_run
+    # The ceiling right before and right after the run, averaged: load that drifts during the run moves both.
+    wall_ceiling, cpu_ceiling = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
     ticks = round(r.sim_time_s * 1e3)
     rtf_cpu = r.sim_time_s / r.run_cpu_s if r.run_cpu_s > 0 else 0.0
     return {"ratio_to_ceiling": r.rtf_running / wall_ceiling, "ratio_to_ceiling_cpu": rtf_cpu / cpu_ceiling,
