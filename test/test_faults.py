@@ -179,7 +179,8 @@ def test_suite_reports_failed_runs_instead_of_aborting(tmp_path, task_file):
                  "--engine", "inprocess", "--out", str(tmp_path / "study"), "--quiet")
     assert result.returncode == 1
     summary = json.loads((tmp_path / "study" / "summary.json").read_text())
-    status = {r["task"]: r["status"] for r in summary["runs"]}
-    assert status == {"faulty": "completed", "push": "failed"}
+    status = {(r["task"], r["twin_of"]): r["status"] for r in summary["runs"]}
+    # the pushed run fails; its undisturbed twin (the same run without the push) completes
+    assert status == {("faulty", ""): "completed", ("push", ""): "failed", ("push", "aic-push"): "completed"}
     report = (tmp_path / "study" / "report" / "report.md").read_text()
     assert "aic-push" in report and "failed" in report
