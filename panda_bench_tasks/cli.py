@@ -13,20 +13,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from panda_bench_analysis.export import main as export_bag_main
-from panda_bench_analysis.replay import replay
-from panda_bench_analysis.report import analyze
-from panda_bench_analysis.report import main as report_main
 from panda_bench_sim.contract.config import ConfigError
 
-from .executors import EXECUTORS
-from .live import DEFAULT_PORT
-from .run_model import ENGINES, EXTERNAL, RunResult, RunSpec, prepare
-from .runner import run_one
-from .study import SUITE_STUDY, load_study, override, run_study
-from .tuning import TuningError, prepare_tuning, tune
-from .twins import twin_spec
+from .choices import DEFAULT_PORT, ENGINES, EXECUTORS, EXTERNAL
 
+# Each command imports what it runs: --help and argument errors answer before ROS, PyBullet or numba load.
 EXIT_CONFIG = 2
 
 
@@ -71,6 +62,10 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args) -> int:
+    from .run_model import RunSpec, prepare  # lazy: a fast --help
+    from .runner import run_one  # lazy: a fast --help
+    from .twins import twin_spec  # lazy: a fast --help
+
     if args.external_name and args.controller != EXTERNAL:
         raise ConfigError("--external-name", args.external_name, "only with --controller external")
     if args.live_port is not None and not args.live:
@@ -96,16 +91,24 @@ def cmd_run(args) -> int:
 def cmd_suite(args) -> int:
     """The paper's study (config/studies/paper.yaml), with --controllers/--tasks/--plant/--scenario/--seed
     narrowing or changing it."""
+    from .study import SUITE_STUDY, load_study, override  # lazy: a fast --help
+
     study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant,
                      scenario=args.scenario, seed=args.seed)
     return _run_study(study, args)
 
 
 def cmd_study(args) -> int:
+    from .study import load_study, override  # lazy: a fast --help
+
     return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed), args)
 
 
 def _run_study(study, args) -> int:
+    from panda_bench_analysis.report import analyze  # lazy: a fast --help
+
+    from .study import run_study  # lazy: a fast --help
+
     outcome = run_study(study, args.out, jobs=args.jobs, executor=args.executor, address=args.address,
                         quiet=args.quiet, duration=args.duration, mode=args.mode,
                         lockstep_timeout=args.lockstep_timeout, engine=args.engine, twins=not args.no_twin)
@@ -120,7 +123,7 @@ def _run_study(study, args) -> int:
     return 0 if outcome.ok else 1
 
 
-def _print_results(results: list[RunResult]) -> None:
+def _print_results(results: list) -> None:
     for r in results:
         line = (f"{r.run}: {r.status}  sim {r.sim_time_s:.2f} s  wall {r.wall_time_s:.2f} s  "
                 f"{r.rtf_running:.2f}x real time  bag {r.bag}")
@@ -129,6 +132,8 @@ def _print_results(results: list[RunResult]) -> None:
 
 def cmd_tune(args) -> int:
     """Optuna over the controller's search space (panda_bench_tasks.tuning); all input checked first."""
+    from .tuning import TuningError, prepare_tuning, tune  # lazy: a fast --help
+
     settings = prepare_tuning(args.controller, args.objective, args.trials, args.out, storage=args.storage,
                               study_name=args.study_name, sampler=args.sampler, seed=args.seed, jobs=args.jobs,
                               executor=args.executor, address=args.address, space=args.space, start=args.start,
@@ -149,15 +154,21 @@ def cmd_tune(args) -> int:
 
 
 def cmd_analyze(args) -> int:
+    from panda_bench_analysis.report import main as report_main  # lazy: a fast --help
+
     return report_main([str(args.results)] + (["--out", str(args.out)] if args.out else [])
                         + (["--params", str(args.params)] if args.params else []))
 
 
 def cmd_export(args) -> int:
+    from panda_bench_analysis.export import main as export_bag_main  # lazy: a fast --help
+
     return export_bag_main([str(args.run), "--out", str(args.out), "--rate", repr(args.rate)])
 
 
 def cmd_replay(args) -> int:
+    from panda_bench_analysis.replay import replay  # lazy: a fast --help
+
     return replay(args.bag, rate=args.rate, loop=args.loop, domain_id=args.domain_id)
 
 

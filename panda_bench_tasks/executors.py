@@ -37,7 +37,7 @@ from panda_bench_sim.contract.config import ConfigError
 from panda_bench_tasks.run_model import RunResult
 from panda_bench_tasks.runner import run_one
 
-EXECUTORS = ("local", "ray")
+from .choices import EXECUTORS
 
 
 def default_jobs() -> int:

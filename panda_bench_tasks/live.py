@@ -50,9 +50,10 @@ from panda_bench_sim.contract.topics import (
 )
 from panda_bench_sim.kinematics import Kinematics
 
+from .choices import DEFAULT_PORT
+
 TF_HZ = 50.0
 STATE_HZ = 100.0
-DEFAULT_PORT = 8765
 MARKERS = "/disturbance_markers"
 ROSOUT = "/rosout"
 MARKER_TYPE = "visualization_msgs/msg/MarkerArray"

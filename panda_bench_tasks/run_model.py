@@ -16,10 +16,9 @@ from panda_bench_sim.contract.config import ConfigError, clock_interval_steps
 from panda_bench_sim.core import load_preset, urdf_for_preset
 from panda_bench_sim.pacing import check_pace
 
+from .choices import ENGINES, EXTERNAL
 from .task import load_task, task_summary
 
-EXTERNAL = "external"  # --controller external: a node the user started answers joint_states
-ENGINES = ("graph", "composed", "inprocess")
 _ROS_NODE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 VERSION = "0.1.0"
 

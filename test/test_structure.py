@@ -33,8 +33,8 @@ LAYERS: dict[str, list[str]] = {
     ],
     # orchestration: the run model at the bottom, the engines on it, then studies and tuning, the CLI on top
     "panda_bench_tasks": [
-        "", "task", "bag", "run_model", "twins", "live", "task_node", "recorder", "container", "engine", "graph",
-        "runner", "executors", "study", "tuning", "cli",
+        "", "choices", "task", "bag", "run_model", "twins", "live", "task_node", "recorder", "container", "engine",
+        "graph", "runner", "executors", "study", "tuning", "cli",
     ],
 }
 RANK = {(pkg + ("." + mod if mod else "")): (p, m)
@@ -138,3 +138,22 @@ def test_the_layer_check_finds_an_upward_import_and_a_circle(tmp_path, layer_bug
     fake.write_text(f"import {target}\n")
     found = [(t, RANK[t] >= RANK[module]) for _, t, _, _ in imports_of(module, fake)]
     assert found == [(target, True)]
+
+
+HEAVY = ("rclpy", "pybullet", "numba", "scipy", "matplotlib")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["run", "--task", "pick_and_place"],
+                                  ["study", "--engine", "nope", "x"]])
+def test_help_and_argument_errors_load_no_ros_pybullet_or_numba(argv):
+    """`panda-bench --help` and an argument error answer before any heavy import (issue 23, start-up)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom panda_bench_tasks.cli import main\ntry:\n    main(%r)\nexcept SystemExit as e:\n"
+            "    code = e.code\nloaded = [m for m in %r if m in sys.modules]\nprint('LOADED', loaded, 'EXIT', code)\n"
+            % (argv, HEAVY))
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    last = done.stdout.strip().splitlines()[-1]
+    expected = 0 if argv[-1] == "--help" else 2
+    assert last == f"LOADED [] EXIT {expected}", (last, done.stderr[-500:])
