@@ -15,7 +15,7 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
     for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile",
-                "g_live", "h_realistic"):
+                "g_live", "h_realistic", "i_startup"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
     engines = figures["b_engines"]["per_engine"]
@@ -42,6 +42,9 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     for row in figures["h_realistic"]["per_controller"].values():
         assert set(row) == {"general", "compiled"} and row["general"]["compiled_share"] == 0
         assert row["compiled"]["compiled_share"] > 0.9 and row["compiled"]["ratio_to_ceiling"] > 0
+    start = figures["i_startup"]
+    assert 0 < start["help_s"] and 0 < start["run_loop_s"] < start["run_total_s"]
+    assert start["run_overhead_s"] == pytest.approx(start["run_total_s"] - start["run_loop_s"], abs=2e-3)
 
 
 def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):

@@ -11,7 +11,9 @@
 (f) the in-process tick by part (CPU µs per tick; test/perf/profile_engine.py);
 (g) what ``--live`` costs per tick, unwatched and with one Foxglove client (test/perf/bench_live.py);
 (h) the ``realistic`` in-process loop's ratio to the bare-step ceiling per controller, the general loop
-    against the compiled tick (test/perf/bench_realistic.py).
+    against the compiled tick (test/perf/bench_realistic.py);
+(i) one command's cost besides its run: ``--help``, and ``run``'s start-up plus close against the bare
+    steps of a 28 s run (test/perf/bench_startup.py).
 
 Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
@@ -36,6 +38,7 @@ import bench_live  # noqa: E402
 import bench_physics  # noqa: E402
 import bench_realistic  # noqa: E402
 import bench_recorder  # noqa: E402
+import bench_startup  # noqa: E402
 import profile_engine  # noqa: E402
 
 from panda_bench_controllers.registry import CONTROLLERS  # noqa: E402
@@ -169,6 +172,7 @@ def main(argv=None) -> dict:
         figures["g_live"] = bench_live.measure(0.5 if quick else 10.0, 1 if quick else 5)
         figures["h_realistic"] = bench_realistic.measure(0.3 if quick else 10.0, 1 if quick else 3,
                                                          controllers=controllers)
+        figures["i_startup"] = bench_startup.measure(0.3 if quick else 2.0, 1 if quick else 3)
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -226,6 +230,7 @@ def _print_table(f: dict) -> None:
     profile_engine.print_profile(f["f_inprocess_profile"])
     bench_live.print_figures(f["g_live"])
     bench_realistic.print_figures(f["h_realistic"])
+    bench_startup.print_figures(f["i_startup"])
 
 
 if __name__ == "__main__":
