@@ -3,8 +3,8 @@
 
     .venv/bin/python tools/scenario_table.py results/ideal results/realistic
 
-Columns, from the analysis of each folder (config/analysis.yaml parameters): the high-frequency power
-ratio of the applied torque (share of Welch power above the cut-off, worst joint), its total variation
+Columns, from the analysis of each folder (config/analysis.yaml parameters): the high-frequency share
+of the applied torque (Σhp² / Στ² over the steady samples, worst joint), its total variation
 rate (N·m/s, summed over joints) and the steady-state error (rad, worst joint and hold) measured on
 the truth (``ground_truth/joint_states`` where the bag has it). Prints one Markdown table.
 """
