@@ -64,6 +64,9 @@ __all__ = ["analyze", "main", "build_report", "PAPER_TABLE", "write_figures", "p
 # Widest table the page shows in one piece: more columns are split into parts (Table.parts) so that a
 # table fits a 1200 px window without horizontal scrolling (test_report checks it in Chromium).
 MAX_COLUMNS = 10
+#: report.html embeds its figures up to this many bytes (before base64) and links the rest as the files next
+#: to it (figures/), so the page stays under about 10 MB whatever the study's size.
+EMBED_BUDGET_BYTES = 6_000_000
 PAGE_CSS = (
     "body{font-family:sans-serif;max-width:1160px;margin:1.5em auto;padding:0 16px;line-height:1.4}"
     "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em;max-width:100%}"
@@ -202,7 +205,12 @@ class Doc:
                 out.append(f"![{f.caption}]({png})\n\n*{math_unicode(f.caption)}*" + (f" ({extra})" if extra else ""))
         return "\n\n".join(out) + "\n"
 
-    def to_html(self, title: str) -> str:
+    def to_html(self, title: str, base: Path | None = None, embed_budget: int | None = None) -> str:
+        """The page; figures embedded while their bytes stay within ``embed_budget`` (default
+        :data:`EMBED_BUDGET_BYTES`), then linked relative to ``base`` (the page's folder)."""
+        budget = EMBED_BUDGET_BYTES if embed_budget is None else embed_budget
+        embedded = linked = 0
+
         def e(text: str) -> str:
             return math_html(html.escape(text))
 
@@ -247,10 +255,19 @@ class Doc:
                 out.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
             elif kind == "fig":
                 f = b[1]
-                mime = "image/svg+xml" if f.path.suffix == ".svg" else "image/png"
-                data = base64.b64encode(f.path.read_bytes()).decode()
-                out.append(f"<figure><img alt=\"{html.escape(f.caption)}\" src=\"data:{mime};base64,{data}\">"
+                raw = f.path.read_bytes()
+                if base is None or embedded + len(raw) <= budget:
+                    mime = "image/svg+xml" if f.path.suffix == ".svg" else "image/png"
+                    src = f"data:{mime};base64,{base64.b64encode(raw).decode()}"
+                    embedded += len(raw)
+                else:  # past the budget: the file beside the page
+                    src = html.escape(f.path.relative_to(base).as_posix())
+                    linked += 1
+                out.append(f"<figure><img alt=\"{html.escape(f.caption)}\" src=\"{src}\">"
                            f"<figcaption>{e(f.caption)}</figcaption></figure>")
+        if linked:
+            out.insert(1, f"<p class=\"note\">{linked} figures are linked from figures/ rather than embedded, to keep "
+                          "this page small: keep it beside its figures folder.</p>")
         out.append("</body></html>\n")
         return "\n".join(out)
 
@@ -436,12 +453,14 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     doc.h(2, "10. Files")
     doc.ul([f"{p.name}" for p in files] + ["figures/ (each figure as SVG, PDF and PNG)",
                                             "report.md (this report, figures linked)",
-                                            "report.html (self-contained)"])
+                                            "report.html (self-contained up to "
+                                            f"{EMBED_BUDGET_BYTES / 1e6:g} MB of figures, the rest linked from "
+                                            "figures/)"])
 
     md = out / "report.md"
     md.write_text(doc.to_markdown(out))
     page = out / "report.html"
-    page.write_text(doc.to_html(title))
+    page.write_text(doc.to_html(title, out))
     return md, page
 
 

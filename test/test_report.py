@@ -571,3 +571,27 @@ def test_figure_workers_follow_the_cores_and_the_override(monkeypatch):
     monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "two")
     with pytest.raises(ValueError, match="PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got 'two'"):
         figure_workers(4)
+
+
+def test_report_html_embeds_figures_up_to_its_budget_and_links_the_rest(tmp_path):
+    """report.html stays small for any study: figures are embedded while they fit the budget, then linked
+    from figures/ beside the page (the files exist, the page says so); within the budget it is self-contained."""
+    import re
+
+    from panda_bench_analysis.report import Doc, Figure
+
+    folder = tmp_path / "figures"
+    folder.mkdir()
+    doc = Doc()
+    for k in range(4):
+        svg = folder / f"f{k}.svg"
+        svg.write_text(f"<svg xmlns='http://www.w3.org/2000/svg'>{'<g/>' * 500}<!-- {k} --></svg>")
+        doc.fig(Figure(svg, f"figure {k}", (svg,)))
+    size = (folder / "f0.svg").stat().st_size
+    page = doc.to_html("t", tmp_path, embed_budget=2 * size)
+    sources = re.findall(r'<img alt="[^"]*" src="([^"]*)"', page)
+    assert [s.startswith("data:image/svg+xml;base64,") for s in sources] == [True, True, False, False]
+    assert sources[2:] == ["figures/f2.svg", "figures/f3.svg"] and all((tmp_path / s).is_file() for s in sources[2:])
+    assert "2 figures are linked from figures/" in page
+    whole = doc.to_html("t", tmp_path)
+    assert all(s.startswith("data:") for s in re.findall(r'src="([^"]*)"', whole)) and "linked from" not in whole
