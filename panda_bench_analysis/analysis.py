@@ -46,7 +46,7 @@ from .bag import Disturbance, Results, RunData
 
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
-           "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS"]
+           "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
@@ -616,7 +616,7 @@ def _admissibility(run: RunData, kin) -> dict:
     calls the law directly)."""
     limits = _robot_limits()
     latency = run.status.get("answer_latency") if run.status else None
-    scenario = _scenario_data(run)
+    scenario = scenario_data(run)
     fci = scenario.get("interface") == "fci"
     limited = (scenario.get("actuation") or {}).get("torque_rate_limit") is not None
     k = 0 if fci else 1
@@ -646,7 +646,7 @@ def _latency_summary(latency: dict | None) -> dict:
     return {"answer_latency_p99_us": latency["p99_us"], "answer_slot_misses": latency["misses"]}
 
 
-def _scenario_data(run: RunData) -> dict:
+def scenario_data(run: RunData) -> dict:
     """The run's scenario as recorded (its file's text in the bag's configuration); {} for the ideal plant."""
     scenario = run.config.get("scenario")
     text = scenario.get("text") if isinstance(scenario, dict) else None

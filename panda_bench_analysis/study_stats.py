@@ -47,10 +47,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from . import stats
-from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, SuiteAnalysis
+from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, SuiteAnalysis, scenario_data
 from .table_format import PAPER_TABLE, Table, fmt
 
 # Summary metrics described per controller: (summary key, label, unit).
@@ -129,17 +128,6 @@ def scenario_of(run) -> str:
     if isinstance(s, dict):
         return str(s.get("name") or "ideal")
     return str(s) if isinstance(s, str) and s else "ideal"
-
-
-def scenario_data(run) -> dict:
-    """The run's scenario as recorded (its YAML text in the run's configuration); {} for the ideal plant."""
-    s = run.config.get("scenario")
-    text = s.get("text") if isinstance(s, dict) else None
-    try:
-        data = yaml.safe_load(text) if text else {}
-    except yaml.YAMLError:
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def _values(v) -> str:

@@ -184,15 +184,15 @@ def scenario_tick_read(i, t_ns, states, plant_rows, runtime, counts, noise, rows
             truth[0, i, j] = q[j]
             truth[1, i, j] = qd[j]
             truth[2, i, j] = applied[j]
-        qm = np.empty(n)
-        qdm = np.empty(n)
-        measure_into(q, qd, runtime, counts, noise, qm, qdm)
-        q, qd = qm, qdm
+        # the measurement straight into the block's row: no arrays allocated per tick
+        measure_into(q, qd, runtime, counts, noise, rows[i, 0], rows[i, 1])
+    else:
+        for j in range(n):
+            rows[i, 0, j] = q[j]
+            rows[i, 1, j] = qd[j]
     for j in range(n):
-        rows[i, 0, j] = q[j]
-        rows[i, 1, j] = qd[j]
         rows[i, 2, j] = applied[j]
-    return ok, q, qd
+    return ok, rows[i, 0], rows[i, 1]
 
 
 @njit(cache=True, inline="always")

@@ -35,8 +35,11 @@ def messages(bag) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, reset=None, gains_file=None):
-    """(result, messages) of the run with the compiled ticks and with the general loop only."""
+def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, reset=None, gains_file=None,
+             scenario: str = "ideal", seed: int = 0, duration: float | None = None):
+    """(result, messages) of the run with the compiled ticks and with the general loop only, and under
+    ``<path>_segments`` the (start, next tick) of every compiled segment (one may end before its stop, with a
+    scenario's noise block)."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     task = tmp_path / "task.yaml"
     task.write_text(TASK)
@@ -50,11 +53,18 @@ def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, r
                 m.setattr(engine._FastTicks, "for_run", classmethod(lambda *a: None))
             else:
                 real_run = engine._FastTicks.run
-                m.setattr(engine._FastTicks, "run", lambda self, *a: (segments.append(a), real_run(self, *a)))
+
+                def run(self, start, stop, period_ns, real_run=real_run, segments=segments):
+                    try:
+                        real_run(self, start, stop, period_ns)
+                    finally:  # the ticks the segment ran
+                        segments.append((start, self.next_tick))
+
+                m.setattr(engine._FastTicks, "run", run)
             if block:  # small blocks: segments end at block boundaries too
                 m.setattr(engine, "BLOCK_TICKS", block)
             spec = RunSpec(controller, str(task), out=tmp_path / path, engine="inprocess", quiet=True,
-                           gains_file=gains_file)
+                           gains_file=gains_file, scenario=scenario, seed=seed, duration=duration)
             result = run_one(spec)
             out[path] = (result, messages(result.bag))
             out[path + "_segments"] = segments
@@ -74,8 +84,11 @@ def test_compiled_ticks_write_the_general_loops_bag(tmp_path, monkeypatch, contr
     assert len(fast_msgs["/joint_states"]) == 2100
 
 
-@pytest.mark.parametrize("controller", ["joint_position_controller", "joint_velocity_controller"])
-def test_divergence_inside_compiled_ticks_fails_as_the_general_loop(tmp_path, monkeypatch, controller):
+@pytest.mark.parametrize("controller, scenario", [("joint_position_controller", "ideal"),
+                                                  ("joint_velocity_controller", "ideal"),
+                                                  ("joint_position_controller", "realistic"),  # the scenario tick
+                                                  ("joint_position_controller", "delay")])
+def test_divergence_inside_compiled_ticks_fails_as_the_general_loop(tmp_path, monkeypatch, controller, scenario):
     import pybullet
 
     real = pybullet.getJointStates
@@ -89,7 +102,7 @@ def test_divergence_inside_compiled_ticks_fails_as_the_general_loop(tmp_path, mo
         return states
 
     monkeypatch.setattr(pybullet, "getJointStates", blows_up)
-    runs = run_both(tmp_path, monkeypatch, controller, reset=lambda: calls.update(n=0))
+    runs = run_both(tmp_path, monkeypatch, controller, reset=lambda: calls.update(n=0), scenario=scenario)
     (fast, fast_msgs), (general, general_msgs) = runs["fast"], runs["general"]
     assert runs["fast_segments"] and fast.status == general.status == "failed"
     assert "simulation diverged at physics step" in fast.reason and "panda_joint1" in fast.reason
@@ -185,7 +198,7 @@ def test_a_new_compiled_law_runs_in_the_fast_tick_with_its_module_gain_file_and_
     assert fast_result.status == general_result.status == "completed", fast_result.reason
     fast_segments = runs["fast_segments"]
     assert fast_segments and not runs["general_segments"]
-    assert sum(stop - start for start, stop, _ in fast_segments) > 1500  # most of the 2100 ticks compiled
+    assert sum(stop - start for start, stop in fast_segments) > 1500  # most of the 2100 ticks compiled
     assert engine.compiled_tick_for(module.throwaway_pd_law) is not None
     assert fast == general
     assert "/throwaway_pd/state" in fast and len(fast["/joint_states"]) == 2100

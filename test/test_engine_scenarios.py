@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_engine_fast import TASK, messages
+from test_engine_fast import run_both as run_fast_and_general
 
 from panda_bench_controllers.registry import CONTROLLERS
 from panda_bench_sim import scenario as sc
@@ -13,8 +13,6 @@ from panda_bench_sim.contract.config import data_dir
 from panda_bench_sim.contract.panda import READY_POSE
 from panda_bench_sim.core import ROW_APPLIED, ROW_COMMAND, ROW_Q, ROW_QD, PandaPlant, load_preset
 from panda_bench_tasks import engine
-from panda_bench_tasks.run_model import RunSpec
-from panda_bench_tasks.runner import run_one
 
 # Every shipped scenario whose ticks compile (ideal: test_engine_fast); mismatch and payload take the plain tick
 # (they change the URDF and the losses only), the others the scenario tick.
@@ -26,34 +24,10 @@ DURATION = {"realistic_pushes": 2.8}  # past that push (the task's own push is a
 
 
 def run_both(tmp_path, monkeypatch, controller: str, scenario: str, block: int = 333, reset=None):
-    """{path: (result, messages, compiled segments)} of the run with the compiled ticks and the general loop only."""
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    task = tmp_path / "task.yaml"
-    task.write_text(TASK)
-    out = {}
-    for path in ("fast", "general"):
-        if reset is not None:
-            reset()
-        with monkeypatch.context() as m:
-            segments = []
-            if path == "general":
-                m.setattr(engine._FastTicks, "for_run", classmethod(lambda *a: None))
-            else:
-                real_run = engine._FastTicks.run
-
-                def run(self, start, stop, period_ns, real_run=real_run, segments=segments):
-                    try:
-                        real_run(self, start, stop, period_ns)
-                    finally:  # the ticks the segment ran: it may end before stop, with a noise block
-                        segments.append((start, self.next_tick))
-
-                m.setattr(engine._FastTicks, "run", run)
-            m.setattr(engine, "BLOCK_TICKS", block)  # small blocks: segments end at block boundaries too
-            spec = RunSpec(controller, str(task), out=tmp_path / path, engine="inprocess", quiet=True,
-                           scenario=scenario, seed=SEED, duration=DURATION.get(scenario))
-            result = run_one(spec)
-            out[path] = (result, messages(result.bag), segments)
-    return out
+    """{path: (result, messages, compiled segments)} of test_engine_fast's pair of runs on ``scenario``."""
+    runs = run_fast_and_general(tmp_path, monkeypatch, controller, block=block, reset=reset, scenario=scenario,
+                                seed=SEED, duration=DURATION.get(scenario))
+    return {path: (*runs[path], runs[path + "_segments"]) for path in ("fast", "general")}
 
 
 @pytest.mark.parametrize("scenario", COMPILED)
@@ -120,28 +94,6 @@ def test_the_pushed_run_switches_between_compiled_and_general_ticks(tmp_path, mo
     assert not any(a < 2660 and b > 2491 for a, b in segments)  # ... and its ticks run in the general loop
     assert any(a == 2660 for a, _ in segments)  # the compiled ticks go on after its end
     assert fast.compiled_ticks == sum(b - a for a, b in segments)
-
-
-@pytest.mark.parametrize("scenario", ["realistic", "delay"])
-def test_divergence_inside_compiled_scenario_ticks_fails_as_the_general_loop(tmp_path, monkeypatch, scenario):
-    import pybullet
-
-    real = pybullet.getJointStates
-    calls = {"n": 0}
-
-    def blows_up(*args, **kwargs):  # the 400th state read (inside a compiled segment) has a NaN position
-        calls["n"] += 1
-        states = real(*args, **kwargs)
-        if calls["n"] >= 400:
-            states = ((float("nan"),) + tuple(states[0][1:]),) + tuple(states[1:])
-        return states
-
-    monkeypatch.setattr(pybullet, "getJointStates", blows_up)
-    runs = run_both(tmp_path, monkeypatch, "joint_position_controller", scenario, reset=lambda: calls.update(n=0))
-    (fast, fast_msgs, segments), (general, general_msgs, _) = runs["fast"], runs["general"]
-    assert segments and fast.status == general.status == "failed"
-    assert "simulation diverged at physics step" in fast.reason and fast.reason == general.reason
-    assert fast_msgs == general_msgs
 
 
 # ------------------------------------------------------------------------------ the kernels on their own
