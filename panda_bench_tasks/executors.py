@@ -6,14 +6,19 @@ entry point :func:`panda_bench_tasks.launcher.run_one`, so a run's bag depends
 on its configuration only, not on the executor (lockstep runs are
 deterministic). A run that crashes its worker fails that run alone.
 
-* ``local``: one fresh worker process per run (``spawn``: no state shared with
-  the driver or with other runs), at most ``jobs`` at a time. A graph run in a
-  worker reserves its own ROS domain, as every launcher run does.
-* ``ray``: one Ray task per run (1 CPU each, no automatic retry, so a failure
-  shows as a failed run and a rerun of the study resumes it). The task runs in
-  a temporary folder on the worker's machine and returns the bag's files as
-  bytes; the driver writes them into its own output folder, so workers need
-  no shared file system.
+* ``local``: a pool of ``jobs`` warm worker processes (``spawn``: no state shared
+  with the driver), each running one run after another: imports, the compiled
+  code and the model caches load once per worker, not once per run, and every
+  run still builds its plant, controller and bag afresh, so a run's bag is the
+  one a fresh process would write. A worker that dies fails only the run it was
+  on and is replaced. A graph run in a worker reserves its own ROS domain, as
+  every launcher run does.
+* ``ray``: one Ray actor of 1 CPU per slot of the cluster, warm as the local
+  workers (no automatic restart or retry, so a failure shows as a failed run,
+  the actor is replaced, and a rerun of the study resumes the run). The run goes
+  into a temporary folder on the worker's machine and the actor returns the
+  bag's files as bytes; the driver writes them into its own output folder, so
+  workers need no shared file system.
 
 ``run`` takes any iterable of RunSpecs and draws from it only when a slot is
 free, so a caller may produce runs lazily (the tuner asks Optuna for the next
@@ -100,14 +105,27 @@ class _Pending:
 
 
 # ---------------------------------------------------------------------------------- local
-def _local_worker(spec, conn) -> None:
-    """Body of a local worker process: one run, its result sent back through ``conn``."""
-    log_dir = spec.out / "logs" / spec.run_name
-    log_dir.mkdir(parents=True, exist_ok=True)
-    # Which process runs which run, for a user (or a test) who wants to stop one.
-    (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")
-    conn.send(run_guarded(spec))
-    conn.close()
+def _warm_worker(conn) -> None:
+    """Body of a warm local worker: runs the specs that arrive on ``conn``, one at a time, each result sent
+    back, until the driver sends None or hangs up. Imports, the compiled code and the model caches are
+    loaded once for all of them; every run builds its plant, controller and bag afresh (a run's bag is the
+    same as in a fresh process: test_study)."""
+    while True:
+        try:
+            spec = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):  # the driver is gone, or Ctrl-C while idle
+            return
+        if spec is None:
+            return
+        log_dir = spec.out / "logs" / spec.run_name
+        log_dir.mkdir(parents=True, exist_ok=True)
+        # Which process runs which run, for a user (or a test) who wants to stop one.
+        (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")
+        result = run_guarded(spec)
+        try:
+            conn.send(result)
+        except (BrokenPipeError, OSError):
+            return
 
 
 def _exit_reason(pid: int, code: int | None) -> str:
@@ -120,8 +138,43 @@ def _exit_reason(pid: int, code: int | None) -> str:
     return f"worker process {pid} exited with code {code} before reporting a result"
 
 
+class _Worker:
+    """One warm worker process and the run it is on (None: idle)."""
+
+    def __init__(self, ctx, number: int):
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_warm_worker, args=(child,), name=f"panda-bench worker {number}")
+        self.proc.start()
+        child.close()
+        self.spec = None
+
+    def give(self, spec) -> None:
+        self.spec = spec
+        self.conn.send(spec)
+
+    def take(self):
+        """The finished run's result, or None when the process died first (then it is reaped)."""
+        result = None
+        try:
+            if self.conn.poll():
+                result = self.conn.recv()
+        except (EOFError, OSError):
+            result = None
+        if result is None:
+            self.proc.join()
+        return result
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.conn.close()
+
+
 class LocalExecutor:
-    """At most ``jobs`` runs at once, each in a fresh worker process."""
+    """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (``spawn``: nothing shared
+    with the driver). A worker that dies fails only the run it was on and is replaced."""
 
     def __init__(self, jobs: int):
         if jobs < 1:
@@ -135,22 +188,19 @@ class LocalExecutor:
         return None
 
     def run(self, specs, on_start, on_done, tick) -> None:
-
         ctx = multiprocessing.get_context("spawn")
         pending = _Pending(specs)
-        running: dict = {}  # process sentinel → (process, receiving end, spec)
+        workers: list[_Worker] = []
+        started = 0
 
-        def collect(sentinel) -> None:
-            proc, recv, spec = running.pop(sentinel)
-            result = None
-            try:
-                if recv.poll():
-                    result = recv.recv()
-            except (EOFError, OSError):
-                result = None
-            proc.join()
-            recv.close()
-            on_done(spec, result if result is not None else _failed(spec, _exit_reason(proc.pid, proc.exitcode)))
+        def finish(worker: _Worker) -> None:
+            spec, worker.spec = worker.spec, None
+            result = worker.take()
+            if result is None:  # died on its run: that run fails, the worker goes (a new one replaces it)
+                workers.remove(worker)
+                worker.conn.close()
+                result = _failed(spec, _exit_reason(worker.proc.pid, worker.proc.exitcode))
+            on_done(spec, result)
 
         def on_term(signum, frame):
             raise KeyboardInterrupt
@@ -158,42 +208,65 @@ class LocalExecutor:
         main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGTERM, on_term) if main_thread else None
         try:
-            while running or pending:
-                while len(running) < self.jobs and pending:
+            while pending or any(w.spec is not None for w in workers):
+                while pending:
+                    idle = next((w for w in workers if w.spec is None), None)
+                    if idle is None and len(workers) < self.jobs:
+                        started += 1
+                        idle = _Worker(ctx, started)
+                        workers.append(idle)
+                    if idle is None:
+                        break
                     spec = pending.pop()
-                    recv, send = ctx.Pipe(duplex=False)
-                    proc = ctx.Process(target=_local_worker, args=(spec, send), name=f"panda-bench {spec.run_name}")
-                    proc.start()
-                    send.close()
-                    running[proc.sentinel] = (proc, recv, spec)
+                    idle.give(spec)
                     on_start(spec)
-                for sentinel in wait(list(running), timeout=1.0):
-                    collect(sentinel)
+                busy = {w.conn: w for w in workers if w.spec is not None}
+                busy.update({w.proc.sentinel: w for w in workers if w.spec is not None})
+                done = {id(busy[r]): busy[r] for r in wait(list(busy), timeout=1.0)}
+                for worker in done.values():
+                    finish(worker)
                 tick()
         except KeyboardInterrupt:
             # Ctrl-C reaches the workers too (one process group); anything else (SIGTERM, a signal to the
             # driver alone) is passed on after a moment. Each worker then closes its bag, marked failed.
-            self._stop([proc for proc, _, _ in running.values()])
-            for sentinel in list(running):
-                collect(sentinel)
+            self._interrupt([w for w in workers if w.spec is not None])
+            for worker in [w for w in workers if w.spec is not None]:
+                finish(worker)
             raise
         finally:
             if main_thread:
                 signal.signal(signal.SIGTERM, previous)
+            for worker in workers:
+                worker.stop()
+            self._stop([w.proc for w in workers])
+
+    @staticmethod
+    def _interrupt(busy: list[_Worker]) -> None:
+        """Wait for the busy workers' results; a worker still running after 2 s is interrupted (SIGINT)."""
+        deadline = time.monotonic() + 2.0
+        waiting = list(busy)
+        while waiting and time.monotonic() < deadline:
+            ready = wait([w.conn for w in waiting] + [w.proc.sentinel for w in waiting], timeout=0.1)
+            waiting = [w for w in waiting if w.conn not in ready and w.proc.sentinel not in ready]
+        for worker in waiting:
+            if worker.proc.is_alive():
+                os.kill(worker.proc.pid, signal.SIGINT)
+        deadline = time.monotonic() + 30.0
+        while waiting and time.monotonic() < deadline:
+            ready = wait([w.conn for w in waiting] + [w.proc.sentinel for w in waiting], timeout=0.5)
+            waiting = [w for w in waiting if w.conn not in ready and w.proc.sentinel not in ready]
+        for worker in waiting:
+            worker.proc.kill()
 
     @staticmethod
     def _stop(procs) -> None:
-        for grace, action in ((2.0, "interrupt"), (30.0, "kill")):
-            deadline = time.monotonic() + grace
-            for proc in procs:
-                proc.join(max(0.0, deadline - time.monotonic()))
-            alive = [p for p in procs if p.is_alive()]
-            for proc in alive:
-                if action == "interrupt":
-                    os.kill(proc.pid, signal.SIGINT)
-                else:
-                    proc.kill()
-            procs = alive
+        """Let stopped workers exit (they were told), then kill what is left after 30 s."""
+        deadline = time.monotonic() + 30.0
+        for proc in procs:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
 
 
 # ---------------------------------------------------------------------------------- ray
@@ -260,23 +333,38 @@ class RayExecutor:
     def run(self, specs, on_start, on_done, tick) -> None:
         import ray  # lazy: Ray is an optional extra, loaded only for --executor ray
 
-        task = ray.remote(num_cpus=1, max_retries=0)(run_shipped)
+        actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(RunActor)
         slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # in flight: what the cluster can run at once
         pending = _Pending(specs)
-        in_flight: dict = {}  # ObjectRef → spec
-        while in_flight or pending:
-            while len(in_flight) < slots and pending:
-                spec = pending.pop()
-                in_flight[task.remote(spec)] = spec
-                on_start(spec)
-            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
-            for ref in ready:
-                spec = in_flight.pop(ref)
-                try:
-                    result, files, _host = ray.get(ref)
-                    result = write_shipped(spec.out, spec, result, files)
-                except ray.exceptions.RayError as exc:
-                    lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-                    result = _failed(spec, f"Ray task failed: {lines[0] if lines else type(exc).__name__}")
-                on_done(spec, result)
-            tick()
+        idle: list = []
+        in_flight: dict = {}  # ObjectRef → (actor, spec)
+        try:
+            while in_flight or pending:
+                while len(in_flight) < slots and pending:
+                    actor = idle.pop() if idle else actor_class.remote()
+                    spec = pending.pop()
+                    in_flight[actor.run.remote(spec)] = (actor, spec)
+                    on_start(spec)
+                ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
+                for ref in ready:
+                    actor, spec = in_flight.pop(ref)
+                    try:
+                        result, files, _host = ray.get(ref)
+                        result = write_shipped(spec.out, spec, result, files)
+                        idle.append(actor)
+                    except ray.exceptions.RayError as exc:  # the actor died with its run: a new one replaces it
+                        lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+                        result = _failed(spec, f"Ray task failed: {lines[0] if lines else type(exc).__name__}")
+                        ray.kill(actor, no_restart=True)
+                    on_done(spec, result)
+                tick()
+        finally:
+            for actor in idle + [a for a, _ in in_flight.values()]:
+                ray.kill(actor, no_restart=True)
+
+
+class RunActor:
+    """A warm Ray worker (one CPU): runs one shipped run after another (:func:`run_shipped`)."""
+
+    def run(self, spec) -> tuple:
+        return run_shipped(spec)

@@ -145,17 +145,35 @@ def local_study(tmp_path_factory):
     return study, tmp / "out", outcome
 
 
-def test_local_executor_runs_every_run_in_worker_processes(local_study):
+def test_local_executor_runs_every_run_in_warm_worker_processes(local_study):
     study, out, outcome = local_study
     assert outcome.ok and len(outcome.results) == study.size
-    pids = {(out / "logs" / r.run / "worker.pid").read_text() for r in outcome.results}
-    assert len(pids) == study.size and str(os.getpid()) not in {p.strip() for p in pids}
+    pids = [(out / "logs" / r.run / "worker.pid").read_text().strip() for r in outcome.results]
+    # --jobs 2: two warm workers ran the twelve runs between them, none in the driver
+    assert len(set(pids)) == 2 and str(os.getpid()) not in pids
     hashes = payload_hashes(out)
     assert len(hashes) == study.size
     assert len({hashes[f"aic-robustness-realistic-s{k}"] for k in range(3)}) == 3  # each seed its own draws
     summary = json.loads((out / "summary.json").read_text())
     assert [r["run"] for r in summary["runs"]] == [s.run_name for s in study_specs(study, out)]
     assert {(r["scenario"], r["seed"]) for r in summary["runs"]} == {(s, k) for s in study.scenarios for k in range(3)}
+
+
+def test_a_warm_workers_later_run_has_the_bag_of_a_fresh_process(local_study, tmp_path):
+    """A warm worker builds every run afresh: the last run of a worker that ran several before it gives the
+    bag that run gives alone in a new process (`panda-bench run`), bit for bit."""
+    study, out, outcome = local_study
+    by_worker: dict[str, list[str]] = {}
+    for r in outcome.results:  # study order, which is the order the runs were handed out
+        by_worker.setdefault((out / "logs" / r.run / "worker.pid").read_text().strip(), []).append(r.run)
+    runs = max(by_worker.values(), key=len)
+    assert len(runs) >= 3
+    last = next(s for s in study_specs(study, out) if s.run_name == runs[-1])
+    fresh = cli("run", "--controller", last.controller, "--task", last.task, "--scenario", last.scenario,
+                "--seed", str(last.seed), "--duration", "0.3", "--engine", "inprocess", "--out", str(tmp_path),
+                "--name", last.run_name, "--no-twin", "--quiet")
+    assert fresh.returncode == 0, fresh.stderr
+    assert payload_hashes(tmp_path)[last.run_name] == payload_hashes(out)[last.run_name]
 
 
 def test_study_report_has_intervals_over_the_seeds(local_study):
