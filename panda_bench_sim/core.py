@@ -361,11 +361,26 @@ def _scale_links(root: ET.Element, mass_scale, com_scale, inertia_scale) -> None
             tensor.set(key, repr(float(tensor.get(key, "0")) * float(inertia_scale[i])))
 
 
+# Closed DIRECT clients, emptied and kept for the next plant or model of this process: connecting costs
+# 2-40 ms, emptying one (resetSimulation deletes the world and builds a new one) a fraction of that, and a
+# warm worker builds two per run. A run on a recycled client gives the bag of a fresh process (test_study).
+_IDLE_CLIENTS: list[int] = []
+_MAX_IDLE_CLIENTS = 4
+
+
+def _client() -> int:
+    while _IDLE_CLIENTS:
+        c = _IDLE_CLIENTS.pop()
+        if pybullet.isConnected(c):
+            return c
+    return pybullet.connect(pybullet.DIRECT)
+
+
 class _Bullet:
     """One PyBullet DIRECT client with the Panda loaded and its default motors disabled."""
 
     def __init__(self, preset: PlantPreset, physics_step: float, link_scales=None, payloads=()):
-        self.client = pybullet.connect(pybullet.DIRECT)
+        self.client = _client()
         c = self.client
         pybullet.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         pybullet.setTimeStep(physics_step, physicsClientId=c)
@@ -374,7 +389,7 @@ class _Bullet:
             self.body = pybullet.loadURDF(path, useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
                                           physicsClientId=c)
         except pybullet.error as exc:
-            pybullet.disconnect(c)
+            self.close()
             raise ConfigError(preset.urdf_path, "", f"PyBullet cannot load the URDF: {exc}") from None
         finally:
             if path != str(preset.urdf_path):
@@ -411,9 +426,13 @@ class _Bullet:
         return info[0], np.array(info[2])
 
     def close(self):
-        if self.client is not None and pybullet.isConnected(self.client):
-            pybullet.disconnect(self.client)
-        self.client = None
+        c, self.client = self.client, None
+        if c is not None and pybullet.isConnected(c):
+            if len(_IDLE_CLIENTS) < _MAX_IDLE_CLIENTS:
+                pybullet.resetSimulation(physicsClientId=c)
+                _IDLE_CLIENTS.append(c)
+            else:
+                pybullet.disconnect(c)
 
 
 class _ModelQueries:

@@ -38,6 +38,9 @@ class ConfigError(ValueError):
         super().__init__(f"{self.source}: {key}: {problem}" if key else f"{self.source}: {problem}")
 
 
+_FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def load_yaml(path: str | Path) -> dict:
     """Read a YAML mapping, turning every parse or file problem into a ConfigError."""
     path = Path(path)
@@ -48,7 +51,12 @@ def load_yaml(path: str | Path) -> dict:
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read: {exc.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        try:
+            # libyaml's parser (a tenth of the pure one's time; a run loads about eight files) builds the
+            # same objects through the same constructor; on an error the pure parser says where, as always.
+            data = yaml.load(text, Loader=_FAST_LOADER)
+        except yaml.YAMLError:
+            data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
