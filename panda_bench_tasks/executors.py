@@ -174,24 +174,40 @@ class _Worker:
 
 class LocalExecutor:
     """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (``spawn``: nothing shared
-    with the driver). A worker that dies fails only the run it was on and is replaced."""
+    with the driver). The pool starts on entering the context, so the workers load while the driver still
+    checks the runs, and serves every ``run`` call until the context ends. A worker that dies fails only
+    the run it was on and is replaced."""
 
     def __init__(self, jobs: int):
         if jobs < 1:
             raise ConfigError("--jobs", str(jobs), "need at least 1")
         self.jobs = jobs
+        self._ctx = multiprocessing.get_context("spawn")
+        self._workers: list[_Worker] = []
+        self._started = 0
 
     def __enter__(self):
+        while len(self._workers) < self.jobs:
+            self._start_worker()
         return self
 
-    def __exit__(self, *exc) -> None:
-        return None
+    def __exit__(self, exc_type=None, *exc) -> None:
+        workers, self._workers = self._workers, []
+        for worker in workers:
+            worker.stop()
+            if exc_type is not None and worker.spec is None:  # leaving on an error: an idle worker holds nothing
+                worker.proc.kill()
+        self._stop([w.proc for w in workers])
+
+    def _start_worker(self) -> _Worker:
+        self._started += 1
+        worker = _Worker(self._ctx, self._started)
+        self._workers.append(worker)
+        return worker
 
     def run(self, specs, on_start, on_done, tick) -> None:
-        ctx = multiprocessing.get_context("spawn")
         pending = _Pending(specs)
-        workers: list[_Worker] = []
-        started = 0
+        workers = self._workers
 
         def finish(worker: _Worker) -> None:
             spec, worker.spec = worker.spec, None
@@ -212,9 +228,7 @@ class LocalExecutor:
                 while pending:
                     idle = next((w for w in workers if w.spec is None), None)
                     if idle is None and len(workers) < self.jobs:
-                        started += 1
-                        idle = _Worker(ctx, started)
-                        workers.append(idle)
+                        idle = self._start_worker()
                     if idle is None:
                         break
                     spec = pending.pop()
@@ -232,13 +246,11 @@ class LocalExecutor:
             self._interrupt([w for w in workers if w.spec is not None])
             for worker in [w for w in workers if w.spec is not None]:
                 finish(worker)
+            self.__exit__()
             raise
         finally:
             if main_thread:
                 signal.signal(signal.SIGTERM, previous)
-            for worker in workers:
-                worker.stop()
-            self._stop([w.proc for w in workers])
 
     @staticmethod
     def _interrupt(busy: list[_Worker]) -> None:

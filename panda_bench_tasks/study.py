@@ -348,7 +348,13 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
     counted in the progress.
     """
 
+    with make_executor(executor, jobs=jobs, address=address) as ex:  # its workers start while the runs are checked
+        return _run_study(study, out, ex, quiet, twins, options)
+
+
+def _run_study(study: Study, out: Path, ex, quiet: bool, twins: bool, options: dict) -> StudyOutcome:
     out = Path(out)
+    t0 = time.monotonic()
     specs = study_specs(study, out, quiet=True, **options)
     states = {}
     for spec in specs:  # every configuration is checked before the first run starts
@@ -372,7 +378,6 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
             shutil.rmtree(out / "logs" / spec.run_name, ignore_errors=True)
 
     progress = StudyProgress(study.name, len(specs), len(skipped), quiet)
-    t0 = time.monotonic()
 
     def ordered():
         return [by_name[s.run_name] for s in specs if s.run_name in by_name]
@@ -392,8 +397,7 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
     write_summary(out, ordered(), 0.0)
     progress.update(force=True)
     if todo:
-        with make_executor(executor, jobs=jobs, address=address) as ex:
-            ex.run(todo, on_start, on_done, tick=progress.update)
+        ex.run(todo, on_start, on_done, tick=progress.update)
     progress.finish()
     wall = time.monotonic() - t0
     results = ordered()
