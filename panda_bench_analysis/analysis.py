@@ -771,6 +771,15 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
     return RunAnalysis(run, metrics, segments, ee, ee_ref, base_q, base_ee, base_name, windows)
 
 
+def result_metrics(run: RunData, params: AnalysisParameters | None = None) -> dict:
+    """What a run's result carries when the run is analysed where it ran (``RunSpec.analyze``, the tuner's
+    runs): the summary of :func:`analyze_run` (pushes against the reference: a run alone has no twin),
+    its warnings, and each joint's lowest and highest position (rad, the truth) for limit checks."""
+    metrics = analyze_run(run, params or load_parameters()).metrics
+    return {"summary": metrics["summary"], "warnings": metrics["warnings"],
+            "q_lowest": run.q.min(axis=0).tolist(), "q_highest": run.q.max(axis=0).tolist()}
+
+
 # ---------------------------------------------------------------------------------- suite
 def _same_reference(a: RunData, b: RunData) -> bool:
     ra, rb = a.reference, b.reference

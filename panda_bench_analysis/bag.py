@@ -59,7 +59,7 @@ from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, JointNameError
 from panda_bench_sim.contract.trajectory import Trajectory
 
 __all__ = ["BagError", "Disturbance", "ControllerState", "RunData", "Results", "SkippedBag", "load_bag",
-           "load_results", "find_bags", "read_summary"]
+           "load_results", "find_bags", "read_summary", "run_from_arrays", "decode_events", "decode_reference"]
 
 NS_PER_S = 1_000_000_000
 # The contract's topics as a root-namespace graph records them (a namespaced bag is found by suffix).
@@ -836,20 +836,10 @@ def load_bag(path) -> RunData:
     events: list[dict] = []
     ev_topic = _find_topic(raw, EVENTS)
     if ev_topic and raw.messages.get(ev_topic):
-        store = typestore()
         msgs = raw.messages[ev_topic]
-        bad = 0
-        for i in range(len(msgs)):
-            try:
-                e = ev.parse_event(store.deserialize_cdr(msgs.get(i), _TYPES[EVENTS]).data)
-            except Exception:
-                bad += 1
-                continue
-            e.setdefault("stamp_ns", int(msgs.log_ns[i]))
-            events.append(e)
+        events, bad = decode_events((msgs.get(i), int(msgs.log_ns[i])) for i in range(len(msgs)))
         if bad:
             warnings.append(f"{ev_topic}: {bad} message(s) could not be decoded; ignored")
-        events.sort(key=lambda e: int(e.get("stamp_ns", 0)))
     if not config:
         cfg_events = [e for e in events if e.get("event") == "run_config" and isinstance(e.get("config"), dict)]
         if cfg_events:
@@ -921,13 +911,7 @@ def load_bag(path) -> RunData:
     ref_msgs = raw.messages[ref_topic]
     if len(ref_msgs) > 1:
         warnings.append(f"{ref_topic}: {len(ref_msgs)} messages; using the last one (the reference in force)")
-    try:
-        reference = trajectory_from_msg(typestore().deserialize_cdr(ref_msgs.get(len(ref_msgs) - 1), _TYPES[REFERENCE]))
-    except JointNameError as exc:
-        raise BagError(path, f"not a Panda run: {exc}") from None
-    except Exception as exc:  # undecodable message or an invalid trajectory
-        raise BagError(path, f"{ref_topic}: unusable reference: {exc}") from None
-
+    reference = decode_reference(ref_msgs.get(len(ref_msgs) - 1), path, ref_topic)
     disturbances = _disturbances(events, raw, stamps)
     states = _controller_states(raw, path, warnings)
     run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
@@ -937,6 +921,65 @@ def load_bag(path) -> RunData:
                   q_measured=q_meas, qd_measured=qd_meas, truth=truth)
     if run.t.size < 2:
         raise BagError(path, f"{js_topic}: only {run.t.size} message(s); nothing to analyse")
+    return run
+
+
+def decode_events(payloads) -> tuple[list[dict], int]:
+    """``/events`` payloads ((CDR bytes, log time ns), in the bag's order) as the events' dicts, in stamp
+    order (a stable sort: one stamp's events stay in the order they were written); also the count of
+    payloads that could not be decoded."""
+    store = typestore()
+    events, bad = [], 0
+    for data, log_ns in payloads:
+        try:
+            e = ev.parse_event(store.deserialize_cdr(data, _TYPES[EVENTS]).data)
+        except Exception:
+            bad += 1
+            continue
+        e.setdefault("stamp_ns", int(log_ns))
+        events.append(e)
+    events.sort(key=lambda e: int(e.get("stamp_ns", 0)))
+    return events, bad
+
+
+def decode_reference(data: bytes, path: Path, topic: str = REFERENCE) -> Trajectory:
+    """The latched ``/reference_trajectory`` payload as the Trajectory the controller sampled (BagError when
+    it is not a usable Panda trajectory)."""
+    try:
+        return trajectory_from_msg(typestore().deserialize_cdr(data, _TYPES[REFERENCE]))
+    except JointNameError as exc:
+        raise BagError(path, f"not a Panda run: {exc}") from None
+    except Exception as exc:  # undecodable message or an invalid trajectory
+        raise BagError(path, f"{topic}: unusable reference: {exc}") from None
+
+
+def run_from_arrays(path: Path, config: dict, status: dict | None, stamp_ns: np.ndarray, q: np.ndarray,
+                    qd: np.ndarray, tau: np.ndarray, command_ns: np.ndarray, command: np.ndarray,
+                    reference: bytes, events: list[tuple[bytes, int]], states: dict[str, tuple],
+                    topic_counts: dict[str, int], truth: tuple[np.ndarray, np.ndarray] | None = None) -> RunData:
+    """The :class:`RunData` :func:`load_bag` would read from a run's bag, built from what the run's engine
+    held instead of the file (``RunSpec.analyze``: the run is analysed where it ran; test_held_run checks
+    both give the same values).
+
+    ``config`` and ``status`` are the bag's metadata dicts; ``stamp_ns``, ``q``, ``qd``, ``tau`` the
+    ``/joint_states`` stamps and rows (the measurement), ``truth`` the ``/ground_truth/joint_states``
+    positions and velocities at the same stamps (None: exact sensors), ``command_ns``/``command`` the
+    ``/effort_command`` stream, ``reference`` the reference's CDR payload, ``events`` the ``/events``
+    payloads with their log times, ``states`` ``{topic: (stamps s, labels, values)}`` of the controller's
+    state stream and ``topic_counts`` the messages per topic. Raises BagError as load_bag does when there
+    is nothing to analyse."""
+    events_, _ = decode_events(events)
+    stamps = np.asarray(stamp_ns, dtype=np.int64)
+    q_true, qd_true = truth if truth is not None else (q, qd)
+    run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
+                  t=stamps / NS_PER_S, q=q_true, qd=qd_true, tau=tau, command_t=command_ns / NS_PER_S,
+                  command=command, reference=decode_reference(reference, path), events=events_,
+                  disturbances=_disturbances(events_, None, stamps),
+                  controller_states={topic: ControllerState(topic, np.asarray(t, dtype=float), tuple(labels), values)
+                                     for topic, (t, labels, values) in states.items()},
+                  topic_counts=dict(topic_counts), q_measured=q, qd_measured=qd, truth=truth is not None)
+    if run.t.size < 2:
+        raise BagError(path, f"{JOINT_STATES}: only {run.t.size} message(s); nothing to analyse")
     return run
 
 
@@ -990,7 +1033,7 @@ def _commands(raw: _Raw, topic: str | None, path: Path, warnings: list[str]):
     return stamps / NS_PER_S, eff
 
 
-def _disturbances(events: list[dict], raw: _Raw, js_stamps: np.ndarray) -> list[Disturbance]:
+def _disturbances(events: list[dict], raw: _Raw | None, js_stamps: np.ndarray) -> list[Disturbance]:
     """Pushes from the sim's disturbance events (what was applied), else from the /disturbance requests."""
     changes = []  # (t, link, force, torque)
     source = "events"
@@ -1002,7 +1045,7 @@ def _disturbances(events: list[dict], raw: _Raw, js_stamps: np.ndarray) -> list[
         if e["event"] == ev.DISTURBANCE_END:
             force, torque = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         changes.append((int(e.get("stamp_ns", 0)) / NS_PER_S, str(e.get("link", "")), force, torque))
-    topic = _find_topic(raw, DISTURBANCE)
+    topic = _find_topic(raw, DISTURBANCE) if raw is not None else None  # None: the engine's own events only
     if not sim and topic and raw.messages.get(topic):
         source = "topic"
         store = typestore()

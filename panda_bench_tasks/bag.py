@@ -297,7 +297,7 @@ class RunBag:
 
     def write_config_event(self) -> None:
         """The configuration also as a t = 0 event, so a bag whose recorder died (no metadata) still says it."""
-        self.write(EVENTS, encode_string(ev.make_event("recorder", "run_config", 0, config=self._config)), 0)
+        self.write(EVENTS, config_event(self._config), 0)
 
     def set_config(self, config: dict) -> None:
         """Replace the run configuration (a hand run's recorder learns it from the nodes after opening)."""
@@ -319,6 +319,11 @@ class RunBag:
             self._writer.close()
             meta = self.path / "metadata.yaml"
             meta.write_text(with_ros_distro(meta.read_text()))
+
+
+def config_event(config: dict) -> bytes:
+    """The ``/events`` payload of a run's configuration (the recorder's ``run_config`` event, at t = 0)."""
+    return encode_string(ev.make_event("recorder", "run_config", 0, config=config))
 
 
 class OncePerStamp:

@@ -232,8 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", default=None, help="gain file to start from and to take untuned values from "
                    "(default: the shipped gains)")
     p.add_argument("--no-pruning", action="store_true", help="run every trial on all its training runs")
-    p.add_argument("--keep-bags", action="store_true", help="keep every trial run's bag (default: removed once "
-                   "its cost is recorded)")
+    p.add_argument("--keep-bags", action="store_true", help="write every trial run's bag (default: none; each run "
+                   "is analysed in the worker that ran it)")
     p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the number of cores)")
     p.add_argument("--executor", choices=EXECUTORS, default="local", help="local worker processes (default) or ray")
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")

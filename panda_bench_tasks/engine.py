@@ -39,7 +39,7 @@ from panda_bench_sim.contract.compiled import generated_module, njit
 from panda_bench_sim.contract.config import clock_interval_steps
 from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg, wrench_msg
 from panda_bench_sim.contract.panda import JOINT_NAMES
-from panda_bench_sim.contract.topics import GROUND_TRUTH, state_topic
+from panda_bench_sim.contract.topics import EVENTS, GROUND_TRUTH, state_topic
 from panda_bench_sim.core import (
     ROW_APPLIED,
     ROW_COMMAND,
@@ -60,7 +60,7 @@ from panda_bench_sim.dynamics import net_torques
 from panda_bench_sim.pacing import Pacer
 from panda_bench_sim.scenario import CT_SENSORS, measure_into
 
-from .bag import RunBag
+from .bag import RunBag, config_event
 from .run_model import RunResult
 from .task import WrenchEvent, load_task, task_events
 
@@ -76,8 +76,10 @@ class _Blocks:
     records in bulk (one numpy operation per topic and block, ``RunBag.write_block``), the same payloads
     the per-message encoders give (test_bag_writer checks both paths byte for byte)."""
 
-    def __init__(self, bag: RunBag, state_name: str, state_labels, truth: bool, block: int = BLOCK_TICKS):
-        self.bag, self.state_name, self.block = bag, state_name, block
+    def __init__(self, bag: RunBag | None, state_name: str, state_labels, truth: bool, block: int = BLOCK_TICKS,
+                 held=None):
+        # The rows go to the bag, to the run held for its analysis (a HeldRun), or both.
+        self.bag, self.held, self.state_name, self.block = bag, held, state_name, block
         self._encode_clock = encode_clock_block
         self.js = JointStateEncoder(JOINT_NAMES)
         self.cmd = JointStateEncoder(JOINT_NAMES, ("effort",))
@@ -114,6 +116,13 @@ class _Blocks:
         self.watched = 0
         bag, n, m = self.bag, self.n_measured, self.n_effort
         stamps = self.stamps
+        if self.held is not None:
+            self.held.block(stamps, self.rows, n, m, self.truth, self.state_stamps[:self.n_state],
+                            self.state_rows[:self.n_state], len(self.clock))
+        if bag is None:
+            self.clock.clear()
+            self.n_measured = self.n_effort = self.n_state = 0
+            return
         if self.truth is not None:
             t = self.truth
             bag.write_block(GROUND_TRUTH, stamps[:n], self.js.encode_block(stamps[:n], t[0, :n], t[1, :n],
@@ -396,9 +405,10 @@ class _FastTicks:
                 plant.adopt_fast_tick_scenario(runtime, counts)
 
 
-def run_inprocess(spec, config: dict, live=None):
+def run_inprocess(spec, config: dict, live=None, held=None):
     """Run ``spec`` (a launcher RunSpec, already validated into ``config``) in one process; ``live``, a
-    :class:`~panda_bench_tasks.live.LiveView`, is shown every message written to the bag."""
+    :class:`~panda_bench_tasks.live.LiveView`, is shown every message written to the bag; ``held``, a
+    :class:`~panda_bench_tasks.held_run.HeldRun`, is given everything the bag is (with or without one)."""
 
     t_wall0 = time.monotonic()
     preset = load_preset(spec.plant)
@@ -423,13 +433,16 @@ def run_inprocess(spec, config: dict, live=None):
     law = config["controller"]["law"]  # <law>/state, as controller_node names it
     label = config["controller"]["name"]
     bag = RunBag(spec.bag_path, law, config) if spec.record else None
-    recording = bag is not None
-    if recording:
+    if bag is not None:
         bag.tap = live.message if live is not None else None  # events and the URDF, as they are written
         bag.write_config_event()
-    write = bag.write if bag is not None else (lambda topic, data, log_time=None: None)
-    blocks = _Blocks(bag, state_topic(law), core.state_labels(), truth, BLOCK_TICKS) if recording else None
-    watching = recording and (live is not None or spec.pace > 0)
+    if held is not None:
+        held.open(state_topic(law), core.state_labels())
+        held.write(EVENTS, config_event(config), 0)
+    write = _writer(bag, held)
+    recording = bag is not None or held is not None  # the 1 kHz rows are kept, in blocks
+    blocks = _Blocks(bag, state_topic(law), core.state_labels(), truth, BLOCK_TICKS, held) if recording else None
+    watching = bag is not None and (live is not None or spec.pace > 0)
     if watching:
         blocks.live = live
         blocks.pacer = Pacer(spec.pace) if spec.pace > 0 else None
@@ -576,13 +589,14 @@ def run_inprocess(spec, config: dict, live=None):
         status, reason = "failed", f"{type(exc).__name__}: {exc}"
         if recording:
             blocks.flush()
-        _finish(bag, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps, clock_messages)
+        _finish(bag, held, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps,
+                clock_messages)
         raise
     if recording:
         blocks.flush()
     end_ns = physics_steps * physics_ns
     loop_wall, loop_cpu = time.monotonic() - t_loop0, time.process_time() - cpu_loop0
-    _finish(bag, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
+    _finish(bag, held, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
     wall = time.monotonic() - t_wall0
     result = RunResult(spec.run_name, label, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
                        str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)
@@ -600,7 +614,20 @@ def sim_pushes(draws) -> list:
     return out
 
 
-def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int,
+def _writer(bag, held):
+    """The engine's ``write(topic, payload, log_time)``: into the bag, the held run, both or neither."""
+    if held is None:
+        return bag.write if bag is not None else (lambda topic, data, log_time=None: None)
+    if bag is None:
+        return held.write
+
+    def write(topic, data, log_time=None):
+        held.write(topic, data, bag.write(topic, data, log_time))
+
+    return write
+
+
+def _finish(bag, held, plant, event, end_ns: int, status: str, reason: str, tick: int, physics_steps: int,
             clock_messages: int) -> None:
     """The sim's closing events, the bag's status, closed bag and plant."""
     if status == "failed":
@@ -609,8 +636,11 @@ def _finish(bag, plant, event, end_ns: int, status: str, reason: str, tick: int,
     if reason:
         finished["reason"] = reason
     event("sim", ev.RUN_FINISHED, end_ns, **finished)
+    final = ev.parse_event(ev.make_event("sim", ev.RUN_FINISHED, end_ns, **finished))
+    if held is not None:
+        held.set_status(final)
     if bag is not None:
-        bag.set_status(ev.parse_event(ev.make_event("sim", ev.RUN_FINISHED, end_ns, **finished)))
+        bag.set_status(final)
         bag.close()
     plant.close()
 

@@ -49,6 +49,7 @@ class RunSpec:
     live_port: int | None = None  # --live: serve a Foxglove WebSocket connection on this port (0 = any free one)
     pace: float = 0.0  # --pace: hold the run to this multiple of real time (0 = as fast as it goes)
     twin_of: str | None = None  # the pushed run this one is the undisturbed twin of (panda_bench_tasks.twins)
+    analyze: bool = False  # the run's metrics computed where it ran, returned in RunResult.metrics
     config: dict = field(default_factory=dict)
 
     @property
@@ -94,6 +95,8 @@ class RunResult:
     run_cpu_s: float = 0.0  # in-process engine: CPU time of the stepping (a figure less sensitive to machine load)
     twin_of: str = ""  # the pushed run this one is the undisturbed twin of
     compiled_ticks: int = 0  # in-process engine: the control ticks its compiled tick ran (the rest: the general loop)
+    # RunSpec.analyze: analysis.result_metrics of the completed run, or {"error": why it could not be analysed}
+    metrics: dict | None = None
 
     @property
     def rtf(self) -> float:
@@ -107,6 +110,8 @@ class RunResult:
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
+        if d["metrics"] is None:  # only analysed runs carry metrics: every other summary stays as it was
+            del d["metrics"]
         d["real_time_factor"] = round(self.rtf_running, 3)
         d["real_time_factor_with_startup"] = round(self.rtf, 3)
         return d

@@ -11,8 +11,9 @@ Three inputs, each checked completely before the first trial (one-line
   inside the declared range.
 * **Objective** (:func:`load_objective`): tasks, scenarios, plant, training and
   held-out seeds, a stated weighted sum of per-run metrics
-  (:data:`panda_bench_analysis.analysis.SUMMARY_METRICS`, computed from each
-  run's bag by the analysis package) and stated penalties. Format in the
+  (:data:`panda_bench_analysis.analysis.SUMMARY_METRICS`, computed by the
+  analysis package in the worker that ran the run, from the run it holds: no
+  bag is written or read unless ``--keep-bags``) and stated penalties. Format in the
   header of ``config/tuning/fair.yaml``.
 * **Start gains** (``--start``, default the shipped gain file): the values of
   every parameter the space does not tune, and the first trial (enqueued when
@@ -50,7 +51,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from panda_bench_analysis.analysis import SUMMARY_METRICS, analyze_run, load_parameters
+from panda_bench_analysis.analysis import SUMMARY_METRICS, load_parameters, result_metrics
 from panda_bench_analysis.bag import load_bag
 from panda_bench_analysis.tuning_report import write_tuning_report
 from panda_bench_controllers.gains import default_gains_file, load_gains
@@ -79,7 +80,7 @@ PENALTY_KEYS = {"failed", "limit_violation", "undefined_metric"}
 HEARTBEAT_S = 20  # a RUNNING trial without a heartbeat for GRACE_S is failed and retried
 GRACE_S = 90
 PRUNER_STARTUP = 5  # trials the median pruner sees complete before it prunes
-MAX_MACHINERY_FAILURES = 3  # trials whose runs failed without a bag before the tuner stops
+MAX_MACHINERY_FAILURES = 3  # trials whose runs failed outside the engine before the tuner stops
 
 
 class TuningError(RuntimeError):
@@ -393,32 +394,37 @@ def load_objective(path: str) -> Objective:
 
 # ---------------------------------------------------------------------------------- cost of one run
 def run_cost(objective: Objective, result, params=None) -> tuple[float, dict]:
-    """The cost of one finished run (from its bag) and how it was made up."""
+    """The cost of one finished run and how it was made up, from the metrics its worker computed
+    (``RunSpec.analyze``; no bag is read) or, for a result without them, from its bag."""
 
     info: dict = {"run": result.run, "status": result.status}
-    if result.status != "completed" or not result.bag:
+    if result.status != "completed":
         info["reason"] = result.reason
         return objective.penalty_failed, info
-    try:
-        run = load_bag(result.bag)
-        analysis = analyze_run(run, params or load_parameters())
-    except Exception as exc:  # an unreadable bag counts as a failed run
-        info.update(status="failed", reason=f"analysis failed: {type(exc).__name__}: {exc}")
+    metrics = result.metrics
+    if metrics is None:
+        try:
+            metrics = result_metrics(load_bag(result.bag), params or load_parameters())
+        except Exception as exc:  # no bag, or an unreadable one: a failed run
+            metrics = {"error": f"analysis failed: {type(exc).__name__}: {exc}"}
+    if "error" in metrics:
+        info.update(status="failed", reason=metrics["error"])
         return objective.penalty_failed, info
-    summary = analysis.metrics["summary"]
+    summary = metrics["summary"]
     cost = 0.0
-    metrics, undefined = {}, []
+    values, undefined = {}, []
     for name, w in objective.weights.items():
         v = float(summary[name])
-        metrics[name] = v
+        values[name] = v
         if math.isfinite(v):
             cost += w * v
         else:
             undefined.append(name)
             cost += objective.penalty_undefined
     tol = objective.limit_tolerance_rad
-    beyond = (run.q < Q_MIN - tol) | (run.q > Q_MAX + tol)
-    info.update(metrics=metrics, undefined=undefined, limit_violation=bool(beyond.any()))
+    # the lowest and highest sample of each joint: beyond a limit exactly when some sample is
+    beyond = (np.asarray(metrics["q_lowest"]) < Q_MIN - tol) | (np.asarray(metrics["q_highest"]) > Q_MAX + tol)
+    info.update(metrics=values, undefined=undefined, limit_violation=bool(beyond.any()))
     if beyond.any():
         cost += objective.penalty_limit
     info["cost"] = cost
@@ -469,7 +475,7 @@ class _Trial:
     costs: list = field(default_factory=list)
     runs: list = field(default_factory=list)
     pruned: bool = False
-    broken: str = ""   # a run failed without a bag: the machinery, not the gains (worker died, files missing)
+    broken: str = ""   # a run the engine never finished: the machinery, not the gains (worker died, files missing)
 
 
 def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, storage: str | None = None,
@@ -633,10 +639,12 @@ def _run_specs(s: TuneSettings, gains_file: Path, seeds: list[int], out: Path, p
     for task in s.objective.tasks:
         for scenario in s.objective.scenarios:
             for seed in seeds:
+                # analysed in the worker from the run it holds; a bag only with --keep-bags
                 specs.append(RunSpec(s.controller, task, plant=s.objective.plant, out=out,
                                      name=f"{prefix}-{Path(task).stem}-{Path(scenario).stem}-s{seed}",
                                      duration=s.objective.duration, gains_file=str(gains_file), seed=seed,
-                                     scenario=scenario, engine="inprocess", quiet=True))
+                                     scenario=scenario, engine="inprocess", quiet=True, analyze=True,
+                                     record=s.keep_bags))
     return specs
 
 
@@ -758,13 +766,11 @@ def run_trials(s: TuneSettings, study, storage) -> dict:
         tr = by_run.pop(spec.run_name)
         tr.in_flight -= 1
         stats["runs"] += 1
-        if result.status != "completed" and not (result.bag and Path(result.bag).exists()):
+        if result.status != "completed" and not result.wall_time_s:  # the engine never reported: not the gains
             tr.broken = tr.broken or f"{result.run}: {result.reason}"
         cost, info = run_cost(s.objective, result, params)
         tr.costs.append(cost)
         tr.runs.append(info)
-        if not s.keep_bags and result.bag and Path(result.bag).is_dir():
-            shutil.rmtree(result.bag, ignore_errors=True)
         if not tr.pruned and not tr.broken and tr.pending:
             tr.trial.report(float(np.mean(tr.costs)), len(tr.costs) - 1)
             if tr.trial.should_prune():
@@ -823,8 +829,6 @@ def validate(s: TuneSettings, study, best_gains_file: Path) -> dict:
         costs[(label, split)].append(cost)
         info.update(gains=label, split=split, seed=spec.seed, task=Path(spec.task).stem, scenario=spec.scenario)
         runs.append(info)
-        if not s.keep_bags and result.bag and Path(result.bag).is_dir():
-            shutil.rmtree(result.bag, ignore_errors=True)
 
     with make_executor(s.executor, jobs=s.jobs, address=s.address) as ex:
         ex.run(specs, lambda spec: None, on_done, lambda: None)

@@ -33,8 +33,8 @@ LAYERS: dict[str, list[str]] = {
     ],
     # orchestration: the run model at the bottom, the engines on it, then studies and tuning, the CLI on top
     "panda_bench_tasks": [
-        "", "choices", "task", "bag", "run_model", "twins", "live", "task_node", "recorder", "container", "engine",
-        "graph", "runner", "executors", "study", "tuning", "cli",
+        "", "choices", "task", "bag", "held_run", "run_model", "twins", "live", "task_node", "recorder", "container",
+        "engine", "graph", "runner", "executors", "study", "tuning", "cli",
     ],
 }
 RANK = {(pkg + ("." + mod if mod else "")): (p, m)

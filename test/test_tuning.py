@@ -92,6 +92,10 @@ def test_tuned_gains_beat_poor_start_on_held_out_seeds(tuned):
     out, _ = tuned
     result = json.loads((out / "joint_position_controller.tuning.json").read_text())
     costs = result["validation"]["costs"]
+    # Every run was analysed in its worker: its metrics came back with it, and no bag was written.
+    assert not list(out.rglob("*.mcap")) and not list(out.rglob("metadata.yaml"))
+    runs = result["validation"]["runs"]
+    assert len(runs) == 4 and all(r["status"] == "completed" and set(r["metrics"]) for r in runs)
     assert costs["tuned_held_out"] < costs["start_held_out"]
     assert costs["start_held_out"] != costs["start_training"]  # the held-out seed is another plant
     assert costs["tuned_training"] <= costs["start_training"]
