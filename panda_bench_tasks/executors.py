@@ -26,6 +26,7 @@ trial only when a worker is idle, and drops the remaining runs of a pruned one).
 """
 from __future__ import annotations
 
+import importlib
 import multiprocessing
 import os
 import shutil
@@ -53,13 +54,15 @@ def default_jobs() -> int:
         return os.cpu_count() or 1
 
 
-def make_executor(name: str, *, jobs: int | None = None, address: str | None = None):
+def make_executor(name: str, *, jobs: int | None = None, address: str | None = None, preload: tuple = ()):
+    """The executor ``name``; ``preload``: modules its workers import on starting, before their first run
+    (what the runs will need besides the engine, e.g. the analysis for analysed runs)."""
     if name == "local":
         if address:
             raise ConfigError("--address", address, "only the ray executor connects to an address")
-        return LocalExecutor(jobs or default_jobs())
+        return LocalExecutor(jobs or default_jobs(), preload)
     if name == "ray":
-        return RayExecutor(jobs, address)
+        return RayExecutor(jobs, address, preload)
     raise ConfigError("--executor", name, f"unknown executor; known: {', '.join(EXECUTORS)}")
 
 
@@ -105,11 +108,20 @@ class _Pending:
 
 
 # ---------------------------------------------------------------------------------- local
-def _warm_worker(conn) -> None:
-    """Body of a warm local worker: runs the specs that arrive on ``conn``, one at a time, each result sent
-    back, until the driver sends None or hangs up. Imports, the compiled code and the model caches are
-    loaded once for all of them; every run builds its plant, controller and bag afresh (a run's bag is the
-    same as in a fresh process: test_study)."""
+def _preload(modules) -> None:
+    for name in modules:
+        importlib.import_module(name)
+
+
+def _warm_worker(conn, preload=()) -> None:
+    """Body of a warm local worker: imports ``preload``, then runs the specs that arrive on ``conn``, one at a
+    time, each result sent back, until the driver sends None or hangs up. Imports, the compiled code and the
+    model caches are loaded once for all of them; every run builds its plant, controller and bag afresh (a
+    run's bag is the same as in a fresh process: test_study)."""
+    try:
+        _preload(preload)
+    except KeyboardInterrupt:
+        return
     while True:
         try:
             spec = conn.recv()
@@ -141,9 +153,9 @@ def _exit_reason(pid: int, code: int | None) -> str:
 class _Worker:
     """One warm worker process and the run it is on (None: idle)."""
 
-    def __init__(self, ctx, number: int):
+    def __init__(self, ctx, number: int, preload=()):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_warm_worker, args=(child,), name=f"panda-bench worker {number}")
+        self.proc = ctx.Process(target=_warm_worker, args=(child, tuple(preload)), name=f"panda-bench worker {number}")
         self.proc.start()
         child.close()
         self.spec = None
@@ -178,10 +190,10 @@ class LocalExecutor:
     checks the runs, and serves every ``run`` call until the context ends. A worker that dies fails only
     the run it was on and is replaced."""
 
-    def __init__(self, jobs: int):
+    def __init__(self, jobs: int, preload: tuple = ()):
         if jobs < 1:
             raise ConfigError("--jobs", str(jobs), "need at least 1")
-        self.jobs = jobs
+        self.jobs, self.preload = jobs, tuple(preload)
         self._ctx = multiprocessing.get_context("spawn")
         self._workers: list[_Worker] = []
         self._started = 0
@@ -201,7 +213,7 @@ class LocalExecutor:
 
     def _start_worker(self) -> _Worker:
         self._started += 1
-        worker = _Worker(self._ctx, self._started)
+        worker = _Worker(self._ctx, self._started, self.preload)
         self._workers.append(worker)
         return worker
 
@@ -316,13 +328,13 @@ def write_shipped(out: Path, spec, result, files: dict[str, bytes]):
 class RayExecutor:
     """Runs as Ray tasks: on the cluster at ``address``, else on a Ray instance started here with ``jobs`` CPUs."""
 
-    def __init__(self, jobs: int | None, address: str | None):
+    def __init__(self, jobs: int | None, address: str | None, preload: tuple = ()):
         try:
             import ray  # noqa: F401  # lazy: Ray is an optional extra, loaded only for --executor ray
         except ImportError:
             raise ConfigError("--executor", "ray", "Ray is not installed; install the extra: pip install "
                                                    "'panda-bench[ray]'") from None
-        self.jobs, self.address = jobs, address
+        self.jobs, self.address, self.preload = jobs, address, tuple(preload)
         self.started = False
 
     def __enter__(self):
@@ -353,7 +365,7 @@ class RayExecutor:
         try:
             while in_flight or pending:
                 while len(in_flight) < slots and pending:
-                    actor = idle.pop() if idle else actor_class.remote()
+                    actor = idle.pop() if idle else actor_class.remote(self.preload)
                     spec = pending.pop()
                     in_flight[actor.run.remote(spec)] = (actor, spec)
                     on_start(spec)
@@ -376,7 +388,11 @@ class RayExecutor:
 
 
 class RunActor:
-    """A warm Ray worker (one CPU): runs one shipped run after another (:func:`run_shipped`)."""
+    """A warm Ray worker (one CPU): imports ``preload``, then runs one shipped run after another
+    (:func:`run_shipped`)."""
+
+    def __init__(self, preload=()):
+        _preload(preload)
 
     def run(self, spec) -> tuple:
         return run_shipped(spec)

@@ -80,6 +80,7 @@ PENALTY_KEYS = {"failed", "limit_violation", "undefined_metric"}
 HEARTBEAT_S = 20  # a RUNNING trial without a heartbeat for GRACE_S is failed and retried
 GRACE_S = 90
 PRUNER_STARTUP = 5  # trials the median pruner sees complete before it prunes
+ANALYSIS_MODULE = "panda_bench_analysis.analysis"  # what a tuning worker needs besides the engine: loaded first
 MAX_MACHINERY_FAILURES = 3  # trials whose runs failed outside the engine before the tuner stops
 
 
@@ -397,7 +398,8 @@ def run_cost(objective: Objective, result, params=None) -> tuple[float, dict]:
     """The cost of one finished run and how it was made up, from the metrics its worker computed
     (``RunSpec.analyze``; no bag is read) or, for a result without them, from its bag."""
 
-    info: dict = {"run": result.run, "status": result.status}
+    # loop_s: the run's engine loop (wall s), so a tuning's cost beside its simulation can be stated (make perf)
+    info: dict = {"run": result.run, "status": result.status, "loop_s": round(result.run_wall_s, 4)}
     if result.status != "completed":
         info["reason"] = result.reason
         return objective.penalty_failed, info
@@ -673,9 +675,9 @@ class _Progress:
         self.stream.flush()
 
 
-def run_trials(s: TuneSettings, study, storage) -> dict:
-    """Ask, run and tell trials until the study holds ``s.trials`` finished or running trials (``storage``:
-    the study's RDBStorage, which records the heartbeats of the trials running here)."""
+def run_trials(s: TuneSettings, study, storage, ex) -> dict:
+    """Ask, run and tell trials on the executor ``ex`` until the study holds ``s.trials`` finished or running
+    trials (``storage``: the study's RDBStorage, which records the heartbeats of the trials running here)."""
     from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
     params = load_parameters()
@@ -789,8 +791,7 @@ def run_trials(s: TuneSettings, study, storage) -> dict:
         progress.line(study, len(live))
 
     try:
-        with make_executor(s.executor, jobs=s.jobs, address=s.address) as ex:
-            ex.run(runs(), on_start, on_done, tick)
+        ex.run(runs(), on_start, on_done, tick)
     except BaseException:
         for tr in list(live.values()):  # interrupted: these trials did not finish; a rerun runs them again
             try:
@@ -806,7 +807,7 @@ def run_trials(s: TuneSettings, study, storage) -> dict:
     return stats
 
 
-def validate(s: TuneSettings, study, best_gains_file: Path) -> dict:
+def validate(s: TuneSettings, study, best_gains_file: Path, ex) -> dict:
     """Start and best gains on the training and the held-out seeds, every run again, side by side."""
 
     params = load_parameters()
@@ -830,16 +831,13 @@ def validate(s: TuneSettings, study, best_gains_file: Path) -> dict:
         info.update(gains=label, split=split, seed=spec.seed, task=Path(spec.task).stem, scenario=spec.scenario)
         runs.append(info)
 
-    with make_executor(s.executor, jobs=s.jobs, address=s.address) as ex:
-        ex.run(specs, lambda spec: None, on_done, lambda: None)
+    ex.run(specs, lambda spec: None, on_done, lambda: None)
     table = {f"{lab}_{sp}": float(np.mean(v)) for (lab, sp), v in costs.items()}
     return {"costs": table, "runs": sorted(runs, key=lambda r: r["run"]), "wall_time_s": time.monotonic() - t0}
 
 
 def tune(s: TuneSettings) -> dict:
     """The whole command: trials up to the budget, the best gains written and validated, the report."""
-    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
-
     s.out.mkdir(parents=True, exist_ok=True)
     from sqlalchemy.engine import make_url  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
 
@@ -847,8 +845,16 @@ def tune(s: TuneSettings) -> dict:
     if db.get_backend_name() == "sqlite" and db.database and db.database != ":memory:":
         Path(db.database).parent.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
+    # One pool for the trials and the validation, its workers loading the analysis while the study opens.
+    with make_executor(s.executor, jobs=s.jobs, address=s.address, preload=(ANALYSIS_MODULE,)) as ex:
+        return _tune(s, ex, t0)
+
+
+def _tune(s: TuneSettings, ex, t0: float) -> dict:
+    from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
+
     study, storage = open_study(s)
-    stats = run_trials(s, study, storage)
+    stats = run_trials(s, study, storage, ex)
     wall_here = time.monotonic() - t0
     trials = study.get_trials(deepcopy=False)
     complete = [t for t in trials if t.state == TrialState.COMPLETE and t.value is not None]
@@ -877,7 +883,7 @@ def tune(s: TuneSettings) -> dict:
               + (f" (start: {start_trial.value:.6g})" if start_trial else "")]
     write_gain_file(out_file, s.controller, gains, header + ["held-out validation: see the .tuning.json beside "
                                                              "this file"])
-    validation = validate(s, study, out_file)
+    validation = validate(s, study, out_file, ex)
     c = validation["costs"]
     header[-1] += (f"; held-out cost {c['tuned_held_out']:.6g} (start {c['start_held_out']:.6g}); "
                    f"training cost re-run {c['tuned_training']:.6g} (start {c['start_training']:.6g})")

@@ -13,7 +13,10 @@
 (h) the ``realistic`` in-process loop's ratio to the bare-step ceiling per controller, the general loop
     against the compiled tick (test/perf/bench_realistic.py);
 (i) one command's cost besides its run: ``--help``, and ``run``'s start-up plus close against the bare
-    steps of a 28 s run (test/perf/bench_startup.py).
+    steps of a 28 s run (test/perf/bench_startup.py);
+(j) a 14-run study (--jobs 1, in process, bags): wall over the sum of its engine loops, the sim time it
+    delivers against the bare-step ceiling, and its report's wall, peak RSS and HTML size;
+(k) a 10-trial tuning on ``fair``: wall over the sum of its runs' loops (test/perf/bench_pipeline.py).
 
 Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
@@ -36,6 +39,7 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
 
 import bench_live  # noqa: E402
 import bench_physics  # noqa: E402
+import bench_pipeline  # noqa: E402
 import bench_realistic  # noqa: E402
 import bench_recorder  # noqa: E402
 import bench_startup  # noqa: E402
@@ -173,6 +177,7 @@ def main(argv=None) -> dict:
         figures["h_realistic"] = bench_realistic.measure(0.3 if quick else 10.0, 1 if quick else 3,
                                                          controllers=controllers)
         figures["i_startup"] = bench_startup.measure(0.3 if quick else 2.0, 1 if quick else 3)
+        figures["jk_pipeline"] = bench_pipeline.measure(quick)
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -231,6 +236,7 @@ def _print_table(f: dict) -> None:
     bench_live.print_figures(f["g_live"])
     bench_realistic.print_figures(f["h_realistic"])
     bench_startup.print_figures(f["i_startup"])
+    bench_pipeline.print_figures(f["jk_pipeline"])
 
 
 if __name__ == "__main__":
