@@ -34,6 +34,7 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
         sys.path.insert(0, p)
 
 import bench_physics  # noqa: E402
+import bench_startup  # noqa: E402
 
 STUDY = ("description: every controller, pick and place, ideal and realistic (make perf (j))\n"
          "controllers: all\ntasks: [pick_and_place]\nscenarios: [ideal, realistic]\nseeds: 1\n")
@@ -94,13 +95,10 @@ def tuning_figures(work: Path, trials: int, duration: float | None) -> dict:
         objective = work / "fair_quick.yaml"
         objective.write_text((REPO / "config" / "tuning" / "fair.yaml").read_text() + f"duration: {duration}\n")
         args[args.index("fair")] = str(objective)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=3600)
-    command_wall = time.perf_counter() - t0
-    if done.returncode != 0:
-        return {"error": done.stderr[-400:]}
+    try:
+        command_wall, _ = bench_startup.command(args, timeout=3600)
+    except RuntimeError as exc:
+        return {"error": str(exc)}
     record = json.loads((out / "joint_position_controller.tuning.json").read_text())
     trial_loops, trial_runs = 0.0, 0
     with sqlite3.connect(out / "tune.db") as db:

@@ -33,11 +33,13 @@ TASK_SECONDS = 28.0  # pick_and_place's length: the run the overhead is compared
 RESULT_LINE = re.compile(r"sim (?P<sim>[\d.]+) s .* (?P<rtf>[\d.]+)x real time")
 
 
-def _command(args: list[str]) -> tuple[float, str]:
+def command(args: list[str], timeout: float = 600) -> tuple[float, str]:
+    """``panda-bench ARGS`` in a fresh process with this checkout on the path: (wall s, stdout); raises
+    RuntimeError (with the end of stderr) when it fails."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=timeout)
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         raise RuntimeError(f"panda-bench {' '.join(args)} failed: {done.stderr[-400:]}")
@@ -49,11 +51,11 @@ def measure(duration: float = 2.0, repeat: int = 3) -> dict:
     bare_run_s = TASK_SECONDS * 1000 * bare_us * 1e-6  # bare stepSimulation for a 28 s run at 1 kHz
     helps, totals, loops = [], [], []
     with tempfile.TemporaryDirectory(prefix="panda_bench_startup_") as work:
-        _command(["run", "--controller", "joint_effort_controller", "--task", "pick_and_place", "--engine",
+        command(["run", "--controller", "joint_effort_controller", "--task", "pick_and_place", "--engine",
                   "inprocess", "--duration", str(duration), "--out", str(Path(work) / "warm"), "--quiet"])
         for k in range(repeat):
-            helps.append(_command(["--help"])[0])
-            wall, out = _command(["run", "--controller", "joint_effort_controller", "--task", "pick_and_place",
+            helps.append(command(["--help"])[0])
+            wall, out = command(["run", "--controller", "joint_effort_controller", "--task", "pick_and_place",
                                   "--engine", "inprocess", "--duration", str(duration), "--out",
                                   str(Path(work) / f"r{k}"), "--quiet"])
             m = RESULT_LINE.search(out)
