@@ -23,6 +23,7 @@ from panda_bench_sim.contract.compiled import njit
 
 from .contract.config import ConfigError, as_float, as_str, as_vector, check_keys, data_dir, load_yaml, resolve_named
 from .contract.panda import JOINT_NAMES, N_JOINTS, QD_MAX
+from .contract.physics import DEFAULT_PHYSICS, MUJOCO, check_physics
 from .dynamics import (
     GRAVITY,
     MODEL_ROWS,
@@ -192,6 +193,7 @@ class PlantPreset:
     k_velocity: float = 40.0
     payload_mass: float = 0.0
     payload_com: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    physics: str = DEFAULT_PHYSICS  # the physics engine (contract.physics.PHYSICS); the run's key, not as_dict's
 
     def as_dict(self) -> dict:
         """JSON-friendly description written into every bag's metadata."""
@@ -204,7 +206,7 @@ class PlantPreset:
         }
 
 
-_PRESET_KEYS = {"description", "urdf", "joint_damping", "friction", "effort_limit", "soft_limits", "payload"}
+_PRESET_KEYS = {"description", "urdf", "joint_damping", "friction", "effort_limit", "soft_limits", "payload", "physics"}
 
 
 def load_preset(name_or_path: str) -> PlantPreset:
@@ -249,6 +251,7 @@ def load_preset(name_or_path: str) -> PlantPreset:
         k_velocity=as_float(soft.get("k_velocity", 40.0), path, "soft_limits.k_velocity", min_value=0.0),
         payload_mass=as_float(payload.get("mass", 0.0), path, "payload.mass", min_value=0.0),
         payload_com=as_vector(payload.get("com", [0.0, 0.0, 0.0]), path, "payload.com", 3),
+        physics=check_physics(data.get("physics", DEFAULT_PHYSICS), path, "physics"),
     )
 
 
@@ -398,6 +401,38 @@ class _Bullet:
         pybullet.setJointMotorControlArray(self.body, self.joints, pybullet.VELOCITY_CONTROL,
                                            forces=[0.0] * N_JOINTS, physicsClientId=c)
 
+    # -- the plant's backend interface (MujocoArm has the same methods) ---------------------
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(effort limit, lower, upper position limits) of panda_joint1..7, as PyBullet read them."""
+        info = [pybullet.getJointInfo(self.body, j, physicsClientId=self.client) for j in self.joints]
+        return np.array([i[10] for i in info]), np.array([i[8] for i in info]), np.array([i[9] for i in info])
+
+    def reset_joints(self, q, qd) -> None:
+        for i, j in enumerate(self.joints):
+            pybullet.resetJointState(self.body, j, float(q[i]), float(qd[i]), physicsClientId=self.client)
+
+    def joint_states(self) -> tuple[tuple, tuple]:
+        states = pybullet.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        return tuple([s[0] for s in states]), tuple([s[1] for s in states])
+
+    def step(self, tau, link, force, torque) -> None:
+        """One physics step with the joint torques ``tau`` and (``link`` not None) the wrench at the link's CoM."""
+        c, body = self.client, self.body
+        pybullet.setJointMotorControlArray(body, self.joints, pybullet.TORQUE_CONTROL, forces=tau, physicsClientId=c)
+        if link is not None:
+            com = (pybullet.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=c)[0]
+                   if link >= 0 else pybullet.getBasePositionAndOrientation(body, physicsClientId=c)[0])
+            pybullet.applyExternalForce(body, link, force, com, pybullet.WORLD_FRAME, physicsClientId=c)
+            if any(torque):
+                pybullet.applyExternalTorque(body, link, torque, pybullet.WORLD_FRAME, physicsClientId=c)
+        pybullet.stepSimulation(physicsClientId=c)
+
+    def link_position(self, link: int) -> np.ndarray:
+        if link < 0:
+            return np.array(pybullet.getBasePositionAndOrientation(self.body, physicsClientId=self.client)[0])
+        return np.array(pybullet.getLinkState(self.body, link, computeForwardKinematics=1,
+                                              physicsClientId=self.client)[4])
+
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         return np.array(pybullet.calculateInverseDynamics(self.body, list(map(float, q)), list(map(float, qd)),
                                                           list(map(float, qdd)), physicsClientId=self.client))
@@ -416,30 +451,43 @@ class _Bullet:
         self.client = None
 
 
+def _mujoco_arm(preset: PlantPreset, physics_step: float, link_scales=None, payloads=()):
+    """The MuJoCo backend of a plant (:class:`~panda_bench_sim.physics_mujoco.MujocoArm`) on the URDF the
+    PyBullet one would load (:func:`urdf_for_preset`)."""
+    from . import physics_mujoco  # lazy: MuJoCo (a third of a second to import) only for a MuJoCo plant
+
+    path, root = urdf_for_preset(preset, link_scales, payloads)
+    try:
+        return physics_mujoco.MujocoArm(path, root, physics_step, preset.urdf_path)
+    finally:
+        if path != str(preset.urdf_path):
+            os.unlink(path)
+
+
 class _ModelQueries:
     """Model queries answered by PyBullet from the loaded URDF: the plant's (the model answers the
     joint-space ones with its compiled dynamics instead)."""
 
     preset: PlantPreset
-    _bullet: _Bullet
+    _physics: _Bullet  # or the MuJoCo plant's MujocoArm: the same query methods
     _friction: _Friction
 
     def gravity(self, q) -> np.ndarray:
         """g(q), N·m."""
         zeros = [0.0] * N_JOINTS
-        return self._bullet.inverse_dynamics(q, zeros, zeros)
+        return self._physics.inverse_dynamics(q, zeros, zeros)
 
     def mass_matrix(self, q) -> np.ndarray:
         """M(q), 7×7 kg·m²."""
-        return self._bullet.mass_matrix(q)
+        return self._physics.mass_matrix(q)
 
     def link_dynamics(self, link: str) -> tuple[float, np.ndarray]:
         """(mass kg, principal moments of inertia kg·m²) of ``link`` as the physics engine holds them."""
-        return self._bullet.dynamics(link)
+        return self._physics.dynamics(link)
 
     def rigid_body_inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """M(q) q̈ + c(q, q̇) + g(q), without joint losses."""
-        return self._bullet.inverse_dynamics(q, qd, qdd)
+        return self._physics.inverse_dynamics(q, qd, qdd)
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """Motor torque that produces q̈ at (q, q̇) on this plant: rigid body + damping + friction.
@@ -448,7 +496,7 @@ class _ModelQueries:
         from this model cancels the plant's friction to the last bit.
         """
         qd = np.asarray(qd, dtype=float)
-        tau = self._bullet.inverse_dynamics(q, qd, qdd) + self.preset.joint_damping * qd
+        tau = self._physics.inverse_dynamics(q, qd, qdd) + self.preset.joint_damping * qd
         if self._friction.enabled:
             tau = tau + self._friction(qd)
         return tau
@@ -473,7 +521,7 @@ class PandaModel(_ModelQueries):
     def __init__(self, preset: PlantPreset, payload=None, interface: str = "raw"):
         self.preset = preset
         self.interface = interface
-        self._bullet = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
+        self._bullet = self._physics = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
         source = str(preset.urdf_path)
         # On Franka's torque interface the robot adds gravity and friction itself: the dynamics a controller
         # commands there are the rigid body's without either (docs/design.md, Torque interface).
@@ -557,9 +605,12 @@ class PandaPlant(_ModelQueries):
 
     def __init__(self, preset: PlantPreset, physics_step: float = 0.001, gravity_compensation: bool = False,
                  divergence_velocity_factor: float = 25.0, scenario: Scenario | None = None, seed: int = 0,
-                 control_period: float | None = None):
+                 control_period: float | None = None, physics: str | None = None):
         if not (physics_step > 0 and math.isfinite(physics_step)):
             raise ValueError(f"physics_step must be a positive number of seconds, got {physics_step}")
+        # The engine: the argument (--physics, sim_node's parameter) or the preset's (PyBullet by default).
+        self.physics = (check_physics(physics, "PandaPlant", "physics") if physics
+                        else check_physics(preset.physics, preset.source, "physics"))
         self.nominal_preset = preset
         self.scenario = scenario
         self.seed = seed
@@ -586,7 +637,11 @@ class PandaPlant(_ModelQueries):
             known = scenario.payload if scenario.payload is not None and scenario.payload.known else None
             self._internal = PandaModel(self.nominal_preset, known)
             self._internal_losses = loss_terms(self.nominal_preset.friction_phi, self.nominal_preset.joint_damping)
-        self._bullet = _Bullet(preset, physics_step, link_scales, payloads)
+        if self.physics == MUJOCO:
+            self._physics = _mujoco_arm(preset, physics_step, link_scales, payloads)
+            self._bullet = None
+        else:
+            self._bullet = self._physics = _Bullet(preset, physics_step, link_scales, payloads)
         self._urdf_changes = (link_scales, payloads)
         self._reflexes = None  # reflexes: stop: the robot's check of its limits every control tick
         if scenario is not None and scenario.reflexes == "stop":
@@ -594,16 +649,10 @@ class PandaPlant(_ModelQueries):
                                                                                  "the plant's URDF"),
                                            self.control_period, scenario.interface == "fci",
                                            scenario.actuation.torque_rate_limit is not None)
-        self._client = self._bullet.client
-        self._body = self._bullet.body
-        self._joints = self._bullet.joints
-        self.link_names = tuple(self._bullet.link_index)
-        self.tau_limit = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[10]
-                                   for j in self._joints])
-        self.q_lower = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[8]
-                                 for j in self._joints])
-        self.q_upper = np.array([pybullet.getJointInfo(self._body, j, physicsClientId=self._client)[9]
-                                 for j in self._joints])
+        if self._bullet is not None:  # what the compiled tick's PyBullet calls take (bullet_ids)
+            self._client, self._body, self._joints = self._bullet.client, self._bullet.body, self._bullet.joints
+        self.link_names = tuple(self._physics.link_index)
+        self.tau_limit, self.q_lower, self.q_upper = self._physics.joint_limits()
         self._qd_diverged = divergence_velocity_factor * QD_MAX
         self._friction = _Friction(preset.friction_phi)
         self._losses = loss_terms(preset.friction_phi, preset.joint_damping)
@@ -621,8 +670,7 @@ class PandaPlant(_ModelQueries):
         """Put the arm at rest (or at ``qd``) at ``q``; clears the command and any wrench."""
         q = np.asarray(q, dtype=float)
         qd = np.zeros(N_JOINTS) if qd is None else np.asarray(qd, dtype=float)
-        for i, j in enumerate(self._joints):
-            pybullet.resetJointState(self._body, j, float(q[i]), float(qd[i]), physicsClientId=self._client)
+        self._physics.reset_joints(q, qd)
         self._command[:] = 0.0
         self.clear_wrench()
         self.steps = 0
@@ -641,11 +689,10 @@ class PandaPlant(_ModelQueries):
                            else ActuationRuntime(sc.actuation, self.seed, self.control_period, self.tau_limit))
 
     def _read(self, check: bool = True) -> None:
-        states = pybullet.getJointStates(self._body, self._joints, physicsClientId=self._client)
+        q_read, qd_read = self._physics.joint_states()
         # Fresh arrays every step: callers may keep the ones they were given.
         self._q, self._qd = np.empty(N_JOINTS), np.empty(N_JOINTS)
-        if not read_state(tuple([s[0] for s in states]), tuple([s[1] for s in states]), self._q, self._qd,
-                          self._qd_diverged, check):
+        if not read_state(q_read, qd_read, self._q, self._qd, self._qd_diverged, check):
             self._diverged()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -719,7 +766,7 @@ class PandaPlant(_ModelQueries):
 
     def set_wrench(self, link: str, force, torque=(0.0, 0.0, 0.0)) -> None:
         """Hold an external wrench (world frame, at the link's centre of mass) until replaced or cleared."""
-        if link not in self._bullet.link_index:
+        if link not in self._physics.link_index:
             raise KeyError(f"unknown link '{link}'; known: {', '.join(self.link_names)}")
         force = [float(f) for f in force]
         torque = [float(t) for t in torque]
@@ -728,7 +775,7 @@ class PandaPlant(_ModelQueries):
         if not any(force) and not any(torque):
             self.clear_wrench()
             return
-        self._wrench_link = self._bullet.link_index[link]
+        self._wrench_link = self._physics.link_index[link]
         self._force, self._torque = force, torque
 
     def clear_wrench(self) -> None:
@@ -739,24 +786,15 @@ class PandaPlant(_ModelQueries):
     # -- stepping ----------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps with the held command; raises SimulationDiverged on blow-up."""
-        c, body = self._client, self._body
+        physics = self._physics
         for _ in range(n):
             if self.preset.effort_limit != "hard":
                 self._applied = self._clamp(self._command)  # the soft clamp depends on the state
             # Motor torque minus the joint losses (compiled; the model adds them with the same arithmetic).
             tau = net_torques(self._losses, self._applied, self._qd)
             if self.gravity_compensation:
-                tau = (np.array(tau) + self._bullet.inverse_dynamics(self._q, self._zeros, self._zeros)).tolist()
-            pybullet.setJointMotorControlArray(body, self._joints, pybullet.TORQUE_CONTROL, forces=tau,
-                                               physicsClientId=c)
-            if self._wrench_link is not None:
-                link = self._wrench_link
-                com = (pybullet.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=c)[0]
-                       if link >= 0 else pybullet.getBasePositionAndOrientation(body, physicsClientId=c)[0])
-                pybullet.applyExternalForce(body, link, self._force, com, pybullet.WORLD_FRAME, physicsClientId=c)
-                if any(self._torque):
-                    pybullet.applyExternalTorque(body, link, self._torque, pybullet.WORLD_FRAME, physicsClientId=c)
-            pybullet.stepSimulation(physicsClientId=c)
+                tau = (np.array(tau) + physics.inverse_dynamics(self._q, self._zeros, self._zeros)).tolist()
+            physics.step(tau, self._wrench_link, self._force, self._torque)  # the held wrench, at the link's CoM
             self.steps += 1
             self._read()
 
@@ -771,9 +809,10 @@ class PandaPlant(_ModelQueries):
     def compiles_ticks(self) -> bool:
         """Whether a control tick is a compiled tick's arithmetic, the plain one (:meth:`steps_plainly`) or the
         scenario's (the sensor model, actuation, the fci interface: :meth:`fast_tick_scenario`): the hard
-        effort clamp, no gravity compensation option, no reflexes, no held wrench."""
+        effort clamp, no gravity compensation option, no reflexes, no held wrench, PyBullet (the compiled tick
+        calls PyBullet's own functions; a MuJoCo plant runs the general loop)."""
         return (self.preset.effort_limit == "hard" and not self.gravity_compensation and self._reflexes is None
-                and self._wrench_link is None)
+                and self._wrench_link is None and self.physics == DEFAULT_PHYSICS)
 
     def fast_tick_scenario(self, arrays=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """The scenario runtimes' state as the compiled tick's arrays (runtime, counts, noise; in ``arrays``
@@ -843,14 +882,10 @@ class PandaPlant(_ModelQueries):
     # -- queries -----------------------------------------------------------------------------
     def link_position(self, link: str) -> np.ndarray:
         """World position of a link frame's origin (URDF frame), m."""
-        idx = self._bullet.link_index[link]
-        if idx < 0:
-            return np.array(pybullet.getBasePositionAndOrientation(self._body, physicsClientId=self._client)[0])
-        return np.array(pybullet.getLinkState(self._body, idx, computeForwardKinematics=1,
-                                              physicsClientId=self._client)[4])
+        return self._physics.link_position(self._physics.link_index[link])
 
     def close(self) -> None:
-        self._bullet.close()
+        self._physics.close()
         if self._internal is not None:
             self._internal.close()
 

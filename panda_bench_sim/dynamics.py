@@ -17,7 +17,7 @@ from panda_bench_sim.contract.compiled import njit
 from .contract.panda import JOINT_NAMES, N_JOINTS
 from .kinematics import parse_floats, rpy_matrix
 
-__all__ = ["loss_terms", "friction_at", "joint_losses_into", "net_torques", "rigid_body_model",
+__all__ = ["loss_terms", "friction_at", "joint_losses_into", "net_torques", "rigid_body_model", "link_inertial",
            "inverse_dynamics_into", "rigid_body_into", "mass_matrix_into", "MODEL_ROWS"]
 
 # Rows of the loss array.
@@ -368,6 +368,12 @@ def _link_inertial(link: ET.Element, where: str) -> tuple[float, np.ndarray, np.
         moments, axes = np.zeros(3), np.eye(3)
     frame = rpy_matrix(rpy) @ axes
     return mass, xyz, frame @ np.diag(moments) @ frame.T
+
+
+def link_inertial(link: ET.Element, where: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, CoM, 3×3 inertia about the CoM) of a URDF link in its own frame, as PyBullet holds it (the
+    model's bodies; the MuJoCo plant is given the same, so both engines simulate the same rigid bodies)."""
+    return _link_inertial(link, where)
 
 
 def _axis_frame(axis: np.ndarray) -> np.ndarray:

@@ -63,6 +63,7 @@ from .contract import events as ev
 from .contract.cdr import JointStateEncoder, encode_clock, encode_string
 from .contract.config import ConfigError, clock_interval_steps
 from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
+from .contract.physics import check_physics
 from .core import PandaPlant, ReflexStop, RunStopped, load_preset
 from .kinematics import Kinematics
 from .limits import answer_latency
@@ -88,6 +89,8 @@ class SimNode(Node):
         self.declare_parameter("initial_pose", [], descriptor(
             "initial joint positions, rad (7 values); [] = the first point of reference_trajectory (the task's "
             "start pose), the ready pose until one arrives", dynamic_typing=True, **_FIXED))
+        self.declare_parameter("physics", "", descriptor(
+            "physics engine: pybullet or mujoco; \"\" = the plant preset's (PyBullet by default)", **_FIXED))
         self.declare_parameter("physics_step", 0.001, descriptor("physics step, s", 1e-5, 0.01, **_FIXED))
         self.declare_parameter("control_period", 0.001,
                                descriptor("control period, s; a whole multiple of physics_step", 1e-5, 1.0, **_FIXED))
@@ -131,8 +134,8 @@ class SimNode(Node):
             "recorder_node]; a task_ready also makes it wait for the task's disturbances", dynamic_typing=True,
             **_FIXED))
         p = {name: self.get_parameter(name).value for name in
-             ("plant", "scenario", "seed", "initial_pose", "physics_step", "control_period", "mode", "lockstep_timeout",
-              "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
+             ("plant", "scenario", "seed", "initial_pose", "physics", "physics_step", "control_period", "mode",
+              "lockstep_timeout", "stop_time", "gravity_compensation", "autostart", "required_state_subscribers",
               "required_clock_subscribers", "required_ready", "clock_rate", "paused_state_rate",
               "diagnostics_rate", "tf_rate", "pace")}
         src = "sim_node parameters"
@@ -158,9 +161,10 @@ class SimNode(Node):
         self.preset = load_preset(p["plant"])
         self.scenario = sc.load_scenario(p["scenario"])
         seed = sc.check_seed(p["seed"], f"{src}: seed")
+        physics = check_physics(p["physics"], src, "physics") if p["physics"] else None
         try:
             self.plant = PandaPlant(self.preset, p["physics_step"], p["gravity_compensation"], scenario=self.scenario,
-                                    seed=seed, control_period=p["control_period"])
+                                    seed=seed, control_period=p["control_period"], physics=physics)
         except ValueError as exc:  # an option the scenario excludes (gravity_compensation on fci)
             raise ConfigError(src, "gravity_compensation", str(exc)) from None
         self.q0 = sc.initial_pose(q0, self.plant.draws)
@@ -233,7 +237,8 @@ class SimNode(Node):
         self._paused_timer = wall_timer(self, 1.0 / rate, self._publish_paused_state) if rate > 0 else None
         self._graph_poll = wall_timer(self, 1.0, self._poll_command_publishers)
         waits = "autostart once wired" if self.autostart else "paused until ~/start"
-        self.get_logger().info(f"plant '{self.preset.name}', scenario '{self.scenario.name}' (seed {seed}), "
+        self.get_logger().info(f"plant '{self.preset.name}' on {self.plant.physics}, scenario '{self.scenario.name}' "
+                               f"(seed {seed}), "
                                f"{self.mode}, control {self.period_ns / 1e6:g} ms, "
                                f"physics {self.physics_ns / 1e6:g} ms, "
                                f"{waits}")

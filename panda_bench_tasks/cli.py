@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.physics import PHYSICS
 
 from .choices import DEFAULT_PORT, ENGINES, EXECUTORS, EXTERNAL
 
@@ -45,10 +46,17 @@ def _add_run_options(p: argparse.ArgumentParser, study: bool = False) -> None:
                    "one rclpy process on one executor (not a ros2 component container); inprocess: the same cores in "
                    "one loop, "
                    "no DDS")
+    _add_physics_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--no-twin", action="store_true", help="no undisturbed twin for a run with pushes (by default "
                    "each such run also runs once with its pushes off, the same seed otherwise, named <run>-twin, and "
                    "the analysis measures every push effect against it)")
+
+
+def _add_physics_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--physics", choices=PHYSICS, default=None, help="physics engine of the plant: pybullet or "
+                   "mujoco (default: the plant preset's, PyBullet); the same URDF, joint losses, clamps and scenario "
+                   "on either (docs/design.md, Physics engines)")
 
 
 def _add_study_options(p: argparse.ArgumentParser) -> None:
@@ -75,7 +83,7 @@ def cmd_run(args) -> int:
                    quiet=args.quiet, clock_rate=args.clock_rate, external_name=args.external_name,
                    external_timeout=args.external_timeout, domain_id=args.domain_id,
                    live_port=(DEFAULT_PORT if args.live_port is None else args.live_port) if args.live else None,
-                   pace=args.pace)
+                   pace=args.pace, physics=args.physics)
     prepare(spec)  # every input checked before anything is written
     # An external node answers one run; its twin would need the user to start it again.
     twin = None if args.no_twin or args.controller == EXTERNAL else twin_spec(spec)
@@ -111,7 +119,8 @@ def _run_study(study, args) -> int:
 
     outcome = run_study(study, args.out, jobs=args.jobs, executor=args.executor, address=args.address,
                         quiet=args.quiet, duration=args.duration, mode=args.mode,
-                        lockstep_timeout=args.lockstep_timeout, engine=args.engine, twins=not args.no_twin)
+                        lockstep_timeout=args.lockstep_timeout, engine=args.engine, twins=not args.no_twin,
+                        physics=args.physics)
     _print_results(outcome.results)
     failed = sum(r.status != "completed" for r in outcome.results)
     print(f"study {study.name}: {len(outcome.results)} runs ({len(outcome.skipped)} complete before, {failed} failed), "
@@ -137,7 +146,8 @@ def cmd_tune(args) -> int:
     settings = prepare_tuning(args.controller, args.objective, args.trials, args.out, storage=args.storage,
                               study_name=args.study_name, sampler=args.sampler, seed=args.seed, jobs=args.jobs,
                               executor=args.executor, address=args.address, space=args.space, start=args.start,
-                              pruning=not args.no_pruning, keep_bags=args.keep_bags, quiet=args.quiet)
+                              pruning=not args.no_pruning, keep_bags=args.keep_bags, quiet=args.quiet,
+                              physics=args.physics)
     try:
         r = tune(settings)
     except TuningError as exc:
@@ -232,6 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", default=None, help="gain file to start from and to take untuned values from "
                    "(default: the shipped gains)")
     p.add_argument("--no-pruning", action="store_true", help="run every trial on all its training runs")
+    _add_physics_option(p)
     p.add_argument("--keep-bags", action="store_true", help="keep every trial run's bag (default: removed once "
                    "its cost is recorded)")
     p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the number of cores)")

@@ -39,6 +39,7 @@ from panda_bench_sim.contract.compiled import generated_module, njit
 from panda_bench_sim.contract.config import clock_interval_steps
 from panda_bench_sim.contract.messages import trajectory_from_msg, trajectory_to_msg, wrench_msg
 from panda_bench_sim.contract.panda import JOINT_NAMES
+from panda_bench_sim.contract.physics import physics_of
 from panda_bench_sim.contract.topics import GROUND_TRUTH, state_topic
 from panda_bench_sim.core import (
     ROW_APPLIED,
@@ -411,7 +412,7 @@ def run_inprocess(spec, config: dict, live=None):
     last_step = n_ticks * substeps
     scenario = sc.load_scenario(config["scenario"]["source"])
     plant = PandaPlant(preset, physics_ns * 1e-9, scenario=scenario, seed=config["seed"],
-                       control_period=period_ns * 1e-9)
+                       control_period=period_ns * 1e-9, physics=physics_of(config))
     core, _, _ = build_controller(spec.controller, spec.plant, config["controller"]["gains_file"] or None,
                                   scenario=scenario)
     traj_msg = trajectory_to_msg(task.trajectory)

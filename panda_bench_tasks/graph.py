@@ -24,6 +24,7 @@ from panda_bench_sim.contract import events as ev
 from panda_bench_sim.contract.bag_format import has_ground_truth
 from panda_bench_sim.contract.cdr import stamp_from_cdr
 from panda_bench_sim.contract.config import parameter_file, parameters_from_command
+from panda_bench_sim.contract.physics import physics_of
 from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS
 from panda_bench_sim.contract.topics import EFFORT_COMMAND, GROUND_TRUTH, JOINT_STATES, ROBOT_DESCRIPTION
 from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
@@ -95,7 +96,7 @@ class GraphRun:
                f"initial_pose:={pose}", "-p", f"stop_time:={self.config['stop_time']!r}", "-p", f"mode:={s.mode}",
                "-p", f"lockstep_timeout:={float(s.lockstep_timeout)!r}", "-p", f"clock_rate:={float(s.clock_rate)!r}",
                # no /tf: nobody outside the run's own domain would see it (--live draws the arm from joint_states)
-               "-p", "tf_rate:=0.0", "-p", f"pace:={float(s.pace)!r}",
+               "-p", "tf_rate:=0.0", "-p", f"pace:={float(s.pace)!r}", "-p", f"physics:={physics_of(self.config)}",
                # controller + recorder on joint_states; task, recorder and this launcher on clock
                "-p", f"required_state_subscribers:={2 + self._watchers}", "-p", "required_clock_subscribers:=3",
                # and the nodes' own word that nothing they read or write can be lost any more (a user's

@@ -389,8 +389,8 @@ def config_from_node_parameters(nodes: dict[str, dict]) -> dict:
                        duration=stop if stop > 0 else None, mode=sim.get("mode", "lockstep"),
                        lockstep_timeout=float(sim.get("lockstep_timeout", 5.0)),
                        gains_file=ctl.get("gains_file") or None, record=False)
-        for key in ("scenario", "seed"):  # sim_node parameters of scenario runs
-            if key in sim and hasattr(spec, key):
+        for key in ("scenario", "seed", "physics"):  # sim_node parameters of scenario runs (physics "": the preset's)
+            if sim.get(key) not in (None, "") and hasattr(spec, key):
                 setattr(spec, key, sim[key])
         try:
             config.update(prepare(spec))

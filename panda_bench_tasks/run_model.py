@@ -13,6 +13,7 @@ from panda_bench_controllers.gains import check_interface, default_gains_file, l
 from panda_bench_controllers.registry import resolve_controller
 from panda_bench_sim import scenario as sc
 from panda_bench_sim.contract.config import ConfigError, clock_interval_steps
+from panda_bench_sim.contract.physics import MUJOCO, check_physics, physics_metadata
 from panda_bench_sim.core import load_preset, urdf_for_preset
 from panda_bench_sim.pacing import check_pace
 
@@ -49,6 +50,7 @@ class RunSpec:
     live_port: int | None = None  # --live: serve a Foxglove WebSocket connection on this port (0 = any free one)
     pace: float = 0.0  # --pace: hold the run to this multiple of real time (0 = as fast as it goes)
     twin_of: str | None = None  # the pushed run this one is the undisturbed twin of (panda_bench_tasks.twins)
+    physics: str | None = None  # --physics: pybullet or mujoco (None or "": the plant preset's, PyBullet by default)
     config: dict = field(default_factory=dict)
 
     @property
@@ -60,6 +62,8 @@ class RunSpec:
             suffix += f"-{Path(self.scenario).stem}"
         if self.seed != 0:
             suffix += f"-s{self.seed}"
+        if self.physics == MUJOCO:
+            suffix += f"-{MUJOCO}"
         return f"{self.controller_label}-{Path(self.task).stem}{suffix}"
 
     @property
@@ -164,6 +168,7 @@ def prepare(spec: RunSpec) -> dict:
         raise ConfigError("--live-port", str(spec.live_port), "expected a TCP port 0..65535 (0 = any free port)")
     preset = load_preset(spec.plant)
     urdf_for_preset(preset)  # a malformed URDF fails here, before any process starts
+    physics = check_physics(spec.physics, "--physics") if spec.physics else preset.physics
     scenario = sc.load_scenario(spec.scenario)
     if spec.controller != EXTERNAL:
         check_interface(ref, scenario, "--scenario")
@@ -195,6 +200,9 @@ def prepare(spec: RunSpec) -> dict:
     }
     if spec.twin_of:  # only twins carry the key, so every other bag's configuration is as it was
         config["twin_of"] = spec.twin_of
+    engine = physics_metadata(physics)  # None on PyBullet: its bags stay as they were (contract.physics)
+    if engine is not None:
+        config["physics"] = engine
     return config
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from panda_bench_controllers.registry import CONTROLLERS, resolve_controller
 from panda_bench_sim.contract.bag_format import read_bag_metadata
 from panda_bench_sim.contract.config import ConfigError, as_str, check_keys, data_dir, load_yaml, resolve_named
+from panda_bench_sim.contract.physics import MUJOCO
 from panda_bench_sim.core import load_preset
 from panda_bench_tasks.run_model import RunResult, RunSpec, prepare, write_summary
 from panda_bench_tasks.task import load_task
@@ -252,9 +253,11 @@ def study_specs(study: Study, out: Path, **options):
         for scenario in study.scenarios:
             for seed in study.seeds:
                 for c in study.controllers:
+                    name = run_name(study, c, task, scenario, seed)
+                    if options.get("physics") == MUJOCO:  # a study on MuJoCo can share a folder with PyBullet's
+                        name += f"-{MUJOCO}"
                     specs.append(RunSpec(c.controller, task, plant=study.plant, out=out, scenario=scenario, seed=seed,
-                                         name=run_name(study, c, task, scenario, seed), gains_file=c.gains_file,
-                                         label=c.label, **options))
+                                         name=name, gains_file=c.gains_file, label=c.label, **options))
     return specs
 
 

@@ -65,6 +65,7 @@ from panda_bench_sim.contract.config import (
     resolve_named,
 )
 from panda_bench_sim.contract.panda import N_JOINTS, Q_MAX, Q_MIN
+from panda_bench_sim.contract.physics import check_physics
 from panda_bench_tasks.run_model import RunSpec
 
 from .executors import EXECUTORS, make_executor
@@ -458,6 +459,7 @@ class TuneSettings:
     pruning: bool = True
     keep_bags: bool = False
     quiet: bool = False
+    physics: str | None = None  # --physics: every trial's and the validation's runs on this engine
 
 
 @dataclass
@@ -476,7 +478,7 @@ def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, s
                    study_name: str | None = None, sampler: str = "tpe", seed: int = 0, jobs: int | None = None,
                    executor: str = "local", address: str | None = None, space: str | None = None,
                    start: str | None = None, pruning: bool = True, keep_bags: bool = False,
-                   quiet: bool = False) -> TuneSettings:
+                   quiet: bool = False, physics: str | None = None) -> TuneSettings:
     """Every input checked (ConfigError) before any trial or run."""
 
     controller_class(controller)  # unknown names fail here, with the registry's one line
@@ -501,7 +503,8 @@ def prepare_tuning(controller: str, objective: str, trials: int, out: Path, *, s
     _check_storage_url(url)
     name = study_name or f"{controller}-{Path(obj.source).stem}"
     return TuneSettings(controller, obj, sp, start_file, typed, raw_start, trials, out, url, name, sampler, seed, jobs,
-                        executor, address, pruning, keep_bags, quiet)
+                        executor, address, pruning, keep_bags, quiet,
+                        check_physics(physics, "--physics") if physics else None)
 
 
 def _check_storage_url(url: str) -> None:
@@ -636,7 +639,7 @@ def _run_specs(s: TuneSettings, gains_file: Path, seeds: list[int], out: Path, p
                 specs.append(RunSpec(s.controller, task, plant=s.objective.plant, out=out,
                                      name=f"{prefix}-{Path(task).stem}-{Path(scenario).stem}-s{seed}",
                                      duration=s.objective.duration, gains_file=str(gains_file), seed=seed,
-                                     scenario=scenario, engine="inprocess", quiet=True))
+                                     scenario=scenario, engine="inprocess", quiet=True, physics=s.physics))
     return specs
 
 
