@@ -16,20 +16,19 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import mujoco  # a regular dependency (pyproject.toml): missing, this file fails rather than skips
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
-
-from panda_bench_analysis.bag import load_bag  # noqa: E402
-from panda_bench_analysis.metrics import rmse, total_variation_rate  # noqa: E402
-from panda_bench_sim.contract.config import ConfigError  # noqa: E402
-from panda_bench_sim.contract.panda import Q_MAX, Q_MIN, QD_MAX, READY_POSE  # noqa: E402
-from panda_bench_sim.contract.physics import physics_of  # noqa: E402
-from panda_bench_sim.core import PandaModel, PandaPlant, load_preset  # noqa: E402
-from panda_bench_tasks.cli import build_parser  # noqa: E402
-from panda_bench_tasks.run_model import RunSpec, prepare  # noqa: E402
-from panda_bench_tasks.runner import run_one  # noqa: E402
+from panda_bench_analysis.bag import load_bag
+from panda_bench_analysis.metrics import rmse, total_variation_rate
+from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.panda import Q_MAX, Q_MIN, QD_MAX, READY_POSE
+from panda_bench_sim.contract.physics import physics_of
+from panda_bench_sim.core import PandaModel, PandaPlant, load_preset
+from panda_bench_tasks.cli import build_parser
+from panda_bench_tasks.run_model import RunSpec, prepare
+from panda_bench_tasks.runner import run_one
 
 TOL_MODEL = 1e-9      # relative, model queries against the nominal model
 TOL_RESPONSE = 1e-9   # rad, every sample of a 2 s response, MuJoCo against PyBullet
