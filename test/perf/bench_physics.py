@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Cost of one physics step: bare ``pybullet.stepSimulation`` of the Panda vs ``PandaPlant.step()``;
+"""Cost of one physics step: bare ``pybullet.stepSimulation`` of the Panda vs ``PandaPlant.step()``, and the
+same two on MuJoCo (bare ``mj_step`` of the plant's MuJoCo model, ``PandaPlant(physics="mujoco").step()``);
 and of one whole plant tick (``set_effort``, ``step``, ``measure``) per scenario, so the scenario layer's
 per-tick cost shows as a ratio to the plant without one (``ideal`` must cost nothing).
 
@@ -25,7 +26,7 @@ import numpy as np  # noqa: E402
 import pybullet  # noqa: E402
 
 from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE  # noqa: E402
-from panda_bench_sim.core import GRAVITY, PandaPlant, load_preset  # noqa: E402
+from panda_bench_sim.core import GRAVITY, PandaPlant, load_preset, urdf_for_preset  # noqa: E402
 
 WARMUP = 200
 
@@ -81,9 +82,24 @@ def bench_bare(preset, steps: int, physics_step: float, clock=time.perf_counter_
         pybullet.disconnect(c)
 
 
-def bench_plant(preset, steps: int, physics_step: float, gravity_compensation: bool, wrench: bool = False) -> float:
+def bench_bare_mujoco(preset, steps: int, physics_step: float, clock=time.perf_counter_ns) -> float:
+    """µs per bare mj_step: the Panda as the MuJoCo plant loads it (physics_mujoco.MujocoArm), from READY_POSE at
+    rest, no torques: the case of :func:`bench_bare` on the other engine."""
+    import mujoco  # lazy: MuJoCo's cases only
+
+    from panda_bench_sim.physics_mujoco import MujocoArm  # lazy: MuJoCo's cases only
+
+    path, root = urdf_for_preset(preset)
+    arm = MujocoArm(path, root, physics_step, preset.urdf_path)
+    arm.reset_joints(READY_POSE, np.zeros(7))
+    model, data = arm.model, arm.data
+    return _time_per_call(lambda: mujoco.mj_step(model, data), steps, clock)
+
+
+def bench_plant(preset, steps: int, physics_step: float, gravity_compensation: bool, wrench: bool = False,
+                physics: str | None = None) -> float:
     """µs per PandaPlant.step() holding READY_POSE (friction on as the preset says)."""
-    with PandaPlant(preset, physics_step, gravity_compensation) as plant:
+    with PandaPlant(preset, physics_step, gravity_compensation, physics=physics) as plant:
         plant.reset(READY_POSE)
         # Hold the pose so the state stays representative for the whole run: the plant adds g(q)
         # itself with gravity compensation, otherwise a held command of g(READY_POSE) does it.
@@ -147,6 +163,8 @@ def main(argv=None) -> dict:
         "plant_step_gravity_compensation": lambda: bench_plant(preset, args.steps, args.physics_step, True),
         "plant_step_gravity_compensation_wrench": lambda: bench_plant(preset, args.steps, args.physics_step, True,
                                                                       wrench=True),
+        "bare_mj_step": lambda: bench_bare_mujoco(preset, args.steps, args.physics_step),
+        "plant_step_mujoco": lambda: bench_plant(preset, args.steps, args.physics_step, False, physics="mujoco"),
     }
     us = {name: fn() for name, fn in cases.items()}
     us.update(bench_ticks(preset, args.steps, args.physics_step))

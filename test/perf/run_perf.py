@@ -199,6 +199,10 @@ def _print_table(f: dict) -> None:
     print("\n(a) ceiling")
     us = a["us_per_step"]["bare_step_simulation"]
     print(f"  bare PyBullet step: {us:.2f} µs -> {1e6 / us:,.0f} steps/s ({1e3 / us:.1f}x real time at 1 kHz)")
+    mj = a["us_per_step"].get("bare_mj_step")
+    if mj:  # the MuJoCo ceiling beside PyBullet's (docs/design.md, Physics engines)
+        print(f"  bare MuJoCo step:   {mj:.2f} µs -> {1e6 / mj:,.0f} steps/s ({1e3 / mj:.1f}x real time at 1 kHz); "
+              f"MuJoCo/PyBullet ceiling ratio {us / mj:.2f}")
     for name, v in a["us_per_step"].items():
         print(f"  {name:42s} {v:8.2f} µs")
     b = f["b_engines"]
