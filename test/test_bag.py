@@ -216,18 +216,30 @@ def test_round_trip_arrays_config_events(tmp_path):
     assert not r.truncated and r.warnings == []
 
 
-def test_config_with_a_long_task_text_survives_the_metadata_yaml(tmp_path):
-    """rosbags writes metadata.yaml with ruamel.yaml, which folds long double-quoted lines right after an
-    escaped backslash (the JSON's \\n): the loader must still return the exact configuration."""
+@pytest.mark.parametrize("emitter", ["pure", "libyaml"])
+def test_config_with_a_long_task_text_survives_the_metadata_yaml(tmp_path, monkeypatch, emitter):
+    """rosbags writes metadata.yaml with ruamel.yaml. Its pure emitter (a machine without ruamel.yaml.clib, or
+    a bag written before it was a dependency) folds long double-quoted lines right after an escaped
+    backslash (the JSON's \\n); libyaml's does not. Either way the loader returns the exact configuration."""
+    import ruamel.yaml.main
+
     from panda_bench_sim.contract.config import data_dir
 
+    if emitter == "pure":
+        monkeypatch.setattr(ruamel.yaml.main, "CEmitter", None)  # YAML(typ="safe") then takes the pure emitter
+    else:
+        assert ruamel.yaml.main.CEmitter is not None  # ruamel.yaml.clib, a dependency
     text = (data_dir("config") / "tasks" / "robustness.yaml").read_text() + 'a "quoted" back\\slash → ✓\n'
     cfg = config_for(task={"name": "robustness", "source": "config/tasks/robustness.yaml", "text": text,
                            "summary": {"duration_s": 16.0}})
     bag, _ = write_synthetic(tmp_path / "long", n=200, config=cfg)
     raw = (bag / "metadata.yaml").read_text()
-    with pytest.raises(ValueError):  # the writer's fold really is there: plain JSON parsing fails
-        json.loads(__import__("yaml").safe_load(raw)["rosbag2_bagfile_information"]["custom_data"]["panda_bench"])
+    stored = __import__("yaml").safe_load(raw)["rosbag2_bagfile_information"]["custom_data"]["panda_bench"]
+    if emitter == "pure":
+        with pytest.raises(ValueError):  # the writer's fold really is there: plain JSON parsing fails
+            json.loads(stored)
+    else:
+        assert json.loads(stored) == json.loads(json.dumps(cfg))
     r = load_bag(bag)
     assert r.config == cfg and r.warnings == []
     mcap = next(bag.glob("*.mcap"))

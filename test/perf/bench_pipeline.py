@@ -65,11 +65,13 @@ def report_cost(results: Path) -> dict:
             "report_html_mb": round(html.stat().st_size / 1e6, 2) if html.is_file() else None}
 
 
-def study_figures(work: Path, duration: float | None) -> dict:
+def study_figures(work: Path, duration: float | None, quick: bool = False) -> dict:
     from panda_bench_tasks.study import load_study, run_study
 
     path = work / "study14.yaml"
-    path.write_text(STUDY)
+    # --quick: two controllers, so that the check stays cheap (its figures mean nothing)
+    path.write_text(STUDY.replace("controllers: all", "controllers: [aic, joint_position_controller]") if quick
+                    else STUDY)
     study = load_study(path)
     warm = run_study(study, work / "warm", jobs=1, quiet=True, engine="inprocess", duration=0.05)  # ticks loaded
     if not warm.ok:
@@ -119,13 +121,14 @@ def tuning_figures(work: Path, trials: int, duration: float | None) -> dict:
 def measure(quick: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="panda_bench_pipeline_") as tmp:
         work = Path(tmp)
-        return {"j_study": study_figures(work, 0.3 if quick else None),
+        return {"j_study": study_figures(work, 0.3 if quick else None, quick),
                 "k_tuning": tuning_figures(work, 2 if quick else 10, 0.5 if quick else None)}
 
 
 def print_figures(f: dict) -> None:
     s = f["j_study"]
-    print("\n(j) 14-run study (7 controllers × pick_and_place × {ideal, realistic}, --jobs 1, in process, bags)")
+    print("\n(j) study of the controllers × pick_and_place × {ideal, realistic} (14 runs; --quick: 4), --jobs 1, in "
+          "process, bags")
     if "error" in s:
         print(f"  {s['error']}")
     else:
