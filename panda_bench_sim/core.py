@@ -828,10 +828,10 @@ class PandaPlant(_ModelQueries):
     def compiles_ticks(self) -> bool:
         """Whether a control tick is a compiled tick's arithmetic, the plain one (:meth:`steps_plainly`) or the
         scenario's (the sensor model, actuation, the fci interface: :meth:`fast_tick_scenario`): the hard
-        effort clamp, no gravity compensation option, no reflexes, no held wrench, PyBullet (the compiled tick
-        calls PyBullet's own functions; a MuJoCo plant runs the general loop)."""
+        effort clamp, no gravity compensation option, no reflexes, no held wrench; on either engine (the
+        compiled tick sits between the engine's state read and its step: :attr:`bullet_ids`, :attr:`mujoco_ids`)."""
         return (self.preset.effort_limit == "hard" and not self.gravity_compensation and self._reflexes is None
-                and self._wrench_link is None and self.physics == DEFAULT_PHYSICS)
+                and self._wrench_link is None)
 
     def fast_tick_scenario(self, arrays=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """The scenario runtimes' state as the compiled tick's arrays (runtime, counts, noise; in ``arrays``
@@ -857,8 +857,13 @@ class PandaPlant(_ModelQueries):
 
     @property
     def bullet_ids(self) -> tuple[int, int, list[int]]:
-        """(physics client, body, joint indices): what PyBullet's per-tick calls take."""
+        """(physics client, body, joint indices): what PyBullet's per-tick calls take (a PyBullet plant)."""
         return self._client, self._body, self._joints
+
+    @property
+    def mujoco_ids(self):
+        """(MjModel, MjData) of a MuJoCo plant: what ``mj_step`` takes (None on PyBullet)."""
+        return None if self.physics != MUJOCO else (self._physics.model, self._physics.data)
 
     def fast_tick_rows(self, out: np.ndarray | None = None) -> np.ndarray:
         """The plant's state as the compiled tick's rows (``ROW_*``), in ``out`` or a new array."""

@@ -334,14 +334,24 @@ class _FastTicks:
         tick is ``next_tick``); after a segment, ``next_tick`` is the tick to go on with."""
         plant, core, blocks = self.plant, self.core, self.blocks
         _, (coef, ktimes, work) = core.compiled_law()
-        c, body, joints = plant.bullet_ids
-        get_states, set_torques = pybullet.getJointStates, pybullet.setJointMotorControlArray
-        step = pybullet.stepSimulation
-        torque_control = pybullet.TORQUE_CONTROL
         plant_rows, rows, stamps = plant.fast_tick_rows(self.plant_rows), blocks.rows, blocks.stamps
         state_rows, state_stamps, state_values = blocks.state_rows, blocks.state_stamps, core.state_values
-        # The first tick reads the plant's state in getJointStates' shape (the other fields unused).
-        states = tuple((q, v, (0.0,) * 6, 0.0) for q, v in zip(plant_rows[ROW_Q].tolist(), plant_rows[ROW_QD].tolist()))
+        mj = plant.mujoco_ids
+        if mj is None:  # PyBullet: its three calls a tick
+            c, body, joints = plant.bullet_ids
+            get_states, set_torques = pybullet.getJointStates, pybullet.setJointMotorControlArray
+            step = pybullet.stepSimulation
+            torque_control = pybullet.TORQUE_CONTROL
+            # The first tick reads the plant's state in getJointStates' shape (the other fields unused).
+            states = tuple((q, v, (0.0,) * 6, 0.0) for q, v in zip(plant_rows[ROW_Q].tolist(),
+                                                                     plant_rows[ROW_QD].tolist()))
+        else:  # MuJoCo: the net torques into qfrc_applied, mj_step, the state as (q, q̇) rows (the same read)
+            import mujoco  # lazy: MuJoCo only for a MuJoCo plant (its backend imported it already)
+
+            model, data = mj
+            mj_step, qfrc, qpos, qvel = mujoco.mj_step, data.qfrc_applied, data.qpos, data.qvel
+            states = np.empty((plant_rows.shape[1], 2))
+            states[:, 0], states[:, 1] = plant_rows[ROW_Q], plant_rows[ROW_QD]
         plain = plant.steps_plainly()
         runtime = counts = noise = truth = None
         if plain:
@@ -387,10 +397,16 @@ class _FastTicks:
                     bad = [JOINT_NAMES[j] for j in np.flatnonzero(~np.isfinite(tau))]
                     raise _Failed(f"rejected effort_command at t = {t_ns * 1e-9:.3f} s: NaN or infinite effort "
                                   f"on {bad}")
-                set_torques(body, joints, torque_control, forces=torques, physicsClientId=c)
-                step(physicsClientId=c)
-                steps += 1
-                states = get_states(body, joints, physicsClientId=c)
+                if mj is None:
+                    set_torques(body, joints, torque_control, forces=torques, physicsClientId=c)
+                    step(physicsClientId=c)
+                    steps += 1
+                    states = get_states(body, joints, physicsClientId=c)
+                else:
+                    qfrc[:] = torques
+                    mj_step(model, data)
+                    steps += 1
+                    states[:, 0], states[:, 1] = qpos, qvel
             ok, _, _ = tick_read(states, plant_rows)
             if not ok:
                 self.steps_done, self.next_tick = steps - 1, stop - 1

@@ -36,7 +36,7 @@ def messages(bag) -> dict[str, list[tuple[int, bytes]]]:
 
 
 def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, reset=None, gains_file=None,
-             scenario: str = "ideal", seed: int = 0, duration: float | None = None):
+             scenario: str = "ideal", seed: int = 0, duration: float | None = None, physics: str | None = None):
     """(result, messages) of the run with the compiled ticks and with the general loop only, and under
     ``<path>_segments`` the (start, next tick) of every compiled segment (one may end before its stop, with a
     scenario's noise block)."""
@@ -64,7 +64,7 @@ def run_both(tmp_path, monkeypatch, controller: str, block: int | None = None, r
             if block:  # small blocks: segments end at block boundaries too
                 m.setattr(engine, "BLOCK_TICKS", block)
             spec = RunSpec(controller, str(task), out=tmp_path / path, engine="inprocess", quiet=True,
-                           gains_file=gains_file, scenario=scenario, seed=seed, duration=duration)
+                           gains_file=gains_file, scenario=scenario, seed=seed, duration=duration, physics=physics)
             result = run_one(spec)
             out[path] = (result, messages(result.bag))
             out[path + "_segments"] = segments

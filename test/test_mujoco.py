@@ -19,9 +19,12 @@ from pathlib import Path
 import mujoco  # a regular dependency (pyproject.toml): missing, this file fails rather than skips
 import numpy as np
 import pytest
+from test_engine_fast import run_both as run_fast_and_general
 
 from panda_bench_analysis.bag import load_bag
 from panda_bench_analysis.metrics import rmse, total_variation_rate
+from panda_bench_controllers.base import Controller
+from panda_bench_controllers.registry import CONTROLLERS
 from panda_bench_sim.contract.config import ConfigError
 from panda_bench_sim.contract.panda import Q_MAX, Q_MIN, QD_MAX, READY_POSE
 from panda_bench_sim.contract.physics import physics_of
@@ -145,10 +148,10 @@ def run(tmp_path, controller: str, physics: str | None, scenario: str = "ideal",
                                                   ("joint_position_controller", "ideal"), ("aic", "ideal"),
                                                   ("joint_impedance_controller", "realistic_pushes")])
 def test_pick_and_place_runs_agree(tmp_path, controller, scenario):
-    """The whole in-process run on both engines: the same tracking RMSE and torque TV (and MuJoCo's runs the
-    general loop: no compiled ticks)."""
+    """The whole in-process run on both engines, both on the compiled tick: the same tracking RMSE and torque
+    TV."""
     on_bullet, on_mujoco = run(tmp_path, controller, None, scenario), run(tmp_path, controller, "mujoco", scenario)
-    assert on_bullet.compiled_ticks > 0 and on_mujoco.compiled_ticks == 0
+    assert on_bullet.compiled_ticks > 0 and on_mujoco.compiled_ticks > 0
     a, b = load_bag(on_bullet.bag), load_bag(on_mujoco.bag)
     assert physics_of(a.config) == "pybullet" and "physics" not in a.config
     assert b.config["physics"] == {"name": "mujoco", "version": mujoco.__version__}
@@ -188,7 +191,7 @@ def test_physics_choice_and_its_errors(tmp_path, gaz):
     assert load_preset(str(preset)).physics == "mujoco"
     assert prepare(RunSpec("aic", "pick_and_place", plant=str(preset), out=tmp_path))["physics"]["name"] == "mujoco"
     with PandaPlant(load_preset(str(preset))) as plant:
-        assert plant.physics == "mujoco" and not plant.compiles_ticks()
+        assert plant.physics == "mujoco" and plant.compiles_ticks() and plant.mujoco_ids is not None
     preset.write_text(f"urdf: {gaz.urdf_path}\nphysics: gazebo\n")
     with pytest.raises(ConfigError, match=r"on_mujoco.yaml: physics: expected one of pybullet, mujoco"):
         load_preset(str(preset))
@@ -206,3 +209,18 @@ def test_limits_and_divergence_as_on_pybullet(gaz):
         plant.reset(READY_POSE, np.full(7, 100.0))  # far beyond 25 q̇_max: the first step fails, naming the joint
         with pytest.raises(Exception, match="simulation diverged at physics step 1 .*panda_joint1"):
             plant.step()
+
+
+@pytest.mark.parametrize("controller, scenario", [(c, "ideal") for c in CONTROLLERS] + [
+    ("aic", "realistic"), ("mrac", "realistic_pushes"), ("computed_torque_controller", "delay")])
+def test_mujoco_compiled_ticks_write_the_general_loops_bag(tmp_path, monkeypatch, controller, scenario):
+    """The compiled tick between MuJoCo's state read and mj_step is the general loop's MuJoCo plant, bit for
+    bit: every message of the bag, with segments ending at blocks, pushes and the scenario's noise blocks."""
+    runs = run_fast_and_general(tmp_path, monkeypatch, controller, block=333, scenario=scenario, physics="mujoco")
+    (fast, fast_msgs), (general, general_msgs) = runs["fast"], runs["general"]
+    compiled = CONTROLLERS[controller].compiled_law is not Controller.compiled_law
+    assert bool(runs["fast_segments"]) == compiled and (fast.compiled_ticks > 0) == compiled
+    assert general.compiled_ticks == 0 and fast.status == general.status == "completed"
+    assert fast_msgs.keys() == general_msgs.keys()
+    for topic in fast_msgs:
+        assert fast_msgs[topic] == general_msgs[topic], topic

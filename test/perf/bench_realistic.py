@@ -41,22 +41,25 @@ PATHS = ("general", "compiled")
 CEILING_STEPS = 3000  # ~0.05 s of bare steps right before each run
 
 
-def ceiling(clock) -> float:
-    """Real-time factor of bare stepSimulation at 1 ms physics, measured now on ``clock``."""
-    return 1e3 / bench_physics.bench_bare(bench_physics.load_preset("gaz2019"), CEILING_STEPS, 0.001, clock)
+def ceiling(clock, physics: str = "pybullet") -> float:
+    """Real-time factor of the engine's bare step (stepSimulation, mj_step) at 1 ms physics, measured now on
+    ``clock``: each engine's loop is measured against its own ceiling."""
+    bare = bench_physics.bench_bare_mujoco if physics == "mujoco" else bench_physics.bench_bare
+    return 1e3 / bare(bench_physics.load_preset("gaz2019"), CEILING_STEPS, 0.001, clock)
 
 
-def one_run(controller: str, scenario: str, path: str, duration: float, out: Path, name: str) -> dict:
+def one_run(controller: str, scenario: str, path: str, duration: float, out: Path, name: str,
+            physics: str = "pybullet") -> dict:
     """One run of ``controller`` on ``scenario`` through ``path`` (the general loop only, or the compiled tick
-    where it applies) with its ceilings; the ratios."""
+    where it applies) on ``physics``, with its ceilings; the ratios."""
     real_for_run = engine._FastTicks.for_run
     if path == "general":
         engine._FastTicks.for_run = classmethod(lambda *a: None)
     try:
-        before = ceiling(time.perf_counter_ns), ceiling(time.process_time_ns)
+        before = ceiling(time.perf_counter_ns, physics), ceiling(time.process_time_ns, physics)
         r = run_one(RunSpec(controller, TASK, out=out, name=name, duration=duration, scenario=scenario,
-                            engine="inprocess", quiet=True))
-        after = ceiling(time.perf_counter_ns), ceiling(time.process_time_ns)
+                            engine="inprocess", quiet=True, physics=physics))
+        after = ceiling(time.perf_counter_ns, physics), ceiling(time.process_time_ns, physics)
     finally:
         engine._FastTicks.for_run = real_for_run
     # The ceiling right before and right after the run, averaged: load that drifts during the run moves both.
@@ -68,30 +71,33 @@ def one_run(controller: str, scenario: str, path: str, duration: float, out: Pat
             "compiled_share": r.compiled_ticks / max(ticks, 1), "completed": float(r.status == "completed")}
 
 
-def measure(duration: float = 10.0, repeat: int = 3, scenario: str = "realistic", controllers=None) -> dict:
+def measure(duration: float = 10.0, repeat: int = 3, scenario: str = "realistic", controllers=None,
+            physics: str = "pybullet") -> dict:
     work = Path(tempfile.mkdtemp(prefix="panda_bench_realistic_"))
     table = {}
     try:
         for controller in controllers or list(CONTROLLERS):
             table[controller] = {}
             for path in PATHS:  # warm-up: the compiled tick loaded (or compiled) before it is timed
-                one_run(controller, scenario, path, 0.05, work, f"{controller}-{path}-warm-up")
+                one_run(controller, scenario, path, 0.05, work, f"{controller}-{path}-warm-up", physics)
             runs = {path: [] for path in PATHS}
             for k in range(repeat):  # the two paths alternate, so slow load changes touch both alike
                 for path in PATHS:
-                    runs[path].append(one_run(controller, scenario, path, duration, work, f"{controller}-{path}-{k}"))
+                    runs[path].append(one_run(controller, scenario, path, duration, work, f"{controller}-{path}-{k}",
+                                              physics))
             for path in PATHS:
                 table[controller][path] = {key: round(statistics.median(r[key] for r in runs[path]), 3)
                                            for key in runs[path][0]}
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return {"machine": bench_physics.machine_facts(),
-            "run": f"{TASK} on {scenario}, {duration:g} s sim, inprocess, lockstep 1 kHz, recording",
+            "run": f"{TASK} on {scenario}, {physics}, {duration:g} s sim, inprocess, lockstep 1 kHz, recording",
+            "physics": physics,
             "repeat": repeat, "per_controller": table}
 
 
 def print_figures(figures: dict) -> None:
-    print(f"\n(h) {figures['run']}: ratio to the bare-step ceiling, general loop vs compiled tick; "
+    print(f"\n(h) {figures['run']}: ratio to the engine's bare-step ceiling, general loop vs compiled tick; "
           f"median of {figures['repeat']}")
     print(f"  {'controller':28s} {'general':>8s} {'compiled':>9s} {'CPU general':>12s} {'CPU compiled':>13s} "
           f"{'µs/tick':>16s} {'compiled ticks':>15s}")
@@ -109,9 +115,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeat", type=int, default=3, help="runs per path and controller (default 3; the median)")
     parser.add_argument("--scenario", default="realistic", help="the scenario (default realistic)")
     parser.add_argument("--controllers", nargs="*", default=None, help="built-ins to run (default: all)")
+    parser.add_argument("--physics", choices=("pybullet", "mujoco"), default="pybullet",
+                        help="the engine, measured against its own bare-step ceiling (default pybullet)")
     parser.add_argument("--json", metavar="PATH", default=None, help="also write the figures here")
     args = parser.parse_args(argv)
-    figures = measure(args.duration, args.repeat, args.scenario, args.controllers)
+    figures = measure(args.duration, args.repeat, args.scenario, args.controllers, args.physics)
     print(f"machine: {figures['machine']}")
     print_figures(figures)
     if args.json:

@@ -176,6 +176,9 @@ def main(argv=None) -> dict:
         figures["g_live"] = bench_live.measure(0.5 if quick else 10.0, 1 if quick else 5)
         figures["h_realistic"] = bench_realistic.measure(0.3 if quick else 10.0, 1 if quick else 3,
                                                          controllers=controllers)
+        # the same loops on MuJoCo, against MuJoCo's own bare-step ceiling
+        figures["h_realistic_mujoco"] = bench_realistic.measure(0.3 if quick else 10.0, 1 if quick else 3,
+                                                                controllers=controllers, physics="mujoco")
         figures["i_startup"] = bench_startup.measure(0.3 if quick else 2.0, 1 if quick else 3)
         figures["jk_pipeline"] = bench_pipeline.measure(quick)
         figures["load_average_at_end"] = _load()
@@ -239,6 +242,7 @@ def _print_table(f: dict) -> None:
     profile_engine.print_profile(f["f_inprocess_profile"])
     bench_live.print_figures(f["g_live"])
     bench_realistic.print_figures(f["h_realistic"])
+    bench_realistic.print_figures(f["h_realistic_mujoco"])
     bench_startup.print_figures(f["i_startup"])
     bench_pipeline.print_figures(f["jk_pipeline"])
 
