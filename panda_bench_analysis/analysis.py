@@ -26,7 +26,10 @@ written into the results.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 import warnings
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
@@ -42,11 +45,12 @@ from panda_bench_sim.kinematics import Kinematics
 from . import metrics as m
 from . import stats
 from .admissibility import first_violations, load_limits, verdict
-from .bag import Disturbance, Results, RunData
+from .bag import Disturbance, Results, RunData, SkippedBag, results_folder, run_name, try_load_bag
 
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
-           "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data"]
+           "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data", "analyze_folder",
+           "reanalyze", "report_workers", "report_pool"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
@@ -382,10 +386,18 @@ class RunAnalysis:
     baseline_ee: np.ndarray
     baseline_name: str        # "reference" or the undisturbed run's name
     windows: list[tuple[float, float]] = field(default_factory=list)  # push evaluation windows
+    baseline_path: Path | None = None  # the undisturbed run's bag (None: the reference)
 
     @property
     def name(self) -> str:
         return self.run.name
+
+    def without_samples(self) -> "RunAnalysis":
+        """The metrics without the per-tick signals (this run's and its baseline's arrays): what the tables and
+        statistics read. ``run.lean`` is True; :func:`reanalyze` gives the whole analysis back from the bags."""
+        empty = np.zeros((0, 3))
+        return RunAnalysis(self.run.without_samples(), self.metrics, self.segments, empty, empty,
+                           np.zeros((0, N_JOINTS)), empty, self.baseline_name, self.windows, self.baseline_path)
 
 
 def _segment_metrics(run: RunData, seg: Segment, ee: np.ndarray, ee_ref: np.ndarray, fk_target: np.ndarray,
@@ -768,7 +780,8 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
         "disturbances": dist,
         "parameters": params.as_dict(),
     }
-    return RunAnalysis(run, metrics, segments, ee, ee_ref, base_q, base_ee, base_name, windows)
+    return RunAnalysis(run, metrics, segments, ee, ee_ref, base_q, base_ee, base_name, windows,
+                       None if baseline is None else baseline.path)
 
 
 # ---------------------------------------------------------------------------------- suite
@@ -889,3 +902,140 @@ def analyze_results(results: Results, params: AnalysisParameters) -> SuiteAnalys
             errors.append((str(run.path), f"metrics failed: {type(exc).__name__}: {exc}"))
     twins = sorted(r.name for r in results.runs if r.twin_of)
     return SuiteAnalysis(results, params, runs, errors, results.failed_runs(), twins)
+
+
+# ---------------------------------------------------------------------------------- a results folder, in parallel
+#: The name :mod:`panda_bench_tasks.twins` gives a run's undisturbed twin: ``<run>-twin``. Only a hint of which bags
+#: to analyse together; the baseline itself is always :func:`find_baseline`'s answer over the whole folder.
+TWIN_SUFFIX = "-twin"
+
+
+def report_workers(n_jobs: int) -> int:
+    """Processes for the report's parallel parts (the runs' metrics, the per-run figures): one per available
+    core, none beyond the work there is, at most 8; 1 means working in this process.
+    ``PANDA_BENCH_FIGURE_WORKERS`` overrides the core count (e.g. 1 on a machine shared with other jobs)."""
+    env = os.environ.get("PANDA_BENCH_FIGURE_WORKERS", "")
+    if env.strip():
+        try:
+            return max(1, min(int(env), n_jobs))
+        except ValueError:
+            raise ValueError(f"PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got {env!r}") from None
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, n_jobs, 8))
+
+
+def report_pool(workers: int) -> ProcessPoolExecutor | None:
+    """A pool of ``workers`` processes (None for 1: work in this process). forkserver: the workers start clean
+    (the caller may hold DDS threads, which fork would copy half-alive)."""
+    if workers <= 1:
+        return None
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+
+
+def _analyze_group(job) -> list[tuple]:
+    """A worker's job: load a few bags (a run and its twin), analyse each run that is not a twin against the
+    baseline :func:`find_baseline` finds among them, and return per bag (path, the run without its samples or
+    why it was skipped, its analysis without samples or a "metrics failed" message or None for a twin, the
+    baseline's path or None)."""
+    paths, params = job
+    loaded = [(p, try_load_bag(p)) for p in paths]
+    runs = [r for _, r in loaded if isinstance(r, RunData)]
+    out = []
+    for path, run in loaded:
+        if isinstance(run, SkippedBag):
+            out.append((path, run, None, None))
+            continue
+        result = base = None
+        if not run.twin_of:
+            base = find_baseline(run, runs)
+            result = _analysis_or_error(run, params, base)
+        out.append((path, run.without_samples(), result, None if base is None else base.path))
+    return out
+
+
+def _analysis_or_error(run: RunData, params: AnalysisParameters, baseline: RunData | None):
+    try:
+        return analyze_run(run, params, baseline).without_samples()
+    except Exception as exc:  # one bad run must not hide the others
+        return f"metrics failed: {type(exc).__name__}: {exc}"
+
+
+def reanalyze(run_path: Path, baseline_path: Path | None, params: AnalysisParameters) -> RunAnalysis:
+    """A run's whole analysis (with its signals) from its bag and its baseline's: the same values as the
+    first time (the analysis is a function of the bags)."""
+    run = try_load_bag(run_path)
+    base = None if baseline_path is None else try_load_bag(baseline_path)
+    if isinstance(run, SkippedBag) or isinstance(base, SkippedBag):
+        raise RuntimeError(f"{run_path}: the bag changed since it was analysed")
+    return analyze_run(run, params, base)
+
+
+def _reanalyze_job(job):
+    run_path, baseline_path, params = job
+    run = try_load_bag(run_path)
+    base = None if baseline_path is None else try_load_bag(baseline_path)
+    if isinstance(run, SkippedBag) or isinstance(base, SkippedBag):
+        return f"metrics failed: the bag changed while it was analysed ({run_path})"
+    return _analysis_or_error(run, params, base)
+
+
+def analyze_folder(root, params: AnalysisParameters, pool: Executor | None = None) -> SuiteAnalysis:
+    """:func:`analyze_results` of :func:`~.bag.load_results` (the same runs, metrics, errors and order), in a
+    fraction of the memory and on ``pool``'s processes: each job loads a run with its twin (``<run>-twin``),
+    analyses it and returns its metrics without the per-tick arrays (:meth:`RunAnalysis.without_samples`),
+    so no process holds more than a few runs. A run whose baseline over the whole folder is not the one its
+    job found (a baseline under another name) is analysed again against it.
+
+    Raises :class:`~.bag.BagError` when ``root`` does not exist or holds no bag at all."""
+    folder = results_folder(root)
+    by_name: dict[str, Path] = {}
+    for b in folder.bags:
+        by_name.setdefault(run_name(b), b)
+    groups, taken = [], set()
+    for b in folder.bags:
+        if b in taken:
+            continue
+        twin = by_name.get(run_name(b) + TWIN_SUFFIX)
+        group = [b] + ([twin] if twin is not None and twin not in taken and twin != b else [])
+        taken.update(group)
+        groups.append(group)
+    jobs = [(g, params) for g in groups]
+    done = pool.map(_analyze_group, jobs) if pool is not None else map(_analyze_group, jobs)
+    loaded: dict[Path, RunData | SkippedBag] = {}
+    analysed: dict[Path, object] = {}
+    used: dict[Path, Path | None] = {}
+    for entries in done:
+        for path, run, result, base in entries:
+            loaded[path] = run
+            if result is not None:
+                analysed[path], used[path] = result, base
+    runs = [loaded[b] for b in folder.bags if isinstance(loaded[b], RunData)]
+    # The baseline over the whole folder (what analyze_results uses): where it is not the job's, again.
+    again = []
+    for run in runs:
+        if run.twin_of or not run.disturbances:
+            continue
+        base = find_baseline(run, runs)
+        want = None if base is None else base.path
+        if used[run.path] != want:
+            again.append((run.path, want, params))
+    if again:
+        redone = pool.map(_reanalyze_job, again) if pool is not None else map(_reanalyze_job, again)
+        for (path, _, _), result in zip(again, redone):
+            analysed[path] = result
+    results = Results(folder.root, runs, list(folder.missing) + [loaded[b] for b in folder.bags
+                                                                   if isinstance(loaded[b], SkippedBag)],
+                      folder.summary, folder.summary_problem)
+    out, errors = [], []
+    own = [r for r in runs if not r.twin_of]
+    for run in sorted(own, key=lambda r: (_controller_order(r.controller), r.task, r.name)):
+        result = analysed[run.path]
+        if isinstance(result, str):
+            errors.append((str(run.path), result))
+        else:
+            out.append(result)
+    twins = sorted(r.name for r in runs if r.twin_of)
+    return SuiteAnalysis(results, params, out, errors, results.failed_runs(), twins)

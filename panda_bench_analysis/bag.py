@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -59,7 +59,8 @@ from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, JointNameError
 from panda_bench_sim.contract.trajectory import Trajectory
 
 __all__ = ["BagError", "Disturbance", "ControllerState", "RunData", "Results", "SkippedBag", "load_bag",
-           "load_results", "find_bags", "read_summary"]
+           "load_results", "find_bags", "read_summary", "ResultsFolder", "results_folder", "try_load_bag",
+           "run_name"]
 
 NS_PER_S = 1_000_000_000
 # The contract's topics as a root-namespace graph records them (a namespaced bag is found by suffix).
@@ -176,6 +177,7 @@ class RunData:
     q_measured: np.ndarray | None = None
     qd_measured: np.ndarray | None = None
     truth: bool = False
+    lean: bool = False    # True: the sample arrays were dropped (:meth:`without_samples`)
 
     def __post_init__(self):
         if self.q_measured is None:
@@ -186,6 +188,17 @@ class RunData:
     def __repr__(self) -> str:
         return (f"RunData({str(self.path)!r}, controller={self.controller!r}, task={self.task!r}, "
                 f"status={self.run_status!r}, ticks={self.t.size}, pushes={len(self.disturbances)})")
+
+    def without_samples(self) -> "RunData":
+        """This run without its per-tick joint data (q, q̇, τ, the commands, the controller states' values):
+        what the tables and statistics still read once its metrics are computed — identification, status,
+        stamps (a push baseline is matched on them), reference, events and pushes. ``lean`` is True; the
+        report of a large results folder keeps these and reloads the few runs it draws."""
+        empty = np.zeros((0, N_JOINTS))
+        states = {k: ControllerState(s.topic, s.t[:0], s.labels, s.values[:0]) for k, s in
+                  self.controller_states.items()}
+        return replace(self, q=empty, qd=empty, tau=empty, command_t=np.zeros(0), command=empty,
+                       controller_states=states, q_measured=empty, qd_measured=empty, lean=True)
 
     # -- identification -------------------------------------------------------------------
     @property
@@ -930,7 +943,7 @@ def load_bag(path) -> RunData:
 
     disturbances = _disturbances(events, raw, stamps)
     states = _controller_states(raw, path, warnings)
-    run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
+    run = RunData(path=path, name=run_name(path), config=config, status=status, stamp_ns=stamps,
                   t=stamps / NS_PER_S, q=pos, qd=vel, tau=eff, command_t=cmd_t, command=cmd, reference=reference,
                   events=events, disturbances=disturbances, controller_states=states, topic_counts=dict(raw.counts),
                   missing_topics=optional_missing, warnings=warnings, truncated=raw.truncated,
@@ -949,7 +962,7 @@ def _arm_columns(names: list[str], topic: str, warnings: list[str]) -> np.ndarra
     return joint_index(names, where=topic)
 
 
-def _run_name(path: Path) -> str:
+def run_name(path: Path) -> str:
     return path.stem if path.is_file() else path.name
 
 
@@ -1095,11 +1108,21 @@ def read_summary(root: Path) -> tuple[list[dict], str | None]:
     return data, None
 
 
-def load_results(root) -> Results:
-    """Load every bag under ``root``; bags that cannot be analysed are listed in ``Results.skipped``.
+@dataclass
+class ResultsFolder:
+    """What a results folder holds before any bag is read: its bags (sorted by path), the launcher's summary,
+    and the bags the summary lists as completed but that are not there (skipped)."""
 
-    Raises :class:`BagError` when ``root`` does not exist or holds no bag at all.
-    """
+    root: Path
+    bags: list[Path]
+    summary: list[dict]
+    summary_problem: str | None
+    missing: list[SkippedBag]
+
+
+def results_folder(root) -> ResultsFolder:
+    """The bags and summary of ``root``. Raises :class:`BagError` when ``root`` does not exist or holds no
+    bag at all."""
     root = Path(root)
     if not root.exists():
         raise BagError(root, "no such results directory")
@@ -1109,20 +1132,36 @@ def load_results(root) -> Results:
         if not summary:
             raise BagError(root, "no run bags found (expected run directories with metadata.yaml and an "
                                  ".mcap file, or .mcap files)")
-    runs, skipped = [], []
+    missing = []
     base = root if root.is_dir() else root.parent
     on_disk = {b.resolve() for b in bags}
     for s in summary:
         # A run the launcher reports as completed must have its bag here; say so when it does not.
         bag = s.get("bag")
         if bag and s.get("status") == "completed" and summary_bag_path(base, bag).resolve() not in on_disk:
-            skipped.append(SkippedBag(str(summary_bag_path(base, bag)), "listed in summary.json but no bag found "
+            missing.append(SkippedBag(str(summary_bag_path(base, bag)), "listed in summary.json but no bag found "
                                                                         "there"))
-    for bag in bags:
-        try:
-            runs.append(load_bag(bag))
-        except BagError as exc:
-            skipped.append(SkippedBag(str(bag), exc.problem))
-        except Exception as exc:  # a bag must never abort the analysis of the others
-            skipped.append(SkippedBag(str(bag), f"unexpected error while reading: {type(exc).__name__}: {exc}"))
-    return Results(root, runs, skipped, summary, problem)
+    return ResultsFolder(root, bags, summary, problem, missing)
+
+
+def try_load_bag(bag: Path) -> RunData | SkippedBag:
+    """:func:`load_bag`, or the reason it could not be analysed (never raises)."""
+    try:
+        return load_bag(bag)
+    except BagError as exc:
+        return SkippedBag(str(bag), exc.problem)
+    except Exception as exc:  # a bag must never abort the analysis of the others
+        return SkippedBag(str(bag), f"unexpected error while reading: {type(exc).__name__}: {exc}")
+
+
+def load_results(root) -> Results:
+    """Load every bag under ``root``; bags that cannot be analysed are listed in ``Results.skipped``.
+
+    Raises :class:`BagError` when ``root`` does not exist or holds no bag at all.
+    """
+    folder = results_folder(root)
+    runs, skipped = [], list(folder.missing)
+    for bag in folder.bags:
+        loaded = try_load_bag(bag)
+        (skipped if isinstance(loaded, SkippedBag) else runs).append(loaded)
+    return Results(folder.root, runs, skipped, folder.summary, folder.summary_problem)

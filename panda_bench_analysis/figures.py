@@ -10,17 +10,15 @@ span decades, and every failed run, unrecovered push or single-sample value mark
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
 
 from panda_bench_sim.contract.panda import JOINT_NAMES, TAU_MAX
 
-from .analysis import RunAnalysis, SuiteAnalysis, run_kinematics, run_urdf
-from .study_stats import FIGURE_METRICS, display, figure_runs, metric_value, study_stats
+from .analysis import RunAnalysis, SuiteAnalysis, reanalyze, report_pool, report_workers, run_kinematics, run_urdf
+from .study_stats import FIGURE_METRICS, FigureChoice, display, figure_choice, metric_value, study_stats
 from .table_format import SHORT_JOINTS, display_label, fmt
 
 FORMATS = ("svg", "pdf", "png")  # every figure, in this order in what save() returns
@@ -41,7 +39,8 @@ def _pyplot():
 
     plt.rcParams.update({"svg.fonttype": "none", "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9,
                          "legend.fontsize": 8, "xtick.labelsize": 8, "ytick.labelsize": 8,
-                         "pdf.compression": 6, "path.simplify": True})
+                         "pdf.compression": 6, "path.simplify": True,
+                         "svg.hashsalt": "panda-bench"})  # the same ids every time: the same data, the same file
     return plt
 
 
@@ -489,8 +488,12 @@ def _push_warning(ra: RunAnalysis, by_name: dict[str, RunAnalysis]) -> str:
 
 
 def _run_figures(job) -> dict:
-    """The four figures of one run (a worker process's job: picklable in and out)."""
+    """The four figures of one run (a worker process's job: picklable in and out). A run analysed without its
+    samples (:meth:`RunAnalysis.without_samples`) comes as (bag, baseline bag, parameters) and is analysed
+    again here, from its bags."""
     ra, stem, dpi, band_rad, band_m, warning = job
+    if not isinstance(ra, RunAnalysis):
+        ra = reanalyze(*ra)
     return {
         "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
         "efforts": fig_efforts(ra, stem.parent / f"{stem.name}_efforts", dpi),
@@ -500,34 +503,22 @@ def _run_figures(job) -> dict:
     }
 
 
-def figure_workers(n_runs: int) -> int:
-    """Processes for the per-run figures: one per available core (three formats per figure make drawing the
-    report's main cost), none beyond the work there is; 1 means drawing in this process.
-    ``PANDA_BENCH_FIGURE_WORKERS`` overrides the core count (e.g. 1 on a machine shared with other jobs)."""
-    env = os.environ.get("PANDA_BENCH_FIGURE_WORKERS", "")
-    if env.strip():
-        try:
-            return max(1, min(int(env), n_runs))
-        except ValueError:
-            raise ValueError(f"PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got {env!r}") from None
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, n_runs, 8))
+#: Processes for the per-run figures (the same rule as the runs' analysis).
+figure_workers = report_workers
 
 
-def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
+def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | None = None,
+                  pool: Executor | None = None) -> dict:
     """All figures; returns {"comparison": paths|None, "intervals": {(task, scenario): paths},
     id(run analysis): {"positions", "efforts", "disturbances", "motion"}}, each a tuple of paths (SVG, PDF, PNG)
-    or None — the per-run figures for :func:`.study_stats.figure_runs` only (one seed of each controller, task
-    and scenario in a study). The per-run figures are drawn in worker processes (:func:`figure_workers`)
+    or None — the per-run figures for ``choice``'s runs only (default :func:`.study_stats.figure_choice`'s
+    auto). The per-run figures are drawn on ``pool`` (default: a pool of :func:`figure_workers` processes)
     while this process draws the suite's."""
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
     by_name = {ra.name: ra for ra in suite.runs}
-    runs = figure_runs(suite)
+    runs = (choice or figure_choice(suite)).runs
     used: set[str] = set()
     jobs = []
     for ra in runs:
@@ -537,14 +528,13 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
             stem = f"{_safe(ra.name)}_{k}"
             k += 1
         used.add(stem)
-        jobs.append((ra, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
-    workers = figure_workers(len(jobs))
-    pool = None
-    if workers > 1:
-        # forkserver: workers start clean (the caller may hold DDS threads, which fork would copy half-alive)
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+        what = (ra.run.path, ra.baseline_path, suite.params) if ra.run.lean else ra
+        jobs.append((what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
+    own = None
+    if pool is None and jobs:
+        pool = own = report_pool(figure_workers(len(jobs)))
     try:
-        pending = pool.map(_run_figures, jobs) if pool is not None else None
+        pending = pool.map(_run_figures, jobs) if pool is not None and jobs else None
         out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison", dpi), "intervals": {}}
         st = study_stats(suite)
         if st.repeated:
@@ -555,8 +545,8 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
         for ra, figs in zip(runs, drawn):
             out[id(ra)] = figs
     finally:
-        if pool is not None:
-            pool.shutdown()
+        if own is not None:
+            own.shutdown()
     return out
 
 

@@ -28,8 +28,9 @@ from pathlib import Path
 
 from panda_bench_sim.contract.config import ConfigError
 
-from .analysis import DEFINITIONS, SuiteAnalysis, analyze_results, load_parameters
-from .bag import BagError, load_results
+from .analysis import DEFINITIONS, SuiteAnalysis, analyze_folder, load_parameters, report_pool, report_workers
+from .bag import BagError, find_bags, results_folder
+from .choices import DEFAULT_FIGURES, FIGURES_HELP, parse_figures
 from .figures import write_figures
 from .study_stats import (
     admissibility_rates,
@@ -38,7 +39,7 @@ from .study_stats import (
     claims_table,
     comparison_tables,
     description_tables,
-    figure_runs,
+    figure_choice,
     study_stats,
 )
 from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
@@ -273,10 +274,14 @@ class Doc:
 
 
 # ---------------------------------------------------------------------------------- the report
-def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
-    """Write figures, machine-readable files, report.md and report.html into ``out``; returns (md, html)."""
+def build_report(suite: SuiteAnalysis, out: Path, figures: str | int = DEFAULT_FIGURES,
+                 pool=None) -> tuple[Path, Path]:
+    """Write figures, machine-readable files, report.md and report.html into ``out``; returns (md, html).
+    ``figures``: which runs get figures of their own (:func:`.study_stats.figure_choice`); ``pool``: processes
+    to draw them on (default: a pool of its own)."""
     out.mkdir(parents=True, exist_ok=True)
-    figs = write_figures(suite, out / "figures")
+    choice = figure_choice(suite, figures)
+    figs = write_figures(suite, out / "figures", choice, pool)
     files = write_machine_readable(suite, out)
     st = study_stats(suite)
     admissible = admissibility_rates(suite, st.settings.confidence)
@@ -392,10 +397,12 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
         doc.table(pt)
 
     doc.h(2, "6. Figures per run")
-    drawn = figure_runs(suite)
-    if len(drawn) < len(suite.runs):
-        doc.p(f"{len(drawn)} of {len(suite.runs)} runs: the lowest seed of each controller, task and scenario (and "
-              "every run that did not complete); the other seeds are in section 4.1's interval figures and tables.")
+    drawn = choice.runs
+    doc.p(f"{len(drawn)} of {len(suite.runs)} runs have figures of their own: {choice.sentence}. `panda-bench "
+          "analyze --figures all|pushed|none|N` draws another choice.")
+    if drawn and len(drawn) < len(suite.runs):
+        doc.table(Table(["run", "why it has figures"], [[ra.name, choice.why[id(ra)]] for ra in drawn],
+                        "the runs drawn here"))
     for ra in drawn:
         f = figs[id(ra)]
         doc.h(3, f"{display_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
@@ -469,25 +476,36 @@ def _figure(paths, caption: str) -> Figure:
     return Figure(paths[0], caption, tuple(paths))
 
 
-def analyze(results_dir, out_dir=None, params_path=None) -> Path:
+def analyze(results_dir, out_dir=None, params_path=None, figures: str | int = DEFAULT_FIGURES) -> Path:
     """Analyse every bag under ``results_dir`` and write the report; returns the path of report.html.
 
     Raises :class:`~panda_bench_analysis.bag.BagError` when the folder holds no bag at all and
-    :class:`ConfigError` for a bad parameter file. Bad bags are skipped and listed in the report.
+    :class:`ConfigError` for a bad parameter file or ``figures`` value. Bad bags are skipped and listed in the
+    report.
     """
+    return _analyze(results_dir, out_dir, load_parameters(params_path), parse_figures(figures))[1]
+
+
+def _analyze(results_dir, out_dir, params, figures) -> tuple[SuiteAnalysis, Path]:
+    """The runs' metrics on worker processes (:func:`analyze_folder`), then the report with its per-run figures
+    drawn on the same processes."""
     results_dir = Path(results_dir)
-    params = load_parameters(params_path)
-    results = load_results(results_dir)
-    suite = analyze_results(results, params)
     if out_dir is None:
         base = results_dir if results_dir.is_dir() else results_dir.parent
         out_dir = base / "report"
-    _, page = build_report(suite, Path(out_dir))
-    return page
+    pool = report_pool(report_workers(len(find_bags(results_dir)) if results_dir.exists() else 1))
+    try:
+        suite = analyze_folder(results_dir, params, pool)
+        _, page = build_report(suite, Path(out_dir), figures, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return suite, page
 
 
 def main(argv=None) -> int:
-    """``panda-bench analyze RESULTS_DIR [--out DIR] [--params FILE]``; exit 0 ok, 1 nothing analysable, 2 error."""
+    """``panda-bench analyze RESULTS_DIR [--out DIR] [--params FILE] [--figures RULE]``; exit 0 ok, 1 nothing
+    analysable, 2 error."""
     parser = argparse.ArgumentParser(
         prog="panda-bench analyze",
         description="Analyse the run bags in RESULTS_DIR (rosbag2 MCAP directories or .mcap files): metrics per "
@@ -497,21 +515,20 @@ def main(argv=None) -> int:
     parser.add_argument("--out", metavar="DIR", help="output folder (default: RESULTS_DIR/report)")
     parser.add_argument("--params", metavar="FILE",
                         help="YAML overriding config/analysis.yaml (sections 'metrics' and 'analysis')")
+    parser.add_argument("--figures", default=DEFAULT_FIGURES, metavar="auto|all|pushed|none|N", help=FIGURES_HELP)
     args = parser.parse_args(argv)
     try:
+        figures = parse_figures(args.figures)
         params = load_parameters(args.params)
-        results = load_results(args.results_dir)
+        results_folder(args.results_dir)  # no such folder, no bag: said before any worker starts
     except (BagError, ConfigError) as exc:
         print(f"panda-bench analyze: {exc}", file=sys.stderr)
         return 2
-    for s in results.skipped:
+    suite, page = _analyze(args.results_dir, args.out, params, figures)
+    for s in suite.results.skipped:
         print(f"skipped {s.path}: {s.reason}", file=sys.stderr)
-    suite = analyze_results(results, params)
     for bag, problem in suite.errors:
         print(f"skipped {bag}: {problem}", file=sys.stderr)
-    out = Path(args.out) if args.out else (Path(args.results_dir) if Path(args.results_dir).is_dir()
-                                           else Path(args.results_dir).parent) / "report"
-    _, page = build_report(suite, out)
     print(f"{len(suite.runs)} run(s) analysed; report: {page}")
     if not suite.runs:
         print("panda-bench analyze: no bag could be analysed", file=sys.stderr)

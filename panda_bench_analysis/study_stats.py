@@ -908,11 +908,71 @@ def admissibility_table(rows: list[dict], confidence: float = 0.95) -> Table:
                        "not counted in the verdict.")
 
 
-def figure_runs(suite: SuiteAnalysis) -> list:
-    """The runs that get figures of their own: all of them, or in a study with several seeds the lowest seed of
-    each controller, task and scenario (the other seeds are in the interval figures and the tables)."""
-    st = study_stats(suite)
-    if not st.repeated:
-        return list(suite.runs)
-    keep = {id(by_seed[min(by_seed)]) for by_seed in st.values.values()}
-    return [ra for ra in suite.runs if id(ra) in keep or ra.run.run_status != "completed"]
+@dataclass
+class FigureChoice:
+    """The runs that get figures of their own (report order), why each, and the rule in one sentence."""
+
+    rule: str | int
+    runs: list
+    why: dict = field(default_factory=dict)  # id(run analysis) -> reason
+    sentence: str = ""
+
+
+def figure_choice(suite: SuiteAnalysis, rule: str | int = "auto") -> FigureChoice:
+    """Which runs get per-run figures under ``--figures rule`` (:data:`.choices.FIGURE_RULES` or a number N).
+
+    auto: every run when each controller, task and scenario ran once; in a study with several seeds the lowest
+    seed of each (its figures stand for the seeds in the interval figures and tables), plus its lowest seed that
+    did not complete (a failure needs a look). N: auto's runs first, then each group's further seeds in turn
+    (lowest first), at most N in all. all, pushed (every run with a push), none as they say."""
+    runs = list(suite.runs)
+    groups: dict[tuple, list] = {}
+    for ra in runs:
+        groups.setdefault((label_of(ra.run), ra.run.task, scenario_of(ra.run)), []).append(ra)
+    repeated = study_stats(suite).repeated
+    why: dict[int, str] = {}
+    if rule == "all":
+        why = {id(ra): "every run (--figures all)" for ra in runs}
+        sentence = "every run (--figures all)"
+    elif rule == "none":
+        sentence = "none (--figures none): the comparison and interval figures above stand for every run"
+    elif rule == "pushed":
+        why = {id(ra): "pushed (--figures pushed)" for ra in runs if ra.metrics["disturbances"]}
+        sentence = "every run with a push (--figures pushed)"
+    else:
+        if not repeated:
+            why = {id(ra): "the only run of its controller, task and scenario" for ra in runs}
+        else:
+            for ras in groups.values():
+                done = [ra for ra in ras if ra.run.run_status == "completed"]
+                not_done = [ra for ra in ras if ra.run.run_status != "completed"]
+                for pick, reason in ((done, "lowest seed of its controller, task and scenario"),
+                                     (not_done, "lowest seed of its controller, task and scenario that did not "
+                                                "complete")):
+                    if pick:
+                        why[id(min(pick, key=lambda ra: seed_of(ra.run)))] = reason
+        auto = ("every run (each controller, task and scenario ran once)" if not repeated else
+                "the lowest seed of each controller, task and scenario, and its lowest seed that did not complete "
+                "(the other seeds are in section 4.1's interval figures and tables)")
+        sentence = f"{auto} (--figures auto, the default)"
+        if isinstance(rule, int):
+            chosen = [ra for ra in runs if id(ra) in why][:rule]
+            # then each group's further seeds in turn, lowest first
+            rest = [sorted((ra for ra in ras if id(ra) not in why), key=lambda ra: seed_of(ra.run))
+                    for ras in groups.values()]
+            k = 0
+            while len(chosen) < rule and any(k < len(r) for r in rest):
+                chosen += [r[k] for r in rest if k < len(r)][:rule - len(chosen)]
+                k += 1
+            picked = {id(ra) for ra in chosen}
+            why = {i: w for i, w in why.items() if i in picked}
+            why.update({id(ra): f"a further seed, up to {rule} runs (--figures {rule})" for ra in chosen
+                        if id(ra) not in why})
+            sentence = (f"at most {rule} runs (--figures {rule}): first {auto.split(' (')[0]}, then each "
+                        "controller, task and scenario's further seeds in turn")
+    return FigureChoice(rule, [ra for ra in runs if id(ra) in why], why, sentence)
+
+
+def figure_runs(suite: SuiteAnalysis, rule: str | int = "auto") -> list:
+    """The runs that get figures of their own under ``rule`` (:func:`figure_choice`)."""
+    return figure_choice(suite, rule).runs

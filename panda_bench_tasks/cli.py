@@ -13,6 +13,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from panda_bench_analysis.choices import DEFAULT_FIGURES, FIGURES_HELP, parse_figures
 from panda_bench_sim.contract.config import ConfigError
 
 from .choices import DEFAULT_PORT, ENGINES, EXECUTORS, EXTERNAL
@@ -59,6 +60,8 @@ def _add_study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None, help="Ray cluster address (ray start --head prints it); default: "
                    "start a Ray instance on this machine")
     p.add_argument("--no-report", action="store_true", help="skip the analysis report at the end")
+    p.add_argument("--figures", default=DEFAULT_FIGURES, metavar="auto|all|pushed|none|N",
+                   help="the report's " + FIGURES_HELP)
 
 
 def cmd_run(args) -> int:
@@ -93,6 +96,7 @@ def cmd_suite(args) -> int:
     narrowing or changing it."""
     from .study import SUITE_STUDY, load_study, override  # lazy: a fast --help
 
+    parse_figures(args.figures)  # a bad value stops before any run
     study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant,
                      scenario=args.scenario, seed=args.seed)
     return _run_study(study, args)
@@ -101,6 +105,7 @@ def cmd_suite(args) -> int:
 def cmd_study(args) -> int:
     from .study import load_study, override  # lazy: a fast --help
 
+    parse_figures(args.figures)  # a bad value stops before any run
     return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed), args)
 
 
@@ -118,7 +123,7 @@ def _run_study(study, args) -> int:
           f"wall time {outcome.wall_time_s:.1f} s with --executor {args.executor} --jobs {args.jobs or 'default'}; "
           f"summary: {args.out / 'summary.json'}")
     if not args.no_report:
-        report = analyze(args.out)
+        report = analyze(args.out, figures=args.figures)
         print(f"report: {report}")
     return 0 if outcome.ok else 1
 
@@ -154,10 +159,11 @@ def cmd_tune(args) -> int:
 
 
 def cmd_analyze(args) -> int:
+    parse_figures(args.figures)  # a bad value answers before the analysis loads
     from panda_bench_analysis.report import main as report_main  # lazy: a fast --help
 
     return report_main([str(args.results)] + (["--out", str(args.out)] if args.out else [])
-                        + (["--params", str(args.params)] if args.params else []))
+                       + (["--params", str(args.params)] if args.params else []) + ["--figures", args.figures])
 
 
 def cmd_export(args) -> int:
@@ -244,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="where to write the report (default: RESULTS/report)")
     p.add_argument("--params", type=Path, default=None,
                    help="metric parameter file (default: config/analysis.yaml)")
+    p.add_argument("--figures", default=DEFAULT_FIGURES, metavar="auto|all|pushed|none|N", help=FIGURES_HELP)
     p.set_defaults(func=cmd_analyze)
     p = sub.add_parser("replay", help="republish a bag's messages on their topics with /clock, like ros2 bag play")
     p.add_argument("bag", type=Path, help="bag directory (or .mcap file)")
