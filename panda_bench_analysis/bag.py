@@ -54,6 +54,7 @@ from panda_bench_sim.contract.bag_format import (
     parse_metadata_json,
 )
 from panda_bench_sim.contract.cdr import typestore
+from panda_bench_sim.contract.compiled import njit
 from panda_bench_sim.contract.messages import trajectory_from_msg
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
 from panda_bench_sim.contract.trajectory import Trajectory
@@ -422,13 +423,21 @@ class _Payloads:
 
     def groups(self):
         """(length, indices, (n, length) uint8 block) per distinct message length."""
-        mv = memoryview(self.buf)
         for length in np.unique(self.lengths):
             idx = np.flatnonzero(self.lengths == length)
             n = int(length)
-            # Joining memoryview slices is far cheaper than an (n, length) fancy-index gather.
-            joined = b"".join([mv[s:s + n] for s in self.starts[idx].tolist()])
-            yield n, idx, np.frombuffer(joined, dtype=np.uint8).reshape(idx.size, n)
+            yield n, idx, _gather(self.buf, self.starts[idx], n)
+
+
+@njit(cache=True)
+def _gather(buf, starts, n):
+    """The (len(starts), n) block of ``buf[s:s + n]`` for each start: a copy per row, compiled (a third of the
+    time of joining memoryview slices, far less than an (n, length) fancy-index gather)."""
+    out = np.empty((starts.size, n), np.uint8)
+    for i in range(starts.size):
+        s = starts[i]
+        out[i, :] = buf[s:s + n]
+    return out
 
 
 def _decode_joint_states(raws: _Payloads, where: str):
@@ -580,14 +589,16 @@ def _decompress(payload, compression: str, size: int) -> bytes:
     raise ValueError(f"unsupported MCAP chunk compression '{compression}'")
 
 
-def _scan_mcap(mcap_path: Path) -> _Raw:
+def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
     """Walk an MCAP file's records (chunks included) and collect the wanted topics' payloads.
 
     The walk stops quietly at the first record that runs past the end of the
     file or cannot be parsed: everything before it is used, and the result is
     marked truncated. A file without its footer (an unclosed recorder) is
     truncated too. Only record headers are touched in Python; payloads are
-    gathered later with numpy (:class:`_Payloads`).
+    gathered later with numpy (:class:`_Payloads`). ``metadata=False``: the
+    caller has the bag's custom data already (metadata.yaml), the MCAP's
+    copy is not parsed.
     """
     try:
         data = mcap_path.read_bytes()
@@ -643,7 +654,7 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
                 channels[cid] = (topic, schemas.get(sid, ""))
             elif op == OP_METADATA and top:
                 name, p = _mcap_string(buf, body)
-                if name == "rosbag2":
+                if name == "rosbag2" and metadata:
                     p += 4  # byte length of the map
                     while p < end:
                         k, p = _mcap_string(buf, p)
@@ -713,7 +724,7 @@ def _read_rosbags(bag_dir: Path) -> _Raw:
         # 'file' compression: the storage path is rosbags' decompressed copy; 'message' needs rosbags.
         plain = (reader.compression_mode or "") in ("", "none", "file")
         if plain and len(files) == 1 and files[0].suffix == ".mcap":
-            scanned = _scan_mcap(files[0])
+            scanned = _scan_mcap(files[0], metadata=False)
             if not scanned.truncated:
                 return _Raw(topics, counts, scanned.messages, custom)
         conns = [c for c in reader.connections if _wanted(c.topic, c.msgtype)]
