@@ -589,6 +589,37 @@ def _decompress(payload, compression: str, size: int) -> bytes:
     raise ValueError(f"unsupported MCAP chunk compression '{compression}'")
 
 
+@njit(cache=True)
+def _chunk_records(buf, start, stop):
+    """The records of a chunk's content ``buf[start:stop]``: (body offsets of its message records, positions of
+    its other records, where the scan stopped, 0 / 1 a record runs past the end / 2 a record header does). The
+    hot loop of reading a bag (~3 records per control tick), compiled."""
+    cap = (stop - start) // 9 + 1
+    msgs = np.empty(cap, np.int64)
+    others = np.empty(cap, np.int64)
+    nm = no = 0
+    pos = start
+    status = 0
+    while pos <= stop - 9:
+        length = np.int64(0)
+        for i in range(8):
+            length |= np.int64(buf[pos + 1 + i]) << (8 * i)
+        end = pos + 9 + length
+        if length < 0 or end > stop:
+            status = 1
+            break
+        if buf[pos] == OP_MESSAGE:
+            msgs[nm] = pos + 9
+            nm += 1
+        else:
+            others[no] = pos
+            no += 1
+        pos = end
+    if status == 0 and pos != stop:
+        status = 2
+    return msgs[:nm].copy(), others[:no].copy(), pos, status
+
+
 def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
     """Walk an MCAP file's records (chunks included) and collect the wanted topics' payloads.
 
@@ -618,6 +649,24 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
 
     def walk(buf, start: int, stop: int, bi: int, top: bool) -> None:
         nonlocal complete, custom
+        if not top:  # a chunk's records: the compiled scan, then its few schemas and channels here
+            msgs, others, pos, status = _chunk_records(np.frombuffer(buf, dtype=np.uint8), start, stop)
+            found.append((bi, msgs))
+            for at in others.tolist():
+                op, body = buf[at], at + 9
+                if op == OP_SCHEMA:
+                    (sid,) = _U16.unpack_from(buf, body)
+                    schemas[sid], _ = _mcap_string(buf, body + 2)
+                elif op == OP_CHANNEL:
+                    (cid,) = _U16.unpack_from(buf, body)
+                    (sid,) = _U16.unpack_from(buf, body + 2)
+                    topic, _ = _mcap_string(buf, body + 4)
+                    channels[cid] = (topic, schemas.get(sid, ""))
+            if status == 1:
+                raise struct.error(f"record (opcode 0x{buf[pos]:02x}) runs past the end")
+            if status == 2:
+                raise struct.error("record header past the end")
+            return
         offs: list[int] = []  # body offsets of message records; their lengths are gathered with numpy later
         found.append((bi, offs))
         add = offs.append

@@ -15,7 +15,7 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
     for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile",
-                "g_live", "h_realistic", "i_startup"):
+                "g_live", "h_realistic", "i_startup", "j_report"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
     engines = figures["b_engines"]["per_engine"]
@@ -45,6 +45,27 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     start = figures["i_startup"]
     assert 0 < start["help_s"] and 0 < start["run_loop_s"] < start["run_total_s"]
     assert start["run_overhead_s"] == pytest.approx(start["run_total_s"] - start["run_loop_s"], abs=2e-3)
+    assert figures["j_report"]["runs"] == 14 and figures["j_report"]["report_html_mb"] > 0
+
+
+def test_bench_report_measures_the_report_of_a_results_folder(tmp_path, capsys):
+    """(j) on a folder made here: two short runs; wall, CPU, both peak RSS figures and the page's size."""
+    import bench_report
+
+    study = tmp_path / "s.yaml"
+    study.write_text("controllers: [joint_position_controller, aic]\ntasks: [pick_and_place]\n")
+    from test_study import cli
+
+    made = cli("study", str(study), "--out", str(tmp_path / "out"), "--engine", "inprocess", "--jobs", "1",
+               "--duration", "0.3", "--quiet", "--no-report")
+    assert made.returncode == 0, made.stderr
+    out = tmp_path / "row.json"
+    row = bench_report.main(["--results", str(tmp_path / "out"), "--figures", "none", "--json", str(out)])
+    assert json.loads(out.read_text()) == row
+    assert row["runs"] == row["bags"] == 2 and row["per_run_figure_sets"] == 0
+    assert row["wall_s"] > 0 and row["cpu_s"] > 0 and row["report_html_mb"] > 0
+    assert row["peak_rss_mb_process_tree"] >= row["peak_rss_mb_largest_process"] * 0.5 > 0
+    assert "(j) report of a study" in capsys.readouterr().out
 
 
 def test_bench_laws_times_every_law_it_is_given(tmp_path, capsys):

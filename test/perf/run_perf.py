@@ -13,9 +13,14 @@
 (h) the ``realistic`` in-process loop's ratio to the bare-step ceiling per controller, the general loop
     against the compiled tick (test/perf/bench_realistic.py);
 (i) one command's cost besides its run: ``--help``, and ``run``'s start-up plus close against the bare
-    steps of a 28 s run (test/perf/bench_startup.py).
+    steps of a 28 s run (test/perf/bench_startup.py);
+(j) the report of a study: ``panda-bench analyze`` of the 14-run study (7 controllers × pick_and_place ×
+    {ideal, realistic}) — wall, CPU, peak RSS, report.html size, each against its target
+    (test/perf/bench_report.py); ``--report-results DIR`` also reports an existing folder, e.g. the 140-run
+    ``robustness_mc`` study (opt-in: making it takes several minutes on 2 cores).
 
-Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
+Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]
+[--report-results DIR]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
 nothing). Each figure comes with the machine and the configuration that produced it.
 """
@@ -38,6 +43,7 @@ import bench_live  # noqa: E402
 import bench_physics  # noqa: E402
 import bench_realistic  # noqa: E402
 import bench_recorder  # noqa: E402
+import bench_report  # noqa: E402
 import bench_startup  # noqa: E402
 import profile_engine  # noqa: E402
 
@@ -132,6 +138,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--suite-engines", nargs="*", choices=ENGINES, default=None,
                         help="engines whose suite wall time is measured (default: all; none: skip)")
     parser.add_argument("--skip-recorder", action="store_true", help="skip (d), the 600 s recorder benchmark")
+    parser.add_argument("--report-results", type=Path, default=None, metavar="DIR",
+                        help="(j) also the report of this results folder, e.g. the 140-run robustness_mc study")
     args = parser.parse_args(argv)
     quick = args.quick
     work = Path(tempfile.mkdtemp(prefix="panda_bench_perf_"))
@@ -173,6 +181,9 @@ def main(argv=None) -> dict:
         figures["h_realistic"] = bench_realistic.measure(0.3 if quick else 10.0, 1 if quick else 3,
                                                          controllers=controllers)
         figures["i_startup"] = bench_startup.measure(0.3 if quick else 2.0, 1 if quick else 3)
+        figures["j_report"] = bench_report.measure(0.2 if quick else None, work=work / "report14")
+        if args.report_results is not None:
+            figures["j_report_results"] = bench_report.measure(results=args.report_results, work=work / "report")
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -231,6 +242,9 @@ def _print_table(f: dict) -> None:
     bench_live.print_figures(f["g_live"])
     bench_realistic.print_figures(f["h_realistic"])
     bench_startup.print_figures(f["i_startup"])
+    bench_report.print_figures(f["j_report"])
+    if "j_report_results" in f:
+        bench_report.print_figures(f["j_report_results"])
 
 
 if __name__ == "__main__":
