@@ -949,11 +949,32 @@ def _analyze_group(job) -> list[tuple]:
             out.append((path, run, None, None))
             continue
         result = base = None
+        lean = run.without_samples()
         if not run.twin_of:
             base = find_baseline(run, runs)
             result = _analysis_or_error(run, params, base)
-        out.append((path, run.without_samples(), result, None if base is None else base.path))
+            if isinstance(result, RunAnalysis):
+                result.run = lean  # one copy of the run in the answer
+        out.append((path, lean, result, None if base is None else base.path))
+    _release_memory()
     return out
+
+
+def _release_memory() -> None:
+    """Give the freed heap back to the system after a job (glibc keeps it otherwise, and a worker's size
+    would stay at its largest job's)."""
+    try:
+        import ctypes  # lazy: only the worker processes of a report trim their heap
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
+def _ends_only(run: RunData) -> None:
+    """Drop a run's stamps but the first and the last, once no baseline is matched on them any more (a run
+    without samples keeps ``t[-1]`` and the duration; 280 runs' stamps are 130 MB)."""
+    run.stamp_ns, run.t = run.stamp_ns[[0, -1]], run.t[[0, -1]]
 
 
 def _analysis_or_error(run: RunData, params: AnalysisParameters, baseline: RunData | None):
@@ -1022,9 +1043,13 @@ def analyze_folder(root, params: AnalysisParameters, pool: Executor | None = Non
         want = None if base is None else base.path
         if used[run.path] != want:
             again.append((run.path, want, params))
+    for run in runs:
+        _ends_only(run)
     if again:
         redone = pool.map(_reanalyze_job, again) if pool is not None else map(_reanalyze_job, again)
         for (path, _, _), result in zip(again, redone):
+            if isinstance(result, RunAnalysis):
+                result.run = loaded[path]
             analysed[path] = result
     results = Results(folder.root, runs, list(folder.missing) + [loaded[b] for b in folder.bags
                                                                    if isinstance(loaded[b], SkippedBag)],

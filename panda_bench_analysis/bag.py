@@ -393,8 +393,17 @@ def _same_structure(block: np.ndarray, keep: np.ndarray) -> bool:
     """All rows equal the first row on the ``keep`` byte columns (names, counts, padding)."""
     if block.shape[0] < 2:
         return True
-    sub = block[:, keep]
-    return bool((sub == sub[0]).all())
+    return bool(_rows_equal_on(block, np.flatnonzero(keep)))
+
+
+@njit(cache=True)
+def _rows_equal_on(block, columns):
+    """Every row of ``block`` equals its first on ``columns`` (compiled: no copy of the columns, stops early)."""
+    for i in range(1, block.shape[0]):
+        for j in columns:
+            if block[i, j] != block[0, j]:
+                return False
+    return True
 
 
 class _Payloads:

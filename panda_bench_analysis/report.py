@@ -496,6 +496,8 @@ def _analyze(results_dir, out_dir, params, figures) -> tuple[SuiteAnalysis, Path
     pool = report_pool(report_workers(len(find_bags(results_dir)) if results_dir.exists() else 1))
     try:
         suite = analyze_folder(results_dir, params, pool)
+        if pool is not None:
+            study_stats(suite, pool=pool)  # the bootstraps on the workers too (cached for the report)
         _, page = build_report(suite, Path(out_dir), figures, pool)
     finally:
         if pool is not None:

@@ -303,8 +303,39 @@ class StudyStats:
                 "descriptions": self.descriptions, "rates": self.rates, "comparisons": self.comparisons}
 
 
-def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None = None) -> StudyStats:
-    """The statistics of ``suite``'s completed runs (computed once per suite and settings)."""
+def _stats_job(job):
+    """One bootstrap (a worker process's job): ``stats.describe`` or ``stats.paired`` of its samples."""
+    (kind, *samples), settings = job
+    return stats.describe(*samples, settings) if kind == "describe" else stats.paired(*samples, settings)
+
+
+def _stats_key(kind: str, *samples) -> tuple:
+    return (kind, *(np.asarray(x, dtype=float).tobytes() for x in samples))
+
+
+def _bootstraps(values: dict, groups: list, controllers: list, settings, pool) -> dict:
+    """Every describe and paired comparison :func:`study_stats` makes, computed on ``pool`` (each bootstrap
+    seeds its own generator from the settings, so where it runs changes nothing): {key: result}."""
+    jobs = []
+    for task, scen in groups:
+        present = [c for c in controllers if (c, task, scen) in values]
+        for c in present:
+            runs = values[(c, task, scen)]
+            jobs += [("describe", [metric_value(ra, key) for ra in runs.values()]) for key, _, _ in METRICS]
+        for key in PAIRWISE:
+            for i, a in enumerate(present):
+                for b in present[i + 1:]:
+                    va = {seed: metric_value(ra, key) for seed, ra in values[(a, task, scen)].items()}
+                    vb = {seed: metric_value(ra, key) for seed, ra in values[(b, task, scen)].items()}
+                    _, xa, xb = stats.pairs_by_key(va, vb)
+                    jobs.append(("paired", xa, xb))
+    done = pool.map(_stats_job, [(j, settings) for j in jobs], chunksize=max(1, len(jobs) // 32))
+    return {_stats_key(*j): r for j, r in zip(jobs, done)}
+
+
+def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None = None, pool=None) -> StudyStats:
+    """The statistics of ``suite``'s completed runs (computed once per suite and settings; the bootstraps on
+    ``pool``'s processes when given)."""
     settings = settings or getattr(suite.params, "statistics", None) or stats.DEFAULT
     cached = suite.derived.get("study_stats")
     if cached is not None and cached.settings == settings:
@@ -320,12 +351,14 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
     groups = sorted({(t, s) for _, t, s in values}, key=lambda g: (g[0], g[1] != "ideal", g[1]))
     seeds = {g: sorted({seed for (_, t, s), v in values.items() if (t, s) == g for seed in v}) for g in groups}
     out = StudyStats(settings, groups, controllers, seeds, values)
+    done = _bootstraps(values, groups, controllers, settings, pool) if pool is not None else {}
     for task, scen in groups:
         present = [c for c in controllers if (c, task, scen) in values]
         for c in present:
             runs = values[(c, task, scen)]
             for key, name, unit in METRICS:
-                d = stats.describe([metric_value(ra, key) for ra in runs.values()], settings)
+                x = [metric_value(ra, key) for ra in runs.values()]
+                d = done.get(_stats_key("describe", x)) or stats.describe(x, settings)
                 if d.n:
                     out.descriptions.append({"task": task, "scenario": scen, "controller": c, "metric": key,
                                              "label": name, "unit": unit, **d.as_dict()})
@@ -344,7 +377,7 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
                     va = {seed: metric_value(ra, key) for seed, ra in values[(a, task, scen)].items()}
                     vb = {seed: metric_value(ra, key) for seed, ra in values[(b, task, scen)].items()}
                     _, xa, xb = stats.pairs_by_key(va, vb)
-                    p = stats.paired(xa, xb, settings)
+                    p = done.get(_stats_key("paired", xa, xb)) or stats.paired(xa, xb, settings)
                     if p.n:
                         family.append({"task": task, "scenario": scen, "metric": key, "a": a, "b": b, **p.as_dict()})
             for row, adj in zip(family, stats.holm([r["p_value"] for r in family])):

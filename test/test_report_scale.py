@@ -98,8 +98,10 @@ def test_the_lean_suite_holds_metrics_not_arrays(folder):
         assert ra.run.lean and ra.run.q.size == ra.run.tau.size == ra.ee.size == ra.baseline_q.size == 0
         assert json.dumps(ra.metrics, default=str) == json.dumps(full.metrics, default=str)  # NaN as NaN
         assert ra.baseline_path == full.baseline_path
-        np.testing.assert_array_equal(ra.run.stamp_ns, full.run.stamp_ns)
+        np.testing.assert_array_equal(ra.run.stamp_ns, full.run.stamp_ns[[0, -1]])  # the ends only
+        assert ra.run.duration == full.run.duration and ra.run.t[-1] == full.run.t[-1]
     assert all(r.lean for r in suite.results.runs)
+    assert {id(r) for r in suite.results.runs} >= {id(ra.run) for ra in suite.runs}  # one copy of each run
 
 
 def test_figures_choice_is_stated_per_rule(folder):
