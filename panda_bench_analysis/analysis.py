@@ -50,7 +50,7 @@ from .bag import Disturbance, Results, RunData, SkippedBag, results_folder, run_
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
            "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data", "analyze_folder",
-           "reanalyze", "report_workers", "report_pool"]
+           "reanalyze", "report_workers", "report_pool", "release_memory"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
@@ -956,11 +956,11 @@ def _analyze_group(job) -> list[tuple]:
             if isinstance(result, RunAnalysis):
                 result.run = lean  # one copy of the run in the answer
         out.append((path, lean, result, None if base is None else base.path))
-    _release_memory()
+    release_memory()
     return out
 
 
-def _release_memory() -> None:
+def release_memory() -> None:
     """Give the freed heap back to the system after a job (glibc keeps it otherwise, and a worker's size
     would stay at its largest job's)."""
     try:

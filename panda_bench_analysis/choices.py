@@ -11,9 +11,10 @@ __all__ = ["FIGURE_RULES", "DEFAULT_FIGURES", "FIGURES_HELP", "parse_figures"]
 FIGURE_RULES = ("auto", "all", "pushed", "none")
 DEFAULT_FIGURES = "auto"
 FIGURES_HELP = ("which runs get figures of their own (the comparison and interval figures are always drawn): "
-                "auto (default: every run when each controller, task and scenario ran once; with several seeds "
-                "the lowest seed of each, and its lowest seed that did not complete), all, pushed (every run with "
-                "a push), none, or N (at most N runs: auto's first, then further seeds)")
+                "auto (default: every run when each controller ran each task once; in a study each controller on "
+                "each task once, its first scenario at its lowest seed, and any scenario's lowest seed that did not "
+                "complete), all, pushed (every run with a push), none, or N (at most N runs: auto's first, then "
+                "further scenarios and seeds)")
 
 
 def parse_figures(value) -> str | int:

@@ -2,7 +2,8 @@
 the comparison chart.
 
 Each ``fig_*`` function draws one figure of one run (or of the suite) and saves it with :func:`save` as SVG
-(embedded in report.html), PDF (for a paper) and PNG (``figure_dpi``, at least 200), returning the paths.
+(embedded in report.html) and PNG (``figure_dpi``, at least 200), the suite's also as PDF (for a paper),
+returning the paths.
 Conventions shared by every figure: constrained layout (no clipped labels), legends outside the axes, goal
 switches as green dash-dotted lines (never the grid's grey), pushes as red bands, log axes where the values
 span decades, and every failed run, unrecovered push or single-sample value marked on the figure itself.
@@ -17,11 +18,23 @@ import numpy as np
 
 from panda_bench_sim.contract.panda import JOINT_NAMES, TAU_MAX
 
-from .analysis import RunAnalysis, SuiteAnalysis, reanalyze, report_pool, report_workers, run_kinematics, run_urdf
+from .analysis import (
+    RunAnalysis,
+    SuiteAnalysis,
+    reanalyze,
+    release_memory,
+    report_pool,
+    report_workers,
+    run_kinematics,
+    run_urdf,
+)
 from .study_stats import FIGURE_METRICS, FigureChoice, display, figure_choice, metric_value, study_stats
 from .table_format import SHORT_JOINTS, display_label, fmt
 
-FORMATS = ("svg", "pdf", "png")  # every figure, in this order in what save() returns
+FORMATS = ("svg", "pdf", "png")  # the suite's figures, in this order in what save() returns
+# A run's own figures: SVG (in the page) and PNG (in the Markdown). No PDF: it is a quarter of their drawing time,
+# and a study draws several runs; the comparison and interval figures (the ones a paper takes) keep it.
+RUN_FORMATS = ("svg", "png")
 MIN_PNG_DPI = 200
 GOAL_STYLE = dict(color="tab:green", ls="-.", lw=0.9, alpha=0.9)
 PUSH_COLOR = "tab:red"
@@ -44,9 +57,9 @@ def _pyplot():
     return plt
 
 
-def save(fig, stem: Path, dpi: float) -> tuple[Path, ...]:
-    """Write ``stem``.svg/.pdf/.png (PNG at ≥ 200 dpi); returns the paths, SVG first. No timestamps inside,
-    so the same data give the same files."""
+def save(fig, stem: Path, dpi: float, formats: tuple[str, ...] = FORMATS) -> tuple[Path, ...]:
+    """Write ``stem``.svg/.pdf/.png (those of ``formats``; PNG at ≥ 200 dpi); returns the paths in the order of
+    :data:`FORMATS`, SVG first. No timestamps inside, so the same data give the same files."""
     plt = _pyplot()
     png, svg, pdf = (stem.parent / f"{stem.name}.{ext}" for ext in ("png", "svg", "pdf"))
     # The PNG first: its draw solves the constrained layout, which is then frozen so that the vector formats
@@ -54,9 +67,10 @@ def save(fig, stem: Path, dpi: float) -> tuple[Path, ...]:
     fig.savefig(png, dpi=max(dpi, MIN_PNG_DPI), pil_kwargs={"compress_level": 1})
     fig.set_layout_engine("none")
     fig.savefig(svg, metadata={"Date": None})
-    fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None})
+    if "pdf" in formats:
+        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None})
     plt.close(fig)
-    return svg, pdf, png
+    return tuple(path for ext, path in (("svg", svg), ("pdf", pdf), ("png", png)) if ext in formats)
 
 
 def _plot(ax, t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS, band: bool = True, **kw):
@@ -163,7 +177,7 @@ def fig_positions(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
     fig.legend(handles, ["reference q_d", "true q" if r.truth else "measured q", "goal switch", "push"],
                loc="outside lower center", ncols=4)
     _suptitle(fig, "Joint positions against the reference (cf. paper Fig. 4/7)", ra)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 def fig_efforts(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
@@ -209,7 +223,7 @@ def fig_efforts(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
         labels.append("τ_max")
     fig.legend(handles, labels, loc="outside lower center", ncols=len(labels))
     _suptitle(fig, "Applied joint efforts at the full control rate (cf. paper Fig. 5/8)", ra)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 def fig_disturbances(ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, band_m: float,
@@ -270,7 +284,7 @@ def fig_disturbances(ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, b
     if warning:
         fig.text(0.5, 0.5, warning, ha="center", va="center", color=FAIL_COLOR, fontsize=11, fontweight="bold",
                  bbox=dict(facecolor="white", edgecolor=FAIL_COLOR, alpha=0.9), wrap=True)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 def _view_axis(force) -> np.ndarray:
@@ -342,7 +356,7 @@ def fig_motion(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...] | No
     fig.legend(handles, ["pushed arm (link origins)", f"undisturbed ({ra.baseline_name})", "push force"],
                loc="outside lower center", ncols=3)
     _suptitle(fig, "The arm around each push", ra)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 # Comparison panels: metric key, axis label, and how many samples a value rests on (shown when partial).
@@ -494,13 +508,16 @@ def _run_figures(job) -> dict:
     ra, stem, dpi, band_rad, band_m, warning = job
     if not isinstance(ra, RunAnalysis):
         ra = reanalyze(*ra)
-    return {
+    out = {
         "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
         "efforts": fig_efforts(ra, stem.parent / f"{stem.name}_efforts", dpi),
         "disturbances": fig_disturbances(ra, stem.parent / f"{stem.name}_disturbances", dpi, band_rad, band_m,
                                          warning),
         "motion": fig_motion(ra, stem.parent / f"{stem.name}_motion", dpi),
     }
+    del ra
+    release_memory()
+    return out
 
 
 #: Processes for the per-run figures (the same rule as the runs' analysis).

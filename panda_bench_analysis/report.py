@@ -458,7 +458,8 @@ def build_report(suite: SuiteAnalysis, out: Path, figures: str | int = DEFAULT_F
         doc.table(jitter_table(ra))
 
     doc.h(2, "10. Files")
-    doc.ul([f"{p.name}" for p in files] + ["figures/ (each figure as SVG, PDF and PNG)",
+    doc.ul([f"{p.name}" for p in files] + ["figures/ (each figure as SVG and PNG, the comparison and interval "
+                                            "figures also as PDF)",
                                             "report.md (this report, figures linked)",
                                             "report.html (self-contained up to "
                                             f"{EMBED_BUDGET_BYTES / 1e6:g} MB of figures, the rest linked from "

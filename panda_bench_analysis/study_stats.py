@@ -954,55 +954,62 @@ class FigureChoice:
 def figure_choice(suite: SuiteAnalysis, rule: str | int = "auto") -> FigureChoice:
     """Which runs get per-run figures under ``--figures rule`` (:data:`.choices.FIGURE_RULES` or a number N).
 
-    auto: every run when each controller, task and scenario ran once; in a study with several seeds the lowest
-    seed of each (its figures stand for the seeds in the interval figures and tables), plus its lowest seed that
-    did not complete (a failure needs a look). N: auto's runs first, then each group's further seeds in turn
-    (lowest first), at most N in all. all, pushed (every run with a push), none as they say."""
+    auto: every run when each controller ran each task once (one scenario, one seed: e.g. the paper study);
+    otherwise, for a study, each controller on each task once — its first scenario (ideal first) at its lowest
+    seed — plus, per controller, task and scenario, the lowest seed that did not complete (a failure needs a
+    look); the other scenarios and seeds are in the tables and the comparison and interval figures. N: auto's
+    runs first, then the others in turn (each controller and task's next scenario or seed), at most N in all.
+    all, pushed (every run with a push), none as they say."""
     runs = list(suite.runs)
-    groups: dict[tuple, list] = {}
+    scen_rank = lambda ra: (scenario_of(ra.run) != "ideal", scenario_of(ra.run), seed_of(ra.run))  # noqa: E731
+    by_task: dict[tuple, list] = {}  # (controller, task) -> its runs, first scenario and lowest seed first
     for ra in runs:
-        groups.setdefault((label_of(ra.run), ra.run.task, scenario_of(ra.run)), []).append(ra)
-    repeated = study_stats(suite).repeated
+        by_task.setdefault((label_of(ra.run), ra.run.task), []).append(ra)
+    for ras in by_task.values():
+        ras.sort(key=scen_rank)
+    single = all(len(ras) == 1 for ras in by_task.values())
     why: dict[int, str] = {}
     if rule == "all":
         why = {id(ra): "every run (--figures all)" for ra in runs}
         sentence = "every run (--figures all)"
     elif rule == "none":
-        sentence = "none (--figures none): the comparison and interval figures above stand for every run"
+        sentence = "none (--figures none): the tables and the comparison and interval figures stand for every run"
     elif rule == "pushed":
         why = {id(ra): "pushed (--figures pushed)" for ra in runs if ra.metrics["disturbances"]}
         sentence = "every run with a push (--figures pushed)"
     else:
-        if not repeated:
-            why = {id(ra): "the only run of its controller, task and scenario" for ra in runs}
+        if single:
+            why = {id(ra): "the only run of its controller and task" for ra in runs}
+            auto = "every run (each controller ran each task once)"
         else:
-            for ras in groups.values():
+            for ras in by_task.values():
                 done = [ra for ra in ras if ra.run.run_status == "completed"]
-                not_done = [ra for ra in ras if ra.run.run_status != "completed"]
-                for pick, reason in ((done, "lowest seed of its controller, task and scenario"),
-                                     (not_done, "lowest seed of its controller, task and scenario that did not "
-                                                "complete")):
-                    if pick:
-                        why[id(min(pick, key=lambda ra: seed_of(ra.run)))] = reason
-        auto = ("every run (each controller, task and scenario ran once)" if not repeated else
-                "the lowest seed of each controller, task and scenario, and its lowest seed that did not complete "
-                "(the other seeds are in section 4.1's interval figures and tables)")
+                if done:
+                    why[id(done[0])] = "its controller on its task: first scenario, lowest seed"
+                failed: dict[str, object] = {}
+                for ra in ras:
+                    if ra.run.run_status != "completed":
+                        failed.setdefault(scenario_of(ra.run), ra)
+                for ra in failed.values():
+                    why[id(ra)] = "lowest seed of its controller, task and scenario that did not complete"
+            auto = ("each controller on each task once (its first scenario, ideal first, at its lowest seed) and "
+                    "each controller, task and scenario's lowest seed that did not complete; the other scenarios "
+                    "and seeds are in the tables" + (" and section 4.1's interval figures" if study_stats(suite)
+                                                      .repeated else ""))
         sentence = f"{auto} (--figures auto, the default)"
         if isinstance(rule, int):
             chosen = [ra for ra in runs if id(ra) in why][:rule]
-            # then each group's further seeds in turn, lowest first
-            rest = [sorted((ra for ra in ras if id(ra) not in why), key=lambda ra: seed_of(ra.run))
-                    for ras in groups.values()]
+            rest = [[ra for ra in ras if id(ra) not in why] for ras in by_task.values()]
             k = 0
             while len(chosen) < rule and any(k < len(r) for r in rest):
                 chosen += [r[k] for r in rest if k < len(r)][:rule - len(chosen)]
                 k += 1
             picked = {id(ra) for ra in chosen}
             why = {i: w for i, w in why.items() if i in picked}
-            why.update({id(ra): f"a further seed, up to {rule} runs (--figures {rule})" for ra in chosen
+            why.update({id(ra): f"a further scenario or seed, up to {rule} runs (--figures {rule})" for ra in chosen
                         if id(ra) not in why})
-            sentence = (f"at most {rule} runs (--figures {rule}): first {auto.split(' (')[0]}, then each "
-                        "controller, task and scenario's further seeds in turn")
+            sentence = (f"at most {rule} runs (--figures {rule}): auto's first ({auto.split(' (')[0]}), then each "
+                        "controller and task's further scenarios and seeds in turn")
     return FigureChoice(rule, [ra for ra in runs if id(ra) in why], why, sentence)
 
 

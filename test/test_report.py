@@ -275,13 +275,13 @@ def test_report_contains_every_table_and_figure(report, results):
         assert point in md
     assert "| abs_band_rad | 0.01 |" in md and "| recovery_timeout_s | 3.0 |" in md
     # Figures: positions and efforts for every analysed run, push responses and the arm's motion for the pushed
-    # ones, comparison; each as SVG (embedded), PDF and PNG at >= 200 dpi.
+    # ones, comparison; each as SVG (embedded) and PNG at >= 200 dpi, the comparison also as PDF.
     figs = sorted(p.name for p in (out / "figures").iterdir())
     stems = {"comparison"}
     for run in ["position_push", "position_nopush", "effort_push", "position_failed"]:
         stems |= {f"{run}_positions", f"{run}_efforts"}
     stems |= {f"{run}_{kind}" for run in ("position_push", "effort_push") for kind in ("disturbances", "motion")}
-    assert set(figs) == {f"{s}.{ext}" for s in stems for ext in ("svg", "pdf", "png")}
+    assert set(figs) == {f"{s}.{ext}" for s in stems for ext in ("svg", "png")} | {"comparison.pdf"}
     from PIL import Image
 
     for stem in stems:
@@ -289,7 +289,8 @@ def test_report_contains_every_table_and_figure(report, results):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/{stem}.png" in md
         with Image.open(png) as im:
             assert min(im.info["dpi"]) >= 199.5 and im.size[0] >= 1500, (stem, im.info, im.size)
-        assert (out / "figures" / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-" and f"figures/{stem}.pdf" in md
+        if stem == "comparison":
+            assert (out / "figures" / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-" and f"figures/{stem}.pdf" in md
         assert b"<svg" in (out / "figures" / f"{stem}.svg").read_bytes()[:2000]
     # Self-contained HTML: every figure embedded as SVG, nothing fetched from elsewhere.
     assert html.count("data:image/svg+xml;base64,") == len(stems)

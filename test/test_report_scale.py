@@ -107,7 +107,7 @@ def test_the_lean_suite_holds_metrics_not_arrays(folder):
 def test_figures_choice_is_stated_per_rule(folder):
     suite = analyze_folder(folder, PARAMS)
     names = lambda rule: [ra.name for ra in figure_choice(suite, rule).runs]  # noqa: E731
-    # auto in a study: the lowest seed of each controller, task and scenario, and its lowest failed seed
+    # auto in a study: each controller on each task once (lowest seed), and the lowest failed seed
     assert set(names("auto")) == {"joint_position_controller-synthetic-s0", "aic-synthetic-s0", "aic-synthetic-s9"}
     choice = figure_choice(suite, "auto")
     assert choice.why[id(next(ra for ra in suite.runs if ra.name == "aic-synthetic-s9"))].endswith(
@@ -124,7 +124,7 @@ def test_report_says_which_runs_have_figures_and_why(folder, tmp_path):
     analyze(folder, tmp_path / "rep")  # the default: auto
     md = (tmp_path / "rep" / "report.md").read_text()
     section = md[md.index("## 6. Figures per run"):md.index("## 7.")]
-    assert "3 of 9 runs have figures of their own: the lowest seed of each controller" in section
+    assert "3 of 9 runs have figures of their own: each controller on each task once" in section
     assert "| aic-synthetic-s9 | lowest seed of its controller, task and scenario that did not complete |" in section
     drawn = {p.name.rsplit("_", 1)[0] for p in (tmp_path / "rep" / "figures").glob("*_positions.png")}
     assert drawn == {"joint_position_controller-synthetic-s0", "aic-synthetic-s0", "aic-synthetic-s9"}
