@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -54,12 +54,14 @@ from panda_bench_sim.contract.bag_format import (
     parse_metadata_json,
 )
 from panda_bench_sim.contract.cdr import typestore
+from panda_bench_sim.contract.compiled import njit
 from panda_bench_sim.contract.messages import trajectory_from_msg
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, JointNameError, joint_index
 from panda_bench_sim.contract.trajectory import Trajectory
 
 __all__ = ["BagError", "Disturbance", "ControllerState", "RunData", "Results", "SkippedBag", "load_bag",
-           "load_results", "find_bags", "read_summary", "run_from_arrays", "decode_events", "decode_reference"]
+           "load_results", "find_bags", "read_summary", "run_from_arrays", "decode_events", "decode_reference",
+           "ResultsFolder", "results_folder", "try_load_bag", "run_name"]
 
 NS_PER_S = 1_000_000_000
 # The contract's topics as a root-namespace graph records them (a namespaced bag is found by suffix).
@@ -176,6 +178,7 @@ class RunData:
     q_measured: np.ndarray | None = None
     qd_measured: np.ndarray | None = None
     truth: bool = False
+    lean: bool = False    # True: the sample arrays were dropped (:meth:`without_samples`)
 
     def __post_init__(self):
         if self.q_measured is None:
@@ -186,6 +189,17 @@ class RunData:
     def __repr__(self) -> str:
         return (f"RunData({str(self.path)!r}, controller={self.controller!r}, task={self.task!r}, "
                 f"status={self.run_status!r}, ticks={self.t.size}, pushes={len(self.disturbances)})")
+
+    def without_samples(self) -> "RunData":
+        """This run without its per-tick joint data (q, q̇, τ, the commands, the controller states' values):
+        what the tables and statistics still read once its metrics are computed — identification, status,
+        stamps (a push baseline is matched on them), reference, events and pushes. ``lean`` is True; the
+        report of a large results folder keeps these and reloads the few runs it draws."""
+        empty = np.zeros((0, N_JOINTS))
+        states = {k: ControllerState(s.topic, s.t[:0], s.labels, s.values[:0]) for k, s in
+                  self.controller_states.items()}
+        return replace(self, q=empty, qd=empty, tau=empty, command_t=np.zeros(0), command=empty,
+                       controller_states=states, q_measured=empty, qd_measured=empty, lean=True)
 
     # -- identification -------------------------------------------------------------------
     @property
@@ -379,8 +393,17 @@ def _same_structure(block: np.ndarray, keep: np.ndarray) -> bool:
     """All rows equal the first row on the ``keep`` byte columns (names, counts, padding)."""
     if block.shape[0] < 2:
         return True
-    sub = block[:, keep]
-    return bool((sub == sub[0]).all())
+    return bool(_rows_equal_on(block, np.flatnonzero(keep)))
+
+
+@njit(cache=True)
+def _rows_equal_on(block, columns):
+    """Every row of ``block`` equals its first on ``columns`` (compiled: no copy of the columns, stops early)."""
+    for i in range(1, block.shape[0]):
+        for j in columns:
+            if block[i, j] != block[0, j]:
+                return False
+    return True
 
 
 class _Payloads:
@@ -409,13 +432,21 @@ class _Payloads:
 
     def groups(self):
         """(length, indices, (n, length) uint8 block) per distinct message length."""
-        mv = memoryview(self.buf)
         for length in np.unique(self.lengths):
             idx = np.flatnonzero(self.lengths == length)
             n = int(length)
-            # Joining memoryview slices is far cheaper than an (n, length) fancy-index gather.
-            joined = b"".join([mv[s:s + n] for s in self.starts[idx].tolist()])
-            yield n, idx, np.frombuffer(joined, dtype=np.uint8).reshape(idx.size, n)
+            yield n, idx, _gather(self.buf, self.starts[idx], n)
+
+
+@njit(cache=True)
+def _gather(buf, starts, n):
+    """The (len(starts), n) block of ``buf[s:s + n]`` for each start: a copy per row, compiled (a third of the
+    time of joining memoryview slices, far less than an (n, length) fancy-index gather)."""
+    out = np.empty((starts.size, n), np.uint8)
+    for i in range(starts.size):
+        s = starts[i]
+        out[i, :] = buf[s:s + n]
+    return out
 
 
 def _decode_joint_states(raws: _Payloads, where: str):
@@ -567,14 +598,47 @@ def _decompress(payload, compression: str, size: int) -> bytes:
     raise ValueError(f"unsupported MCAP chunk compression '{compression}'")
 
 
-def _scan_mcap(mcap_path: Path) -> _Raw:
+@njit(cache=True)
+def _chunk_records(buf, start, stop):
+    """The records of a chunk's content ``buf[start:stop]``: (body offsets of its message records, positions of
+    its other records, where the scan stopped, 0 / 1 a record runs past the end / 2 a record header does). The
+    hot loop of reading a bag (~3 records per control tick), compiled."""
+    cap = (stop - start) // 9 + 1
+    msgs = np.empty(cap, np.int64)
+    others = np.empty(cap, np.int64)
+    nm = no = 0
+    pos = start
+    status = 0
+    while pos <= stop - 9:
+        length = np.int64(0)
+        for i in range(8):
+            length |= np.int64(buf[pos + 1 + i]) << (8 * i)
+        end = pos + 9 + length
+        if length < 0 or end > stop:
+            status = 1
+            break
+        if buf[pos] == OP_MESSAGE:
+            msgs[nm] = pos + 9
+            nm += 1
+        else:
+            others[no] = pos
+            no += 1
+        pos = end
+    if status == 0 and pos != stop:
+        status = 2
+    return msgs[:nm].copy(), others[:no].copy(), pos, status
+
+
+def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
     """Walk an MCAP file's records (chunks included) and collect the wanted topics' payloads.
 
     The walk stops quietly at the first record that runs past the end of the
     file or cannot be parsed: everything before it is used, and the result is
     marked truncated. A file without its footer (an unclosed recorder) is
     truncated too. Only record headers are touched in Python; payloads are
-    gathered later with numpy (:class:`_Payloads`).
+    gathered later with numpy (:class:`_Payloads`). ``metadata=False``: the
+    caller has the bag's custom data already (metadata.yaml), the MCAP's
+    copy is not parsed.
     """
     try:
         data = mcap_path.read_bytes()
@@ -594,6 +658,24 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
 
     def walk(buf, start: int, stop: int, bi: int, top: bool) -> None:
         nonlocal complete, custom
+        if not top:  # a chunk's records: the compiled scan, then its few schemas and channels here
+            msgs, others, pos, status = _chunk_records(np.frombuffer(buf, dtype=np.uint8), start, stop)
+            found.append((bi, msgs))
+            for at in others.tolist():
+                op, body = buf[at], at + 9
+                if op == OP_SCHEMA:
+                    (sid,) = _U16.unpack_from(buf, body)
+                    schemas[sid], _ = _mcap_string(buf, body + 2)
+                elif op == OP_CHANNEL:
+                    (cid,) = _U16.unpack_from(buf, body)
+                    (sid,) = _U16.unpack_from(buf, body + 2)
+                    topic, _ = _mcap_string(buf, body + 4)
+                    channels[cid] = (topic, schemas.get(sid, ""))
+            if status == 1:
+                raise struct.error(f"record (opcode 0x{buf[pos]:02x}) runs past the end")
+            if status == 2:
+                raise struct.error("record header past the end")
+            return
         offs: list[int] = []  # body offsets of message records; their lengths are gathered with numpy later
         found.append((bi, offs))
         add = offs.append
@@ -630,7 +712,7 @@ def _scan_mcap(mcap_path: Path) -> _Raw:
                 channels[cid] = (topic, schemas.get(sid, ""))
             elif op == OP_METADATA and top:
                 name, p = _mcap_string(buf, body)
-                if name == "rosbag2":
+                if name == "rosbag2" and metadata:
                     p += 4  # byte length of the map
                     while p < end:
                         k, p = _mcap_string(buf, p)
@@ -700,7 +782,7 @@ def _read_rosbags(bag_dir: Path) -> _Raw:
         # 'file' compression: the storage path is rosbags' decompressed copy; 'message' needs rosbags.
         plain = (reader.compression_mode or "") in ("", "none", "file")
         if plain and len(files) == 1 and files[0].suffix == ".mcap":
-            scanned = _scan_mcap(files[0])
+            scanned = _scan_mcap(files[0], metadata=False)
             if not scanned.truncated:
                 return _Raw(topics, counts, scanned.messages, custom)
         conns = [c for c in reader.connections if _wanted(c.topic, c.msgtype)]
@@ -914,7 +996,7 @@ def load_bag(path) -> RunData:
     reference = decode_reference(ref_msgs.get(len(ref_msgs) - 1), path, ref_topic)
     disturbances = _disturbances(events, raw, stamps)
     states = _controller_states(raw, path, warnings)
-    run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
+    run = RunData(path=path, name=run_name(path), config=config, status=status, stamp_ns=stamps,
                   t=stamps / NS_PER_S, q=pos, qd=vel, tau=eff, command_t=cmd_t, command=cmd, reference=reference,
                   events=events, disturbances=disturbances, controller_states=states, topic_counts=dict(raw.counts),
                   missing_topics=optional_missing, warnings=warnings, truncated=raw.truncated,
@@ -971,7 +1053,7 @@ def run_from_arrays(path: Path, config: dict, status: dict | None, stamp_ns: np.
     events_, _ = decode_events(events)
     stamps = np.asarray(stamp_ns, dtype=np.int64)
     q_true, qd_true = truth if truth is not None else (q, qd)
-    run = RunData(path=path, name=_run_name(path), config=config, status=status, stamp_ns=stamps,
+    run = RunData(path=path, name=run_name(path), config=config, status=status, stamp_ns=stamps,
                   t=stamps / NS_PER_S, q=q_true, qd=qd_true, tau=tau, command_t=command_ns / NS_PER_S,
                   command=command, reference=decode_reference(reference, path), events=events_,
                   disturbances=_disturbances(events_, None, stamps),
@@ -992,7 +1074,7 @@ def _arm_columns(names: list[str], topic: str, warnings: list[str]) -> np.ndarra
     return joint_index(names, where=topic)
 
 
-def _run_name(path: Path) -> str:
+def run_name(path: Path) -> str:
     return path.stem if path.is_file() else path.name
 
 
@@ -1138,11 +1220,21 @@ def read_summary(root: Path) -> tuple[list[dict], str | None]:
     return data, None
 
 
-def load_results(root) -> Results:
-    """Load every bag under ``root``; bags that cannot be analysed are listed in ``Results.skipped``.
+@dataclass
+class ResultsFolder:
+    """What a results folder holds before any bag is read: its bags (sorted by path), the launcher's summary,
+    and the bags the summary lists as completed but that are not there (skipped)."""
 
-    Raises :class:`BagError` when ``root`` does not exist or holds no bag at all.
-    """
+    root: Path
+    bags: list[Path]
+    summary: list[dict]
+    summary_problem: str | None
+    missing: list[SkippedBag]
+
+
+def results_folder(root) -> ResultsFolder:
+    """The bags and summary of ``root``. Raises :class:`BagError` when ``root`` does not exist or holds no
+    bag at all."""
     root = Path(root)
     if not root.exists():
         raise BagError(root, "no such results directory")
@@ -1152,20 +1244,36 @@ def load_results(root) -> Results:
         if not summary:
             raise BagError(root, "no run bags found (expected run directories with metadata.yaml and an "
                                  ".mcap file, or .mcap files)")
-    runs, skipped = [], []
+    missing = []
     base = root if root.is_dir() else root.parent
     on_disk = {b.resolve() for b in bags}
     for s in summary:
         # A run the launcher reports as completed must have its bag here; say so when it does not.
         bag = s.get("bag")
         if bag and s.get("status") == "completed" and summary_bag_path(base, bag).resolve() not in on_disk:
-            skipped.append(SkippedBag(str(summary_bag_path(base, bag)), "listed in summary.json but no bag found "
+            missing.append(SkippedBag(str(summary_bag_path(base, bag)), "listed in summary.json but no bag found "
                                                                         "there"))
-    for bag in bags:
-        try:
-            runs.append(load_bag(bag))
-        except BagError as exc:
-            skipped.append(SkippedBag(str(bag), exc.problem))
-        except Exception as exc:  # a bag must never abort the analysis of the others
-            skipped.append(SkippedBag(str(bag), f"unexpected error while reading: {type(exc).__name__}: {exc}"))
-    return Results(root, runs, skipped, summary, problem)
+    return ResultsFolder(root, bags, summary, problem, missing)
+
+
+def try_load_bag(bag: Path) -> RunData | SkippedBag:
+    """:func:`load_bag`, or the reason it could not be analysed (never raises)."""
+    try:
+        return load_bag(bag)
+    except BagError as exc:
+        return SkippedBag(str(bag), exc.problem)
+    except Exception as exc:  # a bag must never abort the analysis of the others
+        return SkippedBag(str(bag), f"unexpected error while reading: {type(exc).__name__}: {exc}")
+
+
+def load_results(root) -> Results:
+    """Load every bag under ``root``; bags that cannot be analysed are listed in ``Results.skipped``.
+
+    Raises :class:`BagError` when ``root`` does not exist or holds no bag at all.
+    """
+    folder = results_folder(root)
+    runs, skipped = [], list(folder.missing)
+    for bag in folder.bags:
+        loaded = try_load_bag(bag)
+        (skipped if isinstance(loaded, SkippedBag) else runs).append(loaded)
+    return Results(folder.root, runs, skipped, folder.summary, folder.summary_problem)

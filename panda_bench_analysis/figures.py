@@ -2,7 +2,8 @@
 the comparison chart.
 
 Each ``fig_*`` function draws one figure of one run (or of the suite) and saves it with :func:`save` as SVG
-(embedded in report.html), PDF (for a paper) and PNG (``figure_dpi``, at least 200), returning the paths.
+(embedded in report.html) and PNG (``figure_dpi``, at least 200), the suite's also as PDF (for a paper),
+returning the paths.
 Conventions shared by every figure: constrained layout (no clipped labels), legends outside the axes, goal
 switches as green dash-dotted lines (never the grid's grey), pushes as red bands, log axes where the values
 span decades, and every failed run, unrecovered push or single-sample value marked on the figure itself.
@@ -10,20 +11,30 @@ span decades, and every failed run, unrecovered push or single-sample value mark
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
 
 from panda_bench_sim.contract.panda import JOINT_NAMES, TAU_MAX
 
-from .analysis import RunAnalysis, SuiteAnalysis, run_kinematics, run_urdf
-from .study_stats import FIGURE_METRICS, display, figure_runs, metric_value, study_stats
+from .analysis import (
+    RunAnalysis,
+    SuiteAnalysis,
+    reanalyze,
+    release_memory,
+    report_pool,
+    report_workers,
+    run_kinematics,
+    run_urdf,
+)
+from .study_stats import FIGURE_METRICS, FigureChoice, display, figure_choice, metric_value, study_stats
 from .table_format import SHORT_JOINTS, display_label, fmt
 
-FORMATS = ("svg", "pdf", "png")  # every figure, in this order in what save() returns
+FORMATS = ("svg", "pdf", "png")  # the suite's figures, in this order in what save() returns
+# A run's own figures: SVG (in the page) and PNG (in the Markdown). No PDF: it is a quarter of their drawing time,
+# and a study draws several runs; the comparison and interval figures (the ones a paper takes) keep it.
+RUN_FORMATS = ("svg", "png")
 MIN_PNG_DPI = 200
 GOAL_STYLE = dict(color="tab:green", ls="-.", lw=0.9, alpha=0.9)
 PUSH_COLOR = "tab:red"
@@ -41,13 +52,14 @@ def _pyplot():
 
     plt.rcParams.update({"svg.fonttype": "none", "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9,
                          "legend.fontsize": 8, "xtick.labelsize": 8, "ytick.labelsize": 8,
-                         "pdf.compression": 6, "path.simplify": True})
+                         "pdf.compression": 6, "path.simplify": True,
+                         "svg.hashsalt": "panda-bench"})  # the same ids every time: the same data, the same file
     return plt
 
 
-def save(fig, stem: Path, dpi: float) -> tuple[Path, ...]:
-    """Write ``stem``.svg/.pdf/.png (PNG at ≥ 200 dpi); returns the paths, SVG first. No timestamps inside,
-    so the same data give the same files."""
+def save(fig, stem: Path, dpi: float, formats: tuple[str, ...] = FORMATS) -> tuple[Path, ...]:
+    """Write ``stem``.svg/.pdf/.png (those of ``formats``; PNG at ≥ 200 dpi); returns the paths in the order of
+    :data:`FORMATS`, SVG first. No timestamps inside, so the same data give the same files."""
     plt = _pyplot()
     png, svg, pdf = (stem.parent / f"{stem.name}.{ext}" for ext in ("png", "svg", "pdf"))
     # The PNG first: its draw solves the constrained layout, which is then frozen so that the vector formats
@@ -55,9 +67,10 @@ def save(fig, stem: Path, dpi: float) -> tuple[Path, ...]:
     fig.savefig(png, dpi=max(dpi, MIN_PNG_DPI), pil_kwargs={"compress_level": 1})
     fig.set_layout_engine("none")
     fig.savefig(svg, metadata={"Date": None})
-    fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None})
+    if "pdf" in formats:
+        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None})
     plt.close(fig)
-    return svg, pdf, png
+    return tuple(path for ext, path in (("svg", svg), ("pdf", pdf), ("png", png)) if ext in formats)
 
 
 def _plot(ax, t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS, band: bool = True, **kw):
@@ -164,7 +177,7 @@ def fig_positions(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
     fig.legend(handles, ["reference q_d", "true q" if r.truth else "measured q", "goal switch", "push"],
                loc="outside lower center", ncols=4)
     _suptitle(fig, "Joint positions against the reference (cf. paper Fig. 4/7)", ra)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 def fig_efforts(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
@@ -210,7 +223,7 @@ def fig_efforts(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...]:
         labels.append("τ_max")
     fig.legend(handles, labels, loc="outside lower center", ncols=len(labels))
     _suptitle(fig, "Applied joint efforts at the full control rate (cf. paper Fig. 5/8)", ra)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 def fig_disturbances(ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, band_m: float,
@@ -271,7 +284,7 @@ def fig_disturbances(ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, b
     if warning:
         fig.text(0.5, 0.5, warning, ha="center", va="center", color=FAIL_COLOR, fontsize=11, fontweight="bold",
                  bbox=dict(facecolor="white", edgecolor=FAIL_COLOR, alpha=0.9), wrap=True)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 def _view_axis(force) -> np.ndarray:
@@ -343,7 +356,7 @@ def fig_motion(ra: RunAnalysis, stem: Path, dpi: float) -> tuple[Path, ...] | No
     fig.legend(handles, ["pushed arm (link origins)", f"undisturbed ({ra.baseline_name})", "push force"],
                loc="outside lower center", ncols=3)
     _suptitle(fig, "The arm around each push", ra)
-    return save(fig, stem, dpi)
+    return save(fig, stem, dpi, RUN_FORMATS)
 
 
 # Comparison panels: metric key, axis label, and how many samples a value rests on (shown when partial).
@@ -489,45 +502,40 @@ def _push_warning(ra: RunAnalysis, by_name: dict[str, RunAnalysis]) -> str:
 
 
 def _run_figures(job) -> dict:
-    """The four figures of one run (a worker process's job: picklable in and out)."""
+    """The four figures of one run (a worker process's job: picklable in and out). A run analysed without its
+    samples (:meth:`RunAnalysis.without_samples`) comes as (bag, baseline bag, parameters) and is analysed
+    again here, from its bags."""
     ra, stem, dpi, band_rad, band_m, warning = job
-    return {
+    if not isinstance(ra, RunAnalysis):
+        ra = reanalyze(*ra)
+    out = {
         "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
         "efforts": fig_efforts(ra, stem.parent / f"{stem.name}_efforts", dpi),
         "disturbances": fig_disturbances(ra, stem.parent / f"{stem.name}_disturbances", dpi, band_rad, band_m,
                                          warning),
         "motion": fig_motion(ra, stem.parent / f"{stem.name}_motion", dpi),
     }
+    del ra
+    release_memory()
+    return out
 
 
-def figure_workers(n_runs: int) -> int:
-    """Processes for the per-run figures: one per available core (three formats per figure make drawing the
-    report's main cost), none beyond the work there is; 1 means drawing in this process.
-    ``PANDA_BENCH_FIGURE_WORKERS`` overrides the core count (e.g. 1 on a machine shared with other jobs)."""
-    env = os.environ.get("PANDA_BENCH_FIGURE_WORKERS", "")
-    if env.strip():
-        try:
-            return max(1, min(int(env), n_runs))
-        except ValueError:
-            raise ValueError(f"PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got {env!r}") from None
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, n_runs, 8))
+#: Processes for the per-run figures (the same rule as the runs' analysis).
+figure_workers = report_workers
 
 
-def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
+def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | None = None,
+                  pool: Executor | None = None) -> dict:
     """All figures; returns {"comparison": paths|None, "intervals": {(task, scenario): paths},
     id(run analysis): {"positions", "efforts", "disturbances", "motion"}}, each a tuple of paths (SVG, PDF, PNG)
-    or None — the per-run figures for :func:`.study_stats.figure_runs` only (one seed of each controller, task
-    and scenario in a study). The per-run figures are drawn in worker processes (:func:`figure_workers`)
+    or None — the per-run figures for ``choice``'s runs only (default :func:`.study_stats.figure_choice`'s
+    auto). The per-run figures are drawn on ``pool`` (default: a pool of :func:`figure_workers` processes)
     while this process draws the suite's."""
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
     by_name = {ra.name: ra for ra in suite.runs}
-    runs = figure_runs(suite)
+    runs = (choice or figure_choice(suite)).runs
     used: set[str] = set()
     jobs = []
     for ra in runs:
@@ -537,14 +545,13 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
             stem = f"{_safe(ra.name)}_{k}"
             k += 1
         used.add(stem)
-        jobs.append((ra, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
-    workers = figure_workers(len(jobs))
-    pool = None
-    if workers > 1:
-        # forkserver: workers start clean (the caller may hold DDS threads, which fork would copy half-alive)
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+        what = (ra.run.path, ra.baseline_path, suite.params) if ra.run.lean else ra
+        jobs.append((what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
+    own = None
+    if pool is None and jobs:
+        pool = own = report_pool(figure_workers(len(jobs)))
     try:
-        pending = pool.map(_run_figures, jobs) if pool is not None else None
+        pending = pool.map(_run_figures, jobs) if pool is not None and jobs else None
         out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison", dpi), "intervals": {}}
         st = study_stats(suite)
         if st.repeated:
@@ -555,8 +562,8 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path) -> dict:
         for ra, figs in zip(runs, drawn):
             out[id(ra)] = figs
     finally:
-        if pool is not None:
-            pool.shutdown()
+        if own is not None:
+            own.shutdown()
     return out
 
 

@@ -303,8 +303,39 @@ class StudyStats:
                 "descriptions": self.descriptions, "rates": self.rates, "comparisons": self.comparisons}
 
 
-def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None = None) -> StudyStats:
-    """The statistics of ``suite``'s completed runs (computed once per suite and settings)."""
+def _stats_job(job):
+    """One bootstrap (a worker process's job): ``stats.describe`` or ``stats.paired`` of its samples."""
+    (kind, *samples), settings = job
+    return stats.describe(*samples, settings) if kind == "describe" else stats.paired(*samples, settings)
+
+
+def _stats_key(kind: str, *samples) -> tuple:
+    return (kind, *(np.asarray(x, dtype=float).tobytes() for x in samples))
+
+
+def _bootstraps(values: dict, groups: list, controllers: list, settings, pool) -> dict:
+    """Every describe and paired comparison :func:`study_stats` makes, computed on ``pool`` (each bootstrap
+    seeds its own generator from the settings, so where it runs changes nothing): {key: result}."""
+    jobs = []
+    for task, scen in groups:
+        present = [c for c in controllers if (c, task, scen) in values]
+        for c in present:
+            runs = values[(c, task, scen)]
+            jobs += [("describe", [metric_value(ra, key) for ra in runs.values()]) for key, _, _ in METRICS]
+        for key in PAIRWISE:
+            for i, a in enumerate(present):
+                for b in present[i + 1:]:
+                    va = {seed: metric_value(ra, key) for seed, ra in values[(a, task, scen)].items()}
+                    vb = {seed: metric_value(ra, key) for seed, ra in values[(b, task, scen)].items()}
+                    _, xa, xb = stats.pairs_by_key(va, vb)
+                    jobs.append(("paired", xa, xb))
+    done = pool.map(_stats_job, [(j, settings) for j in jobs], chunksize=max(1, len(jobs) // 32))
+    return {_stats_key(*j): r for j, r in zip(jobs, done)}
+
+
+def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None = None, pool=None) -> StudyStats:
+    """The statistics of ``suite``'s completed runs (computed once per suite and settings; the bootstraps on
+    ``pool``'s processes when given)."""
     settings = settings or getattr(suite.params, "statistics", None) or stats.DEFAULT
     cached = suite.derived.get("study_stats")
     if cached is not None and cached.settings == settings:
@@ -320,12 +351,14 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
     groups = sorted({(t, s) for _, t, s in values}, key=lambda g: (g[0], g[1] != "ideal", g[1]))
     seeds = {g: sorted({seed for (_, t, s), v in values.items() if (t, s) == g for seed in v}) for g in groups}
     out = StudyStats(settings, groups, controllers, seeds, values)
+    done = _bootstraps(values, groups, controllers, settings, pool) if pool is not None else {}
     for task, scen in groups:
         present = [c for c in controllers if (c, task, scen) in values]
         for c in present:
             runs = values[(c, task, scen)]
             for key, name, unit in METRICS:
-                d = stats.describe([metric_value(ra, key) for ra in runs.values()], settings)
+                x = [metric_value(ra, key) for ra in runs.values()]
+                d = done.get(_stats_key("describe", x)) or stats.describe(x, settings)
                 if d.n:
                     out.descriptions.append({"task": task, "scenario": scen, "controller": c, "metric": key,
                                              "label": name, "unit": unit, **d.as_dict()})
@@ -344,7 +377,7 @@ def study_stats(suite: SuiteAnalysis, settings: stats.BootstrapSettings | None =
                     va = {seed: metric_value(ra, key) for seed, ra in values[(a, task, scen)].items()}
                     vb = {seed: metric_value(ra, key) for seed, ra in values[(b, task, scen)].items()}
                     _, xa, xb = stats.pairs_by_key(va, vb)
-                    p = stats.paired(xa, xb, settings)
+                    p = done.get(_stats_key("paired", xa, xb)) or stats.paired(xa, xb, settings)
                     if p.n:
                         family.append({"task": task, "scenario": scen, "metric": key, "a": a, "b": b, **p.as_dict()})
             for row, adj in zip(family, stats.holm([r["p_value"] for r in family])):
@@ -908,11 +941,78 @@ def admissibility_table(rows: list[dict], confidence: float = 0.95) -> Table:
                        "not counted in the verdict.")
 
 
-def figure_runs(suite: SuiteAnalysis) -> list:
-    """The runs that get figures of their own: all of them, or in a study with several seeds the lowest seed of
-    each controller, task and scenario (the other seeds are in the interval figures and the tables)."""
-    st = study_stats(suite)
-    if not st.repeated:
-        return list(suite.runs)
-    keep = {id(by_seed[min(by_seed)]) for by_seed in st.values.values()}
-    return [ra for ra in suite.runs if id(ra) in keep or ra.run.run_status != "completed"]
+@dataclass
+class FigureChoice:
+    """The runs that get figures of their own (report order), why each, and the rule in one sentence."""
+
+    rule: str | int
+    runs: list
+    why: dict = field(default_factory=dict)  # id(run analysis) -> reason
+    sentence: str = ""
+
+
+def figure_choice(suite: SuiteAnalysis, rule: str | int = "auto") -> FigureChoice:
+    """Which runs get per-run figures under ``--figures rule`` (:data:`.choices.FIGURE_RULES` or a number N).
+
+    auto: every run when each controller ran each task once (one scenario, one seed: e.g. the paper study);
+    otherwise, for a study, each controller on each task once — its first scenario (ideal first) at its lowest
+    seed — plus, per controller, task and scenario, the lowest seed that did not complete (a failure needs a
+    look); the other scenarios and seeds are in the tables and the comparison and interval figures. N: auto's
+    runs first, then the others in turn (each controller and task's next scenario or seed), at most N in all.
+    all, pushed (every run with a push), none as they say."""
+    runs = list(suite.runs)
+    scen_rank = lambda ra: (scenario_of(ra.run) != "ideal", scenario_of(ra.run), seed_of(ra.run))  # noqa: E731
+    by_task: dict[tuple, list] = {}  # (controller, task) -> its runs, first scenario and lowest seed first
+    for ra in runs:
+        by_task.setdefault((label_of(ra.run), ra.run.task), []).append(ra)
+    for ras in by_task.values():
+        ras.sort(key=scen_rank)
+    single = all(len(ras) == 1 for ras in by_task.values())
+    why: dict[int, str] = {}
+    if rule == "all":
+        why = {id(ra): "every run (--figures all)" for ra in runs}
+        sentence = "every run (--figures all)"
+    elif rule == "none":
+        sentence = "none (--figures none): the tables and the comparison and interval figures stand for every run"
+    elif rule == "pushed":
+        why = {id(ra): "pushed (--figures pushed)" for ra in runs if ra.metrics["disturbances"]}
+        sentence = "every run with a push (--figures pushed)"
+    else:
+        if single:
+            why = {id(ra): "the only run of its controller and task" for ra in runs}
+            auto = "every run (each controller ran each task once)"
+        else:
+            for ras in by_task.values():
+                done = [ra for ra in ras if ra.run.run_status == "completed"]
+                if done:
+                    why[id(done[0])] = "its controller on its task: first scenario, lowest seed"
+                failed: dict[str, object] = {}
+                for ra in ras:
+                    if ra.run.run_status != "completed":
+                        failed.setdefault(scenario_of(ra.run), ra)
+                for ra in failed.values():
+                    why[id(ra)] = "lowest seed of its controller, task and scenario that did not complete"
+            auto = ("each controller on each task once (its first scenario, ideal first, at its lowest seed) and "
+                    "each controller, task and scenario's lowest seed that did not complete; the other scenarios "
+                    "and seeds are in the tables" + (" and section 4.1's interval figures" if study_stats(suite)
+                                                      .repeated else ""))
+        sentence = f"{auto} (--figures auto, the default)"
+        if isinstance(rule, int):
+            chosen = [ra for ra in runs if id(ra) in why][:rule]
+            rest = [[ra for ra in ras if id(ra) not in why] for ras in by_task.values()]
+            k = 0
+            while len(chosen) < rule and any(k < len(r) for r in rest):
+                chosen += [r[k] for r in rest if k < len(r)][:rule - len(chosen)]
+                k += 1
+            picked = {id(ra) for ra in chosen}
+            why = {i: w for i, w in why.items() if i in picked}
+            why.update({id(ra): f"a further scenario or seed, up to {rule} runs (--figures {rule})" for ra in chosen
+                        if id(ra) not in why})
+            sentence = (f"at most {rule} runs (--figures {rule}): auto's first ({auto.split(' (')[0]}), then each "
+                        "controller and task's further scenarios and seeds in turn")
+    return FigureChoice(rule, [ra for ra in runs if id(ra) in why], why, sentence)
+
+
+def figure_runs(suite: SuiteAnalysis, rule: str | int = "auto") -> list:
+    """The runs that get figures of their own under ``rule`` (:func:`figure_choice`)."""
+    return figure_choice(suite, rule).runs

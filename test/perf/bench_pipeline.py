@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import sqlite3
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,35 +33,16 @@ for p in (str(REPO), str(REPO / "test" / "perf")):
         sys.path.insert(0, p)
 
 import bench_physics  # noqa: E402
+import bench_report  # noqa: E402
 import bench_startup  # noqa: E402
 
 STUDY = ("description: every controller, pick and place, ideal and realistic (make perf (j))\n"
          "controllers: all\ntasks: [pick_and_place]\nscenarios: [ideal, realistic]\nseeds: 1\n")
-PEAK_RSS = ("import resource, sys\nfrom panda_bench_analysis.report import main\nrc = main(sys.argv[1:])\n"
-            "own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
-            "kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss\n"
-            "print('PEAK_RSS_KB', max(own, kids), file=sys.stderr)\nsys.exit(rc)\n")
 
 
 def _ceiling_rtf() -> float:
     us = bench_physics.bench_bare(bench_physics.load_preset("gaz2019"), 3000, 0.001, time.perf_counter_ns)
     return 1e3 / us
-
-
-def report_cost(results: Path) -> dict:
-    """``panda-bench analyze RESULTS`` in a fresh process: wall, peak RSS (the process or its largest
-    child) and the size of report.html."""
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", PEAK_RSS, str(results)], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=3600)
-    wall = time.perf_counter() - t0
-    if done.returncode != 0:
-        return {"error": done.stderr[-400:]}
-    rss = [ln for ln in done.stderr.splitlines() if ln.startswith("PEAK_RSS_KB")]
-    html = results / "report" / "report.html"
-    return {"wall_s": round(wall, 2), "peak_rss_mb": round(int(rss[-1].split()[1]) / 1024, 1) if rss else None,
-            "report_html_mb": round(html.stat().st_size / 1e6, 2) if html.is_file() else None}
 
 
 def study_figures(work: Path, duration: float | None, quick: bool = False) -> dict:
@@ -86,7 +66,7 @@ def study_figures(work: Path, duration: float | None, quick: bool = False) -> di
             "delivered_rtf": round(sim / outcome.wall_time_s, 2),
             "delivered_over_ceiling": round(sim / outcome.wall_time_s / ceiling, 3),
             "loops_over_ceiling": round(sim / loops / ceiling, 3),
-            "report": report_cost(work / "study14")}
+            "report": bench_report.measure(results=work / "study14", work=work / "report")}
 
 
 def tuning_figures(work: Path, trials: int, duration: float | None) -> dict:
@@ -136,12 +116,7 @@ def print_figures(f: dict) -> None:
               f"loops {s['sum_of_loops_s']} s -> wall / loops {s['wall_over_loops']}")
         print(f"  delivered {s['delivered_rtf']}x real time = {s['delivered_over_ceiling']} of the bare-step ceiling "
               f"({s['ceiling_rtf']}x); the loops alone {s['loops_over_ceiling']}")
-        r = s["report"]
-        if "error" in r:
-            print(f"  report: {r['error']}")
-        else:
-            print(f"  report (panda-bench analyze, fresh process): {r['wall_s']} s wall, peak RSS {r['peak_rss_mb']} "
-                  f"MB, report.html {r['report_html_mb']} MB")
+        bench_report.print_figures(s["report"], "   ")
     k = f["k_tuning"]
     print("\n(k) tuning of joint_position_controller on fair (default --jobs, in process)")
     if "error" in k:

@@ -15,10 +15,15 @@
 (i) one command's cost besides its run: ``--help``, and ``run``'s start-up plus close against the bare
     steps of a 28 s run (test/perf/bench_startup.py);
 (j) a 14-run study (--jobs 1, in process, bags): wall over the sum of its engine loops, the sim time it
-    delivers against the bare-step ceiling, and its report's wall, peak RSS and HTML size;
-(k) a 10-trial tuning on ``fair``: wall over the sum of its runs' loops (test/perf/bench_pipeline.py).
+    delivers against the bare-step ceiling, and its report (``panda-bench analyze``: wall, CPU, peak RSS of
+    the largest process and of the process tree, report.html size, each against its target;
+    test/perf/bench_report.py);
+(k) a 10-trial tuning on ``fair``: wall over the sum of its runs' loops (test/perf/bench_pipeline.py);
+(l) with ``--report-results DIR``, the report of an existing folder, e.g. the 140-run ``robustness_mc``
+    study (opt-in: making it takes several minutes on 2 cores).
 
-Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]``.
+Usage: ``python test/perf/run_perf.py [--quick] [--json PATH] [--suite-duration S] [--suite-engines E ...]
+[--report-results DIR]``.
 ``--quick`` shrinks every size so the test suite can check that the scripts work (its figures mean
 nothing). Each figure comes with the machine and the configuration that produced it.
 """
@@ -42,6 +47,7 @@ import bench_physics  # noqa: E402
 import bench_pipeline  # noqa: E402
 import bench_realistic  # noqa: E402
 import bench_recorder  # noqa: E402
+import bench_report  # noqa: E402
 import bench_startup  # noqa: E402
 import profile_engine  # noqa: E402
 
@@ -136,6 +142,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--suite-engines", nargs="*", choices=ENGINES, default=None,
                         help="engines whose suite wall time is measured (default: all; none: skip)")
     parser.add_argument("--skip-recorder", action="store_true", help="skip (d), the 600 s recorder benchmark")
+    parser.add_argument("--report-results", type=Path, default=None, metavar="DIR",
+                        help="(j) also the report of this results folder, e.g. the 140-run robustness_mc study")
     args = parser.parse_args(argv)
     quick = args.quick
     work = Path(tempfile.mkdtemp(prefix="panda_bench_perf_"))
@@ -181,6 +189,8 @@ def main(argv=None) -> dict:
                                                                 controllers=controllers, physics="mujoco")
         figures["i_startup"] = bench_startup.measure(0.3 if quick else 2.0, 1 if quick else 3)
         figures["jk_pipeline"] = bench_pipeline.measure(quick)
+        if args.report_results is not None:
+            figures["l_report_results"] = bench_report.measure(results=args.report_results, work=work / "report")
         figures["load_average_at_end"] = _load()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -245,6 +255,8 @@ def _print_table(f: dict) -> None:
     bench_realistic.print_figures(f["h_realistic_mujoco"])
     bench_startup.print_figures(f["i_startup"])
     bench_pipeline.print_figures(f["jk_pipeline"])
+    if "l_report_results" in f:
+        bench_report.print_figures(f["l_report_results"], "(l)")
 
 
 if __name__ == "__main__":
