@@ -14,11 +14,17 @@ deterministic). A run that crashes its worker fails that run alone.
   on and is replaced. A graph run in a worker reserves its own ROS domain, as
   every launcher run does.
 * ``ray``: one Ray actor of 1 CPU per slot of the cluster, warm as the local
-  workers (no automatic restart or retry, so a failure shows as a failed run,
-  the actor is replaced, and a rerun of the study resumes the run). The run goes
-  into a temporary folder on the worker's machine and the actor returns the
-  bag's files as bytes; the driver writes them into its own output folder, so
-  workers need no shared file system.
+  workers. A run that fails by itself (its RunResult says failed, or its task
+  raised) is a failed run, not retried. A run whose actor died under it (its
+  node was lost or its worker process killed: ``RayActorError``/``ActorDiedError``,
+  ``NodeDiedError``, or its result lost with the node: ``ObjectLostError``) is
+  retried on a new actor, at most :data:`RAY_RETRIES` times, then failed with
+  the reason; the actor is replaced. Nothing of a lost attempt reaches the
+  output folder, so a retried run is written once. The slots follow the
+  cluster's CPUs as nodes leave or join. The run goes into a temporary folder
+  on the worker's machine and the actor returns the bag's files as bytes; the
+  driver writes them into its own output folder, so workers need no shared
+  file system.
 
 ``run`` takes any iterable of RunSpecs and draws from it only when a slot is
 free, so a caller may produce runs lazily (the tuner asks Optuna for the next
@@ -32,6 +38,7 @@ import os
 import shutil
 import signal
 import socket
+import sys
 import tempfile
 import threading
 import time
@@ -303,6 +310,9 @@ def run_shipped(spec) -> tuple:
     tmp = Path(tempfile.mkdtemp(prefix="panda-bench-run-"))
     try:
         local = replace(spec, out=tmp)
+        log_dir = tmp / "logs" / spec.run_name
+        log_dir.mkdir(parents=True)
+        (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")  # as a local worker's: which process ran it
         result = run_guarded(local)
         files: dict[str, bytes] = {}
         for root in (local.bag_path, tmp / "logs" / spec.run_name):
@@ -358,33 +368,74 @@ class RayExecutor:
         import ray  # lazy: Ray is an optional extra, loaded only for --executor ray
 
         actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(RunActor)
-        slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # in flight: what the cluster can run at once
+        lost_errors = _lost_with_actor_errors(ray)
         pending = _Pending(specs)
+        retry: list = []  # (spec, attempts so far): runs lost with their actor, given out before new ones
+        attempts: dict[str, int] = {}
         idle: list = []
         in_flight: dict = {}  # ObjectRef → (actor, spec)
         try:
-            while in_flight or pending:
-                while len(in_flight) < slots and pending:
+            while in_flight or pending or retry:
+                slots = _ray_slots(ray)  # what the cluster can run at once, as nodes leave or join
+                while len(in_flight) < slots and (retry or pending):
                     actor = idle.pop() if idle else actor_class.remote(self.preload)
-                    spec = pending.pop()
+                    if retry:
+                        spec = retry.pop(0)
+                    else:
+                        spec = pending.pop()
+                        on_start(spec)
                     in_flight[actor.run.remote(spec)] = (actor, spec)
-                    on_start(spec)
                 ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
                 for ref in ready:
                     actor, spec = in_flight.pop(ref)
                     try:
                         result, files, _host = ray.get(ref)
+                    except lost_errors as exc:  # the actor (its node, its process) died under the run
+                        ray.kill(actor, no_restart=True)
+                        n = attempts[spec.run_name] = attempts.get(spec.run_name, 0) + 1
+                        if n <= RAY_RETRIES:
+                            print(f"run {spec.run_name}: lost with its Ray actor ({_first_line(exc)}); "
+                                  f"retried on another ({n} of {RAY_RETRIES})", file=sys.stderr, flush=True)
+                            retry.append(spec)
+                            continue
+                        result = _failed(spec, f"Ray actor died {n} times under the run, last: {_first_line(exc)}")
+                    except ray.exceptions.RayError as exc:  # the run's task raised: a failure of its own
+                        result = _failed(spec, f"Ray task failed: {_first_line(exc)}")
+                        ray.kill(actor, no_restart=True)
+                    else:
                         result = write_shipped(spec.out, spec, result, files)
                         idle.append(actor)
-                    except ray.exceptions.RayError as exc:  # the actor died with its run: a new one replaces it
-                        lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-                        result = _failed(spec, f"Ray task failed: {lines[0] if lines else type(exc).__name__}")
-                        ray.kill(actor, no_restart=True)
                     on_done(spec, result)
+                if not (pending or retry):  # an idle actor holds its CPU: free it for an actor still waiting
+                    for actor in idle:
+                        ray.kill(actor, no_restart=True)
+                    idle.clear()
                 tick()
         finally:
             for actor in idle + [a for a, _ in in_flight.values()]:
                 ray.kill(actor, no_restart=True)
+
+
+RAY_RETRIES = 2  # attempts after the first for a run whose Ray actor died under it (a lost node, a killed worker)
+
+
+def _lost_with_actor_errors(ray) -> tuple:
+    """The Ray errors that mean a run was lost with its actor or node, not that it failed by itself."""
+    names = ("RayActorError", "ActorDiedError", "ActorUnavailableError", "NodeDiedError", "ObjectLostError",
+             "WorkerCrashedError")
+    return tuple(getattr(ray.exceptions, n) for n in names if hasattr(ray.exceptions, n))
+
+
+def _ray_slots(ray) -> int:
+    try:
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
+    except Exception:  # the GCS busy with a node that left: keep going on one slot until it answers
+        return 1
+
+
+def _first_line(exc) -> str:
+    lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+    return lines[0].strip() if lines else type(exc).__name__
 
 
 class RunActor:
