@@ -19,8 +19,9 @@ a 60 s, 180 000-message bag; rosbags' ``messages()`` is the fallback for
 storage it cannot handle (per-message compression). A bag the recorder could
 not close lacks ``metadata.yaml``, the MCAP summary and its last, unflushed
 chunk: the same walker reads it up to the first damaged byte and the run is
-marked ``truncated``. ``/clock`` is never decoded. ``JointState`` and
-``Float64MultiArray`` have a fixed CDR layout once the names/labels are
+marked ``truncated``. A closed bag (with ``metadata.yaml``) whose MCAP is cut
+or damaged was damaged after the recording: it is skipped with the reason.
+``/clock`` is never decoded. ``JointState`` and ``Float64MultiArray`` have a fixed CDR layout once the names/labels are
 known, so they are decoded with one structured numpy view over all messages,
 checked byte for byte against the first message's layout (messages that
 differ take rosbags' ``deserialize_cdr``); the few other messages (events,
@@ -701,8 +702,9 @@ def _read_rosbags(bag_dir: Path) -> _Raw:
         plain = (reader.compression_mode or "") in ("", "none", "file")
         if plain and len(files) == 1 and files[0].suffix == ".mcap":
             scanned = _scan_mcap(files[0])
-            if not scanned.truncated:
-                return _Raw(topics, counts, scanned.messages, custom)
+            if scanned.truncated:
+                raise BagError(bag_dir, _closed_but_damaged(files[0], scanned))
+            return _Raw(topics, counts, scanned.messages, custom)
         conns = [c for c in reader.connections if _wanted(c.topic, c.msgtype)]
         items: dict[str, list] = {c.topic: [] for c in conns}
         if conns:
@@ -737,6 +739,15 @@ def _bag_files(path: Path) -> tuple[Path | None, Path | None]:
     return (path if meta.is_file() else None), (mcaps[0] if mcaps else None)
 
 
+def _closed_but_damaged(mcap_path: Path, raw: _Raw) -> str:
+    """Why a closed bag (metadata.yaml written after its MCAP was complete) with a damaged MCAP is skipped: the
+    file was cut or damaged after the recording, so what is left is not the run its metadata describes."""
+    problem = raw.notes[0].split(" (", 1)[1].split("); ", 1)[0] if raw.notes else "no MCAP footer"
+    n = sum(len(v) for v in raw.messages.values())
+    return (f"{mcap_path.name} is truncated or damaged ({problem}) although metadata.yaml says the bag was "
+            f"closed: damaged after recording, not analysed ({n} needed messages readable before the damage)")
+
+
 def _read_raw(path: Path) -> _Raw:
     bag_dir, mcap_path = _bag_files(path)
     if bag_dir is None and mcap_path is None:
@@ -750,6 +761,8 @@ def _read_raw(path: Path) -> _Raw:
             if mcap_path is None:
                 raise BagError(path, f"cannot read the bag: {exc}") from None
             raw = _scan_mcap(mcap_path)
+            if raw.truncated:
+                raise BagError(path, _closed_but_damaged(mcap_path, raw)) from None
             if not raw.custom:  # the MCAP lost its metadata record with its end: take metadata.yaml's
                 try:
                     raw.custom = _custom_from_serialized((bag_dir / "metadata.yaml").read_text())

@@ -124,7 +124,10 @@ def _warm_worker(conn, preload=()) -> None:
     """Body of a warm local worker: imports ``preload``, then runs the specs that arrive on ``conn``, one at a
     time, each result sent back, until the driver sends None or hangs up. Imports, the compiled code and the
     model caches are loaded once for all of them; every run builds its plant, controller and bag afresh (a
-    run's bag is the same as in a fresh process: test_study)."""
+    run's bag is the same as in a fresh process: test_study). A worker whose driver dies (even by SIGKILL,
+    which tells no one) stops with it: :func:`_stop_with_driver`."""
+    driver = os.getppid()
+    _stop_with_driver(driver)
     try:
         _preload(preload)
     except KeyboardInterrupt:
@@ -141,10 +144,32 @@ def _warm_worker(conn, preload=()) -> None:
         # Which process runs which run, for a user (or a test) who wants to stop one.
         (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")
         result = run_guarded(spec)
+        if os.getppid() != driver:  # interrupted because the driver died: no one to tell
+            return
         try:
             conn.send(result)
         except (BrokenPipeError, OSError):
             return
+
+
+DRIVER_POLL_S = 0.5  # how often a local worker checks that its driver is alive
+DRIVER_GONE_GRACE_S = 30.0  # after its driver died, how long a worker's run may take to close its bag
+
+
+def _stop_with_driver(driver: int) -> None:
+    """Watch the driver from a daemon thread: once it is gone (this process was reparented), interrupt the run
+    here as Ctrl-C would (the bag closes marked failed, a graph run's nodes stop; a rerun of the study redoes
+    it), and exit for good after DRIVER_GONE_GRACE_S. Without it, an orphaned worker would finish its run,
+    unseen, and might write into the folder a rerun of the study is using."""
+
+    def watch() -> None:
+        while os.getppid() == driver:
+            time.sleep(DRIVER_POLL_S)
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(DRIVER_GONE_GRACE_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="panda-bench driver watch", daemon=True).start()
 
 
 def _exit_reason(pid: int, code: int | None) -> str:

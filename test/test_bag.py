@@ -307,16 +307,17 @@ def test_crashed_recorder_bag_without_metadata_is_read_up_to_the_last_flushed_ch
     assert "no metadata.yaml" in text and "crashed.mcap" in text and "truncated" in text
 
 
-def test_cut_mcap_with_metadata_falls_back_and_names_the_file(tmp_path):
+def test_cut_mcap_with_metadata_is_refused_and_names_the_file(tmp_path):
+    """A closed bag (metadata.yaml) whose MCAP was cut afterwards is not the run its metadata describes: it is
+    refused with the reason (a results folder skips it), unlike a bag whose recorder died (read up to the damage)."""
     bag, src = write_synthetic(tmp_path / "cut", n=4000)
     mcap = next(bag.glob("*.mcap"))
     data = mcap.read_bytes()
     mcap.write_bytes(data[: len(data) * 2 // 3])
-    r = load_bag(bag)
-    assert r.truncated and 1000 < r.t.size < 4000
-    np.testing.assert_array_equal(r.q, src["q"][: r.t.size])
-    assert r.config == config_for()  # metadata.yaml is intact
-    assert any("cut.mcap" in w and "truncated" in w for w in r.warnings)
+    with pytest.raises(BagError) as err:
+        load_bag(bag)
+    assert str(err.value).startswith(f"{bag}: cut.mcap is truncated or damaged (")
+    assert "although metadata.yaml says the bag was closed" in str(err.value) and "\n" not in str(err.value)
 
 
 def test_corrupt_and_empty_files_give_one_clear_line(tmp_path):

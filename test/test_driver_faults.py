@@ -1,0 +1,93 @@
+"""Faults around a study (issue 26, item 3): its driver killed, damaged bags in a results folder."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from test_study import cli, payload_hashes, write_study
+
+from panda_bench_tasks.study import load_study, run_study
+
+REPO = Path(__file__).resolve().parent.parent
+STUDY = "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseeds: 3\n"
+
+
+def alive(pid: int) -> bool:
+    """Running, not a zombie waiting for its new parent to reap it."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def completed(out: Path) -> int:
+    try:
+        return sum(r["status"] == "completed" for r in json.loads((out / "summary.json").read_text())["runs"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def test_killed_driver_takes_its_workers_down_and_the_same_command_completes_the_study(tmp_path):
+    path = write_study(tmp_path, STUDY)
+    out = tmp_path / "out"
+    args = ("study", str(path), "--out", str(out), "--jobs", "2", "--engine", "inprocess", "--duration", "3",
+            "--no-report", "--no-twin")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    driver = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.cli", *args], cwd=REPO, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while completed(out) < 2:  # mid-study: two of six runs done, the workers on the next ones
+        assert driver.poll() is None and time.monotonic() < deadline, "the study ended before it could be killed"
+        time.sleep(0.05)
+    workers = {int(p.read_text()) for p in (out / "logs").glob("*/worker.pid") if p.read_text().strip()}
+    assert len(workers) == 2 and all(alive(pid) for pid in workers)
+    driver.kill()
+    driver.wait(timeout=60)
+    assert completed(out) < 6
+    deadline = time.monotonic() + 120  # each worker sees its driver gone, closes its run's bag and exits
+    while any(alive(pid) for pid in workers):
+        assert time.monotonic() < deadline, f"workers still running after their driver was killed: {workers}"
+        time.sleep(0.1)
+
+    again = cli(*args)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "6 runs (" in again.stdout and "complete before, 0 failed)" in again.stdout
+    assert completed(out) == 6
+    reference = tmp_path / "uninterrupted"
+    assert run_study(load_study(path), reference, jobs=2, executor="local", quiet=True, duration=3.0,
+                     engine="inprocess", twins=False).ok
+    assert payload_hashes(out) == payload_hashes(reference) and len(payload_hashes(out)) == 6
+
+
+def test_truncated_and_corrupted_bags_are_skipped_with_the_reason_and_the_rest_analysed(tmp_path):
+    path = write_study(tmp_path, "controllers: [aic]\ntasks: [robustness]\nseeds: 3\n")
+    out = tmp_path / "out"
+    assert run_study(load_study(path), out, jobs=2, executor="local", quiet=True, duration=1.0, engine="inprocess",
+                     twins=False).ok
+    truncated, corrupted, intact = (out / f"aic-robustness-s{k}" for k in range(3))
+    mcap = next(truncated.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) // 2])  # cut mid-file: the summary section and the footer are gone
+    mcap = next(corrupted.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    data[len(data) // 3: len(data) // 3 + 4096] = bytes(4096)  # 4 KiB zeroed inside the first chunks
+    mcap.write_bytes(bytes(data))
+
+    result = cli("analyze", str(out), "--out", str(tmp_path / "report"))
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "Traceback" not in result.stderr and "1 run(s) analysed" in result.stdout
+    skipped = {line.split(": ", 1)[0].removeprefix("skipped "): line.split(": ", 1)[1]
+               for line in result.stderr.splitlines() if line.startswith("skipped ")}
+    assert set(skipped) == {str(truncated), str(corrupted)}, result.stderr
+    for bag in (truncated, corrupted):  # one line each: the file, what is wrong, that it was not analysed
+        assert skipped[str(bag)].startswith(f"{bag.name}.mcap is truncated or damaged (")
+        assert "damaged after recording, not analysed" in skipped[str(bag)]
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert [Path(m["bag"]).name for m in metrics["runs"]] == [intact.name]
+    assert {Path(s["bag"]).name for s in metrics["skipped"]} == {truncated.name, corrupted.name}
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "why it was skipped" in report and "damaged after recording" in report
