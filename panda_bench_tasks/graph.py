@@ -346,11 +346,20 @@ class GraphRun:
                 continue  # the recorder ends by itself once the run is over and the bag is closed
             log = self.spec.out / "logs" / self.spec.run_name / f"{name}.log"
             tail = ""
-            try:
-                lines = [ln for ln in log.read_text().splitlines() if ln.strip() and "b3Warning" not in ln]
-                tail = lines[-1] if lines else ""
-            except OSError:
-                pass
+            if code < 0:  # killed: its log's last line is not why
+                try:
+                    tail = f"killed by {signal.Signals(-code).name}"
+                except ValueError:
+                    tail = f"killed by signal {-code}"
+                if name == self.recorder_process:
+                    tail += ("; the bag was not closed (no metadata.yaml): its MCAP reads up to the last chunk "
+                             "written, the chunk it was filling is lost")
+            else:
+                try:
+                    lines = [ln for ln in log.read_text().splitlines() if ln.strip() and "b3Warning" not in ln]
+                    tail = lines[-1] if lines else ""
+                except OSError:
+                    pass
             raise _Abort(f"{name} exited with code {code} while waiting for {waiting_for}"
                          + (f": {tail}" if tail else "") + f" (log: {log})")
 

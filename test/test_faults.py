@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from rosbags.highlevel import AnyReader
@@ -33,7 +34,7 @@ def launcher(*args, **kwargs) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
 
 
-def run(*args, timeout=300) -> subprocess.CompletedProcess:
+def run_cli(*args, timeout=300) -> subprocess.CompletedProcess:
     proc = launcher(*args)
     out, err = proc.communicate(timeout=timeout)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
@@ -103,15 +104,32 @@ def test_controller_killed_mid_run_fails_the_run_and_keeps_the_bag(tmp_path, tas
 
 
 def test_recorder_killed_leaves_a_readable_partial_bag(tmp_path, task_file):
+    """SIGKILL of the recorder (graph engine): the run fails saying so, and the bag folder holds every chunk the
+    recorder wrote, which `panda-bench analyze` reads. Lost: at most the chunk it was filling (CHUNK_BYTES)."""
+    from panda_bench_analysis.bag import load_bag
+    from panda_bench_sim.contract.bag_format import CHUNK_BYTES
+
     proc = launcher("run", "--controller", "joint_position_controller", "--task", str(task_file), "--out",
                     str(tmp_path), "--quiet")
     bag = tmp_path / "joint_position_controller-faulty"
     nodes = wait_for_ticks(bag, proc)
     os.kill(nodes["recorder_node"], signal.SIGKILL)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 1 and "recorder_node exited" in out
+    assert proc.returncode == 1 and "failed" in out, out + err
+    assert "recorder_node exited with code -9 while waiting for the run to finish: killed by SIGKILL; the bag " \
+           "was not closed (no metadata.yaml)" in out
     assert not (bag / "metadata.yaml").exists()
-    assert joint_state_count(bag) > 500  # the MCAP alone, read directly
+    run = load_bag(bag)  # the MCAP alone, read directly up to its end
+    assert run.truncated and run.t.size > 500
+    assert (np.diff(run.stamp_ns) == 1_000_000).all()  # nothing missing inside what was written
+    bytes_per_tick = next(bag.glob("*.mcap")).stat().st_size / run.t.size
+    # The bound: the one chunk in memory is lost, about CHUNK_BYTES / bytes_per_tick ticks (1 ms each): ~1.1 s.
+    assert 500 < CHUNK_BYTES / bytes_per_tick < 2000
+    report = tmp_path / "report"
+    analysed = run_cli("analyze", str(bag), "--out", str(report))
+    assert analysed.returncode == 0 and "1 run(s) analysed" in analysed.stdout, analysed.stdout + analysed.stderr
+    (metrics,) = json.loads((report / "metrics.json").read_text())["runs"]
+    assert metrics["truncated"] and metrics["ticks"] == run.t.size and metrics["status"] != "completed"
 
 
 def test_sigint_to_the_launcher_stops_everything_and_closes_the_bag(tmp_path, task_file):
@@ -132,7 +150,7 @@ def test_sigint_to_the_launcher_stops_everything_and_closes_the_bag(tmp_path, ta
 def test_diverging_simulation_fails_with_tick_and_joint(tmp_path, engine):
     task = tmp_path / "push.yaml"
     task.write_text(TASK + "disturbances:\n  - {link: panda_link7, start: 0.2, duration: 0.5, force: [0, 200000, 0]}\n")
-    result = run("run", "--controller", "joint_position_controller", "--task", str(task), "--out", str(tmp_path),
+    result = run_cli("run", "--controller", "joint_position_controller", "--task", str(task), "--out", str(tmp_path),
                  "--engine", engine, "--quiet")
     assert result.returncode == 1
     assert "simulation diverged at physics step" in result.stdout and "panda_joint" in result.stdout
@@ -164,7 +182,7 @@ def test_two_runs_at_once_never_see_each_other(tmp_path, task_file):
 def test_bad_gain_files_fail_before_any_process(tmp_path, task_file, content, key):
     gains = tmp_path / "gains.yaml"
     gains.write_text(content)
-    result = run("run", "--controller", "aic", "--task", str(task_file), "--gains-file", str(gains),
+    result = run_cli("run", "--controller", "aic", "--task", str(task_file), "--gains-file", str(gains),
                  "--out", str(tmp_path / "out"))
     assert result.returncode == 2
     lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
@@ -175,7 +193,7 @@ def test_bad_gain_files_fail_before_any_process(tmp_path, task_file, content, ke
 def test_suite_reports_failed_runs_instead_of_aborting(tmp_path, task_file):
     bad = tmp_path / "push.yaml"
     bad.write_text(TASK + "disturbances:\n  - {link: panda_link7, start: 0.2, duration: 0.5, force: [0, 200000, 0]}\n")
-    result = run("suite", "--controllers", "aic", "--tasks", str(task_file), str(bad), "--duration", "0.5",
+    result = run_cli("suite", "--controllers", "aic", "--tasks", str(task_file), str(bad), "--duration", "0.5",
                  "--engine", "inprocess", "--out", str(tmp_path / "study"), "--quiet")
     assert result.returncode == 1
     summary = json.loads((tmp_path / "study" / "summary.json").read_text())
