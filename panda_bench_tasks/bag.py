@@ -143,6 +143,12 @@ class BagExistsError(FileExistsError):
     """The bag path exists already: a run never overwrites a bag."""
 
 
+class BagWriteError(OSError):
+    """Writing the bag failed (a full disk, a file-size limit); ``str`` is one line naming the file. The bag is
+    then left unclosed: no metadata.yaml, so it never claims to be complete; its MCAP reads up to the last
+    chunk written (as a killed recorder's)."""
+
+
 class RunBag:
     """An open run bag: ``write(topic, payload)`` takes CDR bytes and finds the log time itself.
 
@@ -177,6 +183,7 @@ class RunBag:
         self._state_stamp = MultiArrayFirstValue()
         self.status: dict | None = None
         self.closed = False
+        self.failed: str | None = None  # why writing the file failed (BagWriteError), if it did
         # Called with (topic, log time, payload) for every message written one by one (events, the URDF,
         # pushes; not the 1 kHz blocks): --live's view of an in-process run.
         self.tap = None
@@ -212,10 +219,12 @@ class RunBag:
         """Write one CDR payload; returns the log time used (ns)."""
         if log_time is None:
             log_time = self.log_time(topic, data)
+        if self.failed is not None:  # after a failed write nothing more goes to the file
+            return log_time
         conn = self.connections[topic]
         st = self._storage
         if st is None:
-            self._writer.write(conn, log_time, data)
+            self._io(self._writer.write, conn, log_time, data)
         else:
             cid = conn.id
             if log_time < st.message_start_time:
@@ -234,7 +243,7 @@ class RunBag:
                       + bytes(data))
             self._writer.counts[cid] += 1
             if bio.tell() > CHUNK_BYTES:
-                st.close_chunk()
+                self._io(st.close_chunk)
         self.counts[topic] += 1
         if self.tap is not None:
             self.tap(topic, log_time, data)
@@ -248,7 +257,7 @@ class RunBag:
         """
         log_times = np.asarray(log_times, dtype=np.int64)
         n = len(log_times)
-        if n == 0:
+        if n == 0 or self.failed is not None:
             return
         st = self._storage
         if st is None:
@@ -290,7 +299,7 @@ class RunBag:
             chunk.bio.write(raw[i * record:(i + k) * record].data)  # raw is this call's own array
             i += k
             if chunk.bio.tell() > CHUNK_BYTES:
-                st.close_chunk()
+                self._io(st.close_chunk)
         st.channel_stats[cid] += n
         self._writer.counts[cid] += n
         self.counts[topic] += n
@@ -308,7 +317,29 @@ class RunBag:
         self.status = status
         self._writer.set_custom_data(STATUS_KEY, metadata_json(status))
 
+    def _io(self, write, *args) -> None:
+        """One write to the file; an OSError leaves the bag unclosed (:class:`BagWriteError`)."""
+        try:
+            write(*args)
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError):
+        mcap = self.path / f"{self.path.name}.mcap"
+        self.failed = f"cannot write the bag: {mcap}: {exc.strerror or exc}"
+        self.closed = True
+        for f in (getattr(self._storage or getattr(self._writer, "storage", None), "bio", None),):
+            try:
+                if f is not None:
+                    f.close()  # what the file system took stays; nothing more is written
+            except OSError:
+                pass
+        (self.path / "metadata.yaml").unlink(missing_ok=True)  # a half-written one must not claim the bag closed
+        raise BagWriteError(self.failed) from None
+
     def close(self) -> None:
+        if self.failed is not None:
+            raise BagWriteError(self.failed)
         if not self.closed:
             self.closed = True
             # rosbags writes `ros_distro: rosbags` into the MCAP metadata record and metadata.yaml; the
@@ -316,9 +347,12 @@ class RunBag:
             storage = self._writer.storage
             storage_close = storage.close
             storage.close = lambda version, metadata: storage_close(version, with_ros_distro(metadata))
-            self._writer.close()
             meta = self.path / "metadata.yaml"
-            meta.write_text(with_ros_distro(meta.read_text()))
+            try:
+                self._writer.close()
+                meta.write_text(with_ros_distro(meta.read_text()))
+            except OSError as exc:
+                self._fail(exc)
 
 
 def config_event(config: dict) -> bytes:

@@ -61,7 +61,7 @@ from panda_bench_sim.dynamics import net_torques
 from panda_bench_sim.pacing import Pacer
 from panda_bench_sim.scenario import CT_SENSORS, measure_into
 
-from .bag import RunBag, config_event
+from .bag import BagWriteError, RunBag, config_event
 from .run_model import RunResult
 from .task import WrenchEvent, load_task, task_events
 
@@ -584,20 +584,27 @@ def run_inprocess(spec, config: dict, live=None, held=None):
             te = task_schedule[next_task_event]
             event("task", te.event, te.stamp_ns, **te.fields)
             next_task_event += 1
-    except (RunStopped, _Failed) as exc:  # diverged, or a reflex stopped the arm
+    except (RunStopped, _Failed, BagWriteError) as exc:  # diverged, a reflex stopped the arm, the disk is full
         status, reason = "failed", str(exc)
     except BaseException as exc:  # KeyboardInterrupt or a bug: the bag still closes, readable, marked failed
         status, reason = "failed", f"{type(exc).__name__}: {exc}"
-        if recording:
-            blocks.flush()
-        _finish(bag, held, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps,
-                clock_messages)
+        try:
+            if recording:
+                blocks.flush()
+            _finish(bag, held, plant, event, physics_steps * physics_ns, status, reason, tick, physics_steps,
+                    clock_messages)
+        except BagWriteError:
+            pass  # the bag stays unclosed; the first exception is the run's
         raise
-    if recording:
-        blocks.flush()
     end_ns = physics_steps * physics_ns
     loop_wall, loop_cpu = time.monotonic() - t_loop0, time.process_time() - cpu_loop0
-    _finish(bag, held, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
+    try:
+        if recording and (bag is None or bag.failed is None):
+            blocks.flush()
+        _finish(bag, held, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
+    except BagWriteError as exc:  # the last chunk, the summary or metadata.yaml did not fit
+        status, reason = "failed", str(exc)
+        _finish(None, held, plant, event, end_ns, status, reason, tick, physics_steps, clock_messages)
     wall = time.monotonic() - t_wall0
     result = RunResult(spec.run_name, label, Path(spec.task).stem, Path(spec.plant).stem, status, reason,
                        str(spec.bag_path) if bag is not None else "", end_ns * 1e-9, wall, "inprocess", loop_wall)

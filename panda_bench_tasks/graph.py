@@ -275,8 +275,10 @@ class GraphRun:
             if rec.poll() is None:
                 raise _Abort("recorder_node did not close the bag within 30 s of the end of the run")
             if rec.returncode != 0:
-                raise _Abort(f"{self.recorder_process} exited with code {rec.returncode} "
-                             f"(see {log_dir / (self.recorder_process + '.log')})")
+                log = log_dir / (self.recorder_process + ".log")
+                tail = _last_line(log)
+                raise _Abort(f"{self.recorder_process} exited with code {rec.returncode}"
+                             + (f": {tail}" if tail else "") + f" (see {log})")
             status = self.finished.get("status", "failed")
             reason = self.finished.get("reason", "")
         except _Abort as exc:
@@ -355,11 +357,7 @@ class GraphRun:
                     tail += ("; the bag was not closed (no metadata.yaml): its MCAP reads up to the last chunk "
                              "written, the chunk it was filling is lost")
             else:
-                try:
-                    lines = [ln for ln in log.read_text().splitlines() if ln.strip() and "b3Warning" not in ln]
-                    tail = lines[-1] if lines else ""
-                except OSError:
-                    pass
+                tail = _last_line(log)
             raise _Abort(f"{name} exited with code {code} while waiting for {waiting_for}"
                          + (f": {tail}" if tail else "") + f" (log: {log})")
 
@@ -387,3 +385,12 @@ def _node_names(infos) -> set[str]:
 
 class _Abort(Exception):
     """The run cannot go on; the message says why."""
+
+
+def _last_line(log: Path) -> str:
+    """A node log's last line (PyBullet's b3Warning lines aside): for a crash, the exception's one line."""
+    try:
+        lines = [ln for ln in log.read_text().splitlines() if ln.strip() and "b3Warning" not in ln]
+    except OSError:
+        return ""
+    return lines[-1].strip() if lines else ""

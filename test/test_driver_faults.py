@@ -3,11 +3,15 @@ from __future__ import annotations
 
 import json
 import os
+import resource
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import pytest
 from test_study import cli, payload_hashes, write_study
 
 from panda_bench_tasks.study import load_study, run_study
@@ -91,3 +95,41 @@ def test_truncated_and_corrupted_bags_are_skipped_with_the_reason_and_the_rest_a
     assert {Path(s["bag"]).name for s in metrics["skipped"]} == {truncated.name, corrupted.name}
     report = (tmp_path / "report" / "report.md").read_text()
     assert "why it was skipped" in report and "damaged after recording" in report
+
+
+def _file_size_limit(limit: int):
+    """A full disk for one process tree, without root: writes past ``limit`` bytes fail with EFBIG (Python
+    ignores SIGXFSZ, so the write returns the error instead of killing the process; set here too)."""
+
+    def apply() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+    return apply
+
+
+@pytest.mark.parametrize("engine", ["inprocess", "graph"])
+def test_a_full_disk_fails_the_runs_with_one_line_naming_the_file_and_no_bag_claims_completeness(tmp_path, engine):
+    """Every bag of the study outgrows a 2 MB file-size limit (a mounted small tmpfs needs root): each run fails
+    with one line naming its MCAP, the study goes on to the next and ends with exit 1 and its summary; no bag has
+    metadata.yaml (none claims to be complete), each reads up to the last chunk written."""
+    from panda_bench_analysis.bag import load_bag
+
+    path = write_study(tmp_path, "controllers: [aic, joint_position_controller]\ntasks: [robustness]\n")
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    result = subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", "study", str(path), "--out", str(out),
+                             "--jobs", "1", "--engine", engine, "--duration", "4", "--no-report", "--no-twin"],
+                            cwd=REPO, env=env, capture_output=True, text=True, timeout=600,
+                            preexec_fn=_file_size_limit(2_000_000))
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "Traceback" not in result.stdout + result.stderr
+    assert "2 runs (0 complete before, 2 failed)" in result.stdout
+    runs = json.loads((out / "summary.json").read_text())["runs"]
+    assert [r["status"] for r in runs] == ["failed", "failed"]
+    for r in runs:
+        mcap = out / r["run"] / f"{r['run']}.mcap"
+        assert f"cannot write the bag: {mcap}: File too large" in r["reason"] and "\n" not in r["reason"], r
+        assert not (out / r["run"] / "metadata.yaml").exists()
+        partial = load_bag(out / r["run"])
+        assert partial.truncated and partial.t.size > 500 and (np.diff(partial.stamp_ns) == 1_000_000).all()

@@ -285,3 +285,27 @@ def test_runs_failing_outside_the_controller_retry_then_stop(inputs, tmp_path, m
     assert [t.state.name for t in trials[:4]] == ["FAIL"] * 4
     assert all(t.params == trials[0].params for t in trials[:4])  # the start, retried with the same parameters
     assert not (out / "joint_position_controller.tuned.yaml").exists()
+
+
+@pytest.mark.parametrize("sampler", ["cmaes", "random"])
+def test_other_samplers_tune_within_the_space(inputs, tmp_path, sampler):
+    """--sampler cmaes and random on a tiny budget: every trial finishes, in the space, with the sampler's own
+    draws (CMA-ES records its generation on the trials it sampled), and the gain file is the best trial's."""
+    out = tmp_path / "out"
+    assert main(_args(inputs, out, 4, "--jobs", "2", "--sampler", sampler)) == 0
+    trials = _trials(out / "tune.db")
+    assert len(trials) == 4 and all(t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    result = json.loads((out / "joint_position_controller.tuning.json").read_text())
+    assert result["sampler"] == sampler and result["this_invocation"]["asked"] == 4
+    drawn = [t for t in trials[1:]]  # trial 0 is the enqueued start
+    assert len({tuple(sorted(t.params.items())) for t in drawn}) == 3
+    assert all(0.5 <= v <= 30.0 for t in drawn for v in t.params.values())
+    sampled_by_cma = [t for t in drawn if any(k.startswith("cma") for k in t.system_attrs)]
+    assert bool(sampled_by_cma) == (sampler == "cmaes")
+    best = min((t for t in trials if t.state.name == "COMPLETE"), key=lambda t: t.value)
+    assert result["best_trial"] == best.number and result["best_cost"] == pytest.approx(best.value)
+    tuned = yaml.safe_load((out / "joint_position_controller.tuned.yaml").read_text())["controller_node"]
+    p = tuned["ros__parameters"]["p"]
+    start = yaml.safe_load(POOR_GAINS)["controller_node"]["ros__parameters"]["p"]
+    if "p" in best.params:  # scale: true, joints: all: one factor on every joint of the start's gains
+        assert p == pytest.approx([best.params["p"] * g for g in start])
