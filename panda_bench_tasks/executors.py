@@ -11,8 +11,10 @@ deterministic). A run that crashes its worker fails that run alone.
   code and the model caches load once per worker, not once per run, and every
   run still builds its plant, controller and bag afresh, so a run's bag is the
   one a fresh process would write. A worker that dies fails only the run it was
-  on and is replaced. A graph run in a worker reserves its own ROS domain, as
-  every launcher run does.
+  on and is replaced. A worker whose driver dies (even by SIGKILL) interrupts
+  its run and exits (:func:`_stop_with_driver`), so a rerun of the study never
+  shares its folder with an orphan. A graph run in a worker reserves its own
+  ROS domain, as every launcher run does.
 * ``ray``: one Ray actor of 1 CPU per slot of the cluster, warm as the local
   workers. A run that fails by itself (its RunResult says failed, or its task
   raised) is a failed run, not retried. A run whose actor died under it (its

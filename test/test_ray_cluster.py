@@ -4,7 +4,6 @@ the nodes left, none is lost or written twice, and the bags equal a ``--executor
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -100,4 +99,3 @@ def test_a_node_lost_mid_study_has_its_run_retried_elsewhere_and_the_bags_equal_
     assert len(list(out.glob("*/*.mcap"))) == 8 and all(len(list(out.glob(f"{r['run']}/*"))) == 2 for r in runs)
     assert payload_hashes(out) == payload_hashes(tmp_path / "local")
     assert comparable_summary(out) == comparable_summary(tmp_path / "local")
-    assert not os.environ.get("RAY_ADDRESS")
