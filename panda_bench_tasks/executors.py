@@ -169,7 +169,7 @@ def _stop_with_driver(driver: int) -> None:
             time.sleep(DRIVER_POLL_S)
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(DRIVER_GONE_GRACE_S)
-        os._exit(1)
+        os.kill(os.getpid(), signal.SIGKILL)  # the run did not close in time: as a killed worker
 
     threading.Thread(target=watch, name="panda-bench driver watch", daemon=True).start()
 
