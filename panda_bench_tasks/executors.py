@@ -11,14 +11,22 @@ deterministic). A run that crashes its worker fails that run alone.
   code and the model caches load once per worker, not once per run, and every
   run still builds its plant, controller and bag afresh, so a run's bag is the
   one a fresh process would write. A worker that dies fails only the run it was
-  on and is replaced. A graph run in a worker reserves its own ROS domain, as
-  every launcher run does.
+  on and is replaced. A worker whose driver dies (even by SIGKILL) interrupts
+  its run and exits (:func:`_stop_with_driver`), so a rerun of the study never
+  shares its folder with an orphan. A graph run in a worker reserves its own
+  ROS domain, as every launcher run does.
 * ``ray``: one Ray actor of 1 CPU per slot of the cluster, warm as the local
-  workers (no automatic restart or retry, so a failure shows as a failed run,
-  the actor is replaced, and a rerun of the study resumes the run). The run goes
-  into a temporary folder on the worker's machine and the actor returns the
-  bag's files as bytes; the driver writes them into its own output folder, so
-  workers need no shared file system.
+  workers. A run that fails by itself (its RunResult says failed, or its task
+  raised) is a failed run, not retried. A run whose actor died under it (its
+  node was lost or its worker process killed: ``RayActorError``/``ActorDiedError``,
+  ``NodeDiedError``, or its result lost with the node: ``ObjectLostError``) is
+  retried on a new actor, at most :data:`RAY_RETRIES` times, then failed with
+  the reason; the actor is replaced. Nothing of a lost attempt reaches the
+  output folder, so a retried run is written once. The slots follow the
+  cluster's CPUs as nodes leave or join. The run goes into a temporary folder
+  on the worker's machine and the actor returns the bag's files as bytes; the
+  driver writes them into its own output folder, so workers need no shared
+  file system.
 
 ``run`` takes any iterable of RunSpecs and draws from it only when a slot is
 free, so a caller may produce runs lazily (the tuner asks Optuna for the next
@@ -32,6 +40,7 @@ import os
 import shutil
 import signal
 import socket
+import sys
 import tempfile
 import threading
 import time
@@ -117,7 +126,10 @@ def _warm_worker(conn, preload=()) -> None:
     """Body of a warm local worker: imports ``preload``, then runs the specs that arrive on ``conn``, one at a
     time, each result sent back, until the driver sends None or hangs up. Imports, the compiled code and the
     model caches are loaded once for all of them; every run builds its plant, controller and bag afresh (a
-    run's bag is the same as in a fresh process: test_study)."""
+    run's bag is the same as in a fresh process: test_study). A worker whose driver dies (even by SIGKILL,
+    which tells no one) stops with it: :func:`_stop_with_driver`."""
+    driver = os.getppid()
+    _stop_with_driver(driver)
     try:
         _preload(preload)
     except KeyboardInterrupt:
@@ -134,10 +146,32 @@ def _warm_worker(conn, preload=()) -> None:
         # Which process runs which run, for a user (or a test) who wants to stop one.
         (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")
         result = run_guarded(spec)
+        if os.getppid() != driver:  # interrupted because the driver died: no one to tell
+            return
         try:
             conn.send(result)
         except (BrokenPipeError, OSError):
             return
+
+
+DRIVER_POLL_S = 0.5  # how often a local worker checks that its driver is alive
+DRIVER_GONE_GRACE_S = 30.0  # after its driver died, how long a worker's run may take to close its bag
+
+
+def _stop_with_driver(driver: int) -> None:
+    """Watch the driver from a daemon thread: once it is gone (this process was reparented), interrupt the run
+    here as Ctrl-C would (the bag closes marked failed, a graph run's nodes stop; a rerun of the study redoes
+    it), and exit for good after DRIVER_GONE_GRACE_S. Without it, an orphaned worker would finish its run,
+    unseen, and might write into the folder a rerun of the study is using."""
+
+    def watch() -> None:
+        while os.getppid() == driver:
+            time.sleep(DRIVER_POLL_S)
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(DRIVER_GONE_GRACE_S)
+        os.kill(os.getpid(), signal.SIGKILL)  # the run did not close in time: as a killed worker
+
+    threading.Thread(target=watch, name="panda-bench driver watch", daemon=True).start()
 
 
 def _exit_reason(pid: int, code: int | None) -> str:
@@ -303,6 +337,9 @@ def run_shipped(spec) -> tuple:
     tmp = Path(tempfile.mkdtemp(prefix="panda-bench-run-"))
     try:
         local = replace(spec, out=tmp)
+        log_dir = tmp / "logs" / spec.run_name
+        log_dir.mkdir(parents=True)
+        (log_dir / "worker.pid").write_text(f"{os.getpid()}\n")  # as a local worker's: which process ran it
         result = run_guarded(local)
         files: dict[str, bytes] = {}
         for root in (local.bag_path, tmp / "logs" / spec.run_name):
@@ -358,33 +395,74 @@ class RayExecutor:
         import ray  # lazy: Ray is an optional extra, loaded only for --executor ray
 
         actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(RunActor)
-        slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # in flight: what the cluster can run at once
+        lost_errors = _lost_with_actor_errors(ray)
         pending = _Pending(specs)
+        retry: list = []  # (spec, attempts so far): runs lost with their actor, given out before new ones
+        attempts: dict[str, int] = {}
         idle: list = []
         in_flight: dict = {}  # ObjectRef → (actor, spec)
         try:
-            while in_flight or pending:
-                while len(in_flight) < slots and pending:
+            while in_flight or pending or retry:
+                slots = _ray_slots(ray)  # what the cluster can run at once, as nodes leave or join
+                while len(in_flight) < slots and (retry or pending):
                     actor = idle.pop() if idle else actor_class.remote(self.preload)
-                    spec = pending.pop()
+                    if retry:
+                        spec = retry.pop(0)
+                    else:
+                        spec = pending.pop()
+                        on_start(spec)
                     in_flight[actor.run.remote(spec)] = (actor, spec)
-                    on_start(spec)
                 ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
                 for ref in ready:
                     actor, spec = in_flight.pop(ref)
                     try:
                         result, files, _host = ray.get(ref)
+                    except lost_errors as exc:  # the actor (its node, its process) died under the run
+                        ray.kill(actor, no_restart=True)
+                        n = attempts[spec.run_name] = attempts.get(spec.run_name, 0) + 1
+                        if n <= RAY_RETRIES:
+                            print(f"run {spec.run_name}: lost with its Ray actor ({_first_line(exc)}); "
+                                  f"retried on another ({n} of {RAY_RETRIES})", file=sys.stderr, flush=True)
+                            retry.append(spec)
+                            continue
+                        result = _failed(spec, f"Ray actor died {n} times under the run, last: {_first_line(exc)}")
+                    except ray.exceptions.RayError as exc:  # the run's task raised: a failure of its own
+                        result = _failed(spec, f"Ray task failed: {_first_line(exc)}")
+                        ray.kill(actor, no_restart=True)
+                    else:
                         result = write_shipped(spec.out, spec, result, files)
                         idle.append(actor)
-                    except ray.exceptions.RayError as exc:  # the actor died with its run: a new one replaces it
-                        lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-                        result = _failed(spec, f"Ray task failed: {lines[0] if lines else type(exc).__name__}")
-                        ray.kill(actor, no_restart=True)
                     on_done(spec, result)
+                if not (pending or retry):  # an idle actor holds its CPU: free it for an actor still waiting
+                    for actor in idle:
+                        ray.kill(actor, no_restart=True)
+                    idle.clear()
                 tick()
         finally:
             for actor in idle + [a for a, _ in in_flight.values()]:
                 ray.kill(actor, no_restart=True)
+
+
+RAY_RETRIES = 2  # attempts after the first for a run whose Ray actor died under it (a lost node, a killed worker)
+
+
+def _lost_with_actor_errors(ray) -> tuple:
+    """The Ray errors that mean a run was lost with its actor or node, not that it failed by itself."""
+    names = ("RayActorError", "ActorDiedError", "ActorUnavailableError", "NodeDiedError", "ObjectLostError",
+             "WorkerCrashedError")
+    return tuple(getattr(ray.exceptions, n) for n in names if hasattr(ray.exceptions, n))
+
+
+def _ray_slots(ray) -> int:
+    try:
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
+    except Exception:  # the GCS busy with a node that left: keep going on one slot until it answers
+        return 1
+
+
+def _first_line(exc) -> str:
+    lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+    return lines[0].strip() if lines else type(exc).__name__
 
 
 class RunActor:
