@@ -1,10 +1,17 @@
 """panda-bench tune: bad input stops before any trial; a PID tuned from poor gains beats them on held-out seeds;
-reruns resume; two processes share one SQLite study; the gain file runs in controller_node and in-process."""
+reruns resume; two processes share one SQLite study, and one study on a real PostgreSQL server; the gain file
+runs in controller_node and in-process."""
 from __future__ import annotations
 
+import glob
 import json
+import os
+import pwd
+import shutil
+import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -174,6 +181,81 @@ def test_two_processes_share_one_sqlite_study(inputs, tmp_path):
     ran_here = [json.loads((tmp_path / f"machine{k}" / "joint_position_controller.tuning.json").read_text())
                 ["this_invocation"]["asked"] for k in range(2)]
     assert all(n >= 1 for n in ran_here) and sum(ran_here) == len(trials)
+
+
+def _postgres_program(name: str) -> str | None:
+    """A PostgreSQL server program on PATH or where the Debian package puts it."""
+    found = shutil.which(name)
+    if found:
+        return found
+    for folder in sorted(glob.glob("/usr/lib/postgresql/*/bin"), reverse=True):
+        if os.access(os.path.join(folder, name), os.X_OK):
+            return os.path.join(folder, name)
+    return None
+
+
+@pytest.fixture(scope="module")
+def postgres_url():
+    """A throwaway PostgreSQL server on a free local port (the real server: .ci/run installs the Debian
+    package where it is missing); its URL. As root the server runs as ``nobody`` (PostgreSQL refuses root)."""
+    initdb, pg_ctl = _postgres_program("initdb"), _postgres_program("pg_ctl")
+    if not (initdb and pg_ctl):
+        pytest.skip("did not run: no PostgreSQL server on this machine (initdb and pg_ctl not found; .ci/run "
+                    "installs the Debian package postgresql)")
+    base = Path(tempfile.mkdtemp(prefix="panda_bench_pg_"))
+    as_user = []
+    if os.getuid() == 0:
+        nobody = pwd.getpwnam("nobody")
+        os.chown(base, nobody.pw_uid, nobody.pw_gid)
+        as_user = ["runuser", "-u", "nobody", "--"]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    data = base / "data"
+
+    def pg(*args, timeout=120):
+        done = subprocess.run([*as_user, *args], capture_output=True, text=True, timeout=timeout, cwd=base)
+        assert done.returncode == 0, done.stdout + done.stderr
+    pg(initdb, "-D", str(data), "-A", "trust", "-U", "tuner", "--locale=C", "-E", "UTF8", "--no-sync")
+    pg(pg_ctl, "-D", str(data), "-l", str(base / "server.log"), "-w", "-t", "120", "-o",
+       f"-p {port} -k {base} -c listen_addresses=127.0.0.1 -c fsync=off", "start")
+    try:
+        yield f"postgresql://tuner@127.0.0.1:{port}/postgres"
+    finally:
+        pg(pg_ctl, "-D", str(data), "-m", "immediate", "-w", "stop")
+        shutil.rmtree(base, ignore_errors=True)
+
+
+def test_two_tuners_share_one_postgresql_study(inputs, tmp_path, postgres_url):
+    """Two `panda-bench tune` processes against one study on a real PostgreSQL server: the budget is shared
+    (the documented race may add one trial), no trial is lost or numbered twice, and each gain file is the
+    best trial its process saw — the later one's the study's best."""
+    import optuna
+
+    cmd = [sys.executable, "-m", "panda_bench_tasks.cli"]
+    procs = [subprocess.Popen(cmd + _args(inputs, tmp_path / f"machine{k}", 4, "--jobs", "1", "--storage",
+                                          postgres_url, "--study-name", "shared", "--seed", str(k)),
+                              cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for k in range(2)]
+    outputs = [p.communicate(timeout=900)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outputs
+    study = optuna.load_study(study_name="shared", storage=postgres_url)
+    trials = study.get_trials(deepcopy=False)
+    assert 4 <= len(trials) <= 5
+    assert sorted(t.number for t in trials) == list(range(len(trials)))
+    assert all(t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    records = [json.loads((tmp_path / f"machine{k}" / "joint_position_controller.tuning.json").read_text())
+               for k in range(2)]
+    assert all(r["this_invocation"]["asked"] >= 1 for r in records)
+    assert sum(r["this_invocation"]["asked"] for r in records) == len(trials)
+    assert "secret" not in json.dumps(records) and all(r["storage"].startswith("postgresql://") for r in records)
+    for k, record in enumerate(records):
+        best = trials[record["best_trial"]]
+        assert best.state.name == "COMPLETE" and best.value == record["best_cost"]
+        tuned = yaml.safe_load((tmp_path / f"machine{k}" / "joint_position_controller.tuned.yaml").read_text())
+        params = tuned["controller_node"]["ros__parameters"]
+        assert all(params[name] == value for name, value in best.user_attrs["gains"].items() if name != "controller")
+    assert study.best_trial.number in {r["best_trial"] for r in records}
 
 
 @pytest.mark.parametrize("change, expected", [
