@@ -15,7 +15,7 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     figures = run_perf.main(["--quick", "--json", str(out)])
     written = json.loads(out.read_text())
     for key in ("machine", "a_ceiling", "b_engines", "c_suite", "d_recorder", "e_analysis", "f_inprocess_profile",
-                "g_live", "h_realistic", "i_startup", "j_report"):
+                "g_live", "h_realistic", "h_realistic_mujoco", "i_startup", "jk_pipeline"):
         assert key in figures and key in written
     assert figures["a_ceiling"]["us_per_step"]["bare_step_simulation"] > 0
     engines = figures["b_engines"]["per_engine"]
@@ -39,13 +39,21 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     assert set(live) == {"plain", "small_blocks", "live_no_client", "live_one_client"}
     assert live["live_no_client"]["messages_sent"] >= 1  # the URDF; nothing else is built while nobody watches
     assert live["live_one_client"]["messages_received"] >= live["live_one_client"]["messages_sent"] > 50
-    for row in figures["h_realistic"]["per_controller"].values():
-        assert set(row) == {"general", "compiled"} and row["general"]["compiled_share"] == 0
-        assert row["compiled"]["compiled_share"] > 0.9 and row["compiled"]["ratio_to_ceiling"] > 0
+    for physics in ("h_realistic", "h_realistic_mujoco"):  # each engine against its own ceiling
+        assert figures[physics]["physics"] == ("mujoco" if physics.endswith("mujoco") else "pybullet")
+        for row in figures[physics]["per_controller"].values():
+            assert set(row) == {"general", "compiled"} and row["general"]["compiled_share"] == 0
+            assert row["compiled"]["compiled_share"] > 0.9 and row["compiled"]["ratio_to_ceiling"] > 0
     start = figures["i_startup"]
     assert 0 < start["help_s"] and 0 < start["run_loop_s"] < start["run_total_s"]
     assert start["run_overhead_s"] == pytest.approx(start["run_total_s"] - start["run_loop_s"], abs=2e-3)
-    assert figures["j_report"]["runs"] == 14 and figures["j_report"]["report_html_mb"] > 0
+    study, tuning = figures["jk_pipeline"]["j_study"], figures["jk_pipeline"]["k_tuning"]
+    assert study["runs"] == 4 and study["failed"] == 0  # --quick: two controllers × two scenarios
+    assert study["wall_over_loops"] == pytest.approx(study["wall_s"] / study["sum_of_loops_s"], rel=0.1)  # rounded
+    assert study["report"]["runs"] == 4 and study["report"]["report_html_mb"] > 0
+    assert tuning["trial_runs"] >= 2 and tuning["validation_runs"] == 8 and tuning["sum_of_loops_s"] > 0
+    assert tuning["wall_over_loops"] == pytest.approx(tuning["wall_trials_and_validation_s"]
+                                                      / tuning["sum_of_loops_s"], rel=0.1)
 
 
 def test_bench_report_measures_the_report_of_a_results_folder(tmp_path, capsys):
