@@ -102,14 +102,15 @@ def cmd_suite(args) -> int:
     from .study import SUITE_STUDY, load_study, override  # lazy: a fast --help
 
     study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant,
-                     scenario=args.scenario, seed=args.seed)
+                     scenario=args.scenario, seed=args.seed, physics=args.physics)
     return _run_study(study, args)
 
 
 def cmd_study(args) -> int:
     from .study import load_study, override  # lazy: a fast --help
 
-    return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed), args)
+    return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed,
+                               physics=args.physics), args)
 
 
 def _run_study(study, args) -> int:

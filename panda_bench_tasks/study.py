@@ -21,7 +21,7 @@ from pathlib import Path
 from panda_bench_controllers.registry import CONTROLLERS, resolve_controller
 from panda_bench_sim.contract.bag_format import read_bag_metadata
 from panda_bench_sim.contract.config import ConfigError, as_str, check_keys, data_dir, load_yaml, resolve_named
-from panda_bench_sim.contract.physics import MUJOCO
+from panda_bench_sim.contract.physics import MUJOCO, check_physics
 from panda_bench_sim.core import load_preset
 from panda_bench_tasks.run_model import RunResult, RunSpec, prepare, write_summary
 from panda_bench_tasks.task import load_task
@@ -29,7 +29,7 @@ from panda_bench_tasks.task import load_task
 from .executors import make_executor
 from .twins import with_twins
 
-STUDY_KEYS = {"description", "controllers", "tasks", "scenarios", "seeds", "plant"}
+STUDY_KEYS = {"description", "controllers", "tasks", "scenarios", "seeds", "plant", "physics"}
 CONTROLLER_KEYS = {"controller", "gains", "label"}
 DEFAULT_SCENARIO = "ideal"
 SUITE_STUDY = "paper"  # `panda-bench suite` (and `make bench`) runs config/studies/paper.yaml
@@ -56,6 +56,8 @@ class Study:
     scenarios: list[str]
     seeds: list[int]
     plant: str = "gaz2019"
+    # the engines every combination runs on; empty: the plant preset's (or --physics), as a single run's
+    physics: list[str] = field(default_factory=list)
 
     @property
     def name(self) -> str:
@@ -63,7 +65,8 @@ class Study:
 
     @property
     def size(self) -> int:
-        return len(self.controllers) * len(self.tasks) * len(self.scenarios) * len(self.seeds)
+        return (len(self.controllers) * len(self.tasks) * len(self.scenarios) * len(self.seeds)
+                * max(1, len(self.physics)))
 
 
 def known_scenarios() -> list[str]:
@@ -142,7 +145,20 @@ def load_study(path: str | Path) -> Study:
     scenarios = check_scenarios(data.get("scenarios", [DEFAULT_SCENARIO]), source)
     seeds = check_seeds(data.get("seeds", 1), source)
     plant = check_plant(data.get("plant", "gaz2019"), source)
-    return Study(source, description, controllers, tasks, scenarios, seeds, plant)
+    physics = check_physics_dimension(data["physics"], source) if "physics" in data else []
+    return Study(source, description, controllers, tasks, scenarios, seeds, plant, physics)
+
+
+def check_physics_dimension(value, source) -> list[str]:
+    """``physics``: an engine name or a list of distinct ones (``[pybullet, mujoco]``), each installed."""
+    if isinstance(value, str):
+        return [check_physics(value, source, "physics")]
+    engines = []
+    for i, e in enumerate(_names(value, source, "physics", "physics engines (pybullet, mujoco)")):
+        engines.append(check_physics(e, source, f"physics[{i}]"))
+    if len(set(engines)) != len(engines):
+        raise ConfigError(source, "physics", "an engine appears twice")
+    return engines
 
 
 def check_tasks(value, source) -> list[str]:
@@ -192,9 +208,11 @@ def check_plant(value, source) -> str:
     return plant
 
 
-def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario=None, seed=None) -> Study:
+def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario=None, seed=None,
+             physics=None) -> Study:
     """The study narrowed or changed from the command line (``suite --controllers/--tasks``, ``--plant``,
-    ``--scenario`` and ``--seed``: every run on that one scenario / with that one seed)."""
+    ``--scenario``, ``--seed`` and ``--physics``: every run on that one scenario / with that one seed / on
+    that one engine)."""
     if controllers:
         entries = []
         for c in controllers:
@@ -211,6 +229,8 @@ def override(study: Study, *, controllers=None, tasks=None, plant=None, scenario
         study = replace(study, scenarios=[scenario])
     if seed is not None:
         study = replace(study, seeds=[seed])
+    if physics:
+        study = replace(study, physics=[check_physics(physics, "--physics")])
     return study
 
 
@@ -246,18 +266,23 @@ def run_name(study: Study, c: StudyController, task: str, scenario: str, seed: i
 
 
 def study_specs(study: Study, out: Path, **options):
-    """One RunSpec per combination, in a fixed order (task, scenario, seed, controller), so a study's
-    summary lists its runs the same way whatever executor ran them."""
+    """One RunSpec per combination, in a fixed order (engine, task, scenario, seed, controller), so a study's
+    summary lists its runs the same way whatever executor ran them. The engines are the study's ``physics``
+    (``--physics``, an option here, overrides it: :func:`override`), else the preset's."""
+    engines = [options.pop("physics")] if options.get("physics") else list(study.physics) or [None]
+    options.pop("physics", None)
     specs = []
-    for task in study.tasks:
-        for scenario in study.scenarios:
-            for seed in study.seeds:
-                for c in study.controllers:
-                    name = run_name(study, c, task, scenario, seed)
-                    if options.get("physics") == MUJOCO:  # a study on MuJoCo can share a folder with PyBullet's
-                        name += f"-{MUJOCO}"
-                    specs.append(RunSpec(c.controller, task, plant=study.plant, out=out, scenario=scenario, seed=seed,
-                                         name=name, gains_file=c.gains_file, label=c.label, **options))
+    for physics in engines:
+        for task in study.tasks:
+            for scenario in study.scenarios:
+                for seed in study.seeds:
+                    for c in study.controllers:
+                        name = run_name(study, c, task, scenario, seed)
+                        if physics == MUJOCO:  # MuJoCo's runs share a folder with PyBullet's (RunSpec.run_name)
+                            name += f"-{MUJOCO}"
+                        specs.append(RunSpec(c.controller, task, plant=study.plant, out=out, scenario=scenario,
+                                             seed=seed, name=name, gains_file=c.gains_file, label=c.label,
+                                             physics=physics, **options))
     return specs
 
 

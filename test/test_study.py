@@ -69,6 +69,11 @@ GOOD = "controllers: [aic, joint_position_controller]\ntasks: [robustness]\nseed
     ("controllers: []\ntasks: [robustness]\n", "controllers", "non-empty list"),
     ("controllers: [{controller: aic, gain: x.yaml}]\ntasks: [robustness]\n", "controllers[0].gain", "unknown key"),
     ("controllers: [aic, aic]\ntasks: [robustness]\n", "controllers", "appears twice"),
+    (GOOD + "physics: ode\n", "physics", "expected one of pybullet, mujoco, got 'ode'"),
+    (GOOD + "physics: [pybullet, ode]\n", "physics[1]", "expected one of pybullet, mujoco, got 'ode'"),
+    (GOOD + "physics: []\n", "physics", "non-empty list of physics engines"),
+    (GOOD + "physics: [mujoco, mujoco]\n", "physics", "an engine appears twice"),
+    (GOOD + "physics: 3\n", "physics", "non-empty list of physics engines"),
 ])
 def test_bad_study_files_name_file_and_key(tmp_path, text, key, problem):
     path = write_study(tmp_path, text)
@@ -99,6 +104,40 @@ def test_study_runs_are_every_combination_with_unique_names(tmp_path):
     assert len({s.run_name for s in specs}) == 8
     assert {s.seed for s in specs} == {4, 9} and {s.gains_file for s in specs} == {None, str(gains.resolve())}
     assert "soft-robustness-s9" in {s.run_name for s in specs}
+
+
+def test_physics_is_a_dimension_named_only_off_the_default(tmp_path):
+    from panda_bench_tasks.study import override
+    from panda_bench_tasks.twins import with_twins
+
+    both = load_study(write_study(tmp_path, GOOD + "physics: [pybullet, mujoco]\n"))
+    assert both.physics == ["pybullet", "mujoco"] and both.size == 12
+    specs = study_specs(both, tmp_path / "out")
+    assert len({s.run_name for s in specs}) == 12
+    assert [s.physics for s in specs] == ["pybullet"] * 6 + ["mujoco"] * 6
+    names = {s.run_name for s in specs}
+    assert {"aic-robustness-s2", "aic-robustness-s2-mujoco"} <= names  # the suffix only off the default engine
+    # a run's own name (RunSpec.run_name without a study) names MuJoCo the same way
+    assert own_run_name("aic", "robustness", 2, "mujoco") in names
+    twins = with_twins(specs)[len(specs):]  # every twin stays on its run's engine
+    assert twins and all(t.physics == next(s for s in specs if s.run_name == t.twin_of).physics for t in twins)
+    assert "aic-robustness-s2-mujoco-twin" in {t.run_name for t in twins}
+    one = load_study(write_study(tmp_path, GOOD + "physics: mujoco\n", "one.yaml"))
+    assert one.physics == ["mujoco"] and {s.physics for s in study_specs(one, tmp_path)} == {"mujoco"}
+    # --physics overrides the file's dimension (override, and the option study_specs gets from run_study)
+    assert {s.physics for s in study_specs(override(both, physics="pybullet"), tmp_path)} == {"pybullet"}
+    assert len(study_specs(both, tmp_path, physics="mujoco")) == 6
+    with pytest.raises(ConfigError, match="^--physics: physics: expected one of"):
+        override(both, physics="ode")
+    # without the key: one engine, the preset's (RunSpec.physics None), the names as before
+    plain = load_study(write_study(tmp_path, GOOD, "plain.yaml"))
+    assert plain.physics == [] and {s.physics for s in study_specs(plain, tmp_path)} == {None}
+
+
+def own_run_name(controller: str, task: str, seed: int, physics: str) -> str:
+    from panda_bench_tasks.run_model import RunSpec
+
+    return RunSpec(controller, task, seed=seed, physics=physics).run_name
 
 
 def test_the_paper_study_keeps_the_suites_run_names():
