@@ -38,13 +38,17 @@ from .study_stats import (
     claims_table,
     comparison_tables,
     description_tables,
+    engine_suite,
     figure_runs,
     study_stats,
+    suite_engines,
 )
 from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
 from .tables import (
     comparison_table,
     controller_tables,
+    engine_claims,
+    engine_tables,
     gain_sets_table,
     jitter_table,
     paper_comparison,
@@ -276,45 +280,56 @@ class Doc:
 def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     """Write figures, machine-readable files, report.md and report.html into ``out``; returns (md, html)."""
     out.mkdir(parents=True, exist_ok=True)
-    figs = write_figures(suite, out / "figures")
-    files = write_machine_readable(suite, out)
-    st = study_stats(suite)
-    admissible = admissibility_rates(suite, st.settings.confidence)
+    engines = suite_engines(suite)
+    # two engines: the report's own sections on the reference engine's runs, "Across simulators" on both
+    main = engine_suite(suite, engines[0]) if len(engines) > 1 else suite
+    cmp = engine_claims(suite)
+    figs = write_figures(main, out / "figures")
+    files = write_machine_readable(suite, out)  # every run, each engine's named by its run
+    st = study_stats(main)
+    admissible = admissibility_rates(main, st.settings.confidence)
     stats_file = out / "statistics.json"
-    stats_file.write_text(json.dumps(strict_jsonable({**st.as_dict(), "admissibility": admissible,
-                                                      "claims": claims_rows(suite)}), indent=1,
-                                     allow_nan=False) + "\n")
+    statistics = {**st.as_dict(), "admissibility": admissible, "claims": claims_rows(main)}
+    if cmp is not None:
+        statistics["engines"] = cmp.as_dict()
+    stats_file.write_text(json.dumps(strict_jsonable(statistics), indent=1, allow_nan=False) + "\n")
     files.append(stats_file)
-    res = suite.results
+    res = main.results
     doc = Doc()
     title = "panda bench — controller benchmark report"
     doc.h(1, title)
     doc.p(f"Results: {res.root.resolve()} — generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} "
-          f"— {len(suite.runs)} run(s) analysed, {len(res.skipped) + len(suite.errors)} bag(s) skipped, "
-          f"{len(suite.failed)} run(s) not completed. Parameters: {suite.params.source}.")
-    doc.p(" ".join(summary_sentences(suite)), cls="summary")
+          f"— {len(suite.runs)} run(s) analysed, {len(res.skipped) + len(main.errors)} bag(s) skipped, "
+          f"{len(main.failed)} run(s) not completed. Parameters: {main.params.source}.")
+    doc.p(" ".join(summary_sentences(main)), cls="summary")
+    if cmp is not None:
+        counts = ", ".join(f"{e}: {n} completed runs" for e, n in cmp.runs.items())
+        doc.p(f"These results hold runs on two physics engines ({counts}). "
+              f"Sections 1–7 and 9 show the {cmp.engines[0]} runs; section 'Across simulators' compares the "
+              f"engines (metrics.json and the CSV files list every run, a {cmp.engines[1]} run's name ending in "
+              f"-{cmp.engines[1]}).")
 
     doc.h(2, "Contents")
     doc.contents()
 
     doc.h(2, "1. Runs")
-    if suite.runs:
-        doc.table(runs_table(suite))
+    if main.runs:
+        doc.table(runs_table(main))
     else:
         doc.p("No run could be analysed (see the skipped bags below).")
 
     doc.h(2, "2. Skipped bags and failed runs")
-    skipped = [(s.path, s.reason) for s in res.skipped] + suite.errors
+    skipped = [(s.path, s.reason) for s in res.skipped] + main.errors
     if skipped:
         doc.table(Table(["bag", "why it was skipped"], [[b, r] for b, r in skipped], "bags not analysed"))
     else:
         doc.p("No bag was skipped.")
     if res.summary_problem:
         doc.p(res.summary_problem)
-    if suite.failed:
+    if main.failed:
         doc.table(Table(["run", "controller", "task", "status", "reason", "bag", "analysed"],
                         [[f["run"], f["controller"], f["task"], f["status"], f["reason"] or "—", f["bag"] or "—",
-                          fmt(f["analysed"])] for f in suite.failed],
+                          fmt(f["analysed"])] for f in main.failed],
                         "runs that did not complete (from the bags' run_finished and summary.json); analysed runs "
                         "are evaluated on the data they recorded"))
     else:
@@ -323,26 +338,26 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     doc.h(2, "3. Summary per controller")
     doc.p("One table per controller, one column per run (task). Times to reach are means over the move segments that "
           "reached their target; '—' means not reached, not applicable or no data.")
-    for ctrl, t in controller_tables(suite):
+    for ctrl, t in controller_tables(main):
         doc.h(3, f"{display_label(ctrl)} ({ctrl})")
         doc.table(t)
 
     doc.h(2, "4. Comparison across controllers")
-    if suite.runs:
+    if main.runs:
         doc.p("Both schedules side by side: on the smooth quintic schedule the time to reach is measured from "
               "the move's end (the lag behind the reference), on the paper's step schedule from the goal switch; "
               "jitter on the high-passed torque and energy above gravity, so the motion itself does not dominate; "
               "robustness by peak deviation, deviation IAE and the time to recover 50 %/90 % of the peak, which do "
               "not depend on where a fixed band sits. The open-loop effort feedforward is the NEGATIVE CONTROL: "
               "it shows what feedback buys and is never 'the effort controller'.")
-        doc.table(schedule_table(suite))
-        doc.table(comparison_table(suite))
+        doc.table(schedule_table(main))
+        doc.table(comparison_table(main))
         if figs.get("comparison"):
             doc.fig(_figure(figs["comparison"], "Comparison across controllers: time to reach, error, jitter and "
                                                 "push response, one bar per task; n/m above a bar: it rests on n of "
                                                 "m moves or pushes; a cross: no value (failed, not reached, no "
                                                 "pushes)"))
-    gains_table = gain_sets_table(suite)
+    gains_table = gain_sets_table(main)
     if gains_table is not None:
         doc.h(3, "Hand-tuned vs tuned gains")
         doc.p("Controllers that ran with more than one gain file (config/studies/tuned.yaml: the shipped gains "
@@ -382,19 +397,19 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
           "(until every joint is back within the recovery band of the undisturbed motion and stays), per push. "
           "The undisturbed motion is the run's twin where it has one (the same controller, gains, plant, scenario "
           "and seed with the pushes off; "
-          + (f"{len(suite.twins)} twins here" if suite.twins else "none here: push effects are against the "
+          + (f"{len(main.twins)} twins here" if main.twins else "none here: push effects are against the "
              "reference and include each controller's own tracking lag") + "); the detail table's last column "
           "names each push's baseline.")
-    for t in paper_tables(suite):
+    for t in paper_tables(main):
         doc.table(t)
-    pt = push_table(suite)
+    pt = push_table(main)
     if pt.rows:
         doc.table(pt)
 
     doc.h(2, "6. Figures per run")
-    drawn = figure_runs(suite)
-    if len(drawn) < len(suite.runs):
-        doc.p(f"{len(drawn)} of {len(suite.runs)} runs: the lowest seed of each controller, task and scenario (and "
+    drawn = figure_runs(main)
+    if len(drawn) < len(main.runs):
+        doc.p(f"{len(drawn)} of {len(main.runs)} runs: the lowest seed of each controller, task and scenario (and "
               "every run that did not complete); the other seeds are in section 4.1's interval figures and tables.")
     for ra in drawn:
         f = figs[id(ra)]
@@ -433,19 +448,30 @@ def build_report(suite: SuiteAnalysis, out: Path) -> tuple[Path, Path]:
     else:
         doc.p("The runs are single samples (one seed each): the verdicts compare single numbers, without "
               "intervals, and say nothing about how sure they are.")
-    doc.table(paper_comparison(suite))
-    claims = claims_table(suite)
+    doc.table(paper_comparison(main))
+    claims = claims_table(main)
     if claims is not None:
         doc.h(3, "7.1 Claims, tests and verdicts")
         doc.table(claims)
 
+    if cmp is not None:
+        ref, other = cmp.engines
+        doc.h(2, "Across simulators")
+        doc.p(f"The same study on {ref} and {other}: the same controllers, gains, tasks, scenarios and seeds (every "
+              "draw of a seed is the engine's too), so each run on one engine has its pair on the other. Does a "
+              "conclusion depend on the integrator, the joint model or the limit solver? Each claim judged on each "
+              "engine alone, the controllers' ranking compared between engines, and every key metric's paired "
+              f"difference {other} − {ref} with its interval.")
+        for t in engine_tables(cmp, st.settings.confidence):
+            doc.table(t)
+
     doc.h(2, "8. Metric definitions and parameters")
     doc.table(Table(["metric", "definition"], [[k, v] for k, v in DEFINITIONS]))
-    doc.table(Table(["parameter", "value"], [[k, str(v)] for k, v in suite.params.as_dict().items()],
-                    f"parameters used ({suite.params.source})"))
+    doc.table(Table(["parameter", "value"], [[k, str(v)] for k, v in main.params.as_dict().items()],
+                    f"parameters used ({main.params.source})"))
 
     doc.h(2, "9. Per-run details")
-    for ra in suite.runs:
+    for ra in main.runs:
         doc.h(3, f"{display_label(ra.run.controller)} — {ra.run.task} — {ra.name}")
         doc.table(segment_table(ra))
         doc.table(jitter_table(ra))

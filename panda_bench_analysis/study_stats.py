@@ -42,11 +42,15 @@ single samples.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy import stats as sp_stats
+
+from panda_bench_sim.contract.physics import PHYSICS, physics_of
 
 from . import stats
 from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, SuiteAnalysis, scenario_data
@@ -916,3 +920,191 @@ def figure_runs(suite: SuiteAnalysis) -> list:
         return list(suite.runs)
     keep = {id(by_seed[min(by_seed)]) for by_seed in st.values.values()}
     return [ra for ra in suite.runs if id(ra) in keep or ra.run.run_status != "completed"]
+
+
+# ---------------------------------------------------------------------------------- across simulators
+# The key metrics compared between engines: the interval figure's, the torque's total variation and the push's
+# peak deviation (every one lower is better, so a ranking on them is "best first" on each).
+ENGINE_METRICS = ["time_to_reach_charged_mean_s", "rmse_rad", "hp_rms_Nm", "tv_rate_Nm_s", "hf_ratio",
+                  "effort_energy_N2m2s", "response_time_mean_s", "peak_deviation_max_rad"]
+# The ranking whose agreement is measured: per seed each metric ranks the controllers (1 = lowest), the ranks are
+# averaged over the seeds and these metrics ("mean rank"), and Kendall's τ compares the two engines' mean ranks.
+RANK_METRICS = ["time_to_reach_charged_mean_s", "rmse_rad", "hp_rms_Nm", "effort_energy_N2m2s",
+                "response_time_mean_s"]
+MEAN_RANK = "mean rank"  # the ranking over RANK_METRICS (a row of the agreement table beside the per-metric ones)
+TAU_RESAMPLES = 2000     # bootstrap resamples of the seeds for τ's interval
+TAU_SEED = 12345         # their RNG seed: the interval is the same on every analysis of the same runs
+DECIDED = ("reproduced", "not reproduced", "partly")  # section 7's verdict words that decide a claim
+
+
+def engine_of(run) -> str:
+    """The physics engine a run ran on (its bag's configuration; PyBullet when it names none)."""
+    return physics_of(run.config)
+
+
+def suite_engines(suite) -> list[str]:
+    """The engines of ``suite``'s runs, PyBullet first."""
+    found = {engine_of(ra.run) for ra in suite.runs}
+    return [e for e in PHYSICS if e in found] + sorted(found - set(PHYSICS))
+
+
+def engine_suite(suite, engine: str):
+    """``suite`` with only the runs on ``engine`` (its own derived statistics; failed runs and errors kept)."""
+    sub = copy.copy(suite)
+    sub.runs = [ra for ra in suite.runs if engine_of(ra.run) == engine]
+    sub.derived = {}
+    return sub
+
+
+def engine_difference(a: dict, b: dict, confidence: float = 0.95) -> dict:
+    """B − A paired on the keys both have (task, scenario, seed), finite pairs only: n, the mean difference, its
+    Student-t interval (:func:`.stats.t_interval`; NaN for n < 2), A's mean and the difference relative to it."""
+    _, xa, xb = stats.pairs_by_key(a, b)
+    keep = np.isfinite(xa) & np.isfinite(xb)
+    d = xb[keep] - xa[keep]
+    if not d.size:
+        return {"n": 0, "mean_difference": math.nan, "t_low": math.nan, "t_high": math.nan, "mean_a": math.nan,
+                "relative": math.nan}
+    lo, hi = stats.t_interval(d, confidence)
+    mean_a = float(np.mean(xa[keep]))
+    mean = float(np.mean(d))
+    return {"n": int(d.size), "mean_difference": mean, "t_low": lo, "t_high": hi, "mean_a": mean_a,
+            "relative": mean / abs(mean_a) if mean_a else (0.0 if mean == 0 else math.nan)}
+
+
+def seed_ranks(values) -> np.ndarray:
+    """``values`` (seeds × controllers × metrics, lower is better): per seed and metric the controllers' ranks,
+    1 = lowest, ties sharing their average rank (``scipy.stats.rankdata``); a missing (non-finite) value gets no
+    rank and the others are ranked among themselves."""
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    ranks = sp_stats.rankdata(np.where(ok, v, np.inf), axis=1)  # the missing last: the others' ranks unchanged
+    return np.where(ok, ranks, np.nan)
+
+
+def _mean_over_seeds(ranks: np.ndarray) -> np.ndarray:
+    counts = np.isfinite(ranks).sum(axis=(0, 2))
+    return np.where(counts > 0, np.nansum(ranks, axis=(0, 2)) / np.maximum(counts, 1), np.nan)
+
+
+def mean_ranks(values) -> np.ndarray:
+    """Each controller's mean rank over seeds and metrics (:func:`seed_ranks`); NaN for one never ranked."""
+    return _mean_over_seeds(seed_ranks(values))
+
+
+def kendall_tau(a, b) -> float:
+    """Kendall's τ-b of two rankings (``scipy.stats.kendalltau``); NaN where either is constant or has a gap."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.size < 2 or not (np.isfinite(a).all() and np.isfinite(b).all()) or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return math.nan
+    return float(sp_stats.kendalltau(a, b).statistic)
+
+
+def ranking_agreement(a, b, confidence: float = 0.95, resamples: int = TAU_RESAMPLES, seed: int = TAU_SEED) -> dict:
+    """How two engines rank the same controllers: ``a``, ``b`` are seeds × controllers × metrics (the same seeds
+    in the same order, lower is better). τ = Kendall's τ-b of their :func:`mean_ranks`; its interval is the
+    percentile bootstrap over seeds: ``resamples`` times draw the seeds with replacement (the same draw for both
+    engines: they are paired on the seed), recompute both mean rankings and τ (NaN draws, a ranking with a tie
+    everywhere, are left out). One seed: no interval."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape or a.ndim != 3:
+        raise ValueError(f"expected two seeds × controllers × metrics arrays of one shape, got {a.shape}, {b.shape}")
+    sa, sb = seed_ranks(a), seed_ranks(b)  # a seed's ranks do not depend on the other seeds: ranked once
+    ra, rb = _mean_over_seeds(sa), _mean_over_seeds(sb)
+    tau = kendall_tau(ra, rb)
+    n = a.shape[0]
+    lo = hi = math.nan
+    valid = 0
+    if n >= 2 and resamples > 0:
+        rng = np.random.default_rng(seed)
+        draws = rng.integers(0, n, size=(resamples, n))
+        taus = np.array([kendall_tau(_mean_over_seeds(sa[i]), _mean_over_seeds(sb[i])) for i in draws])
+        taus = taus[np.isfinite(taus)]
+        valid = int(taus.size)
+        if valid:
+            alpha = 1.0 - confidence
+            lo, hi = (float(x) for x in np.quantile(taus, [alpha / 2, 1 - alpha / 2]))
+    return {"seeds": int(n), "controllers": int(a.shape[1]), "tau": tau, "ci_low": lo, "ci_high": hi,
+            "resamples": int(resamples), "valid_resamples": valid, "rng_seed": int(seed),
+            "mean_ranks_a": [float(x) for x in ra], "mean_ranks_b": [float(x) for x in rb]}
+
+
+def cross_verdict(words: dict[str, str]) -> str:
+    """One claim's verdicts on each engine (section 7's words) → "holds on both" (the same decided verdict on
+    every engine), "engine-dependent" (decided differently) or "undecided on <engines>" (not decided there:
+    too few seeds, inconclusive, not testable)."""
+    undecided = [e for e, w in words.items() if w not in DECIDED]
+    if undecided:
+        return "undecided on " + ", ".join(undecided)
+    return "holds on both" if len(set(words.values())) == 1 else "engine-dependent"
+
+
+def verdict_word(text: str) -> str:
+    """The verdict word of a section-7 verdict ("reproduced (on the intervals; …)" → "reproduced")."""
+    return text.split(" (", 1)[0].strip()
+
+
+@dataclass
+class EngineComparison:
+    """Two engines' runs of one study set side by side (report section "Across simulators")."""
+
+    engines: list[str]                 # [reference (PyBullet), other]
+    runs: dict[str, int]               # engine → completed runs
+    differences: list[dict] = field(default_factory=list)
+    rankings: list[dict] = field(default_factory=list)
+    claims: list[dict] = field(default_factory=list)   # filled by the tables layer (section 7's verdicts)
+
+    def as_dict(self) -> dict:
+        return {"engines": self.engines, "runs": self.runs,
+                "difference": f"{self.engines[1]} − {self.engines[0]}, paired on task, scenario, seed and "
+                              "controller; Student-t interval of the mean difference",
+                "ranking": f"Kendall's τ-b of the controllers' mean ranks (per seed and metric, 1 = lowest; "
+                           f"'{MEAN_RANK}': over {', '.join(RANK_METRICS)}) on the two engines; percentile "
+                           f"bootstrap over seeds ({TAU_RESAMPLES} resamples, RNG seed {TAU_SEED})",
+                "differences": self.differences, "rankings": self.rankings, "claims": self.claims}
+
+
+def engine_comparison(suite) -> EngineComparison | None:
+    """The engines compared (None with fewer than two): per task, scenario, controller and key metric the paired
+    difference other − reference over seeds; per task and scenario the ranking agreement (overall mean rank and
+    per metric). Cached per suite."""
+    cached = suite.derived.get("engine_comparison")
+    if cached is not None:
+        return cached
+    engines = suite_engines(suite)
+    if len(engines) < 2:
+        return None
+    ref, other = engines[0], engines[1]
+    sts = {e: study_stats(engine_suite(suite, e)) for e in (ref, other)}
+    conf = sts[ref].settings.confidence
+    out = EngineComparison([ref, other], {e: sum(len(v) for v in st.values.values()) for e, st in sts.items()})
+    groups = [g for g in sts[ref].groups if g in sts[other].groups]
+    for task, scen in groups:
+        ctrls = [c for c in sts[ref].controllers if (c, task, scen) in sts[ref].values
+                 and (c, task, scen) in sts[other].values]
+        for c in ctrls:
+            for key in ENGINE_METRICS:
+                va = {s: metric_value(ra, key) for s, ra in sts[ref].values[(c, task, scen)].items()}
+                vb = {s: metric_value(ra, key) for s, ra in sts[other].values[(c, task, scen)].items()}
+                d = engine_difference(va, vb, conf)
+                if d["n"]:
+                    out.differences.append({"task": task, "scenario": scen, "controller": c, "metric": key, **d})
+        seeds = sorted(set.intersection(*(set(sts[e].values[(c, task, scen)]) for e in (ref, other) for c in ctrls))
+                       ) if ctrls else []
+        if len(ctrls) < 2 or not seeds:
+            continue
+
+        def cube(e, keys):
+            return np.array([[[metric_value(sts[e].values[(c, task, scen)][s], k) for k in keys] for c in ctrls]
+                             for s in seeds], dtype=float)
+
+        for name, keys in [(MEAN_RANK, RANK_METRICS)] + [(k, [k]) for k in RANK_METRICS]:
+            a, b = cube(ref, keys), cube(other, keys)
+            usable = [i for i in range(len(keys)) if np.isfinite(a[:, :, i]).any() and np.isfinite(b[:, :, i]).any()]
+            if not usable:
+                continue
+            r = ranking_agreement(a[:, :, usable], b[:, :, usable], conf)
+            out.rankings.append({"task": task, "scenario": scen, "ranking": name,
+                                 "metrics": [keys[i] for i in usable], "controller_labels": ctrls, **r})
+    suite.derived["engine_comparison"] = out
+    return out

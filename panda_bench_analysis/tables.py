@@ -19,11 +19,91 @@ import numpy as np
 from panda_bench_sim.contract.panda import JOINT_NAMES
 
 from .analysis import NEGATIVE_CONTROLS, UNITS, RunAnalysis, SuiteAnalysis
-from .study_stats import CLAIM_TEXT, JITTER, MUCH_MORE, TIME, all_reached, claim_evidence, judge, plant_text
+from .study_stats import (
+    CLAIM_TEXT,
+    JITTER,
+    MEAN_RANK,
+    METRICS,
+    MUCH_MORE,
+    TAU_RESAMPLES,
+    TAU_SEED,
+    TIME,
+    EngineComparison,
+    all_reached,
+    claim_evidence,
+    cross_verdict,
+    engine_comparison,
+    engine_suite,
+    judge,
+    plant_text,
+    verdict_word,
+)
 from .table_format import PAPER_TABLE, Table, display_label, fmt, strict_jsonable
 
 BASIC = ("joint_effort_controller", "joint_position_controller", "joint_velocity_controller")
 ADVANCED = ("aic", "mrac")
+
+
+# ---------------------------------------------------------------------------------- across simulators
+def engine_claims(suite: SuiteAnalysis) -> EngineComparison | None:
+    """:func:`.study_stats.engine_comparison` with each of the paper's claims judged on each engine's runs alone
+    (section 7's verdict, :func:`paper_comparison`) and marked by :func:`.study_stats.cross_verdict`."""
+    cmp = engine_comparison(suite)
+    if cmp is None or cmp.claims:
+        return cmp
+    keys = {text: key for key, text in CLAIM_TEXT.items()}
+    verdicts: dict[str, dict[str, str]] = {}
+    for e in cmp.engines:
+        for row in paper_comparison(engine_suite(suite, e)).rows:
+            if row[0] in keys:
+                verdicts.setdefault(keys[row[0]], {})[e] = row[2]
+    for key, by_engine in verdicts.items():
+        words = {e: verdict_word(by_engine.get(e, "not testable here")) for e in cmp.engines}
+        cmp.claims.append({"claim": key, "claim_text": CLAIM_TEXT[key], "verdicts": {e: by_engine.get(e, "")
+                                                                                      for e in cmp.engines},
+                           "words": words, "across": cross_verdict(words)})
+    return cmp
+
+
+def engine_tables(cmp: EngineComparison, confidence: float = 0.95) -> list[Table]:
+    """The report's "Across simulators": the claims per engine, the ranking agreement, the per-metric differences."""
+    ref, other = cmp.engines
+    names = {k: (n, u) for k, n, u in METRICS}
+    conf = f"{confidence:.0%}"
+    claims = Table(["claim (paper)", f"verdict on {ref}", f"verdict on {other}", "across engines"],
+                   [[c["claim_text"], c["verdicts"][ref] or "—", c["verdicts"][other] or "—", c["across"]]
+                    for c in cmp.claims],
+                   "Each claim of section 7 judged on each engine's runs alone (the same rules): 'holds on both' "
+                   "where both engines reach the same decided verdict (reproduced, partly or not reproduced), "
+                   "'engine-dependent' where they reach different ones, 'undecided on …' where an engine's runs "
+                   "do not decide it (too few seeds, inconclusive, not testable)")
+    def ranks(labels, values) -> str:
+        return ", ".join(f"{display_label(c)} {fmt(x)}" for c, x in zip(labels, values))
+
+    ranking = Table(["task", "scenario", "ranking", "controllers", "seeds", "Kendall's τ", f"{conf} interval",
+                     f"mean ranks on {ref}", f"mean ranks on {other}"],
+                    [[r["task"], r["scenario"], r["ranking"] if r["ranking"] == MEAN_RANK else names[r["ranking"]][0],
+                      str(r["controllers"]), str(r["seeds"]), fmt(r["tau"]),
+                      (f"[{fmt(r['ci_low'])}, {fmt(r['ci_high'])}]" if r["seeds"] >= 2 else "one seed: none"),
+                      ranks(r["controller_labels"], r["mean_ranks_a"]),
+                      ranks(r["controller_labels"], r["mean_ranks_b"])]
+                     for r in cmp.rankings],
+                    "Ranking agreement per task and scenario: per seed each metric ranks the controllers (1 = lowest); "
+                    f"'{MEAN_RANK}' averages the ranks over the seeds and the metrics (time to reach with misses "
+                    "charged, tracking RMSE, high-pass torque RMS, effort energy, push response time), the other "
+                    "rows over the seeds on one metric; τ is Kendall's τ-b of the two engines' mean ranks (1: the "
+                    "same order, −1: reversed); its interval the percentile bootstrap over seeds (the same seeds "
+                    f"drawn for both engines, {TAU_RESAMPLES} resamples, RNG seed {TAU_SEED})", keep=3)
+    diffs = Table(["task", "scenario", "controller", "metric", "unit", "n", f"mean on {ref}",
+                   f"mean {other} − {ref}", f"{conf} t interval", "relative"],
+                  [[d["task"], d["scenario"], display_label(d["controller"]), names[d["metric"]][0],
+                    names[d["metric"]][1], str(d["n"]), fmt(d["mean_a"]), fmt(d["mean_difference"]),
+                    f"[{fmt(d['t_low'])}, {fmt(d['t_high'])}]" if d["n"] >= 2 else "single pair",
+                    fmt(d["relative"])] for d in cmp.differences],
+                  f"Per task, scenario, controller and key metric: {other} − {ref} paired on the seed (the same "
+                  f"task, scenario, seed and gains on both), its mean, the Student-t interval of the mean "
+                  f"difference and the difference relative to the mean on {ref}", keep=4)
+    return [claims, ranking, diffs]
 
 
 # ---------------------------------------------------------------------------------- tables
