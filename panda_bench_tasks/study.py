@@ -1,4 +1,4 @@
-"""Studies: controllers × tasks × scenarios × seeds, one run each, resumable, spread over executors.
+"""Studies: controllers × tasks × scenarios × seeds (× physics engines), one run each, resumable, spread over executors.
 
 A study file (``config/studies/<name>.yaml``; format in the header of
 ``config/studies/paper.yaml``) declares the combinations; :func:`load_study`

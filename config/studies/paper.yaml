@@ -13,8 +13,11 @@
 #                (default [ideal])
 #   seeds:       a count N (seeds 0 .. N-1) or a list of distinct integers >= 0   (default 1)
 #   plant:       plant preset name or path                                      (default gaz2019)
-# One run per controller × task × scenario × seed, named
-#   <label>-<task>[-<plant> unless gaz2019][-<scenario> unless ideal][-s<seed> unless the seeds are [0]].
+#   physics:     an engine (pybullet or mujoco) or a list of them, e.g. [pybullet, mujoco]: every run on
+#                each engine; --physics overrides it        (default: the plant preset's, PyBullet)
+# One run per controller × task × scenario × seed (× engine), named
+#   <label>-<task>[-<plant> unless gaz2019][-<scenario> unless ideal][-s<seed> unless the seeds are [0]]
+#   [-mujoco on MuJoCo]. With two engines the report adds "Across simulators" (docs/design.md, Physics engines).
 # `panda-bench study FILE --out DIR` skips the runs whose bags in DIR are complete, so rerunning an
 # interrupted study finishes it.
 description: the paper's benchmark - every baseline on pick and place with smooth moves and with the paper's goal switching, and with pushes
