@@ -993,16 +993,20 @@ def mean_ranks(values) -> np.ndarray:
 
 
 def kendall_tau(a, b) -> float:
-    """Kendall's τ-b of two rankings (``scipy.stats.kendalltau``); NaN where either is constant or has a gap."""
+    """Kendall's τ-b of two rankings (``scipy.stats.kendalltau``) over the items ranked in both (an item without
+    a rank on either side is left out); NaN with fewer than two such items or a constant ranking."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if a.size < 2 or not (np.isfinite(a).all() and np.isfinite(b).all()) or np.ptp(a) == 0 or np.ptp(b) == 0:
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    if a.size < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return math.nan
     return float(sp_stats.kendalltau(a, b).statistic)
 
 
 def ranking_agreement(a, b, confidence: float = 0.95, resamples: int = TAU_RESAMPLES, seed: int = TAU_SEED) -> dict:
     """How two engines rank the same controllers: ``a``, ``b`` are seeds × controllers × metrics (the same seeds
-    in the same order, lower is better). τ = Kendall's τ-b of their :func:`mean_ranks`; its interval is the
+    in the same order, lower is better). τ = Kendall's τ-b of their :func:`mean_ranks` (:func:`kendall_tau`: over
+    the controllers ranked on both); its interval is the
     percentile bootstrap over seeds: ``resamples`` times draw the seeds with replacement (the same draw for both
     engines: they are paired on the seed), recompute both mean rankings and τ (NaN draws, a ranking with a tie
     everywhere, are left out). One seed: no interval."""
@@ -1024,7 +1028,8 @@ def ranking_agreement(a, b, confidence: float = 0.95, resamples: int = TAU_RESAM
         if valid:
             alpha = 1.0 - confidence
             lo, hi = (float(x) for x in np.quantile(taus, [alpha / 2, 1 - alpha / 2]))
-    return {"seeds": int(n), "controllers": int(a.shape[1]), "tau": tau, "ci_low": lo, "ci_high": hi,
+    ranked = int((np.isfinite(ra) & np.isfinite(rb)).sum())  # the controllers τ is over
+    return {"seeds": int(n), "controllers": ranked, "tau": tau, "ci_low": lo, "ci_high": hi,
             "resamples": int(resamples), "valid_resamples": valid, "rng_seed": int(seed),
             "mean_ranks_a": [float(x) for x in ra], "mean_ranks_b": [float(x) for x in rb]}
 

@@ -48,6 +48,11 @@ def test_identical_rankings_give_tau_one_and_reversed_minus_one():
     assert reversed_["ci_low"] == pytest.approx(-1.0) and reversed_["ci_high"] == pytest.approx(-1.0)
     assert kendall_tau([1, 2, 3], [1, 2, 3]) == pytest.approx(1.0)
     assert math.isnan(kendall_tau([1, 1, 1], [1, 2, 3]))  # a constant ranking has no τ
+    assert kendall_tau([1, 2, math.nan, 3], [1, 2, 3, math.nan]) == pytest.approx(1.0)  # over the items ranked on both
+    gap = CUBE.copy()
+    gap[:, 4, :] = np.nan  # a controller without any value on one engine: τ over the other four
+    r = ranking_agreement(CUBE, gap)
+    assert r["tau"] == pytest.approx(1.0) and r["controllers"] == 4 and math.isnan(r["mean_ranks_b"][4])
 
 
 def test_tau_interval_is_a_deterministic_bootstrap_over_seeds():
