@@ -106,7 +106,7 @@ def cmd_suite(args) -> int:
 
     parse_figures(args.figures)  # a bad value stops before any run
     study = override(load_study(SUITE_STUDY), controllers=args.controllers, tasks=args.tasks, plant=args.plant,
-                     scenario=args.scenario, seed=args.seed)
+                     scenario=args.scenario, seed=args.seed, physics=args.physics)
     return _run_study(study, args)
 
 
@@ -114,7 +114,8 @@ def cmd_study(args) -> int:
     from .study import load_study, override  # lazy: a fast --help
 
     parse_figures(args.figures)  # a bad value stops before any run
-    return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed), args)
+    return _run_study(override(load_study(args.study), plant=args.plant, scenario=args.scenario, seed=args.seed,
+                               physics=args.physics), args)
 
 
 def _run_study(study, args) -> int:
