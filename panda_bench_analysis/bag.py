@@ -657,21 +657,23 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
     complete = False
     problem = ""
 
+    def schema_or_channel(buf, op: int, body: int) -> None:
+        if op == OP_SCHEMA:
+            (sid,) = _U16.unpack_from(buf, body)
+            schemas[sid], _ = _mcap_string(buf, body + 2)
+        elif op == OP_CHANNEL:
+            (cid,) = _U16.unpack_from(buf, body)
+            (sid,) = _U16.unpack_from(buf, body + 2)
+            topic, _ = _mcap_string(buf, body + 4)
+            channels[cid] = (topic, schemas.get(sid, ""))
+
     def walk(buf, start: int, stop: int, bi: int, top: bool) -> None:
         nonlocal complete, custom
         if not top:  # a chunk's records: the compiled scan, then its few schemas and channels here
             msgs, others, pos, status = _chunk_records(np.frombuffer(buf, dtype=np.uint8), start, stop)
             found.append((bi, msgs))
             for at in others.tolist():
-                op, body = buf[at], at + 9
-                if op == OP_SCHEMA:
-                    (sid,) = _U16.unpack_from(buf, body)
-                    schemas[sid], _ = _mcap_string(buf, body + 2)
-                elif op == OP_CHANNEL:
-                    (cid,) = _U16.unpack_from(buf, body)
-                    (sid,) = _U16.unpack_from(buf, body + 2)
-                    topic, _ = _mcap_string(buf, body + 4)
-                    channels[cid] = (topic, schemas.get(sid, ""))
+                schema_or_channel(buf, buf[at], at + 9)
             if status == 1:
                 raise struct.error(f"record (opcode 0x{buf[pos]:02x}) runs past the end")
             if status == 2:
@@ -683,7 +685,8 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
         unpack = _U64.unpack_from
         pos = start
         limit = stop - 9
-        # The hot loop (one pass per record, ~3 per control tick) does as little as possible.
+        # The file's top level (a chunk's records took the compiled scan above): chunks, schemas, channels, the
+        # metadata, the footer, and messages only if a writer put them outside chunks.
         while pos <= limit:
             op = buf[pos]
             body = pos + 9
@@ -692,7 +695,7 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
                 raise struct.error(f"record (opcode 0x{op:02x}) runs past the end")
             if op == OP_MESSAGE:
                 add(body)
-            elif op == OP_CHUNK and top:
+            elif op == OP_CHUNK:
                 (usize,) = _U64.unpack_from(buf, body + 16)
                 comp, p = _mcap_string(buf, body + 28)
                 (csize,) = _U64.unpack_from(buf, p)
@@ -703,15 +706,9 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
                 else:
                     buffers.append(_decompress(memoryview(buf)[p + 8:p + 8 + csize], comp, usize))
                     walk(buffers[-1], 0, len(buffers[-1]), len(buffers) - 1, False)
-            elif op == OP_SCHEMA:
-                (sid,) = _U16.unpack_from(buf, body)
-                schemas[sid], _ = _mcap_string(buf, body + 2)
-            elif op == OP_CHANNEL:
-                (cid,) = _U16.unpack_from(buf, body)
-                (sid,) = _U16.unpack_from(buf, body + 2)
-                topic, _ = _mcap_string(buf, body + 4)
-                channels[cid] = (topic, schemas.get(sid, ""))
-            elif op == OP_METADATA and top:
+            elif op == OP_SCHEMA or op == OP_CHANNEL:
+                schema_or_channel(buf, op, body)
+            elif op == OP_METADATA:
                 name, p = _mcap_string(buf, body)
                 if name == "rosbag2" and metadata:
                     p += 4  # byte length of the map
@@ -720,7 +717,7 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
                         v, p = _mcap_string(buf, p)
                         if k == "serialized_metadata":
                             custom = _custom_from_serialized(v)
-            elif op == OP_FOOTER and top:
+            elif op == OP_FOOTER:
                 complete = True
                 return
             pos = end

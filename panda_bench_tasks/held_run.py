@@ -17,12 +17,16 @@ import numpy as np
 from panda_bench_analysis.bag import RunData, run_from_arrays
 from panda_bench_sim.contract.bag_format import has_ground_truth, metadata_json, parse_metadata_json
 from panda_bench_sim.contract.panda import N_JOINTS
-from panda_bench_sim.contract.topics import EVENTS, GROUND_TRUTH, REFERENCE, RUN_TOPICS
-
-
-def _bag_topic(topic: str) -> str:
-    """The topic's name in the bag (RunBag records the root namespace's topics with their leading slash)."""
-    return topic if topic.startswith("/") else "/" + topic
+from panda_bench_sim.contract.topics import (
+    CLOCK,
+    EFFORT_COMMAND,
+    EVENTS,
+    GROUND_TRUTH,
+    JOINT_STATES,
+    REFERENCE,
+    RUN_TOPICS,
+    absolute,
+)
 
 
 class HeldRun:
@@ -44,14 +48,14 @@ class HeldRun:
 
     def open(self, state_topic: str, state_labels) -> None:
         """The run's controller state stream; the topics counted from zero, as RunBag opens them."""
-        self.state_topic, self.state_labels = _bag_topic(state_topic), tuple(state_labels)
+        self.state_topic, self.state_labels = absolute(state_topic), tuple(state_labels)
         topics = list(RUN_TOPICS) + [state_topic] + ([GROUND_TRUTH] if has_ground_truth(self.config) else [])
         for topic in topics:
-            self.counts[_bag_topic(topic)] += 0
+            self.counts[absolute(topic)] += 0
 
     def write(self, topic: str, data, log_time: int) -> None:
         """A single message, as ``RunBag.write`` takes it (the engine always gives the log time)."""
-        self.counts[_bag_topic(topic)] += 1
+        self.counts[absolute(topic)] += 1
         if topic == EVENTS:
             self.events.append((bytes(data), int(log_time)))
         elif topic == REFERENCE:
@@ -68,12 +72,12 @@ class HeldRun:
             self._truth.append(truth[:2, :n].copy())
         self._states.append(state_rows[:k].copy())
         counts = self.counts
-        counts[_bag_topic("joint_states")] += n
-        counts[_bag_topic("effort_command")] += m
+        counts[absolute(JOINT_STATES)] += n
+        counts[absolute(EFFORT_COMMAND)] += m
         counts[self.state_topic] += k
-        counts[_bag_topic("clock")] += n_clock
+        counts[absolute(CLOCK)] += n_clock
         if truth is not None:
-            counts[_bag_topic(GROUND_TRUTH)] += n
+            counts[absolute(GROUND_TRUTH)] += n
 
     def set_status(self, status: dict) -> None:
         self.status = parse_metadata_json(metadata_json(status))

@@ -51,8 +51,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from panda_bench_analysis.analysis import SUMMARY_METRICS, load_parameters, result_metrics
-from panda_bench_analysis.bag import load_bag
+from panda_bench_analysis.analysis import SUMMARY_METRICS
 from panda_bench_analysis.tuning_report import write_tuning_report
 from panda_bench_controllers.gains import default_gains_file, load_gains
 from panda_bench_controllers.registry import controller_class
@@ -395,21 +394,16 @@ def load_objective(path: str) -> Objective:
 
 
 # ---------------------------------------------------------------------------------- cost of one run
-def run_cost(objective: Objective, result, params=None) -> tuple[float, dict]:
+def run_cost(objective: Objective, result) -> tuple[float, dict]:
     """The cost of one finished run and how it was made up, from the metrics its worker computed
-    (``RunSpec.analyze``; no bag is read) or, for a result without them, from its bag."""
+    (``RunSpec.analyze``: no bag is read)."""
 
     # loop_s: the run's engine loop (wall s), so a tuning's cost beside its simulation can be stated (make perf)
     info: dict = {"run": result.run, "status": result.status, "loop_s": round(result.run_wall_s, 4)}
     if result.status != "completed":
         info["reason"] = result.reason
         return objective.penalty_failed, info
-    metrics = result.metrics
-    if metrics is None:
-        try:
-            metrics = result_metrics(load_bag(result.bag), params or load_parameters())
-        except Exception as exc:  # no bag, or an unreadable one: a failed run
-            metrics = {"error": f"analysis failed: {type(exc).__name__}: {exc}"}
+    metrics = result.metrics or {"error": "the run came back without its metrics"}
     if "error" in metrics:
         info.update(status="failed", reason=metrics["error"])
         return objective.penalty_failed, info
@@ -683,7 +677,6 @@ def run_trials(s: TuneSettings, study, storage, ex) -> dict:
     trials (``storage``: the study's RDBStorage, which records the heartbeats of the trials running here)."""
     from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
-    params = load_parameters()
     trials_dir = s.out / "trials"
     trials_dir.mkdir(parents=True, exist_ok=True)
     live: dict[int, _Trial] = {}      # Optuna trial number → state here
@@ -773,7 +766,7 @@ def run_trials(s: TuneSettings, study, storage, ex) -> dict:
         stats["runs"] += 1
         if result.status != "completed" and not result.wall_time_s:  # the engine never reported: not the gains
             tr.broken = tr.broken or f"{result.run}: {result.reason}"
-        cost, info = run_cost(s.objective, result, params)
+        cost, info = run_cost(s.objective, result)
         tr.costs.append(cost)
         tr.runs.append(info)
         if not tr.pruned and not tr.broken and tr.pending:
@@ -813,7 +806,6 @@ def run_trials(s: TuneSettings, study, storage, ex) -> dict:
 def validate(s: TuneSettings, study, best_gains_file: Path, ex) -> dict:
     """Start and best gains on the training and the held-out seeds, every run again, side by side."""
 
-    params = load_parameters()
     vdir = s.out / "validation" / s.study_name
     if vdir.exists():
         shutil.rmtree(vdir)
@@ -828,7 +820,7 @@ def validate(s: TuneSettings, study, best_gains_file: Path, ex) -> dict:
     t0 = time.monotonic()
 
     def on_done(spec, result) -> None:
-        cost, info = run_cost(s.objective, result, params)
+        cost, info = run_cost(s.objective, result)
         label, split = which[spec.run_name]
         costs[(label, split)].append(cost)
         info.update(gains=label, split=split, seed=spec.seed, task=Path(spec.task).stem, scenario=spec.scenario)
