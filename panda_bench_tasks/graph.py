@@ -284,6 +284,13 @@ class GraphRun:
         except _Abort as exc:
             progress.done()
             status, reason = "failed", str(exc)
+            if self.finished is None and "recorder_node exited" not in reason and "sim_node exited" not in reason:
+                # Another node died: the sim notices within its lockstep timeout and ends the run itself; let
+                # its run_finished reach the recorder before everything is stopped (under load the launcher
+                # can see the exit first).
+                deadline = time.monotonic() + float(spec.lockstep_timeout) + 2.0
+                while self.finished is None and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.05)
             if self.finished is None and "recorder_node exited" not in reason:
                 self._record_error(node, executor, reason)
         finally:
