@@ -49,7 +49,7 @@ from .bag import Disturbance, Results, RunData, SkippedBag, results_folder, run_
 
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
-           "UNITS", "SUMMARY_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data", "analyze_folder",
+           "UNITS", "SUMMARY_METRICS", "PUSH_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data", "analyze_folder",
            "reanalyze", "report_workers", "report_pool", "release_memory"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
@@ -201,6 +201,11 @@ SUMMARY_METRICS = {
     "gravity_free_energy_N2m2s": "N²·m²·s", "deviation_iae_mean_rad_s": "rad·s", "recovery_50_mean_s": "s",
     "recovery_90_mean_s": "s", "push_tv_excess_mean_Nm_s": "N·m/s",
 }
+
+# Summary metrics defined over a run's pushes: a run without pushes has none of them (NaN), and that is not a
+# failure of the run (the tuner's cost leaves them out of such a run, panda_bench_tasks.tuning.run_cost).
+PUSH_METRICS = ("recovery_time_mean_s", "response_time_mean_s", "peak_deviation_max_rad", "ee_peak_deviation_max_m",
+                "deviation_iae_mean_rad_s", "recovery_50_mean_s", "recovery_90_mean_s", "push_tv_excess_mean_Nm_s")
 
 DEFINITIONS = [
     ("goal segment", "from one reference segment start (first point, start of each motion) to the next; target "
@@ -787,10 +792,14 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
 def result_metrics(run: RunData, params: AnalysisParameters | None = None) -> dict:
     """What a run's result carries when the run is analysed where it ran (``RunSpec.analyze``, the tuner's
     runs): the summary of :func:`analyze_run` (pushes against the reference: a run alone has no twin),
-    its warnings, and each joint's lowest and highest position (rad, the truth) for limit checks."""
+    its warnings, each joint's lowest and highest position (rad, the truth) for limit checks, and whether a
+    real Panda would accept it (``admissible``: True, False or None when too short to judge; the first
+    limit it broke)."""
     metrics = analyze_run(run, params or load_parameters()).metrics
+    adm = metrics["admissibility"]
     return {"summary": metrics["summary"], "warnings": metrics["warnings"],
-            "q_lowest": run.q.min(axis=0).tolist(), "q_highest": run.q.max(axis=0).tolist()}
+            "q_lowest": run.q.min(axis=0).tolist(), "q_highest": run.q.max(axis=0).tolist(),
+            "admissible": adm["admissible"], "first_violation": adm["first_violation"]}
 
 
 # ---------------------------------------------------------------------------------- suite

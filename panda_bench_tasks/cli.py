@@ -169,6 +169,27 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_leaderboard(args) -> int:
+    """Tune, evaluate on held-out runs, rank (panda_bench_tasks.leaderboard); resumable in --out."""
+    from .leaderboard import run_leaderboard  # lazy: a fast --help
+    from .tuning import TuningError  # lazy: as above
+
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError("--jobs", str(args.jobs), "need at least 1")
+    try:
+        made = run_leaderboard(args.leaderboard, args.out, jobs=args.jobs, executor=args.executor,
+                               address=args.address, storage=args.storage, quiet=args.quiet, until=args.until)
+    except TuningError as exc:
+        print(f"panda-bench leaderboard: {exc}", file=sys.stderr)
+        return 1
+    if "report" in made:
+        print(f"leaderboard: {made['report']}")
+    else:
+        print(f"leaderboard: stopped after the {args.until} stage; the same command without --until continues "
+              f"in {made['out']}")
+    return 0
+
+
 def cmd_analyze(args) -> int:
     parse_figures(args.figures)  # a bad value answers before the analysis loads
     from panda_bench_analysis.report import main as report_main  # lazy: a fast --help
@@ -257,6 +278,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_tune)
+    p = sub.add_parser("leaderboard", help="the fair comparison in one command: tune every controller with the "
+                       "same budget, evaluate shipped and tuned gains on held-out runs, rank them with intervals; "
+                       "resumable")
+    p.add_argument("leaderboard", help="leaderboard name (config/leaderboards/<name>.yaml) or YAML path")
+    p.add_argument("--out", type=Path, required=True, help="output folder (rerun the same command to continue)")
+    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the number of cores; with ray: "
+                   "the cluster's CPUs)")
+    p.add_argument("--executor", choices=EXECUTORS, default="local", help="local worker processes (default) or ray")
+    p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    p.add_argument("--storage", default=None, help="Optuna storage of the tunings, any SQLAlchemy URL (default: "
+                   "sqlite:///OUT/tuning/tune.db); machines sharing one continue each other's tunings")
+    p.add_argument("--until", choices=("calibrate", "tune", "evaluate"), default=None,
+                   help="stop after this stage (the same command without it continues)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_leaderboard)
+
     p = sub.add_parser("analyze", help="metrics, tables, figures and report of a results folder (or one bag)")
     p.add_argument("results", type=Path, help="results folder or bag directory")
     p.add_argument("--out", type=Path, default=None, help="where to write the report (default: RESULTS/report)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -209,6 +210,17 @@ def prepare(spec: RunSpec) -> dict:
     if engine is not None:
         config["physics"] = engine
     return config
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), for the figures that say which machine measured them."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
 
 
 def write_summary(out: Path, results: list[RunResult], wall: float) -> None:

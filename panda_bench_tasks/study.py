@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from panda_bench_controllers.registry import CONTROLLERS, resolve_controller
-from panda_bench_sim.contract.bag_format import read_bag_metadata
+from panda_bench_sim.contract.bag_format import failed_by_outcome, read_bag_metadata
 from panda_bench_sim.contract.config import ConfigError, as_str, check_keys, data_dir, load_yaml, resolve_named
 from panda_bench_sim.contract.physics import MUJOCO, check_physics
 from panda_bench_sim.core import load_preset
@@ -294,8 +294,9 @@ def _comparable(config: dict) -> dict:
     return json.loads(json.dumps(c, sort_keys=True, default=str))
 
 
-def bag_state(spec, config: dict) -> str:
-    """``new`` (no bag), ``complete`` (closed bag of this configuration whose run completed) or ``incomplete``.
+def bag_state(spec, config: dict, keep_failed: bool = False) -> str:
+    """``new`` (no bag), ``complete`` (closed bag of this configuration whose run completed; with
+    ``keep_failed`` also one whose run failed on its own: :func:`failed_by_outcome`) or ``incomplete``.
 
     A bag made with another configuration is a ConfigError: a study never mixes runs of two configurations.
     """
@@ -307,31 +308,24 @@ def bag_state(spec, config: dict) -> str:
                          if _comparable(recorded).get(k) != _comparable(config).get(k))
         raise ConfigError(spec.bag_path, ", ".join(changed) or "config",
                           "existing bag was made with another configuration; use a new --out for this study")
-    if status is not None and status.get("status") == "completed":
+    if status is not None and (status.get("status") == "completed" or (keep_failed and failed_by_outcome(status))):
         return "complete"
     return "incomplete"
 
 
 # ---------------------------------------------------------------------------------- progress
-class StudyProgress:
-    """One line for the whole study: runs done of total, failures, running, elapsed and estimated time left."""
+class ProgressLine:
+    """One progress line on stderr: rewritten in place on a terminal, else a line every 10 s (logs)."""
 
-    def __init__(self, name: str, total: int, skipped: int, quiet: bool, stream=None):
-        self.name, self.total, self.skipped, self.quiet = name, total, skipped, quiet
+    def __init__(self, quiet: bool, stream=None):
+        self.quiet = quiet
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty()
         self.t0 = time.monotonic()
-        self.done = self.failed = self.running = 0
         self.last = 0.0
 
     def line(self) -> str:
-        elapsed = time.monotonic() - self.t0
-        todo = self.total - self.skipped
-        left = todo - self.done
-        eta = "—" if self.done == 0 else _clock(elapsed / self.done * left)
-        skipped = f" ({self.skipped} complete before)" if self.skipped else ""
-        return (f"study {self.name}: {self.done + self.skipped}/{self.total} runs done{skipped}, "
-                f"{self.failed} failed, {self.running} running, elapsed {_clock(elapsed)}, ETA {eta}")
+        raise NotImplementedError
 
     def update(self, force: bool = False) -> None:
         if self.quiet:
@@ -349,7 +343,26 @@ class StudyProgress:
             self.stream.write("\n")
 
 
-def _clock(seconds: float) -> str:
+class StudyProgress(ProgressLine):
+    """One line for the whole study: runs done of total, failures, running, elapsed and estimated time left."""
+
+    def __init__(self, name: str, total: int, skipped: int, quiet: bool, stream=None):
+        super().__init__(quiet, stream)
+        self.name, self.total, self.skipped = name, total, skipped
+        self.done = self.failed = self.running = 0
+
+    def line(self) -> str:
+        elapsed = time.monotonic() - self.t0
+        todo = self.total - self.skipped
+        left = todo - self.done
+        eta = "—" if self.done == 0 else clock(elapsed / self.done * left)
+        skipped = f" ({self.skipped} complete before)" if self.skipped else ""
+        return (f"study {self.name}: {self.done + self.skipped}/{self.total} runs done{skipped}, "
+                f"{self.failed} failed, {self.running} running, elapsed {clock(elapsed)}, ETA {eta}")
+
+
+def clock(seconds: float) -> str:
+    """h:mm:ss"""
     s = int(round(seconds))
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
 
@@ -377,28 +390,35 @@ def run_study(study: Study, out: Path, *, jobs: int = 1, executor: str = "local"
     """
 
     with make_executor(executor, jobs=jobs, address=address) as ex:  # its workers start while the runs are checked
-        return _run_study(study, out, ex, quiet, twins, options)
+        return run_study_on(ex, study, out, quiet=quiet, twins=twins, **options)
 
 
-def _run_study(study: Study, out: Path, ex, quiet: bool, twins: bool, options: dict) -> StudyOutcome:
+def run_study_on(ex, study: Study, out: Path, *, quiet: bool = False, twins: bool = True, keep_failed: bool = False,
+                 **options) -> StudyOutcome:
+    """:func:`run_study` on an executor the caller holds (the leaderboard's one pool for every stage).
+    ``keep_failed``: a run whose bag says it failed on its own (diverged, a reflex, a non-finite command) is
+    its outcome and is not run again (:func:`bag_state`)."""
     out = Path(out)
     t0 = time.monotonic()
     specs = study_specs(study, out, quiet=True, **options)
     states = {}
     for spec in specs:  # every configuration is checked before the first run starts
         config = prepare(replace(spec, record=False))
-        states[spec.run_name] = bag_state(spec, config)
+        states[spec.run_name] = bag_state(spec, config, keep_failed)
     if twins:  # derived from valid runs: their files are written only now
         own = len(specs)
         specs = with_twins(specs)
         for spec in specs[own:]:
-            states[spec.run_name] = bag_state(spec, prepare(replace(spec, record=False)))
+            states[spec.run_name] = bag_state(spec, prepare(replace(spec, record=False)), keep_failed)
     previous = _previous_results(out)
     out.mkdir(parents=True, exist_ok=True)
     by_name: dict[str, RunResult] = {}
     skipped = [s.run_name for s in specs if states[s.run_name] == "complete"]
-    for name in skipped:
-        by_name[name] = previous.get(name) or _result_from_bag(next(s for s in specs if s.run_name == name))
+    for spec in (s for s in specs if states[s.run_name] == "complete"):
+        kept = previous.get(spec.run_name)
+        if kept is None or kept.status != (read_bag_metadata(spec.bag_path)[1] or {}).get("status"):
+            kept = _result_from_bag(spec)  # not in summary.json, or its line is older than the bag
+        by_name[spec.run_name] = kept
     todo = [s for s in specs if states[s.run_name] != "complete"]
     for spec in todo:
         if states[spec.run_name] == "incomplete":  # an earlier attempt died or failed: its bag is replaced
@@ -441,7 +461,7 @@ def _previous_results(out: Path) -> dict:
     known = set(RunResult.__dataclass_fields__)
     found = {}
     for d in data.get("runs", []) if isinstance(data, dict) else []:
-        if isinstance(d, dict) and d.get("status") == "completed":
+        if isinstance(d, dict) and d.get("status") in ("completed", "failed"):  # the caller knows which it keeps
             try:
                 r = RunResult(**{k: v for k, v in d.items() if k in known})
             except TypeError:
@@ -457,6 +477,7 @@ def _result_from_bag(spec):
     config, status = read_bag_metadata(spec.bag_path)
     ticks = (status or {}).get("ticks", 0)
     sim = ticks * (config or {}).get("control_period_ns", 1_000_000) * 1e-9
-    return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem, "completed", "",
+    return RunResult(spec.run_name, spec.controller_label, Path(spec.task).stem, Path(spec.plant).stem,
+                     (status or {}).get("status", "completed"), (status or {}).get("reason", ""),
                      str(spec.bag_path), sim, 0.0, (config or {}).get("engine", spec.engine), 0.0,
                      scenario=spec.scenario, seed=spec.seed, twin_of=spec.twin_of or "")

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from panda_bench_analysis.analysis import SUMMARY_METRICS
+from panda_bench_analysis.analysis import PUSH_METRICS, SUMMARY_METRICS
 from panda_bench_analysis.tuning_report import write_tuning_report
 from panda_bench_controllers.gains import default_gains_file, load_gains
 from panda_bench_controllers.registry import controller_class
@@ -344,7 +344,8 @@ class Objective:
         terms = " + ".join(f"{w:g}·{m}" for m, w in self.weights.items())
         return (f"mean over runs of [{terms}] + {self.penalty_undefined:g} per undefined metric; "
                 f"a failed or diverged run costs {self.penalty_failed:g}; a joint beyond its limits by more than "
-                f"{self.limit_tolerance_rad:g} rad adds {self.penalty_limit:g}")
+                f"{self.limit_tolerance_rad:g} rad adds {self.penalty_limit:g}"
+                + ("; a push metric counts only on runs with pushes" if set(self.weights) & set(PUSH_METRICS) else ""))
 
 
 def load_objective(path: str) -> Objective:
@@ -401,30 +402,34 @@ def run_cost(objective: Objective, result) -> tuple[float, dict]:
     # loop_s: the run's engine loop (wall s), so a tuning's cost beside its simulation can be stated (make perf)
     info: dict = {"run": result.run, "status": result.status, "loop_s": round(result.run_wall_s, 4)}
     if result.status != "completed":
-        info["reason"] = result.reason
+        info.update(reason=result.reason, terms={"failed": objective.penalty_failed})
         return objective.penalty_failed, info
     metrics = result.metrics or {"error": "the run came back without its metrics"}
     if "error" in metrics:
-        info.update(status="failed", reason=metrics["error"])
+        info.update(status="failed", reason=metrics["error"], terms={"failed": objective.penalty_failed})
         return objective.penalty_failed, info
     summary = metrics["summary"]
-    cost = 0.0
-    values, undefined = {}, []
+    pushed = bool(summary.get("pushes", 0))
+    # terms: what each weighted metric (or the penalty that replaced it) added, so shares can be shown
+    values, undefined, terms = {}, [], {}
     for name, w in objective.weights.items():
         v = float(summary[name])
         values[name] = v
-        if math.isfinite(v):
-            cost += w * v
+        if name in PUSH_METRICS and not pushed:
+            terms[name] = 0.0  # a run without pushes has no push to reject: not a term of its cost
+        elif math.isfinite(v):
+            terms[name] = w * v
         else:
             undefined.append(name)
-            cost += objective.penalty_undefined
+            terms[name] = objective.penalty_undefined
     tol = objective.limit_tolerance_rad
     # the lowest and highest sample of each joint: beyond a limit exactly when some sample is
     beyond = (np.asarray(metrics["q_lowest"]) < Q_MIN - tol) | (np.asarray(metrics["q_highest"]) > Q_MAX + tol)
     info.update(metrics=values, undefined=undefined, limit_violation=bool(beyond.any()))
     if beyond.any():
-        cost += objective.penalty_limit
-    info["cost"] = cost
+        terms["limit_violation"] = objective.penalty_limit
+    cost = float(sum(terms.values()))
+    info.update(cost=cost, terms=terms)
     return cost, info
 
 
@@ -842,12 +847,17 @@ def tune(s: TuneSettings) -> dict:
     t0 = time.monotonic()
     # One pool for the trials and the validation, its workers loading the analysis while the study opens.
     with make_executor(s.executor, jobs=s.jobs, address=s.address, preload=(ANALYSIS_MODULE,)) as ex:
-        return _tune(s, ex, t0)
+        return tune_on(s, ex, t0=t0)
 
 
-def _tune(s: TuneSettings, ex, t0: float) -> dict:
+def tune_on(s: TuneSettings, ex, *, validation: bool = True, t0: float | None = None) -> dict:
+    """:func:`tune` on an executor the caller holds (the leaderboard's one pool for every stage).
+    ``validation=False``: the start and best gains are not run again on the training and held-out seeds (the
+    caller evaluates them itself); the result's validation holds the training costs the trials measured."""
     from optuna.trial import TrialState  # lazy: Optuna loads only for tuning
 
+    t0 = time.monotonic() if t0 is None else t0
+    s.out.mkdir(parents=True, exist_ok=True)
     study, storage = open_study(s)
     stats = run_trials(s, study, storage, ex)
     wall_here = time.monotonic() - t0
@@ -878,10 +888,17 @@ def _tune(s: TuneSettings, ex, t0: float) -> dict:
               + (f" (start: {start_trial.value:.6g})" if start_trial else "")]
     write_gain_file(out_file, s.controller, gains, header + ["held-out validation: see the .tuning.json beside "
                                                              "this file"])
-    validation = validate(s, study, out_file, ex)
-    c = validation["costs"]
-    header[-1] += (f"; held-out cost {c['tuned_held_out']:.6g} (start {c['start_held_out']:.6g}); "
-                   f"training cost re-run {c['tuned_training']:.6g} (start {c['start_training']:.6g})")
+    if validation:
+        validation = validate(s, study, out_file, ex)
+        c = validation["costs"]
+        header[-1] += (f"; held-out cost {c['tuned_held_out']:.6g} (start {c['start_held_out']:.6g}); "
+                       f"training cost re-run {c['tuned_training']:.6g} (start {c['start_training']:.6g})")
+    else:
+        nan = float("nan")
+        validation = {"costs": {"start_training": start_trial.value if start_trial else nan,
+                                "tuned_training": best.value, "start_held_out": nan, "tuned_held_out": nan},
+                      "runs": [], "wall_time_s": 0.0, "note": "not run again here: the caller evaluates the gains"}
+        header[-1] += "; held-out runs: evaluated by the caller (the leaderboard)"
     write_gain_file(out_file, s.controller, gains, header)
     importances = _importances(study)
     result = {

@@ -30,12 +30,12 @@ LAYERS: dict[str, list[str]] = {
     # reading bags, metrics, statistics, the report
     "panda_bench_analysis": [
         "", "choices", "stats", "metrics", "admissibility", "bag", "analysis", "table_format", "study_stats", "tables",
-        "figures", "tuning_report", "report", "export", "replay",
+        "figures", "tuning_report", "leaderboard_stats", "leaderboard_report", "report", "export", "replay",
     ],
     # orchestration: the run model at the bottom, the engines on it, then studies and tuning, the CLI on top
     "panda_bench_tasks": [
         "", "choices", "task", "bag", "held_run", "run_model", "twins", "live", "task_node", "recorder", "container",
-        "engine", "graph", "runner", "executors", "study", "tuning", "cli",
+        "engine", "graph", "runner", "executors", "study", "tuning", "leaderboard", "cli",
     ],
 }
 RANK = {(pkg + ("." + mod if mod else "")): (p, m)

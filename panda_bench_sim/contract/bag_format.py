@@ -76,6 +76,19 @@ def parse_metadata_json(text: str):
     return json.loads(text)
 
 
+# How a run that failed on its own begins its reason (the sim's and the engine's words): the plant diverged,
+# a reflex stopped the arm, the controller sent a non-finite command. The same configuration fails the same
+# way again, so a resume may keep such a bag as the run's outcome; any other failure (interrupted, disk full,
+# a crash) is the machinery's and is run again.
+OUTCOME_FAILURES = ("simulation diverged", "reflex: ", "rejected effort_command")
+
+
+def failed_by_outcome(status: dict | None) -> bool:
+    """Whether a closed bag's final status is a failure that is the run's own outcome (:data:`OUTCOME_FAILURES`)."""
+    return (isinstance(status, dict) and status.get("status") == "failed"
+            and str(status.get("reason", "")).startswith(OUTCOME_FAILURES))
+
+
 def read_bag_metadata(path: str | Path) -> tuple[dict | None, dict | None]:
     """(configuration, final status) from a closed bag's ``metadata.yaml``; (None, None) while it is open,
     cut off or unreadable: only a closed bag has its metadata, so this is how a study tells complete bags."""

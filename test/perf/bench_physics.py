@@ -27,20 +27,14 @@ import pybullet  # noqa: E402
 
 from panda_bench_sim.contract.panda import JOINT_NAMES, READY_POSE  # noqa: E402
 from panda_bench_sim.core import GRAVITY, PandaPlant, load_preset, urdf_for_preset  # noqa: E402
+from panda_bench_tasks.run_model import cpu_model  # noqa: E402
 
 WARMUP = 200
 
 
 def machine_facts() -> dict:
     """CPU model, core count, Python, PyBullet and numpy versions."""
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     try:
         from importlib.metadata import version
 
