@@ -647,17 +647,20 @@ def lb_summary(lb: Leaderboard) -> dict:
 
 def provenance(lb: Leaderboard, out: Path, jobs: int, executor: str) -> dict:
     """Where the result came from: the command, the commit of the code, the machine."""
-    commit = "not a git checkout"
-    try:
-        here = Path(__file__).resolve().parent
-        done = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, timeout=10)
-        if done.returncode == 0:
-            dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+    commit = "unknown (neither the code nor the current folder is a git checkout)"
+    here = Path(__file__).resolve().parent
+    for folder, what in ((here, ""), (Path.cwd(), " of the current folder")):  # an installed copy: the clone it ran in
+        try:
+            done = subprocess.run(["git", "-C", str(folder), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                  text=True, timeout=10)
+            if done.returncode != 0:
+                continue
+            dirty = subprocess.run(["git", "-C", str(folder), "status", "--porcelain", "--untracked-files=no"],
                                    capture_output=True, text=True, timeout=10).stdout.strip()
-            commit = done.stdout.strip() + (" (with local changes)" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        pass
+            commit = done.stdout.strip() + what + (" (with local changes)" if dirty else "")
+            break
+        except (OSError, subprocess.SubprocessError):
+            continue
     name = lb.name if lb.source.parent.name == "leaderboards" else str(lb.source)
     return {"command": f"panda-bench leaderboard {name} --out {out} --jobs {jobs}"
                        + (f" --executor {executor}" if executor != "local" else ""),

@@ -26,3 +26,12 @@ def test_lib_executable_starts_the_real_node():
                              "plant:=no_such_preset"], capture_output=True, text=True, timeout=60, env=env)
     assert result.returncode == 2
     assert "sim_node: " in result.stderr and "no_such_preset" in result.stderr
+
+
+def test_every_shipped_config_file_is_installed():
+    """A user of the installed package names configs (`panda-bench leaderboard fair`) without the source tree."""
+    repo = Path(__file__).resolve().parent.parent / "config"
+    shipped = {p.relative_to(repo) for p in repo.rglob("*") if p.is_file() and p.suffix in (".yaml", ".json")}
+    installed = PREFIX / "share" / "panda_bench" / "config"
+    missing = sorted(str(p) for p in shipped if not (installed / p).is_file())
+    assert not missing, f"not installed (pyproject.toml [tool.setuptools.data-files]): {missing}"
