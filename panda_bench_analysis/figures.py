@@ -36,6 +36,8 @@ FORMATS = ("svg", "pdf", "png")  # the suite's figures, in this order in what sa
 # and a study draws several runs; the comparison and interval figures (the ones a paper takes) keep it.
 RUN_FORMATS = ("svg", "png")
 MIN_PNG_DPI = 200
+# The resolution of the rasterised parts of a vector figure (the min–max bands of long signals, see _plot)
+RASTER_DPI = 150
 GOAL_STYLE = dict(color="tab:green", ls="-.", lw=0.9, alpha=0.9)
 PUSH_COLOR = "tab:red"
 FAIL_COLOR = "#c00000"
@@ -66,9 +68,9 @@ def save(fig, stem: Path, dpi: float, formats: tuple[str, ...] = FORMATS) -> tup
     # do not solve it again (three renders per figure, not four). zlib level 1: a tenth of the encoding time.
     fig.savefig(png, dpi=max(dpi, MIN_PNG_DPI), pil_kwargs={"compress_level": 1})
     fig.set_layout_engine("none")
-    fig.savefig(svg, metadata={"Date": None})
+    fig.savefig(svg, metadata={"Date": None}, dpi=RASTER_DPI)
     if "pdf" in formats:
-        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None})
+        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None}, dpi=RASTER_DPI)
     plt.close(fig)
     return tuple(path for ext, path in (("svg", svg), ("pdf", pdf), ("png", png)) if ext in formats)
 
@@ -88,7 +90,7 @@ def _plot(ax, t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS, band: 
     yb = y[:m].reshape(bins, size)
     tb = t[:m].reshape(bins, size)[:, size // 2]
     if band:
-        ax.fill_between(tb, yb.min(axis=1), yb.max(axis=1), color=kw.get("color"), alpha=0.35, lw=0,
+        ax.fill_between(tb, yb.min(axis=1), yb.max(axis=1), color=kw.get("color"), alpha=0.35, lw=0, rasterized=True,
                         zorder=kw.get("zorder", 2) - 0.1)
     return ax.plot(tb, yb.mean(axis=1), **kw)
 

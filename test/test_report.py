@@ -461,6 +461,10 @@ def test_figures_mark_failed_runs_and_partial_values(report):
     assert "rests on n of m moves/pushes" in comparison and "no value (not reached / failed)" in comparison
     motion = (figs / "position_push_motion.svg").read_text()
     assert "push 1: 40 N on panda_link7" in motion and "push starts" in motion
+    # A 2.5 s signal at 1 kHz is drawn as a min-max band with its mean: the band is one raster image inside the
+    # vector figure (a few hundred KB less per figure), the lines and every text stay vector.
+    efforts = (figs / "position_push_efforts.svg").read_text()
+    assert efforts.count("<image") >= 7 and "<path" in efforts and "applied τ (band: range)" in efforts
 
 
 PROBE = """<script>
