@@ -30,6 +30,10 @@ Lockstep (default): ``joint_states`` for tick k goes out, and the plant steps
 only once the ``effort_command`` stamped with tick k has arrived, so results
 depend on the configuration alone. Free-run: the plant steps at wall-clock rate
 with the latest command, and missed deadlines and command latency are reported.
+A recorder that reports its progress on ``recorder_progress`` takes part in the flow
+control (``backlog``): in lockstep the next tick is held while the recorder is too far
+behind, and the run fails with the reason when it makes no progress for
+``lockstep_timeout``; a free run ends when the recorder falls too far behind.
 A malformed command ends the run when the controller is the only publisher of
 ``effort_command``; with other publishers on the topic it may be a stranger's,
 so it is rejected with a ``command_rejected`` event and the run goes on.
@@ -43,6 +47,7 @@ import threading
 import time
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -59,11 +64,13 @@ from panda_bench_sim.contract.qos import DISTURBANCE_QOS, LATCHED_ALL_QOS, LATCH
 from panda_bench_sim.ros_io import DIAGNOSTICS_TOPIC, diagnostic_array, durations_us
 
 from . import scenario as sc
+from .backlog import FREE_RUN_LIMIT_TICKS, REPORT_HOLD_S, RecorderBacklog
 from .contract import events as ev
 from .contract.cdr import JointStateEncoder, encode_clock, encode_string
 from .contract.config import ConfigError, clock_interval_steps
 from .contract.panda import JOINT_NAMES, N_JOINTS, READY_POSE, JointNameError, joint_index, outside_limits
 from .contract.physics import check_physics
+from .contract.topics import RECORDER_PROGRESS
 from .core import PandaPlant, ReflexStop, RunStopped, load_preset
 from .kinematics import Kinematics
 from .limits import answer_latency
@@ -231,6 +238,8 @@ class SimNode(Node):
                 self._schedule.append((stamp, self._arrivals, p_.link, force, [0.0, 0.0, 0.0]))
                 self._arrivals += 1
         self._schedule.sort(key=lambda e: e[:2])
+        self._backlog = RecorderBacklog(self.period_ns)
+        self.create_subscription(Time, RECORDER_PROGRESS, self._on_recorder_progress, LATCHED_QOS)
         self._reset_run()
         self._watchdog = wall_timer(self, 0.05, self._check_timeout)
         rate = float(p["paused_state_rate"])
@@ -263,6 +272,7 @@ class SimNode(Node):
         self._autostart_waiting = ""
         self._first_state = None  # tick 0's (truth, measurement) bytes, taken once (the paused state's too)
         self._first_command = None  # the command applied at tick 0
+        self._backlog.reset()
 
     @property
     def now_ns(self) -> int:
@@ -333,8 +343,12 @@ class SimNode(Node):
             fields["reason"] = reason
         if self.mode == "free_run":
             fields["missed_deadlines"] = self._missed
-        if self._latencies:  # wall clock: the one part of the bag that differs between two runs
+        # Wall clock (events.WALL_CLOCK_FIELDS): in the bag's status, not in its events.
+        if self._latencies:
             fields["answer_latency"] = answer_latency(self._latencies, self.period_ns * 1e-9)
+        self._backlog.release(time.monotonic())
+        if self._backlog.holds:
+            fields["recorder_backlog"] = self._backlog.stats(time.monotonic())
         self.event(ev.RUN_FINISHED, **fields)
         self.get_logger().info(f"run {status} at t = {self.now_ns * 1e-9:.3f} s after {self.tick} ticks"
                                + (f": {reason}" if reason else ""))
@@ -424,10 +438,30 @@ class SimNode(Node):
         if self.n_ticks is not None and self.tick >= self.n_ticks:
             self.finish("completed")
             return
+        behind = self._backlog.behind_ticks(self.now_ns)
+        if self.mode == "free_run" and behind > FREE_RUN_LIMIT_TICKS:
+            self.error(f"the recorder fell {behind} ticks behind at t = {self.now_ns * 1e-9:.3f} s (a free run "
+                       f"cannot wait for it; the limit is {FREE_RUN_LIMIT_TICKS})")
+            return
+        if self.mode == "lockstep" and self._backlog.must_hold(self.now_ns):
+            self._backlog.hold(time.monotonic())  # the tick goes out once the recorder has caught up
+            return
+        self._publish_tick()
+
+    def _publish_tick(self) -> None:
+        """The state of the tick just stepped to (the controller answers it), after the pace's wait."""
         self._pacer.wait(self.now_ns)
         self._publish_state()
         if self._tf is not None and self.tick % self.tf_every == 0:
             self._publish_tf()
+
+    def _on_recorder_progress(self, msg: Time) -> None:
+        with self._lock:
+            wall = time.monotonic()
+            self._backlog.progress(msg.sec * NS_PER_S + msg.nanosec, wall)
+            if self._backlog.holding and self.running and not self._backlog.must_hold(self.now_ns):
+                self._backlog.release(wall)
+                self._publish_tick()
 
     def _apply_due_disturbances(self) -> None:
         now = self.now_ns
@@ -473,6 +507,8 @@ class SimNode(Node):
             self.reject(f"effort_command stamped t = {stamp * 1e-9:.3f} s: NaN or infinite effort on {bad}")
             return
         if self.mode == "lockstep":
+            if self._backlog.holding:
+                return  # the tick's state has not gone out yet (held for the recorder): nothing answers it
             if stamp != self.now_ns:
                 if stamp == 0 and self.tick == 1 and np.array_equal(tau, self._first_command):
                     return  # tick 0's answer again: it answered the paused state too, or crossed the start
@@ -640,10 +676,25 @@ class SimNode(Node):
             return
         if self.mode == "free_run":
             return
+        if self._backlog.holding:  # the tick waits for the recorder, not for the controller
+            self._check_recorder_locked()
+            return
         waited = time.monotonic() - self._last_publish_wall
         if waited > self.lockstep_timeout:
             self.error(f"no command from controller for t = {self.now_ns * 1e-9:.3f} s "
                        f"(waited {waited:.1f} s wall clock, lockstep_timeout {self.lockstep_timeout:g} s)")
+
+    def _check_recorder_locked(self) -> None:
+        b, wall = self._backlog, time.monotonic()
+        where = (f"it holds t = {(b.recorded_ns or 0) * 1e-9:.3f} s, the sim is at t = {self.now_ns * 1e-9:.3f} s "
+                 f"({b.behind_ticks(self.now_ns)} ticks ahead)")
+        stalled = b.stalled_s(wall)
+        if stalled > self.lockstep_timeout:
+            self.error(f"the recorder fell behind and made no progress for {stalled:.1f} s wall clock: {where} "
+                       f"(lockstep_timeout {self.lockstep_timeout:g} s)")
+        elif not b.reported and wall - b.held_since > REPORT_HOLD_S:
+            b.reported = True
+            self.get_logger().info(f"waiting for the recorder: {where}")
 
     # -- free-run loop -----------------------------------------------------------------------
     def free_run_step_if_due(self) -> float:

@@ -397,6 +397,11 @@ class OncePerStamp:
         self._stamp = stamp
 
     @property
+    def stamp(self) -> int | None:
+        """The stamp of the stream's latest message (written or held); None before the first."""
+        return self._stamp
+
+    @property
     def count(self) -> int:
         """Messages of the stream so far, the held one included."""
         return self.bag.counts[self.topic] + (self._held is not None)
@@ -405,3 +410,40 @@ class OncePerStamp:
         if self._held is not None:
             self.bag.write(self.topic, self._held, self._stamp)
             self._last, self._held = self._held, None
+
+
+class SortedEvents:
+    """The ``events`` topic into a :class:`RunBag` in one order, however the messages arrived.
+
+    Every node publishes events, and DDS delivers two writers' messages in either order: at t = 0 the
+    nodes' ``*_ready`` events and the sim's ``run_started`` came in a different order on a loaded machine.
+    Events are held back and written sorted by (stamp, payload) once the run is ``hold_ns`` of sim time past
+    them (:meth:`release`), the rest at :meth:`flush`; an event arriving later than that is written as it
+    comes. A recorder that dies loses the events it held, less than the chunk it was filling
+    (``CHUNK_BYTES`` is about a second of a 1 kHz run). Wall-clock fields of the sim's ``run_finished``
+    (``events.WALL_CLOCK_FIELDS``) stay out of the payload; the bag's status keeps them.
+    """
+
+    def __init__(self, bag: RunBag, hold_ns: int = 1_000_000_000):
+        self.bag, self.hold_ns = bag, int(hold_ns)
+        self._held: list[tuple[int, bytes]] = []
+
+    def __call__(self, data: bytes, text: str) -> None:
+        """Hold one event: ``data`` its CDR, ``text`` its JSON."""
+        stripped = ev.without_wall_clock(text)
+        payload = bytes(data) if stripped is text else encode_string(stripped)
+        self._held.append((self.bag.log_time(EVENTS, payload), payload))
+
+    def release(self, progress_ns: int) -> None:
+        """Write, in order, every held event ``hold_ns`` or more before ``progress_ns``."""
+        bound = int(progress_ns) - self.hold_ns
+        if self._held and min(self._held)[0] <= bound:
+            due = sorted(e for e in self._held if e[0] <= bound)
+            self._held = [e for e in self._held if e[0] > bound]
+            for stamp, payload in due:
+                self.bag.write(EVENTS, payload, stamp)
+
+    def flush(self) -> None:
+        for stamp, payload in sorted(self._held):
+            self.bag.write(EVENTS, payload, stamp)
+        self._held.clear()

@@ -16,6 +16,15 @@ Repeats are recorded once: on ``clock``, ``joint_states``, ``ground_truth/joint_
 ``effort_command`` and ``<controller>/state`` a message with the stamp of the one before
 it (a paused sim repeating its state, a controller re-sending its answer) is not written
 again, so the bag is the in-process engine's, one message per tick (``bag.OncePerStamp``).
+
+Events are written in (stamp, payload) order, whatever order the nodes' messages arrived in, and without
+the wall-clock fields of the sim's ``run_finished``, which the bag's status keeps (``bag.SortedEvents``):
+a graph run's bag is the same on a loaded machine.
+
+Flow control (``panda_bench_sim.backlog``): the recorder reports on ``recorder_progress`` the stamp up to
+which it holds every lockstep stream, and the sim holds its next tick while it is too far ahead, so a
+recorder short of CPU slows the run down instead of filling the writers' histories (a full one fails the
+publisher).
 """
 from __future__ import annotations
 
@@ -26,6 +35,7 @@ import sys
 import time
 from pathlib import Path
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.node import Node
@@ -35,6 +45,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
+from panda_bench_sim.backlog import ACK_EVERY_TICKS
 from panda_bench_sim.contract import events as ev
 from panda_bench_sim.contract.bag_format import has_ground_truth
 from panda_bench_sim.contract.cdr import string_from_cdr, typestore
@@ -54,6 +65,7 @@ from panda_bench_sim.contract.topics import (
     EVENTS,
     GROUND_TRUTH,
     JOINT_STATES,
+    RECORDER_PROGRESS,
     REFERENCE,
     TF,
     TF_STATIC,
@@ -70,7 +82,7 @@ from panda_bench_sim.ros_io import (
 from panda_bench_sim.tf import MISSING_TF2_MSGS, tf_message_type
 from panda_bench_tasks.run_model import RunSpec, prepare
 
-from .bag import BagExistsError, OncePerStamp, RunBag
+from .bag import BagExistsError, OncePerStamp, RunBag, SortedEvents
 
 
 def _push_key(link, force, torque) -> tuple:
@@ -143,6 +155,11 @@ class RecorderNode(Node):
         # The stamped streams a paused sim and its controller repeat: one message per stamp.
         self.streams = {topic: OncePerStamp(self.bag, topic) for topic in topics
                         if topic in (CLOCK, JOINT_STATES, EFFORT_COMMAND, GROUND_TRUTH, TF, state_topic(controller))}
+        self.events = SortedEvents(self.bag)
+        # The lockstep streams whose latest stamp is reported on recorder_progress (the sim waits for it).
+        self._lockstep = [self.streams[t] for t in (JOINT_STATES, EFFORT_COMMAND, GROUND_TRUTH) if t in self.streams]
+        self.progress_pub = self.create_publisher(Time, RECORDER_PROGRESS, LATCHED_QOS)
+        self._unreported = 0  # effort_command messages since the last report
         self.subscriptions_by_topic = {}
         for topic, (msg_type, qos) in topics.items():
             callback = (self._on_event if topic == EVENTS else self._on_disturbance if topic == DISTURBANCE
@@ -162,7 +179,7 @@ class RecorderNode(Node):
         self._to_ask: dict[str, tuple] = {}  # node → its (list, get) parameter clients
         self._asked: dict[str, float] = {}  # node → wall time of the last request
         self._all_known = False
-        wall_timer(self, 0.05, self._check_done)
+        wall_timer(self, 0.05, self._on_timer)
         self._known_since: dict[str, float] = {}  # stream → wall time its publisher was first known
         self._ready_timer = wall_timer(self, 0.05, self._announce_ready)
         self.get_logger().info(f"recording to {output}")
@@ -190,6 +207,7 @@ class RecorderNode(Node):
                for t in self._PROVEN):
             return
         self._ready_timer.cancel()
+        self._report_progress()
         if self.events_pub is None:
             self.events_pub = self.create_publisher(String, "events", LATCHED_ALL_QOS)
         self.events_pub.publish(String(data=ev.make_event(self.get_name(), "recorder_ready", 0)))
@@ -253,6 +271,16 @@ class RecorderNode(Node):
     def _writer_for(self, topic: str):
         stream = self.streams.get(topic)
         write = stream if stream is not None else functools.partial(self.bag.write, topic)
+        if topic == EFFORT_COMMAND:  # a tick's last stream: count towards the next progress report
+            def callback(data: bytes) -> None:
+                write(data)
+                self._unreported += 1
+                if self._unreported >= ACK_EVERY_TICKS:
+                    self._report_progress()
+                if self.expected is not None:
+                    self._check_done()
+
+            return callback
 
         def callback(data: bytes) -> None:
             write(data)
@@ -260,6 +288,24 @@ class RecorderNode(Node):
                 self._check_done()
 
         return callback
+
+    # -- flow control -------------------------------------------------------------------------------
+    def _progress_ns(self) -> int:
+        """The stamp up to which every lockstep stream is held (0 before the run's first tick)."""
+        stamps = [s.stamp for s in self._lockstep]
+        return 0 if None in stamps else min(stamps)
+
+    def _report_progress(self) -> None:
+        self._unreported = 0
+        progress = self._progress_ns()
+        self.events.release(progress)
+        if not self.done:
+            self.progress_pub.publish(Time(sec=progress // 1_000_000_000, nanosec=progress % 1_000_000_000))
+
+    def _on_timer(self) -> None:
+        if self._ready_timer.is_canceled():  # ready: report also when no tick came for a while
+            self._report_progress()
+        self._check_done()
 
     # -- pushes at the time they take effect ------------------------------------------------------
     # A push's stamp may lie in the past (stamp 0 from `ros2 topic pub` means "now"); the sim applies it
@@ -285,8 +331,9 @@ class RecorderNode(Node):
             self.bag.write(DISTURBANCE, data, int(event["scheduled_ns"]))
 
     def _on_event(self, data: bytes) -> None:
-        self.bag.write("events", data)
-        event = ev.parse_event(string_from_cdr(data))
+        text = string_from_cdr(data)
+        self.events(data, text)
+        event = ev.parse_event(text)
         kind = event.get("event")
         if event.get("source") == "sim" and kind in ("disturbance_scheduled", ev.ERROR) and "scheduled_ns" in event:
             self._on_push_event(event)
@@ -344,6 +391,7 @@ class RecorderNode(Node):
         for _, data in self._pushes:  # never answered by the sim: at their own stamps
             self.bag.write(DISTURBANCE, data)
         self._pushes.clear()
+        self.events.flush()
         if self.gather and any(self._gathering.values()):
             self.bag.write_config_event()  # what the nodes said, also as an event (the metadata has it already)
         if self.bag.status is None:  # stopped (signal, launcher) before the sim said the run was over

@@ -20,7 +20,7 @@ LAYERS: dict[str, list[str]] = {
         "contract", "contract.panda", "contract.config", "contract.events", "contract.topics", "contract.compiled",
         "contract.cdr", "contract.qos", "contract.trajectory", "contract.messages", "contract.bag_format",
         "contract.physics", "", "kinematics", "dynamics", "limits", "physics_mujoco", "scenario", "core", "pacing",
-        "ros_io", "tf", "node",
+        "backlog", "ros_io", "tf", "node",
     ],
     # controller cores, their registry and gain files, controller_node
     "panda_bench_controllers": [

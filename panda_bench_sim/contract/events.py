@@ -17,11 +17,28 @@ DISTURBANCE_END = "disturbance_end"
 TASK_FINISHED = "task_finished"
 RECORDER_CLOSED = "recorder_closed"
 
+# Fields of the sim's run_finished measured on the wall clock (they differ between any two runs of one
+# configuration): the bag keeps them in its status (metadata), not in the events it records, so a graph
+# run's events are the same however loaded the machine was.
+WALL_CLOCK_FIELDS = ("answer_latency", "recorder_backlog")
+
 
 def make_event(source: str, event: str, stamp_ns: int, **fields) -> str:
     payload = {"source": source, "event": event, "stamp_ns": int(stamp_ns), "t": stamp_ns * 1e-9}
     payload.update(fields)
     return json.dumps(payload, sort_keys=True, allow_nan=False, default=_jsonable)
+
+
+def without_wall_clock(text: str) -> str:
+    """``text`` (an event's JSON) without :data:`WALL_CLOCK_FIELDS`, in :func:`make_event`'s bytes; as it was
+    when it has none."""
+    if not any(f'"{name}"' in text for name in WALL_CLOCK_FIELDS):
+        return text
+    event = parse_event(text)
+    if not {"source", "event", "stamp_ns"} <= set(event):
+        return text
+    fields = {k: v for k, v in event.items() if k not in WALL_CLOCK_FIELDS + ("source", "event", "stamp_ns", "t")}
+    return make_event(event["source"], event["event"], event["stamp_ns"], **fields)
 
 
 def parse_event(text: str) -> dict:

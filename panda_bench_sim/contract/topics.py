@@ -13,6 +13,9 @@ REFERENCE = "reference_trajectory"
 DISTURBANCE = "disturbance"
 EVENTS = "events"
 ROBOT_DESCRIPTION = "robot_description"
+# recorder → sim: the stamp up to which the recorder holds every lockstep stream (flow control, backlog.py);
+# latched keep-last-1, so it never holds its writer back; not recorded.
+RECORDER_PROGRESS = "recorder_progress"
 # Absolute, as tf2_ros broadcasts them: RViz and every tf listener look there. Not in RUN_TOPICS: sent only
 # when sim_node's tf_rate > 0 and recorded only when the recorder's record_tf is set.
 TF = "/tf"
@@ -25,6 +28,7 @@ TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 STRING_TYPE = "std_msgs/msg/String"
 STATE_TYPE = "std_msgs/msg/Float64MultiArray"  # <controller>/state
+PROGRESS_TYPE = "builtin_interfaces/msg/Time"  # recorder_progress
 
 # Topic → message type of every run (``ground_truth/joint_states`` and ``<controller>/state`` besides).
 RUN_TOPICS: dict[str, str] = {

@@ -2,10 +2,13 @@
 """Recorder throughput and memory: a synthetic run of S seconds of sim time into recorder_node.
 
 Usage: ``python test/perf/bench_recorder.py [--seconds 600] [--json PATH]``. This process publishes what
-a 1 kHz lockstep run publishes (joint_states, effort_command, clock per tick) as fast as the recorder's
-reliable keep-all subscriptions take it, then the sim's run_finished event; recorder_node (a separate
-process) writes the bag. Prints messages per second, the recorder's resident memory sampled through
-the run (flat = no growth with run length), the bag size and whether every message arrived.
+a 1 kHz lockstep run publishes (joint_states, effort_command, clock per tick) as fast as the recorder
+takes it, then the sim's run_finished event; recorder_node (a separate process) writes the bag. Like the
+sim, it holds the next tick while the recorder's ``recorder_progress`` is more than the window behind
+(``panda_bench_sim.backlog``): without that, a recorder short of CPU let the writers' histories fill and
+the publish failed (``RCLError: cannot publish data``). Prints messages per second, how often and how long
+it waited for the recorder, the recorder's resident memory sampled through the run (flat = no growth with
+run length), the bag size and whether every message arrived.
 """
 from __future__ import annotations
 
@@ -37,15 +40,18 @@ def _rss_mb(pid: int) -> float:
 
 def run_benchmark(seconds: float, timeout: float = 3600.0) -> dict:
     import rclpy
+    from builtin_interfaces.msg import Time
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
+    from panda_bench_sim.backlog import RecorderBacklog
     from panda_bench_sim.contract import events as ev
     from panda_bench_sim.contract.messages import joint_state_msg, set_stamp
     from panda_bench_sim.contract.panda import JOINT_NAMES
-    from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, STREAM_QOS
+    from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS, STREAM_QOS
+    from panda_bench_sim.contract.topics import RECORDER_PROGRESS
     from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
 
     ticks = int(round(seconds * 1000))
@@ -54,15 +60,21 @@ def run_benchmark(seconds: float, timeout: float = 3600.0) -> dict:
     env["PYTHONPATH"] = str(REPO)
     tmp = Path(tempfile.mkdtemp(prefix="panda_bench_recorder_"))
     bag = tmp / "bag"
+    config = tmp / "config.json"  # given, so the recorder does not wait for nodes' parameters (a hand run's)
+    config.write_text(json.dumps({"source": "bench_recorder"}))
     rec = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.recorder", "--ros-args", "-p", f"output:={bag}",
-                            "-p", "wait_for_task:=false", "-p", "drain_timeout:=60.0"], env=env,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            "-p", "wait_for_task:=false", "-p", "drain_timeout:=60.0", "-p", f"config_file:={config}"],
+                           env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node("recorder_bench", context=context)
     pubs = {t: node.create_publisher(JointState, t, STREAM_QOS) for t in ("joint_states", "effort_command")}
     clock_pub = node.create_publisher(Clock, "clock", STREAM_QOS)
     events_pub = node.create_publisher(String, "events", LATCHED_ALL_QOS)
+    backlog = RecorderBacklog(1_000_000)
+    node.create_subscription(Time, RECORDER_PROGRESS,
+                             lambda m: backlog.progress(m.sec * 1_000_000_000 + m.nanosec, time.monotonic()),
+                             LATCHED_QOS)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     deadline = time.monotonic() + 60
@@ -84,8 +96,19 @@ def run_benchmark(seconds: float, timeout: float = 3600.0) -> dict:
     js.name = cmd.name = list(JOINT_NAMES)
     q = np.linspace(-1, 1, 7)
     t_start = time.monotonic()
+    stalled = ""
     for k in range(ticks):
         stamp = k * 1_000_000
+        if backlog.recorded_ns is None or backlog.must_hold(stamp):  # as the sim: wait for the recorder
+            backlog.hold(time.monotonic())
+            while backlog.recorded_ns is None or backlog.must_hold(stamp):
+                executor.spin_once(timeout_sec=0.01)
+                if backlog.stalled_s(time.monotonic()) > 60.0 or rec.poll() is not None:
+                    stalled = f"the recorder made no progress for 60 s at tick {k} (exit code {rec.poll()})"
+                    break
+            backlog.release(time.monotonic())
+            if stalled:
+                break
         joint_state_msg(js, stamp, q, q, q)
         pubs["joint_states"].publish(js)
         joint_state_msg(cmd, stamp, tau=q)
@@ -126,10 +149,12 @@ def run_benchmark(seconds: float, timeout: float = 3600.0) -> dict:
         "rss_mb_last_third_mean": round(float(np.mean(rss[-third:])), 1) if rss else None,
         "rss_mb_peak": round(max(rss), 1) if rss else None,
         "bag_mb": round(size_mb, 1), "recorder_exit_code": rec.returncode,
+        "waits_for_recorder": backlog.holds, "waited_s": round(backlog.held_s, 2), "stalled": stalled,
     }
     for f in bag.iterdir():
         f.unlink()
     bag.rmdir()
+    config.unlink()
     tmp.rmdir()
     return result
 
@@ -142,6 +167,8 @@ def main(argv=None) -> dict:
     result = run_benchmark(args.seconds)
     print(f"recorder: {result['messages']} messages ({args.seconds:g} s of 1 kHz sim) in {result['wall_s']} s = "
           f"{result['messages_per_s']} msg/s ({result['sim_rtf_equivalent']}x real time), dropped {result['dropped']}")
+    print(f"recorder flow control: waited {result['waits_for_recorder']} times, {result['waited_s']} s in all"
+          + (f"; STALLED: {result['stalled']}" if result["stalled"] else ""))
     print(f"recorder RSS: first third {result['rss_mb_first_third_mean']} MB, last third "
           f"{result['rss_mb_last_third_mean']} MB, peak {result['rss_mb_peak']} MB; bag {result['bag_mb']} MB")
     if args.json:

@@ -244,7 +244,9 @@ def _print_table(f: dict) -> None:
     else:
         print(f"\n(d) recorder: {d['sim_seconds']} s of 1 kHz sim, {d['messages']} messages, {d['messages_per_s']} "
               f"msg/s, dropped {d['dropped']}, RSS first/last third {d['rss_mb_first_third_mean']}/"
-              f"{d['rss_mb_last_third_mean']} MB (peak {d['rss_mb_peak']} MB), bag {d['bag_mb']} MB")
+              f"{d['rss_mb_last_third_mean']} MB (peak {d['rss_mb_peak']} MB), bag {d['bag_mb']} MB, waited for the "
+              f"recorder {d['waits_for_recorder']} times ({d['waited_s']} s)" + (f", STALLED: {d['stalled']}"
+                                                                                  if d["stalled"] else ""))
     e = f["e_analysis"]
     print(f"\n(e) analysis of a {e['bag_sim_seconds']} s bag: load + metrics {e['load_and_metrics_s']} s, "
           f"full report with figures {e['full_report_with_figures_s']} s")
