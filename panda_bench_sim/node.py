@@ -356,14 +356,15 @@ class SimNode(Node):
     # -- publishing --------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         """The sim's status, as ros2_control's controller manager reports it: state, ticks, the wait for each
-        answer (lockstep, this window), rejected commands, missed deadlines (free run)."""
+        answer (lockstep, this window), rejected commands, missed deadlines (free run), holds for the recorder."""
         with self._lock:
             waits, self._waits = self._waits, []
             state = "running" if self.running else "finished" if self.finished else "paused"
             level = 2 if self.status == "failed" else 1 if self._rejected else 0
             values = {"state": state, "mode": self.mode, "tick": self.tick, "sim_time_s": self.now_ns * 1e-9,
                       "rejected_commands": self._rejected, "missed_deadlines": self._missed,
-                      "answers_this_window": len(waits),
+                      "answers_this_window": len(waits), "recorder_holds": self._backlog.holds,
+                      "waiting_for_recorder": self._backlog.holding,
                       **{f"answer_wait_{k}": v for k, v in durations_us(waits).items()}}
             message = f"{state}, tick {self.tick}" + (f", {self._rejected} commands rejected" if self._rejected else "")
             self.diagnostics_pub.publish(diagnostic_array(self.now_ns, f"{self.get_fully_qualified_name()}: simulation",
