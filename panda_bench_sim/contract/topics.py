@@ -28,7 +28,6 @@ TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 STRING_TYPE = "std_msgs/msg/String"
 STATE_TYPE = "std_msgs/msg/Float64MultiArray"  # <controller>/state
-PROGRESS_TYPE = "builtin_interfaces/msg/Time"  # recorder_progress
 
 # Topic → message type of every run (``ground_truth/joint_states`` and ``<controller>/state`` besides).
 RUN_TOPICS: dict[str, str] = {
