@@ -29,7 +29,7 @@ def test_make_perf_scripts_produce_every_figure(tmp_path):
     tasks = len(load_study(SUITE_STUDY).tasks)  # --quick: one controller on each of the paper study's tasks
     for row in figures["c_suite"]["per_engine"].values():
         assert row["runs"] == tasks and row["failed"] == 0 and row["wall_s"] > 0
-    assert figures["d_recorder"]["dropped"] == 0
+    assert figures["d_recorder"]["dropped"] == 0 and figures["d_recorder"]["stalled"] == ""
     assert figures["e_analysis"]["full_report_with_figures_s"] > 0
     for row in figures["f_inprocess_profile"].values():
         assert row["tick_us_recording"] > 0 and row["bare_step_us"] > 0
