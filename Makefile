@@ -10,7 +10,7 @@ PYTEST_ARGS ?=
 # e.g. PERF_ARGS="--suite-duration 6" to time the suite with shorter runs (see test/perf/run_perf.py --help)
 PERF_ARGS ?=
 
-.PHONY: bench test perf install clean
+.PHONY: bench test perf leaderboard install clean
 
 bench: $(STAMP)
 	$(VENV)/bin/panda-bench suite --out $(OUT)
@@ -21,6 +21,14 @@ test: $(STAMP)
 
 perf: $(STAMP)
 	$(PY) test/perf/run_perf.py $(PERF_ARGS)
+
+# The fair leaderboard (config/leaderboards/fair.yaml, about an hour on 2 cores; rerun to continue an interrupted
+# one), then published as docs/leaderboard.md with its figures.
+LEADERBOARD_OUT ?= results/leaderboard-fair
+leaderboard: $(STAMP)
+	$(VENV)/bin/panda-bench leaderboard fair --out $(LEADERBOARD_OUT)
+	cp $(LEADERBOARD_OUT)/leaderboard.md docs/leaderboard.md
+	rm -rf docs/leaderboard_figures && cp -r $(LEADERBOARD_OUT)/leaderboard_figures docs/leaderboard_figures
 
 install: $(STAMP)
 

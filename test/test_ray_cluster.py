@@ -99,3 +99,74 @@ def test_a_node_lost_mid_study_has_its_run_retried_elsewhere_and_the_bags_equal_
     assert len(list(out.glob("*/*.mcap"))) == 8 and all(len(list(out.glob(f"{r['run']}/*"))) == 2 for r in runs)
     assert payload_hashes(out) == payload_hashes(tmp_path / "local")
     assert comparable_summary(out) == comparable_summary(tmp_path / "local")
+
+
+LEADERBOARD = """\
+description: the leaderboard on a Ray cluster (test)
+controllers: [computed_torque_controller, joint_impedance_controller]
+budget: {trials: 2, min_trials_per_dimension: 0, sampler: tpe, seed: 0}
+training: {tasks: [reach_and_push], scenarios: [ideal], seeds: [0]}
+objective:
+  cost: {rmse_rad: 1.0, hp_rms_Nm: 1.0, peak_deviation_max_rad: 1.0}
+evaluation: {tasks: [robustness], scenarios: [realistic_pushes], seeds: [10, 11]}
+"""
+
+
+def _scored(out: Path) -> dict[str, tuple]:
+    return {r["run"]: (r["status"], r["cost"], r["against_twin"])
+            for r in json.loads((out / "evaluation_runs.json").read_text())}
+
+
+def test_the_leaderboard_on_a_cluster_losing_a_node_scores_every_run_as_a_local_one(tmp_path, capsys):
+    """Tuning, evaluation and twins through ``--executor ray --address``; a worker node removed while it holds
+    an evaluation run: the run is retried, none is lost or twice, and every bag and score equals local's."""
+    ray = pytest.importorskip("ray", reason="did not run because Ray (the test extra) is not installed")
+    import threading
+
+    from ray.cluster_utils import Cluster
+
+    from panda_bench_tasks.leaderboard import run_leaderboard
+
+    board = tmp_path / "board.yaml"
+    board.write_text(LEADERBOARD)
+    run_leaderboard(board, tmp_path / "local", jobs=2, quiet=True)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        doomed = cluster.add_node(num_cpus=1)
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        out = tmp_path / "ray"
+        outcome: dict = {}
+
+        def driver_thread():
+            try:
+                outcome["made"] = run_leaderboard(board, out, executor="ray", address=cluster.address, quiet=True)
+            except BaseException as exc:  # reported by the assertion below
+                outcome["error"] = exc
+
+        driver = threading.Thread(target=driver_thread, daemon=True)
+        driver.start()
+        victim = None
+        deadline = time.monotonic() + 400
+        while victim is None:  # once an evaluation run is done, remove the node with one in flight
+            assert driver.is_alive() and time.monotonic() < deadline, outcome
+            done = {r["run"] for r in _summary_runs(out / "evaluation")}
+            if done:
+                victim = _run_in_flight_on(doomed, done)
+            time.sleep(0.02)
+        cluster.remove_node(doomed)
+        driver.join(timeout=400)
+        assert not driver.is_alive() and "error" not in outcome, outcome
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+        cluster.shutdown()
+
+    err = capsys.readouterr().err
+    assert f"run {victim}: lost with its Ray actor" in err, err
+    runs = _summary_runs(out / "evaluation")
+    local_runs = _summary_runs(tmp_path / "local" / "evaluation")
+    assert sorted(r["run"] for r in runs) == sorted(r["run"] for r in local_runs)  # none lost, none twice
+    assert payload_hashes(out / "evaluation") == payload_hashes(tmp_path / "local" / "evaluation")
+    assert _scored(out) == _scored(tmp_path / "local") and len(_scored(out)) == 2 * 2 * 2
+    assert (out / "leaderboard.md").read_text().count("| **") == 2  # both ranked
