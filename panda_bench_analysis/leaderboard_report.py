@@ -58,13 +58,20 @@ def _section(records, rows: list[tuple[str, str]], negatives: list[str], blocks:
     ranks = ls.rank_intervals(table, seeds)
     pairs = ls.pairwise(table, [e for e, _ in rows])
     neg = ls.scores(np.vstack([_row(records, e, "negative control", blocks) for e in negatives])) if negatives else []
+    inside = set(blocks)
+
+    def failed(e: str, g: str) -> int:
+        return sum(r["status"] != "completed" for r in records if r["entrant"] == e and r["gains"] == g
+                   and (r["task"], r["scenario"], r["seed"]) in inside)
+
     return {"blocks": len(blocks), "seeds": sorted({int(s) for s in seeds}),
-            "rows": [{"entrant": e, "gains": g, **s.as_dict(), **{"rank": r.rank, "rank_low": r.low,
-                                                                   "rank_high": r.high}}
+            "rows": [{"entrant": e, "gains": g, **s.as_dict(), "failed": failed(e, g),
+                      **{"rank": r.rank, "rank_low": r.low, "rank_high": r.high}}
                      for (e, g), s, r in zip(rows, sc, ranks)],
             "pairs": [p.as_dict() for p in pairs],
             "too_few_seeds_at": stats.pairs_needed(max(1, len(pairs))),
-            "negative_controls": [{"entrant": e, **s.as_dict()} for e, s in zip(negatives, neg)]}
+            "negative_controls": [{"entrant": e, **s.as_dict(), "failed": failed(e, "negative control")}
+                                  for e, s in zip(negatives, neg)]}
 
 
 def _shares(records: list[dict], entrant: str, gains: str) -> dict[str, float]:
@@ -318,22 +325,23 @@ def _markdown(result: dict, invocations: list[dict], provenance: dict) -> list[s
               f"{sec['blocks']} run settings (task × scenario × seed) per controller; score = mean cost with its "
               "95 % Student-t interval; rank interval = 2.5–97.5 % percentiles of the rank over "
               f"{ls.RANK_RESAMPLES} bootstrap resamples of the seeds; admissible = share of runs a real Panda "
-              "would accept (its limits, Wilson 95 % interval); Pareto = on the front over accuracy × jitter × "
-              "push rejection.", ""]
+              "would accept (its limits, Wilson 95 % interval); failed runs = diverged or stopped, each scored "
+              f"with the failure penalty ({_f(b['penalty'].get('failed'))}); Pareto = on the front over accuracy × "
+              "jitter × push rejection.", ""]
     rows = []
     for r in _ranked_rows(sec):
         a = adm[(r["entrant"], r["gains"])]
         rows.append([str(r["rank"]), f"**{r['entrant']}**", r["gains"], f"{_f(r['mean'])} "
                      f"{_interval(r['ci_low'], r['ci_high'])}", _interval(r["rank_low"], r["rank_high"], 2),
-                     f"{_f(a['rate'], 2)} {_interval(a['ci_low'], a['ci_high'], 2)}",
+                     f"{r['failed']}/{sec['blocks']}", f"{_f(a['rate'], 2)} {_interval(a['ci_low'], a['ci_high'], 2)}",
                      "yes" if r["entrant"] in front else ""])
     for n in sec["negative_controls"]:
         a = adm[(n["entrant"], "negative control")]
         rows.append(["—", n["entrant"], "negative control (not ranked)",
-                     f"{_f(n['mean'])} {_interval(n['ci_low'], n['ci_high'])}", "—",
+                     f"{_f(n['mean'])} {_interval(n['ci_low'], n['ci_high'])}", "—", f"{n['failed']}/{sec['blocks']}",
                      f"{_f(a['rate'], 2)} {_interval(a['ci_low'], a['ci_high'], 2)}", ""])
-    lines += _table(["rank", "controller", "gains ranked", "score [95 % CI]", "rank interval", "admissible [95 % CI]",
-                     "Pareto"], rows)
+    lines += _table(["rank", "controller", "gains ranked", "score [95 % CI]", "rank interval", "failed runs",
+                     "admissible [95 % CI]", "Pareto"], rows)
     lines += ["![scores](leaderboard_figures/ranks.svg)", ""]
     lines += _pairs_text(sec, "all held-out runs")
 

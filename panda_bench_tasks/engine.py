@@ -426,6 +426,16 @@ def run_inprocess(spec, config: dict, live=None, held=None):
     """Run ``spec`` (a launcher RunSpec, already validated into ``config``) in one process; ``live``, a
     :class:`~panda_bench_tasks.live.LiveView`, is shown every message written to the bag; ``held``, a
     :class:`~panda_bench_tasks.held_run.HeldRun`, is given everything the bag is (with or without one)."""
+    owned: list = []  # what the run opened besides its plant (the controller's nominal model): closed at its end
+    try:
+        return _run_inprocess(spec, config, live, held, owned)
+    finally:
+        # A warm worker runs one run after another: a model's PyBullet client left open cost ~30 MB a run.
+        for resource in owned:
+            resource.close()
+
+
+def _run_inprocess(spec, config: dict, live, held, owned: list):
 
     t_wall0 = time.monotonic()
     preset = load_preset(spec.plant)
@@ -441,6 +451,8 @@ def run_inprocess(spec, config: dict, live=None, held=None):
                        control_period=period_ns * 1e-9, physics=physics_of(config))
     core, _, _ = build_controller(spec.controller, spec.plant, config["controller"]["gains_file"] or None,
                                   scenario=scenario)
+    if callable(getattr(core.model, "close", None)):
+        owned.append(core.model)
     traj_msg = trajectory_to_msg(task.trajectory)
     # The controller node samples the trajectory it rebuilt from the message; so does this loop.
     core.set_reference(trajectory_from_msg(traj_msg))

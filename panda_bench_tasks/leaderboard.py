@@ -79,6 +79,9 @@ BUDGET_KEYS = {"trials", "min_trials_per_dimension", "sampler", "seed"}
 SPLIT_KEYS = {"tasks", "scenarios", "seeds"}
 OBJECTIVE_KEYS = {"cost", "penalty", "limit_tolerance_rad"}
 TUNED_SUFFIX = "-tuned"
+# In calibrated units (a term is about 1 at the median controller's shipped gains): a failed run must cost more
+# than any completed one, which can cost hundreds on a poorly matched plant.
+DEFAULT_PENALTY = {"failed": 10000.0, "limit_violation": 1000.0, "undefined_metric": 100.0}
 STATE_FILE = "leaderboard.json"
 
 
@@ -246,8 +249,8 @@ def load_leaderboard(path: str | Path) -> Leaderboard:
     if not isinstance(penalty, dict):
         raise ConfigError(source, "objective.penalty", "expected a mapping")
     check_keys(penalty, PENALTY_KEYS, source, "objective.penalty.")
-    lb.penalty = {k: as_float(penalty.get(k, 100.0 if k != "undefined_metric" else 10.0), source,
-                              f"objective.penalty.{k}", min_value=0.0) for k in sorted(PENALTY_KEYS)}
+    lb.penalty = {k: as_float(penalty.get(k, DEFAULT_PENALTY[k]), source, f"objective.penalty.{k}", min_value=0.0)
+                  for k in sorted(PENALTY_KEYS)}
     lb.limit_tolerance_rad = as_float(objective.get("limit_tolerance_rad", 0.001), source,
                                       "objective.limit_tolerance_rad", min_value=0.0)
     return lb

@@ -24,8 +24,8 @@
 #                       mean on the training runs at the shipped gains (calibration.json), so at the shipped
 #                       gains each term is about its relative weight; a push metric counts only on runs with
 #                       pushes
-#     penalty:          failed (replaces the sum, default 100), limit_violation (default 100),
-#                       undefined_metric (per undefined metric, default 10), in those calibrated units
+#     penalty:          failed (replaces the sum, default 10000), limit_violation (default 1000),
+#                       undefined_metric (per undefined metric, default 100), in those calibrated units
 #     limit_tolerance_rad: default 0.001
 #   evaluation:         {tasks, scenarios, seeds}: the held-out runs. Seeds must differ from the training
 #                       seeds; at least one task must not be a training task. Pushed runs get their
@@ -63,10 +63,11 @@ objective:
     steady_state_error_max_rad: 1.0     # precision: worst steady-state error of a segment
     hp_rms_Nm: 1.0                      # jitter: RMS of the high-passed applied torque (worst joint)
     peak_deviation_max_rad: 1.0         # push rejection: peak deviation after a push (runs with pushes)
-  penalty:
-    failed: 100.0
-    limit_violation: 100.0
-    undefined_metric: 10.0
+  penalty:                              # in calibrated units: a term is about 1 at the median shipped gains
+    failed: 10000.0                     # a diverged run costs more than any completed one (a poor completed
+                                        # run costs 100-1000: AIC's shipped gains on this plant cost ~200)
+    limit_violation: 1000.0
+    undefined_metric: 100.0
   limit_tolerance_rad: 0.001
 evaluation:
   tasks: [pick_and_place, pick_and_place_step, robustness]
