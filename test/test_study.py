@@ -215,6 +215,32 @@ def test_a_warm_workers_later_run_has_the_bag_of_a_fresh_process(local_study, tm
     assert payload_hashes(tmp_path)[last.run_name] == payload_hashes(out)[last.run_name]
 
 
+def _connected_pybullet_clients() -> int:
+    import pybullet
+
+    return sum(pybullet.getConnectionInfo(i)["isConnected"] for i in range(32))
+
+
+@pytest.mark.parametrize("controller", ["computed_torque_controller", "joint_impedance_controller"])
+def test_a_warm_worker_closes_what_each_run_opened(tmp_path, controller):
+    """One run after another in one process (a warm worker) leaves no PyBullet client behind: the plant's go
+    back to the idle pool, and so does the controller's nominal model (left open, it cost ~30 MB a run)."""
+    from panda_bench_tasks.executors import run_guarded
+    from panda_bench_tasks.run_model import RunSpec
+
+    def run(k: int) -> None:
+        spec = RunSpec(controller, "reach_and_push", out=tmp_path, scenario="realistic", seed=k, duration=0.05,
+                       engine="inprocess", quiet=True, record=False, name=f"r{k}")
+        assert run_guarded(spec).status == "completed"
+
+    for k in range(3):
+        run(k)
+    steady = _connected_pybullet_clients()
+    for k in range(3, 7):
+        run(k)
+    assert _connected_pybullet_clients() == steady
+
+
 def test_study_report_has_intervals_over_the_seeds(local_study):
     from panda_bench_analysis.report import analyze
 
