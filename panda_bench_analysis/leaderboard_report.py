@@ -23,6 +23,7 @@ __all__ = ["rank", "write_leaderboard", "FIGURES_FOLDER", "PARETO_AXES", "PAPER_
 
 FIGURES_FOLDER = "leaderboard_figures"
 OVERALL = "overall"
+COMPLETED = "completed by all"  # the section over the run settings every ranked controller completed
 # The Pareto front's axes: (metric, what it stands for, runs it is taken over)
 PARETO_AXES = (("rmse_rad", "accuracy: tracking RMSE (rad)", "all"),
                ("hp_rms_Nm", "jitter: high-pass torque RMS (N·m)", "all"),
@@ -75,7 +76,9 @@ def _section(records, rows: list[tuple[str, str]], negatives: list[str], blocks:
 
 
 def _shares(records: list[dict], entrant: str, gains: str) -> dict[str, float]:
-    runs = [r for r in records if r["entrant"] == entrant and r["gains"] == gains]
+    """The objective's terms' shares of the mean cost over the entrant's completed runs (a failed run's cost is
+    the failure penalty alone: it is counted in the failed runs, not here)."""
+    runs = [r for r in records if r["entrant"] == entrant and r["gains"] == gains and r["status"] == "completed"]
     keys = sorted({k for r in runs for k in r["terms"]})
     return ls.term_shares({k: np.array([r["terms"].get(k, 0.0) for r in runs]) for k in keys})
 
@@ -109,6 +112,13 @@ def rank(board: dict, calibration: dict, tuning: dict, records: list[dict]) -> d
     rows = [(c["entrant"], c["ranked_with"]) for c in choice]
 
     sections = {OVERALL: _section(records, rows, negatives, blocks)}
+    # The same comparison on the run settings every ranked controller completed: how well each does where all
+    # of them work, apart from who failed where (the failure penalty dominates a mean it enters).
+    done = {(r["task"], r["scenario"], r["seed"]) for r in records}
+    for e, g in rows:
+        done &= {(r["task"], r["scenario"], r["seed"]) for r in records
+                 if r["entrant"] == e and r["gains"] == g and r["status"] == "completed"}
+    sections[COMPLETED] = _section(records, rows, negatives, [b for b in blocks if b in done])
     for scen in board["evaluation"]["scenarios"]:
         sections[scen] = _section(records, rows, negatives, [b for b in blocks if b[1] == scen])
     per_task = {}
@@ -268,7 +278,7 @@ def _shares_figure(result: dict, path: Path) -> None:
         ax.barh(np.arange(len(names)), v, left=left, label=t, color=f"C{i % 10}")
         left += v
     ax.set_yticks(np.arange(len(names)), [k.replace("|", " — ") for k in names], fontsize=7)
-    ax.set_xlabel("share of the mean held-out cost")
+    ax.set_xlabel("share of the mean cost of the completed held-out runs")
     ax.set_xlim(0, 1)
     ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3)
     fig.tight_layout()
@@ -345,6 +355,15 @@ def _markdown(result: dict, invocations: list[dict], provenance: dict) -> list[s
     lines += ["![scores](leaderboard_figures/ranks.svg)", ""]
     lines += _pairs_text(sec, "all held-out runs")
 
+    done = result["sections"][COMPLETED]
+    lines += ["## Where every controller completed", "",
+              f"The same ranking over the {done['blocks']} of {sec['blocks']} run settings that every ranked "
+              "controller completed (no failure penalty in any mean): how well each does where all of them work.",
+              ""]
+    lines += _table(["rank", "controller", "gains", "score [95 % CI]", "rank interval"],
+                    [[str(r["rank"]), r["entrant"], r["gains"], _score(r), _interval(r["rank_low"], r["rank_high"], 2)]
+                     for r in _ranked_rows(done)])
+    lines += _pairs_text(done, "where every controller completed", brief=True)
     lines += ["## Per scenario", ""]
     for scen in ev["scenarios"]:
         s = result["sections"][scen]
@@ -397,7 +416,8 @@ def _markdown(result: dict, invocations: list[dict], provenance: dict) -> list[s
                     [[m, _f(w), _f(cal["scale"][m]), _f(w / cal["scale"][m])] for m, w in b["weights"].items()])
     lines += [f"Penalties: {', '.join(f'{k} {v:g}' for k, v in b['penalty'].items())}.", ""]
     terms = sorted({t for s in result["shares"].values() for t in s})
-    lines += ["Share of each term in the mean held-out cost (per controller and gains):", ""]
+    lines += ["Share of each term in the mean cost of the completed held-out runs (per controller and gains; a "
+              "failed run costs the failure penalty alone and is counted in the failed runs instead):", ""]
     lines += _table(["controller — gains"] + terms,
                     [[k.replace("|", " — ")] + [_f(s.get(t, 0.0), 2) for t in terms]
                      for k, s in result["shares"].items() if s])

@@ -101,7 +101,8 @@ def test_rank_keeps_the_shipped_gains_where_the_tuned_do_worse_and_never_ranks_t
                                                                                 ("worse_tuned", "shipped", 2)]
     assert overall["rows"][0]["mean"] == pytest.approx(np.mean([1.0 + s for s in range(6)]))
     assert [n["entrant"] for n in overall["negative_controls"]] == ["negative"]
-    assert set(result["sections"]) == {"overall", "s1", "s2"}
+    assert set(result["sections"]) == {"overall", "completed by all", "s1", "s2"}
+    assert result["sections"]["completed by all"]["blocks"] == 12  # every run completed
     assert overall["pairs"][0]["verdict"] == "a better"  # 12 blocks, every one lower
     assert result["sections"]["s1"]["pairs"][0]["p_holm"] == pytest.approx(2 / 64)  # 6 blocks, one pair: exact
     assert [p["entrant"] for p in result["pareto"] if p["on_front"]] == []  # push axis undefined: nobody
@@ -264,7 +265,12 @@ def test_reduced_leaderboard_killed_in_its_evaluation_resumes_without_repeating_
     assert {r["entrant"] for r in overall["rows"]} == labels and overall["blocks"] == 8
     assert sorted(r["rank"] for r in overall["rows"]) == [1, 2, 3]
     assert [n["entrant"] for n in overall["negative_controls"]] == ["joint_effort_controller.open_loop"]
-    assert set(result["sections"]) == {"overall", "ideal", "realistic_pushes"}
+    assert set(result["sections"]) == {"overall", "completed by all", "ideal", "realistic_pushes"}
+    completed_by_all = {(r["task"], r["scenario"], r["seed"]) for r in records if r["gains"] != "negative control"}
+    for g in result["gains"]:
+        completed_by_all &= {(r["task"], r["scenario"], r["seed"]) for r in records if r["entrant"] == g["entrant"]
+                             and r["gains"] == g["ranked_with"] and r["status"] == "completed"}
+    assert result["sections"]["completed by all"]["blocks"] == len(completed_by_all)
     for g in result["gains"]:  # the rule, from the scored runs
         mean = {k: np.mean([r["cost"] for r in records if r["entrant"] == g["entrant"] and r["gains"] == k])
                 for k in ("shipped", "tuned")}
@@ -275,7 +281,8 @@ def test_reduced_leaderboard_killed_in_its_evaluation_resumes_without_repeating_
     assert pushed and all(r["against_twin"] for r in pushed)  # push effects against the same-seed twins
     assert not any(r["against_twin"] for r in records if r["scenario"] == "ideal")
     report = (out / "leaderboard.md").read_text()
-    for heading in ("## Ranking (all held-out runs)", "## Per scenario", "### realistic_pushes", "## Per task",
+    for heading in ("## Ranking (all held-out runs)", "## Where every controller completed", "## Per scenario",
+                    "### realistic_pushes", "## Per task",
                     "## Shipped or tuned gains", "## The budget", "## The objective and its balance",
                     "## Pareto front"):
         assert heading in report
