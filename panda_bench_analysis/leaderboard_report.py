@@ -230,7 +230,7 @@ def _ranks_figure(result: dict, path: Path) -> None:
         labels.append(f"{n['entrant']} (negative control, not ranked)")
     ax.set_yticks(np.arange(len(labels)), labels, fontsize=8)
     ax.set_xscale("log")
-    ax.set_xlabel("held-out cost (mean over runs, 95 % t-interval; log scale; lower is better)")
+    ax.set_xlabel("held-out cost: mean, 95 % t-interval (log; lower is better)")
     ax.grid(True, axis="x", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
@@ -248,9 +248,12 @@ def _pareto_figure(result: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     push = np.array([p[mz] if p[mz] is not None else np.nan for p in pts], dtype=float)
     size = 40 + 260 * (push / np.nanmax(push) if np.isfinite(push).any() else np.zeros_like(push))
-    for p, s in zip(pts, np.nan_to_num(size, nan=40)):
+    for i, (p, s) in enumerate(zip(pts, np.nan_to_num(size, nan=40))):
         ax.scatter([p[mx]], [p[my]], s=s, color="C3" if p["on_front"] else "C0", alpha=0.7)
-        ax.annotate(p["entrant"], (p[mx], p[my]), fontsize=7, xytext=(4, 4), textcoords="offset points")
+        # staggered labels: controllers close together stay readable
+        ax.annotate(p["entrant"], (p[mx], p[my]), fontsize=7, xytext=(6, 9 * i - 4 * len(pts)),
+                    textcoords="offset points",
+                    arrowprops={"arrowstyle": "-", "lw": 0.4, "color": "0.5"})
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel(lx)
