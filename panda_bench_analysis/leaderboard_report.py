@@ -166,10 +166,16 @@ def rank(board: dict, calibration: dict, tuning: dict, records: list[dict]) -> d
         row.update(p_value=p, p_holm=float(ph), verdict=verdict)
 
     failed = [{"run": r["run"], "reason": r["reason"]} for r in records if r["status"] != "completed"]
+    ranked = set(rows)
+    failed_where: dict[tuple[str, str], int] = {}
+    for r in records:
+        if r["status"] != "completed" and (r["entrant"], r["gains"]) in ranked:
+            failed_where[(r["task"], r["scenario"])] = failed_where.get((r["task"], r["scenario"]), 0) + 1
     return {"board": board, "calibration": calibration, "tuning": tuning, "gains": choice, "sections": sections,
             "per_task": per_task, "pareto": pareto, "pareto_axes": [list(a) for a in PARETO_AXES],
             "admissible": admissible, "shares": shares, "dominant_term": ls.dominant_term(ranked_shares),
-            "paper": paper, "runs": len(records), "failed_runs": failed}
+            "paper": paper, "runs": len(records), "failed_runs": failed,
+            "failed_where": [{"task": t, "scenario": sc, "runs": n} for (t, sc), n in sorted(failed_where.items())]}
 
 
 # ---------------------------------------------------------------------------------- markdown
@@ -333,11 +339,15 @@ def _markdown(result: dict, invocations: list[dict], provenance: dict) -> list[s
               f"{', '.join(ev['tasks'])} ({', '.join(b['held_out_tasks'])} never tuned on), scenarios "
               f"{', '.join(ev['scenarios'])} (tuned on {', '.join(tr['scenarios'])}); pushed runs' push metrics "
               "are measured against their undisturbed same-seed twins. The score is the tuning objective's cost "
-              "on those runs (lower is better).", "",
-              "## Ranking (all held-out runs)", "",
+              "on those runs (lower is better).", ""]
+    lines += _summary(result)
+    seeds = len(sec["seeds"])
+    lines += ["## Ranking (all held-out runs)", "",
               f"{sec['blocks']} run settings (task × scenario × seed) per controller; score = mean cost with its "
               "95 % Student-t interval; rank interval = 2.5–97.5 % percentiles of the rank over "
-              f"{ls.RANK_RESAMPLES} bootstrap resamples of the seeds; admissible = share of runs a real Panda "
+              f"{ls.RANK_RESAMPLES} bootstrap resamples of the seeds (with {seeds} seeds only "
+              f"{math.comb(2 * seeds - 1, seeds)} distinct resamples exist: read a narrow rank interval with the "
+              "pairwise tests below); admissible = share of runs a real Panda "
               "would accept (its limits, Wilson 95 % interval); failed runs = diverged or stopped, each scored "
               f"with the failure penalty ({_f(b['penalty'].get('failed'))}); Pareto = on the front over accuracy × "
               "jitter × push rejection.", ""]
@@ -456,6 +466,38 @@ def _markdown(result: dict, invocations: list[dict], provenance: dict) -> list[s
             lines.append(f"- … and {len(result['failed_runs']) - 40} more (leaderboard.json)")
         lines.append("")
     return lines
+
+
+def _summary(result: dict) -> list[str]:
+    """What the ranking says, in a few lines, each with its numbers."""
+    sec, done = result["sections"][OVERALL], result["sections"][COMPLETED]
+    first = _ranked_rows(sec)[0]
+    tuned = [g["entrant"] for g in result["gains"] if g["ranked_with"] == "tuned"]
+    decided = sum(p["verdict"] in ("a better", "b better") for p in sec["pairs"])
+    lines = ["## In short", "",
+             f"- **First on all held-out runs: {first['entrant']}** ({first['gains']} gains), score "
+             f"{_score(first)}, {first['failed']} of {sec['blocks']} runs failed."]
+    failing = [r for r in _ranked_rows(sec) if r["failed"]]
+    if failing:
+        where: dict[str, int] = {}
+        for f in result["failed_where"]:
+            where[f"{f['task']} on {f['scenario']}"] = where.get(f"{f['task']} on {f['scenario']}", 0) + f["runs"]
+        lines.append("- Failed runs weigh most in that ranking (each costs the failure penalty): "
+                     + ", ".join(f"{r['entrant']} {r['failed']}" for r in failing) + f" of {sec['blocks']}; "
+                     "where: " + ", ".join(f"{k} ({v})" for k, v in sorted(where.items(), key=lambda kv: -kv[1])[:4])
+                     + ".")
+    if done["rows"] and done["blocks"]:
+        order = _ranked_rows(done)
+        lines.append(f"- **Where every controller completed** ({done['blocks']} of {sec['blocks']} run settings): "
+                     f"first **{order[0]['entrant']}**, score {_score(order[0])}; last {order[-1]['entrant']}.")
+    lines.append(f"- Tuned gains beat the shipped ones on the held-out runs for {len(tuned)} of "
+                 f"{len(result['gains'])} controllers" + (f" ({', '.join(tuned)})" if tuned else "")
+                 + "; the others are ranked with their shipped gains.")
+    lines.append(f"- {decided} of {len(sec['pairs'])} pairs are decided on all held-out runs (Holm, α = 0.05).")
+    if result["paper"]:
+        lines.append("- The paper's claims under equal tuning: " + "; ".join(
+            f"{p['claim']}: **{p['verdict']}**" for p in result["paper"]) + ".")
+    return lines + [""]
 
 
 def _pairs_text(sec: dict, where: str, brief: bool = False) -> list[str]:
