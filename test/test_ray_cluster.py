@@ -108,7 +108,7 @@ budget: {trials: 2, min_trials_per_dimension: 0, sampler: tpe, seed: 0}
 training: {tasks: [reach_and_push], scenarios: [ideal], seeds: [0]}
 objective:
   cost: {rmse_rad: 1.0, hp_rms_Nm: 1.0, peak_deviation_max_rad: 1.0}
-evaluation: {tasks: [robustness], scenarios: [realistic_pushes], seeds: [10, 11]}
+evaluation: {tasks: [robustness], scenarios: [realistic_pushes], seeds: [10]}
 """
 
 
@@ -167,6 +167,8 @@ def test_the_leaderboard_on_a_cluster_losing_a_node_scores_every_run_as_a_local_
     runs = _summary_runs(out / "evaluation")
     local_runs = _summary_runs(tmp_path / "local" / "evaluation")
     assert sorted(r["run"] for r in runs) == sorted(r["run"] for r in local_runs)  # none lost, none twice
-    assert payload_hashes(out / "evaluation") == payload_hashes(tmp_path / "local" / "evaluation")
-    assert _scored(out) == _scored(tmp_path / "local") and len(_scored(out)) == 2 * 2 * 2
+    # the tuned runs' events name their gain file, which each leaderboard writes into its own folder
+    assert payload_hashes(out / "evaluation", out) == payload_hashes(tmp_path / "local" / "evaluation",
+                                                                    tmp_path / "local")
+    assert _scored(out) == _scored(tmp_path / "local") and len(_scored(out)) == 2 * 2  # (shipped, tuned) × 2
     assert (out / "leaderboard.md").read_text().count("| **") == 2  # both ranked

@@ -33,8 +33,12 @@ def cli(*args, timeout=300) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
-def payload_hashes(out: Path) -> dict[str, str]:
-    """run → SHA-256 over every message's topic, log time and payload, in file order."""
+def payload_hashes(out: Path, relocated: Path | None = None) -> dict[str, str]:
+    """run → SHA-256 over every message's topic, log time and payload, in file order. ``relocated``: a folder
+    whose path the events may name (a gain file written inside the output folder), hashed as "<OUT>" so two
+    output folders compare."""
+    from panda_bench_sim.contract.cdr import string_from_cdr
+
     hashes = {}
     for mcap in sorted(out.glob("*/*.mcap")):
         h = hashlib.sha256()
@@ -42,7 +46,10 @@ def payload_hashes(out: Path) -> dict[str, str]:
             for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
                 h.update(channel.topic.encode())
                 h.update(message.log_time.to_bytes(8, "little"))
-                h.update(message.data)
+                if relocated is not None and channel.topic == "/events":
+                    h.update(string_from_cdr(message.data).replace(str(relocated), "<OUT>").encode())
+                else:
+                    h.update(message.data)
         hashes[mcap.parent.name] = h.hexdigest()
     return hashes
 
