@@ -43,7 +43,8 @@
 # per dimension). Estimated on 2 cores (AMD EPYC): tuning 7 × 36 trials × 4 runs ≈ 12 min, evaluation 900
 # runs + 420 twins ≈ 25 min, push effects ≈ 5 min: about 45 minutes in all. Measured (AMD EPYC, 2 cores,
 # idle, docs/leaderboard.md): 24.2 min for 2356 runs (tuning 7.6 min; evaluation 900 runs + 420 twins; 334
-# push effects), faster than estimated because diverging runs end early.
+# push effects), faster than estimated because diverging runs end early. Disk: every evaluation run keeps its
+# bag, about 23 MB per 28 s run: about 30 GB in --out.
 description: equal tuning effort, held-out seeds, tasks, pushes and plants — the seven controllers on a plant like the real Panda
 controllers: [joint_position_controller, joint_velocity_controller, joint_effort_controller,
               computed_torque_controller, joint_impedance_controller, aic, mrac]
