@@ -381,7 +381,10 @@ class RayExecutor:
             if self.address:
                 ray.init(address=self.address, include_dashboard=False, log_to_driver=False)
             else:
-                ray.init(num_cpus=self.jobs or default_jobs(), include_dashboard=False, log_to_driver=False)
+                # "local": a Ray instance of its own, as --help says, even where another cluster runs on the
+                # machine (ray.init() would join that one, and refuses num_cpus then)
+                ray.init(address="local", num_cpus=self.jobs or default_jobs(), include_dashboard=False,
+                         log_to_driver=False)
             self.started = True
         return self
 

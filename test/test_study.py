@@ -281,7 +281,7 @@ def test_ray_executor_gives_the_same_bags_and_summary(local_study, tmp_path):
     import ray  # part of the test extra (pip install '.[test]')
 
     study, local_out, _ = local_study
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # not another test's
     try:
         outcome = run_study(study, tmp_path / "ray", executor="ray", quiet=True, duration=0.3, engine="inprocess")
     finally:
