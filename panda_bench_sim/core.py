@@ -281,14 +281,9 @@ class _Friction:
         return out
 
 
-def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple[str, ET.Element]:
-    """The URDF file to load for ``preset`` and its XML root: the preset's own file, or a temporary
-    copy when the plant differs from it (preset payload, a scenario's link scale factors or payloads).
-
-    ``link_scales`` = (mass, CoM, inertia) factors for panda_link1..7 (7 values each); ``payloads``
-    are :class:`~panda_bench_sim.scenario.Payload` bodies fixed to the flange. The caller deletes
-    a temporary copy (its path differs from ``preset.urdf_path``).
-    """
+def plant_urdf(preset: PlantPreset, link_scales=None, payloads=()) -> tuple[ET.Element, bool]:
+    """The XML root of the plant's URDF and whether it differs from the preset's file (preset payload, a
+    scenario's link scale factors or payloads; see :func:`urdf_for_preset`)."""
     try:
         root = ET.parse(preset.urdf_path).getroot()
     except ET.ParseError as exc:
@@ -311,6 +306,18 @@ def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple
         _add_flange_body(root, "panda_scenario_payload" + (f"{k}" if k else ""), payload.mass, payload.com,
                          payload.inertia, "%r")
         modified = True
+    return root, modified
+
+
+def urdf_for_preset(preset: PlantPreset, link_scales=None, payloads=()) -> tuple[str, ET.Element]:
+    """The URDF file to load for ``preset`` and its XML root: the preset's own file, or a temporary
+    copy when the plant differs from it (preset payload, a scenario's link scale factors or payloads).
+
+    ``link_scales`` = (mass, CoM, inertia) factors for panda_link1..7 (7 values each); ``payloads``
+    are :class:`~panda_bench_sim.scenario.Payload` bodies fixed to the flange. The caller deletes
+    a temporary copy (its path differs from ``preset.urdf_path``).
+    """
+    root, modified = plant_urdf(preset, link_scales, payloads)
     if not modified:
         return str(preset.urdf_path), root
     fd, tmp = tempfile.mkstemp(prefix="panda_bench_plant_", suffix=".urdf")
@@ -530,17 +537,20 @@ class PandaModel(_ModelQueries):
     controller knows; a scenario's mismatch never is.
 
     The joint-space queries are compiled rigid-body dynamics (:mod:`~panda_bench_sim.dynamics`:
-    Newton–Euler, composite rigid bodies) of the very URDF a PyBullet client of its own loads, with
-    PyBullet's own reading of the inertia tensors: they agree with PyBullet's calculateInverseDynamics
+    Newton–Euler, composite rigid bodies) of the very URDF the plant's PyBullet loads, with PyBullet's own
+    reading of the inertia tensors: they agree with PyBullet's calculateInverseDynamics
     and calculateMassMatrix to about 1e-14 relative (test_dynamics) at a fifth of their cost, and
     controller kernels call :func:`~panda_bench_sim.dynamics.inverse_dynamics_into` on
-    :attr:`kernel_arrays` from their own compiled code. ``link_dynamics`` stays PyBullet's.
+    :attr:`kernel_arrays` from their own compiled code. ``link_dynamics`` stays PyBullet's: a client of the
+    model's own, loaded on first use (most runs never ask, and loading it cost each run ~7 ms).
     """
 
     def __init__(self, preset: PlantPreset, payload=None, interface: str = "raw"):
         self.preset = preset
         self.interface = interface
-        self._bullet = self._physics = _Bullet(preset, 0.001, payloads=() if payload is None else (payload,))
+        self._payloads = () if payload is None else (payload,)
+        self._bullet = None  # PyBullet's copy, loaded only for link_dynamics (the one query it answers)
+        root, _ = plant_urdf(preset, payloads=self._payloads)
         source = str(preset.urdf_path)
         # On Franka's torque interface the robot adds gravity and friction itself: the dynamics a controller
         # commands there are the rigid body's without either (docs/design.md, Torque interface).
@@ -548,9 +558,8 @@ class PandaModel(_ModelQueries):
         losses = loss_terms(None, np.zeros(N_JOINTS)) if fci else loss_terms(preset.friction_phi,
                                                                               preset.joint_damping)
         try:
-            model = rigid_body_model(self._bullet.root, losses, source, 0.0 if fci else GRAVITY)
+            model = rigid_body_model(root, losses, source, 0.0 if fci else GRAVITY)
         except ValueError as exc:  # names the URDF, the joint or link: one line for the user
-            self._bullet.close()
             raise ConfigError(source, "", str(exc).removeprefix(f"{source}: ")) from None
         model.flags.writeable = False
         self._model = model
@@ -598,8 +607,16 @@ class PandaModel(_ModelQueries):
                               self._joint_vector(qdd, "qdd"), out, True)
         return out
 
+    @property
+    def _physics(self) -> _Bullet:
+        if self._bullet is None:
+            self._bullet = _Bullet(self.preset, 0.001, payloads=self._payloads)
+        return self._bullet
+
     def close(self):
-        self._bullet.close()
+        bullet, self._bullet = self._bullet, None
+        if bullet is not None:
+            bullet.close()
 
 
 def nominal_model(plant: str, scenario=None) -> PandaModel:

@@ -10,10 +10,13 @@ from __future__ import annotations
 import struct
 import types
 from collections import defaultdict
+from contextlib import contextmanager
 from io import BytesIO
 from pathlib import Path
 
 import numpy as np
+import rosbags.rosbag2.writer
+import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import write_string, write_uint16, write_uint32, write_uint64
 
@@ -139,6 +142,40 @@ def _close_chunk(st) -> None:
     st.chunks.append(rec)
     st.chunk = _new_chunk(type(chunk))
 
+class _LibyamlSafeYaml:
+    """The part of ruamel's ``YAML(typ="safe")`` that rosbags' Writer uses (``default_flow_style``, ``dump``), on
+    libyaml's emitter: the same text, a third of the time. ruamel's pure-Python representer took ~10 ms of each
+    bag's close (metadata.yaml and the MCAP metadata record, each dumped once) and more for the QoS of every
+    connection: a warm worker's largest cost between two runs. test_bag_writer checks the files are the same."""
+
+    def __init__(self, typ: str = "safe"):
+        self.default_flow_style = False
+
+    def dump(self, data, stream) -> None:
+        # ruamel's safe defaults: keys sorted, unicode as is, 80 columns
+        stream.write(yaml.dump(data, Dumper=_DUMPER, default_flow_style=self.default_flow_style, sort_keys=True,
+                               allow_unicode=True))
+
+
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+ROSBAGS_YAML = _LibyamlSafeYaml  # None: rosbags' own (ruamel), as the differential test writes its reference
+
+
+@contextmanager
+def _rosbags_yaml():
+    """rosbags' Writer dumping its YAML with :data:`ROSBAGS_YAML` while the block runs (its module's name
+    ``YAML``: the Writer has no parameter for it)."""
+    if ROSBAGS_YAML is None:
+        yield
+        return
+    own = rosbags.rosbag2.writer.YAML
+    rosbags.rosbag2.writer.YAML = ROSBAGS_YAML
+    try:
+        yield
+    finally:
+        rosbags.rosbag2.writer.YAML = own
+
+
 class BagExistsError(FileExistsError):
     """The bag path exists already: a run never overwrites a bag."""
 
@@ -173,12 +210,14 @@ class RunBag:
             topics.update({TF: TF_TYPE, TF_STATIC: TF_TYPE})
         self.connections = {}
         self._stamp_first = {}
-        for topic, msgtype in topics.items():
-            latched = topic in LATCHED or topic == TF_STATIC
-            conn = self._writer.add_connection(topic if topic.startswith("/") else prefix + topic, msgtype,
-                                               typestore=typestore(), offered_qos_profiles=[offered_qos(latched)])
-            self.connections[topic] = conn
-            self._stamp_first[topic] = msgtype in STAMP_FIRST_TYPES
+        with _rosbags_yaml():
+            for topic, msgtype in topics.items():
+                latched = topic in LATCHED or topic == TF_STATIC
+                conn = self._writer.add_connection(topic if topic.startswith("/") else prefix + topic, msgtype,
+                                                   typestore=typestore(),
+                                                   offered_qos_profiles=[offered_qos(latched)])
+                self.connections[topic] = conn
+                self._stamp_first[topic] = msgtype in STAMP_FIRST_TYPES
         self.counts = dict.fromkeys(topics, 0)
         self._state_stamp = MultiArrayFirstValue()
         self.status: dict | None = None
@@ -349,7 +388,8 @@ class RunBag:
             storage.close = lambda version, metadata: storage_close(version, with_ros_distro(metadata))
             meta = self.path / "metadata.yaml"
             try:
-                self._writer.close()
+                with _rosbags_yaml():
+                    self._writer.close()
                 meta.write_text(with_ros_distro(meta.read_text()))
             except OSError as exc:
                 self._fail(exc)

@@ -6,8 +6,10 @@ entry point :func:`panda_bench_tasks.launcher.run_one`, so a run's bag depends
 on its configuration only, not on the executor (lockstep runs are
 deterministic). A run that crashes its worker fails that run alone.
 
-* ``local``: a pool of ``jobs`` warm worker processes (``spawn``: no state shared
-  with the driver), each running one run after another: imports, the compiled
+* ``local``: a pool of ``jobs`` warm worker processes (fresh interpreters: no state
+  shared with the driver, and unlike multiprocessing's ``spawn`` they do not import
+  the driver's ``__main__``, so a script needs no ``if __name__`` guard and a
+  worker loads only what runs need), each running one run after another: imports, the compiled
   code and the model caches load once per worker, not once per run, and every
   run still builds its plant, controller and bag afresh, so a run's bag is the
   one a fresh process would write. A worker that dies fails only the run it was
@@ -35,17 +37,19 @@ trial only when a worker is idle, and drops the remaining runs of a pruned one).
 from __future__ import annotations
 
 import importlib
-import multiprocessing
+import json
 import os
 import shutil
 import signal
 import socket
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 from dataclasses import replace
-from multiprocessing.connection import wait
+from multiprocessing import Pipe
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 
 from panda_bench_sim.contract.config import ConfigError
@@ -184,13 +188,25 @@ def _exit_reason(pid: int, code: int | None) -> str:
     return f"worker process {pid} exited with code {code} before reporting a result"
 
 
-class _Worker:
-    """One warm worker process and the run it is on (None: idle)."""
+def worker_main(fd: int, preload=()) -> None:
+    """Entry point of a local worker process (:class:`_Worker` starts it): the driver's end of the pipe is ``fd``."""
+    os.set_inheritable(fd, False)  # a run's own processes (a graph run's nodes) must not hold the driver's pipe
+    _warm_worker(Connection(fd), preload)
 
-    def __init__(self, ctx, number: int, preload=()):
-        self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_warm_worker, args=(child, tuple(preload)), name=f"panda-bench worker {number}")
-        self.proc.start()
+
+class _Worker:
+    """One warm worker process and the run it is on (None: idle). The process is a fresh interpreter on the
+    driver's ``sys.path`` that imports this module only (:func:`worker_main`); it dies with its end of the pipe
+    closed, so the pipe alone tells the driver that it is gone."""
+
+    def __init__(self, number: int, preload=()):
+        self.conn, child = Pipe(duplex=True)
+        boot = (f"import sys; sys.path[:] = {json.dumps(sys.path)}; "
+                f"from panda_bench_tasks.executors import worker_main; worker_main({child.fileno()}, "
+                f"{tuple(preload)!r})")
+        # The worker's title says what it is in ps/top, as a multiprocessing process's name would.
+        self.proc = subprocess.Popen([sys.executable, "-c", boot, f"panda-bench worker {number}"],
+                                     pass_fds=(child.fileno(),))
         child.close()
         self.spec = None
 
@@ -207,7 +223,7 @@ class _Worker:
         except (EOFError, OSError):
             result = None
         if result is None:
-            self.proc.join()
+            self.proc.wait()
         return result
 
     def stop(self) -> None:
@@ -219,8 +235,8 @@ class _Worker:
 
 
 class LocalExecutor:
-    """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (``spawn``: nothing shared
-    with the driver). The pool starts on entering the context, so the workers load while the driver still
+    """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (fresh interpreters: nothing
+    shared with the driver). The pool starts on entering the context, so the workers load while the driver still
     checks the runs, and serves every ``run`` call until the context ends. A worker that dies fails only
     the run it was on and is replaced."""
 
@@ -228,7 +244,6 @@ class LocalExecutor:
         if jobs < 1:
             raise ConfigError("--jobs", str(jobs), "need at least 1")
         self.jobs, self.preload = jobs, tuple(preload)
-        self._ctx = multiprocessing.get_context("spawn")
         self._workers: list[_Worker] = []
         self._started = 0
 
@@ -247,7 +262,7 @@ class LocalExecutor:
 
     def _start_worker(self) -> _Worker:
         self._started += 1
-        worker = _Worker(self._ctx, self._started, self.preload)
+        worker = _Worker(self._started, self.preload)
         self._workers.append(worker)
         return worker
 
@@ -261,7 +276,7 @@ class LocalExecutor:
             if result is None:  # died on its run: that run fails, the worker goes (a new one replaces it)
                 workers.remove(worker)
                 worker.conn.close()
-                result = _failed(spec, _exit_reason(worker.proc.pid, worker.proc.exitcode))
+                result = _failed(spec, _exit_reason(worker.proc.pid, worker.proc.returncode))
             on_done(spec, result)
 
         def on_term(signum, frame):
@@ -281,10 +296,8 @@ class LocalExecutor:
                     idle.give(spec)
                     on_start(spec)
                 busy = {w.conn: w for w in workers if w.spec is not None}
-                busy.update({w.proc.sentinel: w for w in workers if w.spec is not None})
-                done = {id(busy[r]): busy[r] for r in wait(list(busy), timeout=1.0)}
-                for worker in done.values():
-                    finish(worker)
+                for ready in wait(list(busy), timeout=1.0):  # a result, or the end of a worker that died
+                    finish(busy[ready])
                 tick()
         except KeyboardInterrupt:
             # Ctrl-C reaches the workers too (one process group); anything else (SIGTERM, a signal to the
@@ -304,15 +317,15 @@ class LocalExecutor:
         deadline = time.monotonic() + 2.0
         waiting = list(busy)
         while waiting and time.monotonic() < deadline:
-            ready = wait([w.conn for w in waiting] + [w.proc.sentinel for w in waiting], timeout=0.1)
-            waiting = [w for w in waiting if w.conn not in ready and w.proc.sentinel not in ready]
+            ready = wait([w.conn for w in waiting], timeout=0.1)
+            waiting = [w for w in waiting if w.conn not in ready]
         for worker in waiting:
-            if worker.proc.is_alive():
+            if worker.proc.poll() is None:
                 os.kill(worker.proc.pid, signal.SIGINT)
         deadline = time.monotonic() + 30.0
         while waiting and time.monotonic() < deadline:
-            ready = wait([w.conn for w in waiting] + [w.proc.sentinel for w in waiting], timeout=0.5)
-            waiting = [w for w in waiting if w.conn not in ready and w.proc.sentinel not in ready]
+            ready = wait([w.conn for w in waiting], timeout=0.5)
+            waiting = [w for w in waiting if w.conn not in ready]
         for worker in waiting:
             worker.proc.kill()
 
@@ -321,10 +334,11 @@ class LocalExecutor:
         """Let stopped workers exit (they were told), then kill what is left after 30 s."""
         deadline = time.monotonic() + 30.0
         for proc in procs:
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.join()
+                proc.wait()
 
 
 # ---------------------------------------------------------------------------------- ray

@@ -29,28 +29,35 @@ def _messages(n):
     yield "events", encode_string(json.dumps({"event": "x", "stamp_ns": 5}))
 
 
-def test_fast_path_writes_the_same_file_as_rosbags(tmp_path):
+def test_fast_path_writes_the_same_file_as_rosbags(tmp_path, monkeypatch):
+    from panda_bench_tasks import bag as bag_module
+
     n = 3000  # several 1 MiB chunks
     # Same bag name in two folders: the name is written into the file's metadata record.
-    fast = RunBag(tmp_path / "fast" / "run", "aic", {"a": 1})
-    slow = RunBag(tmp_path / "slow" / "run", "aic", {"a": 1})
+    fast = RunBag(tmp_path / "fast" / "run", "aic", {"a": 1, "é": "ü " * 60})
+    monkeypatch.setattr(bag_module, "ROSBAGS_YAML", None)  # rosbags' own YAML (ruamel) for the reference
+    slow = RunBag(tmp_path / "slow" / "run", "aic", {"a": 1, "é": "ü " * 60})
     slow._storage = None  # rosbags' own Writer.write
     del slow._writer.storage.close_chunk  # and rosbags' own close_chunk (RunBag packs the message index)
+    monkeypatch.undo()
     for bag in (fast, slow):
         for topic, data in _messages(n):
             bag.write(topic, data)
-        bag.close()
+    fast.close()
+    monkeypatch.setattr(bag_module, "ROSBAGS_YAML", None)
+    slow.close()
     read = {}
     for name in ("fast", "slow"):
         with AnyReader([tmp_path / name / "run"]) as reader:
             read[name] = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
     assert read["fast"] == read["slow"] and len(read["fast"]) == 2 * n + 1
-    # Chunks, indexes and statistics byte for byte; the trailing rosbag2 metadata record differs only
-    # by the folder it names.
+    # Byte for byte (chunks, indexes, statistics, the QoS of every channel, the metadata record), but for the
+    # folder the metadata record names; metadata.yaml too.
     fast_bytes = (tmp_path / "fast/run/run.mcap").read_bytes()
     slow_bytes = (tmp_path / "slow/run/run.mcap").read_bytes()
-    end = fast_bytes.index(b"serialized_metadata")
-    assert end > 1_000_000 and fast_bytes[:end] == slow_bytes[:end]
+    assert fast_bytes.index(b"serialized_metadata") > 1_000_000
+    assert fast_bytes.replace(b"/fast/", b"/slow/") == slow_bytes
+    assert (tmp_path / "fast/run/metadata.yaml").read_text() == (tmp_path / "slow/run/metadata.yaml").read_text()
     assert fast.counts["joint_states"] == n
 
 

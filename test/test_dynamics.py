@@ -31,7 +31,7 @@ def random_states(seed: int, n: int = 40):
 
 
 def bullet_id(model: PandaModel, q, qd, qdd):
-    return model._bullet.inverse_dynamics(q, qd, qdd)
+    return model._physics.inverse_dynamics(q, qd, qdd)
 
 
 def assert_agrees(actual, expected, what):
@@ -54,7 +54,7 @@ def test_rigid_body_and_mass_matrix_agree_with_pybullet(model):
     for q, qd, qdd in random_states(1):
         assert_agrees(model.rigid_body_inverse_dynamics(q, qd, qdd), bullet_id(model, q, qd, qdd), "RNEA")
         assert_agrees(model.gravity(q), bullet_id(model, q, np.zeros(7), np.zeros(7)), "gravity")
-        assert_agrees(model.mass_matrix(q), model._bullet.mass_matrix(q), "mass matrix")
+        assert_agrees(model.mass_matrix(q), model._physics.mass_matrix(q), "mass matrix")
     M = model.mass_matrix(READY_POSE)
     np.testing.assert_array_equal(M, M.T)  # written symmetric
     assert np.linalg.eigvalsh(M).min() > 0
@@ -119,7 +119,7 @@ def test_other_axes_and_fixed_links_between_joints(tmp_path):
     try:
         for q, qd, qdd in random_states(3, 20):
             assert_agrees(model.rigid_body_inverse_dynamics(q, qd, qdd), bullet_id(model, q, qd, qdd), "RNEA")
-            assert_agrees(model.mass_matrix(q), model._bullet.mass_matrix(q), "mass matrix")
+            assert_agrees(model.mass_matrix(q), model._physics.mass_matrix(q), "mass matrix")
     finally:
         model.close()
 

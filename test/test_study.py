@@ -205,6 +205,29 @@ def test_local_executor_runs_every_run_in_warm_worker_processes(local_study):
     assert {(r["scenario"], r["seed"]) for r in summary["runs"]} == {(s, k) for s in study.scenarios for k in range(3)}
 
 
+def test_a_script_without_a_main_guard_runs_a_study_and_its_workers_do_not_rerun_it(tmp_path):
+    """The workers are fresh interpreters that import the executor only: a user's script calling run_study at
+    its top level (no ``if __name__ == "__main__"``) neither fails (multiprocessing's spawn re-imported it in
+    every worker and refused) nor runs again in each worker (it would start a study of its own)."""
+    study = write_study(tmp_path, "controllers: [aic, mrac]\ntasks: [robustness]\nscenarios: [ideal]\nseeds: 1\n")
+    marker = tmp_path / "script_ran"
+    script = tmp_path / "my_study.py"
+    script.write_text(
+        "from pathlib import Path\n"
+        "from panda_bench_tasks.study import load_study, run_study\n"
+        f"with open({str(marker)!r}, 'a') as f:\n    f.write('ran\\n')\n"
+        f"outcome = run_study(load_study({str(study)!r}), Path({str(tmp_path / 'out')!r}), jobs=2, quiet=True,\n"
+        "                    engine='inprocess', duration=0.05)\n"
+        "print('ok' if outcome.ok else 'failed')\n")
+    done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stdout + done.stderr
+    assert marker.read_text() == "ran\n"
+    logs = tmp_path / "out" / "logs"
+    pids = {(logs / run / "worker.pid").read_text() for run in ("aic-robustness", "mrac-robustness")}
+    assert len(pids) == 2  # --jobs 2: both runs on workers of their own
+
+
 def test_a_warm_workers_later_run_has_the_bag_of_a_fresh_process(local_study, tmp_path):
     """A warm worker builds every run afresh: the last run of a worker that ran several before it gives the
     bag that run gives alone in a new process (`panda-bench run`), bit for bit."""
