@@ -37,7 +37,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from panda_bench_sim.contract.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml
+from panda_bench_sim.contract.config import (
+    ConfigError,
+    as_float,
+    as_str,
+    check_keys,
+    data_dir,
+    load_yaml,
+    parse_yaml,
+)
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
 from panda_bench_sim.core import PandaModel, load_preset
 from panda_bench_sim.kinematics import Kinematics
@@ -533,7 +541,7 @@ def _gravity_torque(run: RunData) -> tuple[np.ndarray | None, str | None]:
         model = _gravity_model(str(name))
     except Exception as exc:  # a preset of another machine: the other metrics still stand
         return None, f"energy above gravity not computed: plant preset '{name}' not loadable here ({exc})"
-    return np.array([model.gravity(q) for q in run.q]), None
+    return model.gravity_many(run.q), None
 
 
 def _energy_metrics(run: RunData, gravity: np.ndarray | None) -> dict:
@@ -668,7 +676,7 @@ def scenario_data(run: RunData) -> dict:
     scenario = run.config.get("scenario")
     text = scenario.get("text") if isinstance(scenario, dict) else None
     try:
-        data = yaml.safe_load(text) if text else {}
+        data = parse_yaml(text) if text else {}
     except yaml.YAMLError:
         return {}
     return data if isinstance(data, dict) else {}

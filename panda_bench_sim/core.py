@@ -27,6 +27,7 @@ from .contract.physics import DEFAULT_PHYSICS, MUJOCO, check_physics
 from .dynamics import (
     GRAVITY,
     MODEL_ROWS,
+    gravity_many_into,
     inverse_dynamics_into,
     joint_losses_into,
     loss_terms,
@@ -584,6 +585,15 @@ class PandaModel(_ModelQueries):
         """g(q), N·m."""
         out = np.empty(N_JOINTS)
         rigid_body_into(self._model, self._joint_vector(q, "q"), self._zeros, self._zeros, True, out)
+        return out
+
+    def gravity_many(self, q) -> np.ndarray:
+        """g(q) of every row of ``q`` (n × 7), N·m: row for row what :meth:`gravity` gives."""
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != N_JOINTS:
+            raise ValueError(f"q: expected rows of {N_JOINTS} joint values, got shape {q.shape}")
+        out = np.empty_like(q)
+        gravity_many_into(self._model, q, out)
         return out
 
     def mass_matrix(self, q) -> np.ndarray:

@@ -181,6 +181,15 @@ def rigid_body_into(model, q, qd, qdd, gravity_on, out):
             _add_to_parent(model, w, i, f[i], f[p])
 
 
+@njit(cache=True)
+def gravity_many_into(model, q, out):
+    """``out[k]`` = g(q[k]) for every row of ``q`` (n × 7): :func:`rigid_body_into` on each, the same arithmetic as
+    one call per sample, without a Python call per sample (the analysis asks for every tick of a run)."""
+    zeros = np.zeros(q.shape[1])
+    for k in range(q.shape[0]):
+        rigid_body_into(model, q[k], zeros, zeros, True, out[k])
+
+
 @njit(cache=True, inline="always")
 def _add_to_parent(model, w, i, child, parent):
     """``parent`` += the wrench ``child`` of body i (force, moment about its origin) in the parent's frame."""

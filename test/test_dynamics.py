@@ -188,6 +188,16 @@ def test_kernels_compiled_code_calls_give_the_python_calls_bits():
         model.close()
 
 
+def test_gravity_of_many_samples_is_bit_for_bit_one_call_per_sample(model):
+    """gravity_many (the analysis's g(q) of every tick) gives each row exactly what gravity gives for it."""
+    q = np.array([s[0] for s in random_states(6, 200)])
+    expected = np.array([model.gravity(row) for row in q])
+    np.testing.assert_array_equal(model.gravity_many(q), expected)
+    np.testing.assert_array_equal(model.gravity_many(np.asfortranarray(q)), expected)  # any layout in
+    with pytest.raises(ValueError, match=r"q: expected rows of 7 joint values, got shape \(3, 6\)"):
+        model.gravity_many(np.zeros((3, 6)))
+
+
 def test_gravity_is_along_minus_z_of_the_world():
     """A point mass on the flange, all else massless: g(q) is that mass's weight through the Jacobian."""
     root = ET.parse(load_preset("gaz2019").urdf_path).getroot()

@@ -213,7 +213,7 @@ def test_gazebo_reference_inertia_of_links_3_and_5_survives_pybullet():
     preset = load_preset("gazebo_reference")
     model = nominal_model("gazebo_reference")
     links = {link.get("name"): link for link in ET.parse(preset.urdf_path).getroot().iter("link")}
-    b = model._bullet
+    b = model._physics
     for i in range(1, 8):
         name = f"panda_link{i}"
         inertia = links[name].find("inertial/inertia").attrib

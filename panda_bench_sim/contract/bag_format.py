@@ -17,6 +17,8 @@ from pathlib import Path
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
+from .config import parse_yaml
+
 CONFIG_KEY = "panda_bench"
 STATUS_KEY = "panda_bench_status"
 ROS_DISTRO = "jazzy"
@@ -93,7 +95,7 @@ def read_bag_metadata(path: str | Path) -> tuple[dict | None, dict | None]:
     """(configuration, final status) from a closed bag's ``metadata.yaml``; (None, None) while it is open,
     cut off or unreadable: only a closed bag has its metadata, so this is how a study tells complete bags."""
     try:
-        info = yaml.safe_load((Path(path) / "metadata.yaml").read_text()) or {}
+        info = parse_yaml((Path(path) / "metadata.yaml").read_text()) or {}
         custom = info.get("rosbag2_bagfile_information", info).get("custom_data") or {}
     except (OSError, yaml.YAMLError, AttributeError):
         return None, None

@@ -41,6 +41,16 @@ class ConfigError(ValueError):
 _FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
+def parse_yaml(text: str):
+    """``yaml.safe_load`` of ``text``, on libyaml's parser: a tenth of the pure one's time (a run loads about
+    eight files, an analysis reads the scenario and every bag's metadata) and the same objects, through the
+    same constructor. On an error the pure parser raises, as safe_load would, saying where."""
+    try:
+        return yaml.load(text, Loader=_FAST_LOADER)
+    except yaml.YAMLError:
+        return yaml.safe_load(text)
+
+
 def load_yaml(path: str | Path) -> dict:
     """Read a YAML mapping, turning every parse or file problem into a ConfigError."""
     path = Path(path)
@@ -51,12 +61,7 @@ def load_yaml(path: str | Path) -> dict:
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read: {exc.strerror}") from None
     try:
-        try:
-            # libyaml's parser (a tenth of the pure one's time; a run loads about eight files) builds the
-            # same objects through the same constructor; on an error the pure parser says where, as always.
-            data = yaml.load(text, Loader=_FAST_LOADER)
-        except yaml.YAMLError:
-            data = yaml.safe_load(text)
+        data = parse_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
