@@ -37,15 +37,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from panda_bench_sim.contract.config import (
-    ConfigError,
-    as_float,
-    as_str,
-    check_keys,
-    data_dir,
-    load_yaml,
-    parse_yaml,
-)
+from panda_bench_sim.contract.config import ConfigError, as_float, as_str, check_keys, data_dir, load_yaml, parse_yaml
 from panda_bench_sim.contract.panda import JOINT_NAMES, N_JOINTS, TAU_MAX
 from panda_bench_sim.core import PandaModel, load_preset
 from panda_bench_sim.kinematics import Kinematics
