@@ -11,6 +11,7 @@ import struct
 import types
 from collections import defaultdict
 from contextlib import contextmanager
+from functools import lru_cache
 from io import BytesIO
 from pathlib import Path
 
@@ -152,12 +153,27 @@ class _LibyamlSafeYaml:
         self.default_flow_style = False
 
     def dump(self, data, stream) -> None:
-        # ruamel's safe defaults: keys sorted, unicode as is, 80 columns
-        stream.write(yaml.dump(data, Dumper=_DUMPER, default_flow_style=self.default_flow_style, sort_keys=True,
-                               allow_unicode=True))
+        key = (repr(data), self.default_flow_style)
+        text = _SMALL_DUMPS.get(key)
+        if text is None:
+            # ruamel's safe defaults: keys sorted, unicode as is, 80 columns
+            text = yaml.dump(data, Dumper=_DUMPER, default_flow_style=self.default_flow_style, sort_keys=True,
+                             allow_unicode=True)
+            if len(text) < 1024:  # the QoS of a connection: two kinds in every bag
+                _SMALL_DUMPS[key] = text
+        stream.write(text)
 
 
 _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+_SMALL_DUMPS: dict = {}
+
+
+@lru_cache(maxsize=None)
+def _definition(msgtype: str) -> tuple[str, str]:
+    """rosbags' (message definition, RIHS01 hash) of ``msgtype``, made once per process: a bag has about nine
+    connections, and a warm worker writes one bag after another."""
+    store = typestore()
+    return store.generate_msgdef(msgtype, ros_version=2)[0], store.hash_rihs01(msgtype)
 ROSBAGS_YAML = _LibyamlSafeYaml  # None: rosbags' own (ruamel), as the differential test writes its reference
 
 
@@ -213,8 +229,9 @@ class RunBag:
         with _rosbags_yaml():
             for topic, msgtype in topics.items():
                 latched = topic in LATCHED or topic == TF_STATIC
+                msgdef, rihs01 = _definition(msgtype)
                 conn = self._writer.add_connection(topic if topic.startswith("/") else prefix + topic, msgtype,
-                                                   typestore=typestore(),
+                                                   msgdef=msgdef, rihs01=rihs01,
                                                    offered_qos_profiles=[offered_qos(latched)])
                 self.connections[topic] = conn
                 self._stamp_first[topic] = msgtype in STAMP_FIRST_TYPES
