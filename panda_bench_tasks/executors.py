@@ -6,15 +6,17 @@ entry point :func:`panda_bench_tasks.launcher.run_one`, so a run's bag depends
 on its configuration only, not on the executor (lockstep runs are
 deterministic). A run that crashes its worker fails that run alone.
 
-* ``local``: a pool of ``jobs`` warm worker processes (fresh interpreters: no state
-  shared with the driver, and unlike multiprocessing's ``spawn`` they do not import
-  the driver's ``__main__``, so a script needs no ``if __name__`` guard and a
-  worker loads only what runs need), each running one run after another: imports, the compiled
-  code and the model caches load once per worker, not once per run, and every
-  run still builds its plant, controller and bag afresh, so a run's bag is the
-  one a fresh process would write. A worker that dies fails only the run it was
-  on and is replaced. A worker whose driver dies (even by SIGKILL) interrupts
-  its run and exits (:func:`_stop_with_driver`), so a rerun of the study never
+* ``local``: a pool of ``jobs`` warm worker processes, each running one run after
+  another. The pool boots one fresh interpreter, its fork server (no state shared
+  with the driver, and unlike multiprocessing's ``spawn`` it does not import the
+  driver's ``__main__``: a script needs no ``if __name__`` guard), which imports
+  what runs need and loads numba's target and the typestore once, then forks the
+  workers: a second worker, or one replacing a dead one, costs a fork, not a boot
+  (~1.2 s of CPU). Every run still builds its plant, controller and bag afresh, so
+  a run's bag is the one a fresh process would write. A worker that dies fails only
+  the run it was on and is replaced. A worker whose driver dies (even by SIGKILL)
+  interrupts its run and exits (:func:`_stop_with_driver`: the fork server exits
+  with its driver, the workers with their parent), so a rerun of the study never
   shares its folder with an orphan. A graph run in a worker reserves its own
   ROS domain, as every launcher run does.
 * ``ray``: one Ray actor of 1 CPU per slot of the cluster, warm as the local
@@ -50,6 +52,7 @@ import time
 from dataclasses import replace
 from multiprocessing import Pipe
 from multiprocessing.connection import Connection, wait
+from multiprocessing.reduction import recv_handle, send_handle
 from pathlib import Path
 
 from panda_bench_sim.contract.config import ConfigError
@@ -189,25 +192,173 @@ def _exit_reason(pid: int, code: int | None) -> str:
 
 
 def worker_main(fd: int, preload=()) -> None:
-    """Entry point of a local worker process (:class:`_Worker` starts it): the driver's end of the pipe is ``fd``."""
+    """Body of a local worker process, forked by the pool's :func:`fork_server_main`: the driver's end of its
+    pipe is ``fd``."""
     os.set_inheritable(fd, False)  # a run's own processes (a graph run's nodes) must not hold the driver's pipe
     _warm_worker(Connection(fd), preload)
 
 
-class _Worker:
-    """One warm worker process and the run it is on (None: idle). The process is a fresh interpreter on the
-    driver's ``sys.path`` that imports this module only (:func:`worker_main`); it dies with its end of the pipe
-    closed, so the pipe alone tells the driver that it is gone."""
+def _warm_up() -> None:
+    """What every run loads on first use and a forked worker inherits: numba's compiler target (~0.5 s of
+    imports) and rosbags' Jazzy typestore (~0.1 s)."""
+    from panda_bench_sim.contract.cdr import typestore
+    from panda_bench_sim.contract.compiled import warm_up
 
-    def __init__(self, number: int, preload=()):
-        self.conn, child = Pipe(duplex=True)
+    warm_up()
+    typestore()
+
+
+def fork_server_main(fd: int, preload=()) -> None:
+    """Body of a pool's fork server (:class:`_ForkServer`): a fresh interpreter that imports this module and
+    ``preload``, loads what runs need (:func:`_warm_up`), then forks one worker per request on its control pipe
+    ``fd`` (the worker's pipe end comes with the request), tells the driver each worker's pid and, once it is
+    reaped, how it ended. It runs no thread (forking is safe), ignores Ctrl-C (that reaches the workers and the
+    driver: one process group) and exits when the driver hangs up or dies; its workers, watching their parent,
+    stop then too."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ctl = Connection(fd)
+    driver = os.getppid()
+    _preload(preload)
+    _warm_up()
+    children: set[int] = set()
+    while os.getppid() == driver:
+        try:
+            request = ctl.recv() if ctl.poll(DRIVER_POLL_S) else ()
+        except (EOFError, OSError):
+            break
+        if request is None:
+            break
+        if request:
+            child_fd = recv_handle(ctl)
+            pid = os.fork()
+            if pid == 0:  # the worker
+                code = 1
+                try:
+                    ctl.close()
+                    signal.signal(signal.SIGINT, signal.default_int_handler)
+                    worker_main(child_fd, ())
+                    code = 0
+                finally:
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                    os._exit(code)
+            os.close(child_fd)
+            children.add(pid)
+            ctl.send(("forked", request[1], pid))
+        while children:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                break
+            children.discard(pid)
+            try:
+                ctl.send(("exited", pid, os.waitstatus_to_exitcode(status)))
+            except (BrokenPipeError, OSError):
+                return
+
+
+class _ForkServer:
+    """The driver's side of a fork server: requests go out at once and the answers are read when needed, so a
+    pool starts without waiting for the server to boot (the workers' runs queue in their pipes meanwhile)."""
+
+    def __init__(self, preload=()):
+        self.ctl, child = Pipe(duplex=True)
         boot = (f"import sys; sys.path[:] = {json.dumps(sys.path)}; "
-                f"from panda_bench_tasks.executors import worker_main; worker_main({child.fileno()}, "
+                f"from panda_bench_tasks.executors import fork_server_main; fork_server_main({child.fileno()}, "
                 f"{tuple(preload)!r})")
-        # The worker's title says what it is in ps/top, as a multiprocessing process's name would.
-        self.proc = subprocess.Popen([sys.executable, "-c", boot, f"panda-bench worker {number}"],
+        # The title says what it is in ps/top, as a multiprocessing process's name would.
+        self.proc = subprocess.Popen([sys.executable, "-c", boot, "panda-bench fork server"],
                                      pass_fds=(child.fileno(),))
         child.close()
+        self.pids: dict[int, int] = {}   # worker number → pid
+        self.exits: dict[int, int | None] = {}  # pid → exit code (negative: the signal), None: unknown
+        self.gone = False
+
+    def fork(self, number: int, child_fd: int) -> None:
+        self.ctl.send(("fork", number))
+        send_handle(self.ctl, child_fd, self.proc.pid)
+
+    def read(self, timeout: float | None) -> bool:
+        """Take one answer, waiting up to ``timeout`` s (None: until one comes); False when none came."""
+        if self.gone:
+            return False
+        try:
+            if not self.ctl.poll(timeout):
+                return False
+            kind, a, b = self.ctl.recv()
+        except (EOFError, OSError):  # the server died: the fate of its workers is unknown
+            self.gone = True
+            return False
+        if kind == "forked":
+            self.pids[a] = b
+        else:
+            self.exits[a] = b
+        return True
+
+    def stop(self) -> None:
+        try:
+            self.ctl.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.ctl.close()
+        try:
+            self.proc.wait(30.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+class _ForkedProcess:
+    """A forked worker as the pool sees it (the calls of subprocess.Popen it uses): its pid and exit code come
+    from the fork server, its parent."""
+
+    def __init__(self, server: _ForkServer, number: int):
+        self.server, self.number = server, number
+
+    @property
+    def pid(self) -> int | None:
+        while self.number not in self.server.pids and self.server.read(None):
+            pass
+        return self.server.pids.get(self.number)
+
+    @property
+    def returncode(self) -> int | None:
+        pid = self.pid
+        return self.server.exits.get(pid)
+
+    def poll(self) -> int | None:
+        while self.server.read(0):
+            pass
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        pid = self.pid
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while pid is not None and pid not in self.server.exits and not self.server.gone:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired(f"worker {self.number}", timeout)
+            self.server.read(left)
+        return self.returncode
+
+    def kill(self) -> None:
+        pid = self.pid
+        if pid is not None and pid not in self.server.exits:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+class _Worker:
+    """One warm worker process and the run it is on (None: idle). The process is forked by the pool's fork
+    server (:func:`fork_server_main`); it dies with its end of the pipe closed, so the pipe alone tells the
+    driver that it is gone."""
+
+    def __init__(self, number: int, server: _ForkServer):
+        self.conn, child = Pipe(duplex=True)
+        server.fork(number, child.fileno())
+        child.close()
+        self.proc = _ForkedProcess(server, number)
         self.spec = None
 
     def give(self, spec) -> None:
@@ -235,10 +386,10 @@ class _Worker:
 
 
 class LocalExecutor:
-    """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (fresh interpreters: nothing
-    shared with the driver). The pool starts on entering the context, so the workers load while the driver still
-    checks the runs, and serves every ``run`` call until the context ends. A worker that dies fails only
-    the run it was on and is replaced."""
+    """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (forks of one fresh
+    interpreter, :func:`fork_server_main`: nothing shared with the driver). The pool starts on entering the
+    context, so the workers load while the driver still checks the runs, and serves every ``run`` call until
+    the context ends. A worker that dies fails only the run it was on and is replaced."""
 
     def __init__(self, jobs: int, preload: tuple = ()):
         if jobs < 1:
@@ -246,6 +397,7 @@ class LocalExecutor:
         self.jobs, self.preload = jobs, tuple(preload)
         self._workers: list[_Worker] = []
         self._started = 0
+        self._server: _ForkServer | None = None
 
     def __enter__(self):
         while len(self._workers) < self.jobs:
@@ -259,10 +411,15 @@ class LocalExecutor:
             if exc_type is not None and worker.spec is None:  # leaving on an error: an idle worker holds nothing
                 worker.proc.kill()
         self._stop([w.proc for w in workers])
+        server, self._server = self._server, None
+        if server is not None:
+            server.stop()
 
     def _start_worker(self) -> _Worker:
+        if self._server is None or self._server.gone:  # the first, or the last one died: a new one
+            self._server = _ForkServer(self.preload)
         self._started += 1
-        worker = _Worker(self._started, self.preload)
+        worker = _Worker(self._started, self._server)
         self._workers.append(worker)
         return worker
 

@@ -205,6 +205,34 @@ def test_local_executor_runs_every_run_in_warm_worker_processes(local_study):
     assert {(r["scenario"], r["seed"]) for r in summary["runs"]} == {(s, k) for s in study.scenarios for k in range(3)}
 
 
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:  # gone meanwhile
+        return []
+
+
+def test_a_pools_workers_are_forks_of_one_server_that_loaded_once(tmp_path):
+    """A local pool boots one interpreter (its fork server: the imports, numba's target, the typestore) and forks
+    every worker from it, so a second worker, or one replacing a dead one, costs a fork and not a boot."""
+    from panda_bench_tasks.executors import LocalExecutor
+
+    study = load_study(write_study(tmp_path, "controllers: [aic, mrac]\ntasks: [robustness]\nseeds: 2\n"))
+    specs = study_specs(study, tmp_path / "out", quiet=True, engine="inprocess", duration=1.0)
+    trees, results = [], []
+
+    def sample(*_):
+        trees.append({child: set(_children(child)) for child in _children(os.getpid())})
+
+    with LocalExecutor(2) as ex:
+        ex.run(specs, sample, lambda spec, result: (results.append(result), sample()), sample)
+    assert [r.status for r in results] == ["completed"] * 4
+    workers = {int((tmp_path / "out" / "logs" / s.run_name / "worker.pid").read_text()) for s in specs}
+    assert len(workers) == 2
+    assert not any(workers & set(tree) for tree in trees)  # no worker is the driver's own child
+    assert any(workers <= grandchildren for tree in trees for grandchildren in tree.values())  # one parent
+
+
 def test_a_script_without_a_main_guard_runs_a_study_and_its_workers_do_not_rerun_it(tmp_path):
     """The workers are fresh interpreters that import the executor only: a user's script calling run_study at
     its top level (no ``if __name__ == "__main__"``) neither fails (multiprocessing's spawn re-imported it in

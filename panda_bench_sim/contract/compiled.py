@@ -119,3 +119,19 @@ def generated_module(name: str, source: str):
     sys.modules[module_name] = module
     spec.loader.exec_module(module)
     return module
+
+
+def _identity(x):
+    return x
+
+
+_warm = None
+
+
+def warm_up() -> None:
+    """Load numba's compiler target now: the first compiled call of a process costs ~0.5 s of imports (a cached
+    function's too), so a process that forks workers pays it once for all of them."""
+    global _warm
+    if _warm is None:
+        _warm = njit(cache=True)(_identity)
+    _warm(0.0)
