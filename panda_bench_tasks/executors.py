@@ -55,6 +55,8 @@ from multiprocessing.connection import Connection, wait
 from multiprocessing.reduction import recv_handle, send_handle
 from pathlib import Path
 
+from panda_bench_sim.contract.cdr import typestore
+from panda_bench_sim.contract.compiled import warm_up
 from panda_bench_sim.contract.config import ConfigError
 from panda_bench_tasks.run_model import RunResult
 from panda_bench_tasks.runner import run_one
@@ -201,9 +203,6 @@ def worker_main(fd: int, preload=()) -> None:
 def _warm_up() -> None:
     """What every run loads on first use and a forked worker inherits: numba's compiler target (~0.5 s of
     imports) and rosbags' Jazzy typestore (~0.1 s)."""
-    from panda_bench_sim.contract.cdr import typestore
-    from panda_bench_sim.contract.compiled import warm_up
-
     warm_up()
     typestore()
 

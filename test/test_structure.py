@@ -112,6 +112,11 @@ def test_local_imports_say_why_they_are_lazy():
     assert not bad, "function-local imports without a '# lazy: <why>' comment:\n" + "\n".join(bad)
 
 
+# Public, documented names that start with an underscore: os._exit ends a forked child without the parent's
+# clean-up (the fork server's workers).
+PUBLIC_UNDERSCORED = {"os._exit"}
+
+
 def test_no_module_reaches_into_private_names():
     """No ``from m import _x`` and no ``obj._x`` except on ``self``, ``cls`` or ``super()``."""
     bad = []
@@ -125,6 +130,8 @@ def test_no_module_reaches_into_private_names():
                 if isinstance(owner, ast.Name) and owner.id in ("self", "cls"):
                     continue
                 if isinstance(owner, ast.Call) and isinstance(owner.func, ast.Name) and owner.func.id == "super":
+                    continue
+                if ast.unparse(node) in PUBLIC_UNDERSCORED:
                     continue
                 bad.append(f"{path.relative_to(REPO)}:{node.lineno}: {ast.unparse(node)}")
     assert not bad, "\n".join(bad)
