@@ -26,8 +26,6 @@ written into the results.
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 import warnings
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
@@ -46,6 +44,7 @@ from . import metrics as m
 from . import stats
 from .admissibility import first_violations, load_limits, verdict
 from .bag import Disturbance, Results, RunData, SkippedBag, results_folder, run_name, try_load_bag
+from .workers import forkserver_context, report_workers
 
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
@@ -533,7 +532,7 @@ def _gravity_torque(run: RunData) -> tuple[np.ndarray | None, str | None]:
         model = _gravity_model(str(name))
     except Exception as exc:  # a preset of another machine: the other metrics still stand
         return None, f"energy above gravity not computed: plant preset '{name}' not loadable here ({exc})"
-    return np.array([model.gravity(q) for q in run.q]), None
+    return model.gravity_many(run.q), None
 
 
 def _energy_metrics(run: RunData, gravity: np.ndarray | None) -> dict:
@@ -928,29 +927,12 @@ def analyze_results(results: Results, params: AnalysisParameters) -> SuiteAnalys
 TWIN_SUFFIX = "-twin"
 
 
-def report_workers(n_jobs: int) -> int:
-    """Processes for the report's parallel parts (the runs' metrics, the per-run figures): one per available
-    core, none beyond the work there is, at most 8; 1 means working in this process.
-    ``PANDA_BENCH_FIGURE_WORKERS`` overrides the core count (e.g. 1 on a machine shared with other jobs)."""
-    env = os.environ.get("PANDA_BENCH_FIGURE_WORKERS", "")
-    if env.strip():
-        try:
-            return max(1, min(int(env), n_jobs))
-        except ValueError:
-            raise ValueError(f"PANDA_BENCH_FIGURE_WORKERS: expected a whole number, got {env!r}") from None
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, n_jobs, 8))
-
-
 def report_pool(workers: int) -> ProcessPoolExecutor | None:
-    """A pool of ``workers`` processes (None for 1: work in this process). forkserver: the workers start clean
-    (the caller may hold DDS threads, which fork would copy half-alive)."""
+    """A pool of ``workers`` processes (None for 1: work in this process), forks of the forkserver that has
+    the analysis and matplotlib imported (:func:`.workers.forkserver_context`)."""
     if workers <= 1:
         return None
-    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+    return ProcessPoolExecutor(workers, mp_context=forkserver_context())
 
 
 def _analyze_group(job) -> list[tuple]:

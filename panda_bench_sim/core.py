@@ -27,6 +27,7 @@ from .contract.physics import DEFAULT_PHYSICS, MUJOCO, check_physics
 from .dynamics import (
     GRAVITY,
     MODEL_ROWS,
+    gravity_rows_into,
     inverse_dynamics_into,
     joint_losses_into,
     loss_terms,
@@ -575,6 +576,16 @@ class PandaModel(_ModelQueries):
         """g(q), N·m."""
         out = np.empty(N_JOINTS)
         rigid_body_into(self._model, self._joint_vector(q, "q"), self._zeros, self._zeros, True, out)
+        return out
+
+    def gravity_many(self, Q) -> np.ndarray:
+        """g(q) of every row of the (N, 7) ``Q``, N·m: the values of :meth:`gravity` row by row, in one
+        compiled loop."""
+        Q = np.ascontiguousarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != N_JOINTS:
+            raise ValueError(f"Q: expected shape (N, {N_JOINTS}), got {Q.shape}")
+        out = np.empty(Q.shape)
+        gravity_rows_into(self._model, Q, out)
         return out
 
     def mass_matrix(self, q) -> np.ndarray:

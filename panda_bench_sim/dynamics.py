@@ -18,7 +18,7 @@ from .contract.panda import JOINT_NAMES, N_JOINTS
 from .kinematics import parse_floats, rpy_matrix
 
 __all__ = ["loss_terms", "friction_at", "joint_losses_into", "net_torques", "rigid_body_model", "link_inertial",
-           "inverse_dynamics_into", "rigid_body_into", "mass_matrix_into", "MODEL_ROWS"]
+           "inverse_dynamics_into", "rigid_body_into", "gravity_rows_into", "mass_matrix_into", "MODEL_ROWS"]
 
 # Rows of the loss array.
 PHI1, NEG_PHI2, SHIFT, OFFSET, DAMPING = range(5)
@@ -179,6 +179,15 @@ def rigid_body_into(model, q, qd, qdd, gravity_on, out):
         p = int(model[ROW_PARENT, i])
         if p >= 0:
             _add_to_parent(model, w, i, f[i], f[p])
+
+
+@njit(cache=True)
+def gravity_rows_into(model, q, out):
+    """``out[k]`` = g(``q[k]``) for every row of the (N, n) ``q``: :func:`rigid_body_into` with zero velocity and
+    acceleration row by row (the same arithmetic as one call per row, without Python between the rows)."""
+    zeros = np.zeros(q.shape[1])
+    for k in range(q.shape[0]):
+        rigid_body_into(model, q[k], zeros, zeros, True, out[k])
 
 
 @njit(cache=True, inline="always")

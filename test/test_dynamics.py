@@ -188,6 +188,17 @@ def test_kernels_compiled_code_calls_give_the_python_calls_bits():
         model.close()
 
 
+def test_gravity_many_is_gravity_row_by_row_to_the_bit(model):
+    """The analysis's g(q) of every sample (one compiled loop) gives each row's gravity() exactly."""
+    Q = np.array([q for q, _, _ in random_states(11, 25)])
+    want = np.array([model.gravity(q) for q in Q])
+    got = model.gravity_many(Q)
+    assert got.shape == (25, 7) and got.tobytes() == want.tobytes()
+    assert model.gravity_many(Q[:, :].T.copy().T).tobytes() == want.tobytes()  # a Fortran-ordered copy too
+    with pytest.raises(ValueError, match="shape"):
+        model.gravity_many(Q[:, :6])
+
+
 def test_gravity_is_along_minus_z_of_the_world():
     """A point mass on the flange, all else massless: g(q) is that mass's weight through the Jacobian."""
     root = ET.parse(load_preset("gaz2019").urdf_path).getroot()
