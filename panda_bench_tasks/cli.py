@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from panda_bench_analysis.choices import DEFAULT_FIGURES, FIGURES_HELP, parse_figures
+from panda_bench_analysis.workers import start_forkserver
 from panda_bench_sim.contract.config import ConfigError
 from panda_bench_sim.contract.physics import PHYSICS
 
@@ -192,6 +193,7 @@ def cmd_leaderboard(args) -> int:
 
 def cmd_analyze(args) -> int:
     parse_figures(args.figures)  # a bad value answers before the analysis loads
+    start_forkserver(args.results)  # the workers' imports beside the report's own, below
     from panda_bench_analysis.report import main as report_main  # lazy: a fast --help
 
     return report_main([str(args.results)] + (["--out", str(args.out)] if args.out else [])

@@ -578,6 +578,28 @@ def test_figure_workers_follow_the_cores_and_the_override(monkeypatch):
         figure_workers(4)
 
 
+def test_report_workers_fork_from_a_server_that_imported_the_analysis(tmp_path, monkeypatch):
+    """A worker's first job finds the analysis and matplotlib imported (by the forkserver, once); the server
+    starts early for a folder of bags, not for one bag or when the report works in its own process."""
+    from panda_bench_analysis.analysis import report_pool
+    from panda_bench_analysis.workers import PRELOAD, imported, start_forkserver
+
+    monkeypatch.delenv("PANDA_BENCH_FIGURE_WORKERS", raising=False)
+    bag = tmp_path / "one"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("{}")
+    assert not start_forkserver(bag) and not start_forkserver(tmp_path / "nothing")
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "1")
+    assert not start_forkserver(tmp_path)
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "2")
+    assert start_forkserver(tmp_path)
+    pool = report_pool(2)
+    try:
+        assert pool.submit(imported).result(timeout=120) == list(PRELOAD[1:])
+    finally:
+        pool.shutdown()
+
+
 def test_report_html_embeds_figures_up_to_its_budget_and_links_the_rest(tmp_path):
     """report.html stays small for any study: figures are embedded while they fit the budget, then linked
     from figures/ beside the page (the files exist, the page says so); within the budget it is self-contained."""

@@ -29,8 +29,8 @@ LAYERS: dict[str, list[str]] = {
     ],
     # reading bags, metrics, statistics, the report
     "panda_bench_analysis": [
-        "", "choices", "stats", "metrics", "admissibility", "bag", "analysis", "table_format", "study_stats", "tables",
-        "figures", "tuning_report", "leaderboard_stats", "leaderboard_report", "report", "export", "replay",
+        "", "choices", "workers", "stats", "metrics", "admissibility", "bag", "analysis", "table_format", "study_stats",
+        "tables", "figures", "tuning_report", "leaderboard_stats", "leaderboard_report", "report", "export", "replay",
     ],
     # orchestration: the run model at the bottom, the engines on it, then studies and tuning, the CLI on top
     "panda_bench_tasks": [
