@@ -630,6 +630,28 @@ def _chunk_records(buf, start, stop):
     return msgs[:nm].copy(), others[:no].copy(), pos, status
 
 
+@njit(cache=True)
+def _little_endian(buf, at, width):
+    value = 0
+    for k in range(width - 1, -1, -1):
+        value = (value << 8) | np.int64(buf[at + k])
+    return value
+
+
+@njit(cache=True)
+def _message_headers(buf, offs):
+    """Record length (the u64 before the body), channel id (u16 at the body) and log time (u64 at body + 6) of
+    the message record whose body starts at each of ``offs``, as int64 (compiled: one pass, no (N, 8) gathers)."""
+    n = offs.size
+    lens, chan, logt = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    for i in range(n):
+        at = offs[i]
+        lens[i] = _little_endian(buf, at - 8, 8)
+        chan[i] = _little_endian(buf, at, 2)
+        logt[i] = _little_endian(buf, at + 6, 8)
+    return lens, chan, logt
+
+
 def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
     """Walk an MCAP file's records (chunks included) and collect the wanted topics' payloads.
 
@@ -739,13 +761,7 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
         flat = np.frombuffer(data, dtype=np.uint8)
     offs = np.concatenate([base[bi] + np.asarray(o, dtype=np.int64) for bi, o in found] or [np.zeros(0, np.int64)])
 
-    def field_at(rel: int, width: int, dtype: str) -> np.ndarray:
-        raw = flat[offs[:, None] + rel + np.arange(width)] if offs.size else np.zeros((0, width), np.uint8)
-        return np.ascontiguousarray(raw).view(dtype).reshape(-1).astype(np.int64)
-
-    lens = field_at(-8, 8, "<u8")
-    chan = field_at(0, 2, "<u2")
-    logt = field_at(6, 8, "<u8")
+    lens, chan, logt = _message_headers(flat, offs)
     good = lens >= 22
     if not good.all():
         problem = problem or "message record shorter than its header"

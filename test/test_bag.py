@@ -247,6 +247,24 @@ def test_config_with_a_long_task_text_survives_the_metadata_yaml(tmp_path, monke
     assert load_bag(tmp_path / "loose.mcap").config == cfg
 
 
+def test_message_record_headers_read_little_endian_at_each_body():
+    """The MCAP walk's record length (u64 before the body), channel (u16) and log time (u64 at +6), read for
+    every message body at once: numpy's little-endian views of the same bytes, the top bit included."""
+    from panda_bench_analysis.bag import _message_headers
+
+    rng = np.random.default_rng(3)
+    buf = rng.integers(0, 256, 4000, dtype=np.uint8)
+    offs = np.sort(rng.choice(np.arange(8, 3980), 300, replace=False)).astype(np.int64)
+
+    def view(rel, width, dtype):
+        return np.array([buf[o + rel:o + rel + width].view(dtype)[0] for o in offs]).astype(np.int64)
+
+    lens, chan, logt = _message_headers(buf, offs)
+    assert np.array_equal(lens, view(-8, 8, "<u8")) and np.array_equal(chan, view(0, 2, "<u2"))
+    assert np.array_equal(logt, view(6, 8, "<u8")) and (lens < 0).any()  # a set top bit wraps as astype does
+    assert all(a.size == 0 for a in _message_headers(buf, np.zeros(0, np.int64)))
+
+
 def test_joint_order_and_mixed_layouts_decode_exactly(tmp_path):
     """Columns come back in panda_joint1..7 order whatever the message order, and messages whose layout differs
     (a frame_id on some) take the per-message path without changing the numbers."""
