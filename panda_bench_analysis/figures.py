@@ -527,12 +527,12 @@ figure_workers = report_workers
 
 
 def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | None = None,
-                  pool: Executor | None = None) -> dict:
+                  pool: Executor | None = None, meanwhile=None) -> dict:
     """All figures; returns {"comparison": paths|None, "intervals": {(task, scenario): paths},
     id(run analysis): {"positions", "efforts", "disturbances", "motion"}}, each a tuple of paths (SVG, PDF, PNG)
     or None — the per-run figures for ``choice``'s runs only (default :func:`.study_stats.figure_choice`'s
     auto). The per-run figures are drawn on ``pool`` (default: a pool of :func:`figure_workers` processes)
-    while this process draws the suite's."""
+    while this process draws the suite's, then calls ``meanwhile()`` (when given) before it waits for them."""
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
@@ -553,20 +553,33 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
     if pool is None and jobs:
         pool = own = report_pool(figure_workers(len(jobs)))
     try:
-        pending = pool.map(_run_figures, jobs) if pool is not None and jobs else None
+        pending = [pool.submit(_run_figures, job) for job in jobs] if pool is not None else None
         out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison", dpi), "intervals": {}}
         st = study_stats(suite)
         if st.repeated:
             for task, scen in st.groups:
                 out["intervals"][(task, scen)] = fig_intervals(st, (task, scen),
                                                                fig_dir / _safe(f"intervals_{task}_{scen}"), dpi)
-        drawn = pending if pending is not None else map(_run_figures, jobs)
+        if meanwhile is not None:
+            meanwhile()
+        drawn = _steal(pending, jobs) if pending is not None else map(_run_figures, jobs)
         for ra, figs in zip(runs, drawn):
             out[id(ra)] = figs
     finally:
         if own is not None:
             own.shutdown()
     return out
+
+
+def _steal(pending: list, jobs: list) -> list:
+    """The results of the figure jobs ``pending`` on a pool: the jobs no worker has started yet are drawn here,
+    the last first, while the workers finish theirs (this process has nothing else to do by then)."""
+    here: dict[int, dict] = {}
+    for k in range(len(jobs) - 1, -1, -1):
+        if not pending[k].cancel():  # started (or queued for a worker): so are the ones before it
+            break
+        here[k] = _run_figures(jobs[k])
+    return [here[k] if k in here else f.result() for k, f in enumerate(pending)]
 
 
 def _safe(name: str) -> str:

@@ -289,16 +289,21 @@ def build_report(suite: SuiteAnalysis, out: Path, figures: str | int = DEFAULT_F
     main = engine_suite(suite, engines[0]) if len(engines) > 1 else suite
     cmp = engine_claims(suite)
     choice = figure_choice(main, figures)
-    figs = write_figures(main, out / "figures", choice, pool)
-    files = write_machine_readable(suite, out)  # every run, each engine's named by its run
-    st = study_stats(main)
-    admissible = admissibility_rates(main, st.settings.confidence)
-    stats_file = out / "statistics.json"
-    statistics = {**st.as_dict(), "admissibility": admissible, "claims": claims_rows(main)}
-    if cmp is not None:
-        statistics["engines"] = cmp.as_dict()
-    stats_file.write_text(json.dumps(strict_jsonable(statistics), indent=1, allow_nan=False) + "\n")
-    files.append(stats_file)
+    data: dict = {}
+
+    def data_files():  # while the workers draw the runs' figures
+        files = write_machine_readable(suite, out)  # every run, each engine's named by its run
+        st = study_stats(main)
+        admissible = admissibility_rates(main, st.settings.confidence)
+        stats_file = out / "statistics.json"
+        statistics = {**st.as_dict(), "admissibility": admissible, "claims": claims_rows(main)}
+        if cmp is not None:
+            statistics["engines"] = cmp.as_dict()
+        stats_file.write_text(json.dumps(strict_jsonable(statistics), indent=1, allow_nan=False) + "\n")
+        data.update(files=files + [stats_file], st=st, admissible=admissible)
+
+    figs = write_figures(main, out / "figures", choice, pool, meanwhile=data_files)
+    files, st, admissible = data["files"], data["st"], data["admissible"]
     res = main.results
     doc = Doc()
     title = "panda bench — controller benchmark report"

@@ -600,6 +600,30 @@ def test_report_workers_fork_from_a_server_that_imported_the_analysis(tmp_path, 
         pool.shutdown()
 
 
+def test_the_driver_draws_the_figure_jobs_no_worker_has_started(monkeypatch):
+    """Once its own figures are done the report's process draws, last first, the per-run figure jobs still
+    waiting for a worker (a future it can cancel); the results keep the jobs' order."""
+    from panda_bench_analysis import figures
+
+    class Job:
+        def __init__(self, started, value):
+            self.started, self.value, self.cancelled = started, value, False
+
+        def cancel(self):
+            self.cancelled = not self.started
+            return self.cancelled
+
+        def result(self):
+            assert not self.cancelled
+            return self.value
+
+    drawn_here = []
+    monkeypatch.setattr(figures, "_run_figures", lambda job: drawn_here.append(job) or f"here {job}")
+    pending = [Job(True, "worker 0"), Job(True, "worker 1"), Job(False, None), Job(False, None)]
+    assert figures._steal(pending, ["a", "b", "c", "d"]) == ["worker 0", "worker 1", "here c", "here d"]
+    assert drawn_here == ["d", "c"]
+
+
 def test_report_html_embeds_figures_up_to_its_budget_and_links_the_rest(tmp_path):
     """report.html stays small for any study: figures are embedded while they fit the budget, then linked
     from figures/ beside the page (the files exist, the page says so); within the budget it is self-contained."""
