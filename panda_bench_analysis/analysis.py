@@ -314,6 +314,24 @@ def run_kinematics(urdf: str):
     return Kinematics.from_urdf(urdf)
 
 
+#: The last reference positions' forward kinematics: [(urdf, link, q_ref, positions)], most recent first.
+_REFERENCE_FK: list[tuple[str, str, np.ndarray, np.ndarray]] = []
+
+
+def reference_positions(urdf: str, q_ref: np.ndarray, link: str) -> np.ndarray:
+    """``run_kinematics(urdf).positions_many(q_ref, link)``, computed once for equal reference positions: the
+    runs of a study share their reference sample for sample (one schedule, one stamp clock), so a worker's
+    later runs take a copy of the first one's (the same function of the same numbers, the same bits)."""
+    for k, (u, lk, q, pos) in enumerate(_REFERENCE_FK):
+        if u == urdf and lk == link and q.shape == q_ref.shape and np.array_equal(q, q_ref):
+            _REFERENCE_FK.insert(0, _REFERENCE_FK.pop(k))
+            return pos.copy()
+    pos = run_kinematics(urdf).positions_many(q_ref, link)
+    _REFERENCE_FK.insert(0, (urdf, link, np.array(q_ref, dtype=float), pos.copy()))
+    del _REFERENCE_FK[2:]
+    return pos
+
+
 def run_urdf(run: RunData) -> tuple[str, str | None]:
     """The URDF for a run's forward kinematics and a warning when the recorded one is not available here."""
     plant = run.config.get("plant") if isinstance(run.config.get("plant"), dict) else {}
@@ -736,7 +754,7 @@ def analyze_run(run: RunData, params: AnalysisParameters, baseline: RunData | No
     kin = run_kinematics(urdf)
     link = params.ee_link
     ee = kin.positions_many(run.q, link)
-    ee_ref = kin.positions_many(run.q_ref, link)
+    ee_ref = reference_positions(urdf, run.q_ref, link)
     segments = goal_segments(run, params)
     targets = kin.positions_many(np.array([s.target for s in segments]).reshape(-1, N_JOINTS), link)
     segs = [_segment_metrics(run, s, ee, ee_ref, targets[k], params) for k, s in enumerate(segments)]

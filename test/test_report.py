@@ -600,6 +600,28 @@ def test_report_workers_fork_from_a_server_that_imported_the_analysis(tmp_path, 
         pool.shutdown()
 
 
+def test_reference_kinematics_is_computed_once_for_equal_references(monkeypatch):
+    """The end effector's reference path: the forward kinematics of the first run's reference, copied for a
+    later run with the same reference positions (equal, not the same array), computed again for another."""
+    from panda_bench_analysis import analysis
+    from panda_bench_sim.contract.config import data_dir
+
+    urdf = str(data_dir("urdf") / "panda.urdf")
+    kin = analysis.run_kinematics(urdf)
+    calls = []
+    real = type(kin).positions_many
+    monkeypatch.setattr(type(kin), "positions_many", lambda self, q, link: calls.append(len(q)) or real(self, q, link))
+    monkeypatch.setattr(analysis, "_REFERENCE_FK", [])
+    q_ref = np.tile(np.array(READY_POSE), (50, 1)) + np.linspace(0, 0.3, 50)[:, None]
+    first = analysis.reference_positions(urdf, q_ref, "panda_link8")
+    again = analysis.reference_positions(urdf, q_ref.copy(), "panda_link8")
+    assert calls == [50] and again.tobytes() == real(kin, q_ref, "panda_link8").tobytes() and again is not first
+    again[:] = 0.0  # a caller's copy: the next run's is untouched
+    assert analysis.reference_positions(urdf, q_ref, "panda_link8").tobytes() == first.tobytes()
+    other = analysis.reference_positions(urdf, q_ref + 1e-3, "panda_link8")
+    assert calls == [50, 50] and not np.array_equal(other, first)
+
+
 def test_the_driver_draws_the_figure_jobs_no_worker_has_started(monkeypatch):
     """Once its own figures are done the report's process draws, last first, the per-run figure jobs still
     waiting for a worker (a future it can cancel); the results keep the jobs' order."""
