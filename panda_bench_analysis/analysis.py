@@ -25,7 +25,9 @@ written into the results.
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import pickle
 import warnings
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
@@ -49,7 +51,7 @@ from .workers import forkserver_context, report_workers
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
            "UNITS", "SUMMARY_METRICS", "PUSH_METRICS", "DEFINITIONS", "PAPER_LABELS", "scenario_data", "analyze_folder",
-           "reanalyze", "report_workers", "report_pool", "release_memory"]
+           "reanalyze", "report_workers", "report_pool", "release_memory", "controller_order"]
 
 DEFAULT_PARAMETERS = "analysis.yaml"
 
@@ -409,6 +411,7 @@ class RunAnalysis:
     baseline_name: str        # "reference" or the undisturbed run's name
     windows: list[tuple[float, float]] = field(default_factory=list)  # push evaluation windows
     baseline_path: Path | None = None  # the undisturbed run's bag (None: the reference)
+    saved: Path | None = None  # the whole analysis, pickled by its job for the run's figures (saved_analysis)
 
     @property
     def name(self) -> str:
@@ -872,7 +875,7 @@ class SuiteAnalysis:
             if completed_only and ra.run.run_status != "completed":
                 continue
             out.setdefault(ra.run.controller, []).append(ra)
-        return dict(sorted(out.items(), key=lambda kv: _controller_order(kv[0])))
+        return dict(sorted(out.items(), key=lambda kv: controller_order(kv[0])))
 
     def controller_summary(self) -> dict[str, dict]:
         """Per controller over its completed runs: mean of the runs' summary values, worst for maxima."""
@@ -920,7 +923,8 @@ class SuiteAnalysis:
         }
 
 
-def _controller_order(name: str) -> tuple[int, str]:
+def controller_order(name: str) -> tuple[int, str]:
+    """Sort key of a controller in the report: the paper's order, then the others by name."""
     order = list(PAPER_LABELS)
     return (order.index(name) if name in order else len(order), name)
 
@@ -930,7 +934,7 @@ def analyze_results(results: Results, params: AnalysisParameters) -> SuiteAnalys
     (``twin_of``) are their runs' push baselines, not runs of their own: they enter no table or statistic."""
     runs, errors = [], []
     own = [r for r in results.runs if not r.twin_of]
-    for run in sorted(own, key=lambda r: (_controller_order(r.controller), r.task, r.name)):
+    for run in sorted(own, key=lambda r: (controller_order(r.controller), r.task, r.name)):
         try:
             runs.append(analyze_run(run, params, find_baseline(run, results.runs)))
         except Exception as exc:  # one bad run must not hide the others
@@ -958,7 +962,7 @@ def _analyze_group(job) -> list[tuple]:
     baseline :func:`find_baseline` finds among them, and return per bag (path, the run without its samples or
     why it was skipped, its analysis without samples or a "metrics failed" message or None for a twin, the
     baseline's path or None)."""
-    paths, params = job
+    paths, params, keep, keep_dir = job
     loaded = [(p, try_load_bag(p)) for p in paths]
     runs = [r for _, r in loaded if isinstance(r, RunData)]
     out = []
@@ -970,7 +974,8 @@ def _analyze_group(job) -> list[tuple]:
         lean = run.without_samples()
         if not run.twin_of:
             base = find_baseline(run, runs)
-            result = _analysis_or_error(run, params, base)
+            save = _saved_path(keep_dir, path) if run.name in keep else None
+            result = _analysis_or_error(run, params, base, save)
             if isinstance(result, RunAnalysis):
                 result.run = lean  # one copy of the run in the answer
         out.append((path, lean, result, None if base is None else base.path))
@@ -995,11 +1000,29 @@ def _ends_only(run: RunData) -> None:
     run.stamp_ns, run.t = run.stamp_ns[[0, -1]], run.t[[0, -1]]
 
 
-def _analysis_or_error(run: RunData, params: AnalysisParameters, baseline: RunData | None):
+def _analysis_or_error(run: RunData, params: AnalysisParameters, baseline: RunData | None,
+                       save: Path | None = None):
+    """The run's analysis without its samples (``save``: the whole one pickled there first), or why not."""
     try:
-        return analyze_run(run, params, baseline).without_samples()
+        full = analyze_run(run, params, baseline)
     except Exception as exc:  # one bad run must not hide the others
         return f"metrics failed: {type(exc).__name__}: {exc}"
+    lean = full.without_samples()
+    if save is not None:
+        with open(save, "wb") as f:
+            pickle.dump(full, f, protocol=pickle.HIGHEST_PROTOCOL)
+        lean.saved = save
+    return lean
+
+
+def _saved_path(keep_dir: Path, bag: Path) -> Path:
+    return Path(keep_dir) / f"{hashlib.sha1(str(bag).encode()).hexdigest()[:20]}.pickle"
+
+
+def saved_analysis(path: Path) -> RunAnalysis:
+    """A run's whole analysis as its job pickled it (:func:`analyze_folder` ``keep``)."""
+    with open(path, "rb") as f:
+        return pickle.load(f)
 
 
 def reanalyze(run_path: Path, baseline_path: Path | None, params: AnalysisParameters) -> RunAnalysis:
@@ -1021,12 +1044,17 @@ def _reanalyze_job(job):
     return _analysis_or_error(run, params, base)
 
 
-def analyze_folder(root, params: AnalysisParameters, pool: Executor | None = None) -> SuiteAnalysis:
+def analyze_folder(root, params: AnalysisParameters, pool: Executor | None = None, keep=None,
+                   keep_dir: Path | None = None) -> SuiteAnalysis:
     """:func:`analyze_results` of :func:`~.bag.load_results` (the same runs, metrics, errors and order), in a
     fraction of the memory and on ``pool``'s processes: each job loads a run with its twin (``<run>-twin``),
     analyses it and returns its metrics without the per-tick arrays (:meth:`RunAnalysis.without_samples`),
     so no process holds more than a few runs. A run whose baseline over the whole folder is not the one its
     job found (a baseline under another name) is analysed again against it.
+
+    ``keep`` (a function of the summary.json rows giving run names) and ``keep_dir``: the jobs of those runs also
+    pickle each one's whole analysis into ``keep_dir`` (``RunAnalysis.saved``, :func:`saved_analysis`), so that
+    its figures need not analyse it again (a run analysed again keeps no saved copy).
 
     Raises :class:`~.bag.BagError` when ``root`` does not exist or holds no bag at all."""
     folder = results_folder(root)
@@ -1041,7 +1069,10 @@ def analyze_folder(root, params: AnalysisParameters, pool: Executor | None = Non
         group = [b] + ([twin] if twin is not None and twin not in taken and twin != b else [])
         taken.update(group)
         groups.append(group)
-    jobs = [(g, params) for g in groups]
+    kept = set(keep(folder.summary)) if keep is not None and keep_dir is not None else set()
+    # the jobs whose runs save their analysis (and will draw figures) first: the long jobs at the start
+    groups.sort(key=lambda g: run_name(g[0]) not in kept)
+    jobs = [(g, params, kept, keep_dir) for g in groups]
     done = pool.map(_analyze_group, jobs) if pool is not None else map(_analyze_group, jobs)
     loaded: dict[Path, RunData | SkippedBag] = {}
     analysed: dict[Path, object] = {}
@@ -1074,7 +1105,7 @@ def analyze_folder(root, params: AnalysisParameters, pool: Executor | None = Non
                       folder.summary, folder.summary_problem)
     out, errors = [], []
     own = [r for r in runs if not r.twin_of]
-    for run in sorted(own, key=lambda r: (_controller_order(r.controller), r.task, r.name)):
+    for run in sorted(own, key=lambda r: (controller_order(r.controller), r.task, r.name)):
         result = analysed[run.path]
         if isinstance(result, str):
             errors.append((str(run.path), result))

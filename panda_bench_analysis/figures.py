@@ -27,6 +27,7 @@ from .analysis import (
     report_workers,
     run_kinematics,
     run_urdf,
+    saved_analysis,
 )
 from .study_stats import FIGURE_METRICS, FigureChoice, display, figure_choice, metric_value, study_stats
 from .table_format import SHORT_JOINTS, display_label, fmt
@@ -505,10 +506,13 @@ def _push_warning(ra: RunAnalysis, by_name: dict[str, RunAnalysis]) -> str:
 
 def _run_figures(job) -> dict:
     """The four figures of one run (a worker process's job: picklable in and out). A run analysed without its
-    samples (:meth:`RunAnalysis.without_samples`) comes as (bag, baseline bag, parameters) and is analysed
-    again here, from its bags."""
+    samples (:meth:`RunAnalysis.without_samples`) comes as the path of its whole analysis its job saved
+    (:func:`.analysis.saved_analysis`), or as (bag, baseline bag, parameters) and is analysed again here, from
+    its bags."""
     ra, stem, dpi, band_rad, band_m, warning = job
-    if not isinstance(ra, RunAnalysis):
+    if isinstance(ra, Path):
+        ra = saved_analysis(ra)
+    elif not isinstance(ra, RunAnalysis):
         ra = reanalyze(*ra)
     out = {
         "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
@@ -547,7 +551,8 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
             stem = f"{_safe(ra.name)}_{k}"
             k += 1
         used.add(stem)
-        what = (ra.run.path, ra.baseline_path, suite.params) if ra.run.lean else ra
+        what = ra if not ra.run.lean else ra.saved if ra.saved is not None and ra.saved.is_file() else (
+            ra.run.path, ra.baseline_path, suite.params)
         jobs.append((what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
     own = None
     if pool is None and jobs:

@@ -22,6 +22,7 @@ import html
 import json
 import re
 import sys
+import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -41,6 +42,7 @@ from .study_stats import (
     description_tables,
     engine_suite,
     figure_choice,
+    planned_figure_runs,
     study_stats,
     suite_engines,
 )
@@ -519,21 +521,26 @@ def analyze(results_dir, out_dir=None, params_path=None, figures: str | int = DE
 
 
 def _analyze(results_dir, out_dir, params, figures) -> tuple[SuiteAnalysis, Path]:
-    """The runs' metrics on worker processes (:func:`analyze_folder`), then the report with its per-run figures
-    drawn on the same processes."""
+    """The runs' metrics on worker processes (:func:`analyze_folder`; the runs summary.json says will get
+    figures keep their whole analysis in a temporary folder), then the report with its per-run figures drawn on
+    the same processes."""
     results_dir = Path(results_dir)
     if out_dir is None:
         base = results_dir if results_dir.is_dir() else results_dir.parent
         out_dir = base / "report"
     pool = report_pool(report_workers(len(find_bags(results_dir)) if results_dir.exists() else 1))
+    # the runs summary.json says will get figures keep their whole analysis here until they are drawn
+    keep = tempfile.TemporaryDirectory(prefix="panda_bench_report_")
     try:
-        suite = analyze_folder(results_dir, params, pool)
+        suite = analyze_folder(results_dir, params, pool, lambda rows: planned_figure_runs(rows, figures),
+                               Path(keep.name))
         if pool is not None:
             study_stats(suite, pool=pool)  # the bootstraps on the workers too (cached for the report)
         _, page = build_report(suite, Path(out_dir), figures, pool)
     finally:
         if pool is not None:
             pool.shutdown()
+        keep.cleanup()
     return suite, page
 
 

@@ -53,7 +53,7 @@ from scipy import stats as sp_stats
 from panda_bench_sim.contract.physics import PHYSICS, physics_of
 
 from . import stats
-from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, SuiteAnalysis, scenario_data
+from .analysis import NEGATIVE_CONTROLS, PAPER_LABELS, SuiteAnalysis, controller_order, scenario_data
 from .table_format import PAPER_TABLE, Table, fmt
 
 # Summary metrics described per controller: (summary key, label, unit).
@@ -965,6 +965,31 @@ def figure_choice(suite: SuiteAnalysis, rule: str | int = "auto") -> FigureChoic
     runs first, then the others in turn (each controller and task's next scenario or seed), at most N in all.
     all, pushed (every run with a push), none as they say."""
     runs = list(suite.runs)
+    why, single = _figure_reasons(runs, rule)
+    if rule == "all":
+        sentence = "every run (--figures all)"
+    elif rule == "none":
+        sentence = "none (--figures none): the tables and the comparison and interval figures stand for every run"
+    elif rule == "pushed":
+        sentence = "every run with a push (--figures pushed)"
+    else:
+        if single:
+            auto = "every run (each controller ran each task once)"
+        else:
+            auto = ("each controller on each task once (its first scenario, ideal first, at its lowest seed) and "
+                    "each controller, task and scenario's lowest seed that did not complete; the other scenarios "
+                    "and seeds are in the tables" + (" and section 4.1's interval figures" if study_stats(suite)
+                                                      .repeated else ""))
+        sentence = f"{auto} (--figures auto, the default)"
+        if isinstance(rule, int):
+            sentence = (f"at most {rule} runs (--figures {rule}): auto's first ({auto.split(' (')[0]}), then each "
+                        "controller and task's further scenarios and seeds in turn")
+    return FigureChoice(rule, [ra for ra in runs if id(ra) in why], why, sentence)
+
+
+def _figure_reasons(runs: list, rule: str | int) -> tuple[dict[int, str], bool]:
+    """:func:`figure_choice`'s rule over ``runs`` (in report order; each with ``.run`` and ``.metrics``):
+    ({id(run): why it has figures}, whether each controller ran each task once)."""
     scen_rank = lambda ra: (scenario_of(ra.run) != "ideal", scenario_of(ra.run), seed_of(ra.run))  # noqa: E731
     by_task: dict[tuple, list] = {}  # (controller, task) -> its runs, first scenario and lowest seed first
     for ra in runs:
@@ -972,49 +997,67 @@ def figure_choice(suite: SuiteAnalysis, rule: str | int = "auto") -> FigureChoic
     for ras in by_task.values():
         ras.sort(key=scen_rank)
     single = all(len(ras) == 1 for ras in by_task.values())
-    why: dict[int, str] = {}
     if rule == "all":
-        why = {id(ra): "every run (--figures all)" for ra in runs}
-        sentence = "every run (--figures all)"
-    elif rule == "none":
-        sentence = "none (--figures none): the tables and the comparison and interval figures stand for every run"
-    elif rule == "pushed":
-        why = {id(ra): "pushed (--figures pushed)" for ra in runs if ra.metrics["disturbances"]}
-        sentence = "every run with a push (--figures pushed)"
+        return {id(ra): "every run (--figures all)" for ra in runs}, single
+    if rule == "none":
+        return {}, single
+    if rule == "pushed":
+        return {id(ra): "pushed (--figures pushed)" for ra in runs if ra.metrics["disturbances"]}, single
+    why: dict[int, str] = {}
+    if single:
+        why = {id(ra): "the only run of its controller and task" for ra in runs}
     else:
-        if single:
-            why = {id(ra): "the only run of its controller and task" for ra in runs}
-            auto = "every run (each controller ran each task once)"
-        else:
-            for ras in by_task.values():
-                done = [ra for ra in ras if ra.run.run_status == "completed"]
-                if done:
-                    why[id(done[0])] = "its controller on its task: first scenario, lowest seed"
-                failed: dict[str, object] = {}
-                for ra in ras:
-                    if ra.run.run_status != "completed":
-                        failed.setdefault(scenario_of(ra.run), ra)
-                for ra in failed.values():
-                    why[id(ra)] = "lowest seed of its controller, task and scenario that did not complete"
-            auto = ("each controller on each task once (its first scenario, ideal first, at its lowest seed) and "
-                    "each controller, task and scenario's lowest seed that did not complete; the other scenarios "
-                    "and seeds are in the tables" + (" and section 4.1's interval figures" if study_stats(suite)
-                                                      .repeated else ""))
-        sentence = f"{auto} (--figures auto, the default)"
-        if isinstance(rule, int):
-            chosen = [ra for ra in runs if id(ra) in why][:rule]
-            rest = [[ra for ra in ras if id(ra) not in why] for ras in by_task.values()]
-            k = 0
-            while len(chosen) < rule and any(k < len(r) for r in rest):
-                chosen += [r[k] for r in rest if k < len(r)][:rule - len(chosen)]
-                k += 1
-            picked = {id(ra) for ra in chosen}
-            why = {i: w for i, w in why.items() if i in picked}
-            why.update({id(ra): f"a further scenario or seed, up to {rule} runs (--figures {rule})" for ra in chosen
-                        if id(ra) not in why})
-            sentence = (f"at most {rule} runs (--figures {rule}): auto's first ({auto.split(' (')[0]}), then each "
-                        "controller and task's further scenarios and seeds in turn")
-    return FigureChoice(rule, [ra for ra in runs if id(ra) in why], why, sentence)
+        for ras in by_task.values():
+            done = [ra for ra in ras if ra.run.run_status == "completed"]
+            if done:
+                why[id(done[0])] = "its controller on its task: first scenario, lowest seed"
+            failed: dict[str, object] = {}
+            for ra in ras:
+                if ra.run.run_status != "completed":
+                    failed.setdefault(scenario_of(ra.run), ra)
+            for ra in failed.values():
+                why[id(ra)] = "lowest seed of its controller, task and scenario that did not complete"
+    if isinstance(rule, int):
+        chosen = [ra for ra in runs if id(ra) in why][:rule]
+        rest = [[ra for ra in ras if id(ra) not in why] for ras in by_task.values()]
+        k = 0
+        while len(chosen) < rule and any(k < len(r) for r in rest):
+            chosen += [r[k] for r in rest if k < len(r)][:rule - len(chosen)]
+            k += 1
+        picked = {id(ra) for ra in chosen}
+        why = {i: w for i, w in why.items() if i in picked}
+        why.update({id(ra): f"a further scenario or seed, up to {rule} runs (--figures {rule})" for ra in chosen
+                    if id(ra) not in why})
+    return why, single
+
+
+@dataclass
+class _Listed:
+    """A run as summary.json lists it, with what :func:`_figure_reasons` reads of a run (no pushes known)."""
+
+    name: str
+    run: object
+    metrics: dict = field(default_factory=lambda: {"disturbances": []})
+
+
+def planned_figure_runs(rows: list[dict], rule: str | int = "auto") -> set[str]:
+    """The names of the runs :func:`figure_choice` will most likely pick, from a results folder's summary.json
+    rows before any bag is read (no gain files or pushes known there: a plan, which the choice after the
+    analysis decides)."""
+    from types import SimpleNamespace  # lazy: only the report's plan builds these
+
+    listed = []
+    for row in rows:
+        if row.get("twin_of") or not row.get("run"):
+            continue
+        config = {"scenario": row.get("scenario") or "ideal", "seed": row.get("seed", 0)}
+        run = SimpleNamespace(controller=str(row.get("controller") or "unknown"), plant=str(row.get("plant") or ""),
+                              task=str(row.get("task") or "unknown"), run_status=str(row.get("status") or ""),
+                              config=config)
+        listed.append(_Listed(str(row["run"]), run))
+    listed.sort(key=lambda x: (controller_order(x.run.controller), x.run.task, x.name))
+    why, _ = _figure_reasons(listed, rule)
+    return {x.name for x in listed if id(x) in why}
 
 
 def figure_runs(suite: SuiteAnalysis, rule: str | int = "auto") -> list:

@@ -17,7 +17,7 @@ from panda_bench_analysis.analysis import analyze_folder, analyze_results, load_
 from panda_bench_analysis.bag import load_results
 from panda_bench_analysis.choices import parse_figures
 from panda_bench_analysis.report import analyze, build_report
-from panda_bench_analysis.study_stats import figure_choice
+from panda_bench_analysis.study_stats import figure_choice, planned_figure_runs
 from panda_bench_sim.contract.config import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent
@@ -118,6 +118,42 @@ def test_figures_choice_is_stated_per_rule(folder):
     four = names(4)
     assert len(four) == 4 and set(names("auto")) <= set(four)
     assert len(names(100)) == len(suite.runs)
+
+
+def test_the_plan_from_summary_json_is_the_choice_after_the_analysis(folder):
+    """The runs the report plans figures for before reading a bag (summary.json's rows) are the ones
+    figure_choice picks after the analysis, for every rule but pushed (the summary knows no pushes)."""
+    suite = analyze_folder(folder, PARAMS)
+    rows = [{"run": ra.name, "controller": ra.run.controller, "task": ra.run.task, "status": ra.run.run_status,
+             "scenario": ra.run.scenario, "seed": ra.run.seed, "twin_of": ""} for ra in reversed(suite.runs)]
+    rows.append({"run": "aic-synthetic-s1-twin", "controller": "aic", "task": "synthetic", "status": "completed",
+                 "scenario": "realistic_pushes", "seed": 1, "twin_of": "aic-synthetic-s1"})
+    for rule in ("auto", "all", "none", 1, 4, 100):
+        assert planned_figure_runs(rows, rule) == {ra.name for ra in figure_choice(suite, rule).runs}, rule
+    assert planned_figure_runs(rows, "pushed") == set()
+
+
+def test_a_planned_run_keeps_its_whole_analysis_for_its_figures(folder, tmp_path, monkeypatch):
+    """The job of a planned run pickles its whole analysis (the serial one, array for array) and its figures
+    are drawn from that, not from the bags again; a run analysed again against a baseline found elsewhere in
+    the folder keeps none (its job's was against another baseline)."""
+    from panda_bench_analysis import figures
+    from panda_bench_analysis.analysis import saved_analysis
+
+    suite = analyze_folder(folder, PARAMS, None, lambda rows: {"aic-synthetic-s0", "lonely-push"}, tmp_path)
+    by_name = {ra.name: ra for ra in suite.runs}
+    serial = {ra.name: ra for ra in analyze_results(load_results(folder), PARAMS).runs}
+    assert by_name["lonely-push"].saved is None and by_name["aic-synthetic-s1"].saved is None
+    kept = saved_analysis(by_name["aic-synthetic-s0"].saved)
+    full = serial["aic-synthetic-s0"]
+    assert json.dumps(kept.metrics, default=str) == json.dumps(full.metrics, default=str)
+    for a, b in ((kept.run.q, full.run.q), (kept.ee, full.ee), (kept.baseline_q, full.baseline_q)):
+        assert a.size and a.tobytes() == b.tobytes()
+    monkeypatch.setattr(figures, "reanalyze", lambda *a: pytest.fail("analysed again"))
+    mp = PARAMS.metrics
+    out = figures._run_figures((by_name["aic-synthetic-s0"].saved, tmp_path / "s0", PARAMS.figure_dpi,
+                                mp.recovery_band_rad, mp.ee_band_m, ""))
+    assert out["positions"][0].is_file() and out["disturbances"]
 
 
 def test_report_says_which_runs_have_figures_and_why(folder, tmp_path):
