@@ -961,7 +961,7 @@ def _analyze_group(job) -> list[tuple]:
     """A worker's job: load a few bags (a run and its twin), analyse each run that is not a twin against the
     baseline :func:`find_baseline` finds among them, and return per bag (path, the run without its samples or
     why it was skipped, its analysis without samples or a "metrics failed" message or None for a twin, the
-    baseline's path or None)."""
+    baseline's path or None). A run named in ``keep`` pickles its whole analysis into ``keep_dir`` first."""
     paths, params, keep, keep_dir = job
     loaded = [(p, try_load_bag(p)) for p in paths]
     runs = [r for _, r in loaded if isinstance(r, RunData)]
