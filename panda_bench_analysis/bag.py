@@ -30,6 +30,8 @@ reference, disturbances) always go through ``deserialize_cdr``.
 from __future__ import annotations
 
 import json
+import mmap
+import os
 import struct
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -664,10 +666,12 @@ def _scan_mcap(mcap_path: Path, metadata: bool = True) -> _Raw:
     copy is not parsed.
     """
     try:
-        data = mcap_path.read_bytes()
+        with open(mcap_path, "rb") as f:  # mapped, not copied: the walk reads its headers, the decoders copy out
+            size = os.fstat(f.fileno()).st_size
+            data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
     except OSError as exc:
         raise BagError(mcap_path, f"cannot read: {exc.strerror}") from None
-    if not data:
+    if not size:
         raise BagError(mcap_path, "empty file")
     if data[:8] != MCAP_MAGIC:
         raise BagError(mcap_path, "not an MCAP file (bad magic bytes)")
