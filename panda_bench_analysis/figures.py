@@ -27,6 +27,7 @@ from .analysis import (
     report_workers,
     run_kinematics,
     run_urdf,
+    saved_analysis,
 )
 from .study_stats import FIGURE_METRICS, FigureChoice, display, figure_choice, metric_value, study_stats
 from .table_format import SHORT_JOINTS, display_label, fmt
@@ -505,10 +506,13 @@ def _push_warning(ra: RunAnalysis, by_name: dict[str, RunAnalysis]) -> str:
 
 def _run_figures(job) -> dict:
     """The four figures of one run (a worker process's job: picklable in and out). A run analysed without its
-    samples (:meth:`RunAnalysis.without_samples`) comes as (bag, baseline bag, parameters) and is analysed
-    again here, from its bags."""
+    samples (:meth:`RunAnalysis.without_samples`) comes as the path of its whole analysis its job saved
+    (:func:`.analysis.saved_analysis`), or as (bag, baseline bag, parameters) and is analysed again here, from
+    its bags."""
     ra, stem, dpi, band_rad, band_m, warning = job
-    if not isinstance(ra, RunAnalysis):
+    if isinstance(ra, Path):
+        ra = saved_analysis(ra)
+    elif not isinstance(ra, RunAnalysis):
         ra = reanalyze(*ra)
     out = {
         "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
@@ -527,12 +531,12 @@ figure_workers = report_workers
 
 
 def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | None = None,
-                  pool: Executor | None = None) -> dict:
+                  pool: Executor | None = None, meanwhile=None) -> dict:
     """All figures; returns {"comparison": paths|None, "intervals": {(task, scenario): paths},
     id(run analysis): {"positions", "efforts", "disturbances", "motion"}}, each a tuple of paths (SVG, PDF, PNG)
     or None — the per-run figures for ``choice``'s runs only (default :func:`.study_stats.figure_choice`'s
     auto). The per-run figures are drawn on ``pool`` (default: a pool of :func:`figure_workers` processes)
-    while this process draws the suite's."""
+    while this process draws the suite's, then calls ``meanwhile()`` (when given) before it waits for them."""
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
     mp = suite.params.metrics
@@ -547,26 +551,40 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
             stem = f"{_safe(ra.name)}_{k}"
             k += 1
         used.add(stem)
-        what = (ra.run.path, ra.baseline_path, suite.params) if ra.run.lean else ra
+        what = ra if not ra.run.lean else ra.saved if ra.saved is not None and ra.saved.is_file() else (
+            ra.run.path, ra.baseline_path, suite.params)
         jobs.append((what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
     own = None
     if pool is None and jobs:
         pool = own = report_pool(figure_workers(len(jobs)))
     try:
-        pending = pool.map(_run_figures, jobs) if pool is not None and jobs else None
+        pending = [pool.submit(_run_figures, job) for job in jobs] if pool is not None else None
         out: dict = {"comparison": fig_comparison(suite, fig_dir / "comparison", dpi), "intervals": {}}
         st = study_stats(suite)
         if st.repeated:
             for task, scen in st.groups:
                 out["intervals"][(task, scen)] = fig_intervals(st, (task, scen),
                                                                fig_dir / _safe(f"intervals_{task}_{scen}"), dpi)
-        drawn = pending if pending is not None else map(_run_figures, jobs)
+        if meanwhile is not None:
+            meanwhile()
+        drawn = _steal(pending, jobs) if pending is not None else map(_run_figures, jobs)
         for ra, figs in zip(runs, drawn):
             out[id(ra)] = figs
     finally:
         if own is not None:
             own.shutdown()
     return out
+
+
+def _steal(pending: list, jobs: list) -> list:
+    """The results of the figure jobs ``pending`` on a pool: the jobs no worker has started yet are drawn here,
+    the last first, while the workers finish theirs (this process has nothing else to do by then)."""
+    here: dict[int, dict] = {}
+    for k in range(len(jobs) - 1, -1, -1):
+        if not pending[k].cancel():  # started (or queued for a worker): so are the ones before it
+            break
+        here[k] = _run_figures(jobs[k])
+    return [here[k] if k in here else f.result() for k, f in enumerate(pending)]
 
 
 def _safe(name: str) -> str:

@@ -22,6 +22,7 @@ import html
 import json
 import re
 import sys
+import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -41,6 +42,7 @@ from .study_stats import (
     description_tables,
     engine_suite,
     figure_choice,
+    planned_figure_runs,
     study_stats,
     suite_engines,
 )
@@ -289,16 +291,21 @@ def build_report(suite: SuiteAnalysis, out: Path, figures: str | int = DEFAULT_F
     main = engine_suite(suite, engines[0]) if len(engines) > 1 else suite
     cmp = engine_claims(suite)
     choice = figure_choice(main, figures)
-    figs = write_figures(main, out / "figures", choice, pool)
-    files = write_machine_readable(suite, out)  # every run, each engine's named by its run
-    st = study_stats(main)
-    admissible = admissibility_rates(main, st.settings.confidence)
-    stats_file = out / "statistics.json"
-    statistics = {**st.as_dict(), "admissibility": admissible, "claims": claims_rows(main)}
-    if cmp is not None:
-        statistics["engines"] = cmp.as_dict()
-    stats_file.write_text(json.dumps(strict_jsonable(statistics), indent=1, allow_nan=False) + "\n")
-    files.append(stats_file)
+    data: dict = {}
+
+    def data_files():  # while the workers draw the runs' figures
+        files = write_machine_readable(suite, out)  # every run, each engine's named by its run
+        st = study_stats(main)
+        admissible = admissibility_rates(main, st.settings.confidence)
+        stats_file = out / "statistics.json"
+        statistics = {**st.as_dict(), "admissibility": admissible, "claims": claims_rows(main)}
+        if cmp is not None:
+            statistics["engines"] = cmp.as_dict()
+        stats_file.write_text(json.dumps(strict_jsonable(statistics), indent=1, allow_nan=False) + "\n")
+        data.update(files=files + [stats_file], st=st, admissible=admissible)
+
+    figs = write_figures(main, out / "figures", choice, pool, meanwhile=data_files)
+    files, st, admissible = data["files"], data["st"], data["admissible"]
     res = main.results
     doc = Doc()
     title = "panda bench — controller benchmark report"
@@ -514,21 +521,26 @@ def analyze(results_dir, out_dir=None, params_path=None, figures: str | int = DE
 
 
 def _analyze(results_dir, out_dir, params, figures) -> tuple[SuiteAnalysis, Path]:
-    """The runs' metrics on worker processes (:func:`analyze_folder`), then the report with its per-run figures
-    drawn on the same processes."""
+    """The runs' metrics on worker processes (:func:`analyze_folder`; the runs summary.json says will get
+    figures keep their whole analysis in a temporary folder), then the report with its per-run figures drawn on
+    the same processes."""
     results_dir = Path(results_dir)
     if out_dir is None:
         base = results_dir if results_dir.is_dir() else results_dir.parent
         out_dir = base / "report"
     pool = report_pool(report_workers(len(find_bags(results_dir)) if results_dir.exists() else 1))
+    # the runs summary.json says will get figures keep their whole analysis here until they are drawn
+    keep = tempfile.TemporaryDirectory(prefix="panda_bench_report_")
     try:
-        suite = analyze_folder(results_dir, params, pool)
+        suite = analyze_folder(results_dir, params, pool, lambda rows: planned_figure_runs(rows, figures),
+                               Path(keep.name))
         if pool is not None:
             study_stats(suite, pool=pool)  # the bootstraps on the workers too (cached for the report)
         _, page = build_report(suite, Path(out_dir), figures, pool)
     finally:
         if pool is not None:
             pool.shutdown()
+        keep.cleanup()
     return suite, page
 
 

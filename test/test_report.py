@@ -578,6 +578,74 @@ def test_figure_workers_follow_the_cores_and_the_override(monkeypatch):
         figure_workers(4)
 
 
+def test_report_workers_fork_from_a_server_that_imported_the_analysis(tmp_path, monkeypatch):
+    """A worker's first job finds the analysis and matplotlib imported (by the forkserver, once); the server
+    starts early for a folder of bags, not for one bag or when the report works in its own process."""
+    from panda_bench_analysis.analysis import report_pool
+    from panda_bench_analysis.workers import PRELOAD, imported, start_forkserver
+
+    monkeypatch.delenv("PANDA_BENCH_FIGURE_WORKERS", raising=False)
+    bag = tmp_path / "one"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("{}")
+    assert not start_forkserver(bag) and not start_forkserver(tmp_path / "nothing")
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "1")
+    assert not start_forkserver(tmp_path)
+    monkeypatch.setenv("PANDA_BENCH_FIGURE_WORKERS", "2")
+    assert start_forkserver(tmp_path)
+    pool = report_pool(2)
+    try:
+        assert pool.submit(imported).result(timeout=120) == list(PRELOAD[1:])
+    finally:
+        pool.shutdown()
+
+
+def test_reference_kinematics_is_computed_once_for_equal_references(monkeypatch):
+    """The end effector's reference path: the forward kinematics of the first run's reference, copied for a
+    later run with the same reference positions (equal, not the same array), computed again for another."""
+    from panda_bench_analysis import analysis
+    from panda_bench_sim.contract.config import data_dir
+
+    urdf = str(data_dir("urdf") / "panda.urdf")
+    kin = analysis.run_kinematics(urdf)
+    calls = []
+    real = type(kin).positions_many
+    monkeypatch.setattr(type(kin), "positions_many", lambda self, q, link: calls.append(len(q)) or real(self, q, link))
+    monkeypatch.setattr(analysis, "_REFERENCE_FK", [])
+    q_ref = np.tile(np.array(READY_POSE), (50, 1)) + np.linspace(0, 0.3, 50)[:, None]
+    first = analysis.reference_positions(urdf, q_ref, "panda_link8")
+    again = analysis.reference_positions(urdf, q_ref.copy(), "panda_link8")
+    assert calls == [50] and again.tobytes() == real(kin, q_ref, "panda_link8").tobytes() and again is not first
+    again[:] = 0.0  # a caller's copy: the next run's is untouched
+    assert analysis.reference_positions(urdf, q_ref, "panda_link8").tobytes() == first.tobytes()
+    other = analysis.reference_positions(urdf, q_ref + 1e-3, "panda_link8")
+    assert calls == [50, 50] and not np.array_equal(other, first)
+
+
+def test_the_driver_draws_the_figure_jobs_no_worker_has_started(monkeypatch):
+    """Once its own figures are done the report's process draws, last first, the per-run figure jobs still
+    waiting for a worker (a future it can cancel); the results keep the jobs' order."""
+    from panda_bench_analysis import figures
+
+    class Job:
+        def __init__(self, started, value):
+            self.started, self.value, self.cancelled = started, value, False
+
+        def cancel(self):
+            self.cancelled = not self.started
+            return self.cancelled
+
+        def result(self):
+            assert not self.cancelled
+            return self.value
+
+    drawn_here = []
+    monkeypatch.setattr(figures, "_run_figures", lambda job: drawn_here.append(job) or f"here {job}")
+    pending = [Job(True, "worker 0"), Job(True, "worker 1"), Job(False, None), Job(False, None)]
+    assert figures._steal(pending, ["a", "b", "c", "d"]) == ["worker 0", "worker 1", "here c", "here d"]
+    assert drawn_here == ["d", "c"]
+
+
 def test_report_html_embeds_figures_up_to_its_budget_and_links_the_rest(tmp_path):
     """report.html stays small for any study: figures are embedded while they fit the budget, then linked
     from figures/ beside the page (the files exist, the page says so); within the budget it is self-contained."""
