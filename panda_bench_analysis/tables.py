@@ -537,7 +537,7 @@ def paper_comparison(suite: SuiteAnalysis) -> Table:
     worst = [ra.metrics["summary"].get("hp_rms_worst_joint") for ra in groups.get("mrac", [])]
     worst = [w for w in worst if w]
     seen = ", ".join(f"{_short(w)} in {worst.count(w)}/{len(worst)} runs"
-                     for w in sorted(set(worst), key=lambda w: -worst.count(w))) or "—"
+                     for w in sorted(set(worst), key=lambda w: (-worst.count(w), w))) or "—"
     if math.isfinite(a_hp) and math.isfinite(m_hp):
         checks = [(f"much more (≥ {MUCH_MORE:g}×: {fmt(m_hp / a_hp if a_hp > 0 else math.inf)}×)",
                    m_hp >= MUCH_MORE * a_hp),

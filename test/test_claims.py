@@ -260,6 +260,22 @@ def test_paper_comparison_jitter_text_from_the_scenario():
     assert "ideal: exact sensors" in ideal[3] and ideal[2].startswith("reproduced (on the intervals")
 
 
+def test_paper_comparison_names_tied_worst_joints_in_joint_order():
+    """MRAC's worst joints with equal counts are listed by name, not in a set's order (which follows the string
+    hash: report.md differed between two runs of the same code)."""
+    from panda_bench_analysis import tables
+
+    suite = advanced_suite(6)
+    suite.params.metrics = type("M", (), {"abs_band_rad": 0.01, "hf_cutoff_hz": 20.0, "recovery_band_rad": 0.01})()
+    for k, ra in enumerate(suite.runs):
+        ra.run.reference = type("R", (), {"interpolation": "quintic"})()
+        ra.baseline_name = "reference"
+        if ra.run.controller == "mrac":
+            ra.metrics["summary"]["hp_rms_worst_joint"] = ("panda_joint4", "panda_joint2", "panda_joint6")[k % 3]
+    row = {r[0]: r for r in tables.paper_comparison(suite).rows}[CLAIM_TEXT["mrac_jitter"]]
+    assert "worst joint: j2 in 2/6 runs, j4 in 2/6 runs, j6 in 2/6 runs" in row[1], row[1]
+
+
 # ---------------------------------------------------------------------------------- the claims table
 def test_claims_table_lists_each_part_with_n_interval_and_adjusted_p():
     suite = basic_suite(6)
