@@ -131,18 +131,14 @@ def _preload(modules) -> None:
         importlib.import_module(name)
 
 
-def _warm_worker(conn, preload=()) -> None:
-    """Body of a warm local worker: imports ``preload``, then runs the specs that arrive on ``conn``, one at a
-    time, each result sent back, until the driver sends None or hangs up. Imports, the compiled code and the
-    model caches are loaded once for all of them; every run builds its plant, controller and bag afresh (a
-    run's bag is the same as in a fresh process: test_study). A worker whose driver dies (even by SIGKILL,
-    which tells no one) stops with it: :func:`_stop_with_driver`."""
+def _warm_worker(conn) -> None:
+    """Body of a warm local worker (a fork of the pool's server, which imported what runs need): runs the specs
+    that arrive on ``conn``, one at a time, each result sent back, until the driver sends None or hangs up.
+    Imports, the compiled code and the model caches are loaded once for all of them; every run builds its
+    plant, controller and bag afresh (a run's bag is the same as in a fresh process: test_study). A worker
+    whose driver dies (even by SIGKILL, which tells no one) stops with it: :func:`_stop_with_driver`."""
     driver = os.getppid()
     _stop_with_driver(driver)
-    try:
-        _preload(preload)
-    except KeyboardInterrupt:
-        return
     while True:
         try:
             spec = conn.recv()
@@ -164,6 +160,7 @@ def _warm_worker(conn, preload=()) -> None:
 
 
 DRIVER_POLL_S = 0.5  # how often a local worker checks that its driver is alive
+REAP_POLL_S = 0.02  # how often a fork server with workers looks for one that ended
 DRIVER_GONE_GRACE_S = 30.0  # after its driver died, how long a worker's run may take to close its bag
 
 
@@ -193,11 +190,11 @@ def _exit_reason(pid: int, code: int | None) -> str:
     return f"worker process {pid} exited with code {code} before reporting a result"
 
 
-def worker_main(fd: int, preload=()) -> None:
+def worker_main(fd: int) -> None:
     """Body of a local worker process, forked by the pool's :func:`fork_server_main`: the driver's end of its
     pipe is ``fd``."""
     os.set_inheritable(fd, False)  # a run's own processes (a graph run's nodes) must not hold the driver's pipe
-    _warm_worker(Connection(fd), preload)
+    _warm_worker(Connection(fd))
 
 
 def _warm_up() -> None:
@@ -222,7 +219,8 @@ def fork_server_main(fd: int, preload=()) -> None:
     children: set[int] = set()
     while os.getppid() == driver:
         try:
-            request = ctl.recv() if ctl.poll(DRIVER_POLL_S) else ()
+            # while it has workers, often: a worker's exit reaches the driver within REAP_POLL_S
+            request = ctl.recv() if ctl.poll(REAP_POLL_S if children else DRIVER_POLL_S) else ()
         except (EOFError, OSError):
             break
         if request is None:
@@ -235,7 +233,7 @@ def fork_server_main(fd: int, preload=()) -> None:
                 try:
                     ctl.close()
                     signal.signal(signal.SIGINT, signal.default_int_handler)
-                    worker_main(child_fd, ())
+                    worker_main(child_fd)
                     code = 0
                 finally:
                     sys.stdout.flush()
@@ -253,6 +251,15 @@ def fork_server_main(fd: int, preload=()) -> None:
                 ctl.send(("exited", pid, os.waitstatus_to_exitcode(status)))
             except (BrokenPipeError, OSError):
                 return
+
+
+def _hang_up(conn) -> None:
+    """Tell the process at the other end of ``conn`` to stop (None), if it still listens, and close it."""
+    try:
+        conn.send(None)
+    except (BrokenPipeError, OSError):
+        pass
+    conn.close()
 
 
 class _ForkServer:
@@ -294,11 +301,7 @@ class _ForkServer:
         return True
 
     def stop(self) -> None:
-        try:
-            self.ctl.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self.ctl.close()
+        _hang_up(self.ctl)
         try:
             self.proc.wait(30.0)
         except subprocess.TimeoutExpired:
@@ -377,11 +380,7 @@ class _Worker:
         return result
 
     def stop(self) -> None:
-        try:
-            self.conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self.conn.close()
+        _hang_up(self.conn)
 
 
 class LocalExecutor:
