@@ -548,26 +548,48 @@ def _storage(url: str):
         heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=2))
 
 
-class _sqlite_lock:
-    """An exclusive lock on ``<database>.lock`` beside a SQLite database (nothing for other URLs)."""
+class _storage_lock:
+    """An exclusive lock over a storage's setup: on SQLite a file lock on ``<database>.lock`` beside the
+    database, on PostgreSQL a session advisory lock in the database (so machines sharing it are ordered too),
+    nothing for other URLs (their racers retry)."""
+
+    ADVISORY_KEY = 0x70616E6461  # "panda": one key for the whole database, since Optuna's tables are shared
 
     def __init__(self, url: str):
         from sqlalchemy.engine import make_url  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
 
         u = make_url(url)
-        self.path = (Path(u.database + ".lock") if u.get_backend_name() == "sqlite" and u.database
+        backend = u.get_backend_name()
+        self.url = url
+        self.path = (Path(u.database + ".lock") if backend == "sqlite" and u.database
                      and u.database != ":memory:" else None)
-        self.f = None
+        self.postgresql = backend == "postgresql"
+        self.f = self.engine = self.connection = None
 
     def __enter__(self):
         if self.path is not None:
             self.f = open(self.path, "a")
             fcntl.flock(self.f, fcntl.LOCK_EX)
+        elif self.postgresql:
+            import sqlalchemy  # lazy: SQLAlchemy (Optuna's storage) loads only for tuning
+
+            self.engine = sqlalchemy.create_engine(self.url, poolclass=sqlalchemy.pool.NullPool)
+            try:
+                self.connection = self.engine.connect()
+                self.connection.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), {"key": self.ADVISORY_KEY})
+            except BaseException:
+                self.__exit__()
+                raise
         return self
 
     def __exit__(self, *exc) -> None:
         if self.f is not None:
             self.f.close()  # closing releases the lock
+        if self.connection is not None:
+            self.connection.close()  # the session ends: PostgreSQL releases its advisory locks
+        if self.engine is not None:
+            self.engine.dispose()
+        self.f = self.engine = self.connection = None
 
 
 def _sampler(name: str, seed: int):
@@ -580,30 +602,9 @@ def _sampler(name: str, seed: int):
     return optuna.samplers.TPESampler(seed=seed, constant_liar=True)
 
 
-def open_study(s: TuneSettings):
-    """(study, its storage): the Optuna study created or loaded; a new study records what it is for and gets
-    the start as first trial."""
-    import optuna  # lazy: Optuna loads only for tuning
-
-    _quiet_optuna()
-    pruner = optuna.pruners.MedianPruner(n_startup_trials=PRUNER_STARTUP, n_warmup_steps=0) if s.pruning \
-        else optuna.pruners.NopPruner()
-    study = storage = None
-    for attempt in range(5):
-        try:
-            # Several processes opening a fresh database race to create Optuna's tables: on one machine
-            # (SQLite) a file lock orders them; elsewhere the loser retries once the winner is done.
-            with _sqlite_lock(s.storage):  # the storage creates Optuna's tables: inside the lock too
-                storage = _storage(s.storage)
-                study = optuna.create_study(storage=storage, study_name=s.study_name,
-                                            direction="minimize", sampler=_sampler(s.sampler, s.seed),
-                                            pruner=pruner, load_if_exists=True)
-            break
-        except Exception as exc:  # the database is unreachable or not an Optuna storage
-            if attempt == 4 or "IntegrityError" not in type(exc).__name__ + str(exc):
-                raise ConfigError("--storage", _redacted(s.storage), f"cannot open the study: {type(exc).__name__}: "
-                                  f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
-            time.sleep(1.0 + attempt)
+def _record_identity(study, s: TuneSettings) -> None:
+    """A new study records what it is for and gets the start as first trial; a loaded one must be for the same
+    controller, objective and space."""
     attrs = study.user_attrs
     # What the study is for, without paths: machines sharing a database install the files in other places.
     objective = {k: v for k, v in s.objective.as_dict().items() if k != "source"}
@@ -622,6 +623,37 @@ def open_study(s: TuneSettings):
         values = s.space.start_values(s.start)
         if values is not None:
             study.enqueue_trial(values, user_attrs={"start": True})
+
+
+def open_study(s: TuneSettings):
+    """(study, its storage): the Optuna study created or loaded; a new study records what it is for and gets
+    the start as first trial."""
+    import optuna  # lazy: Optuna loads only for tuning
+
+    _quiet_optuna()
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=PRUNER_STARTUP, n_warmup_steps=0) if s.pruning \
+        else optuna.pruners.NopPruner()
+    study = storage = None
+    for attempt in range(5):
+        try:
+            # Several processes opening a fresh database race to create Optuna's tables and the study, and to
+            # record its identity and first trial: SQLite and PostgreSQL order them with a lock; elsewhere the
+            # loser retries once the winner is done.
+            with _storage_lock(s.storage):
+                storage = _storage(s.storage)  # creates Optuna's tables
+                study = optuna.create_study(storage=storage, study_name=s.study_name,
+                                            direction="minimize", sampler=_sampler(s.sampler, s.seed),
+                                            pruner=pruner, load_if_exists=True)
+                _record_identity(study, s)
+            break
+        except ConfigError:
+            raise
+        except Exception as exc:  # the database is unreachable or not an Optuna storage
+            raced = "IntegrityError" in type(exc).__name__ + str(exc) or "already exists" in str(exc)
+            if attempt == 4 or not raced:
+                raise ConfigError("--storage", _redacted(s.storage), f"cannot open the study: {type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+            time.sleep(1.0 + attempt)
     optuna.storages.fail_stale_trials(study)
     return study, storage
 

@@ -258,6 +258,47 @@ def test_two_tuners_share_one_postgresql_study(inputs, tmp_path, postgres_url):
     assert study.best_trial.number in {r["best_trial"] for r in records}
 
 
+OPEN_AT_ONCE = """
+import sys, time
+from pathlib import Path
+from panda_bench_tasks.tuning import open_study, prepare_tuning
+inputs, url, go = sys.argv[1:]
+s = prepare_tuning("joint_position_controller", inputs + "/objective.yaml", 4, Path(inputs) / "unused", storage=url,
+                   study_name="at_once", space=inputs + "/space.yaml", start=inputs + "/poor.yaml")
+print("ready", flush=True)
+while not Path(go).exists():
+    time.sleep(0.001)
+open_study(s)
+"""
+
+
+@pytest.mark.parametrize("round_", range(3))
+def test_tuners_opening_a_fresh_postgresql_database_at_once_make_one_study(inputs, tmp_path, postgres_url, round_):
+    """Four processes open one study in an empty database at the same instant (as machines starting a shared
+    tuning do): none fails on the race to create Optuna's tables, and the study records its identity and
+    enqueues the start trial once."""
+    import optuna
+    import sqlalchemy
+
+    database = f"fresh{round_}"
+    engine = sqlalchemy.create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+    with engine.connect() as c:
+        c.execute(sqlalchemy.text(f"CREATE DATABASE {database}"))
+    engine.dispose()
+    url = postgres_url.rsplit("/", 1)[0] + "/" + database
+    go = tmp_path / "go"
+    procs = [subprocess.Popen([sys.executable, "-c", OPEN_AT_ONCE, str(inputs), url, str(go)], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for _ in range(4)]
+    for p in procs:
+        assert p.stdout.readline().strip() == "ready", p.communicate()[0]
+    go.touch()
+    outputs = [p.communicate(timeout=300)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, outputs
+    study = optuna.load_study(study_name="at_once", storage=url)
+    assert study.user_attrs["identity"]["controller"] == "joint_position_controller"
+    assert [t.state.name for t in study.get_trials(deepcopy=False)] == ["WAITING"]
+
+
 @pytest.mark.parametrize("change, expected", [
     ({"space": "parameters:\n  p: {low: 1, high: 2}\n  bogus: {low: 1, high: 2}\n"}, "parameters.bogus: "),
     ({"space": "parameters:\n  d: {low: -5, high: 2}\n"}, "parameters.d[0]: range [-5.0, 2.0] is outside"),
