@@ -369,6 +369,8 @@ class _FastTicks:
             tick_kernel = self._scenario_kernel
         i0 = i = blocks.n_measured
         n_state, steps = blocks.n_state, plant.steps
+        # Locals, not globals: at ~20 µs a tick, every lookup in the loop shows.
+        diverged, bad_command, decimation = TICK_DIVERGED, TICK_BAD_COMMAND, STATE_DECIMATION
         self.steps_done, self.next_tick = steps, start  # what has been done, should this raise
         ran = False
         try:
@@ -379,29 +381,30 @@ class _FastTicks:
                 else:
                     status, torques = tick_kernel(i, t_ns, states, coef, ktimes, work, plant_rows, rows, stamps,
                                                   runtime, counts, noise, truth)
-                if status == TICK_DIVERGED:  # the previous tick's step diverged: as the general loop, that tick failed
+                if status == diverged:  # the previous tick's step diverged: as the general loop, that tick failed
                     self.steps_done, self.next_tick = steps - 1, tick - 1
                     plant.adopt_fast_tick(plant_rows, steps, ran)
                     plant.raise_diverged()
                 ran = True
                 i += 1
-                if tick % STATE_DECIMATION == 0:  # <controller>/state, decimated as controller_node does
+                if tick % decimation == 0:  # <controller>/state, decimated as controller_node does
                     state_stamps[n_state] = t_ns
                     row = state_rows[n_state]
                     row[0] = t_ns * 1e-9
                     row[1:] = state_values()
                     n_state += 1
-                if status == TICK_BAD_COMMAND:
+                if status == bad_command:
                     self.steps_done, self.next_tick = steps, tick
                     tau = plant_rows[ROW_COMMAND]
                     bad = [JOINT_NAMES[j] for j in np.flatnonzero(~np.isfinite(tau))]
                     raise _Failed(f"rejected effort_command at t = {t_ns * 1e-9:.3f} s: NaN or infinite effort "
                                   f"on {bad}")
                 if mj is None:
+                    # The client positionally where PyBullet allows it: a keyword costs a dict per call.
                     set_torques(body, joints, torque_control, forces=torques, physicsClientId=c)
-                    step(physicsClientId=c)
+                    step(c)
                     steps += 1
-                    states = get_states(body, joints, physicsClientId=c)
+                    states = get_states(body, joints, c)
                 else:
                     qfrc[:] = torques
                     mj_step(model, data)
