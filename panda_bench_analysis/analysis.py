@@ -29,7 +29,7 @@ import hashlib
 import math
 import pickle
 import warnings
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
@@ -46,7 +46,7 @@ from . import metrics as m
 from . import stats
 from .admissibility import first_violations, load_limits, verdict
 from .bag import Disturbance, Results, RunData, SkippedBag, results_folder, run_name, try_load_bag
-from .workers import forkserver_context, report_workers
+from .workers import job_pool, report_workers
 
 __all__ = ["NEGATIVE_CONTROLS", "RECOVERY_FRACTIONS", "AnalysisParameters", "load_parameters", "Segment",
            "RunAnalysis", "SuiteAnalysis", "goal_segments", "analyze_run", "analyze_results", "find_baseline",
@@ -949,12 +949,10 @@ def analyze_results(results: Results, params: AnalysisParameters) -> SuiteAnalys
 TWIN_SUFFIX = "-twin"
 
 
-def report_pool(workers: int) -> ProcessPoolExecutor | None:
-    """A pool of ``workers`` processes (None for 1: work in this process), forks of the forkserver that has
-    the analysis and matplotlib imported (:func:`.workers.forkserver_context`)."""
-    if workers <= 1:
-        return None
-    return ProcessPoolExecutor(workers, mp_context=forkserver_context())
+def report_pool(workers: int) -> Executor | None:
+    """A pool of ``workers`` processes (None for 1: work in this process), forks of the report's fork server,
+    which has the analysis and matplotlib imported (:mod:`.workers`)."""
+    return job_pool(workers)
 
 
 def _analyze_group(job) -> list[tuple]:

@@ -39,7 +39,6 @@ trial only when a worker is idle, and drops the remaining runs of a pruned one).
 from __future__ import annotations
 
 import importlib
-import json
 import os
 import shutil
 import signal
@@ -52,12 +51,12 @@ import time
 from dataclasses import replace
 from multiprocessing import Pipe
 from multiprocessing.connection import Connection, wait
-from multiprocessing.reduction import recv_handle, send_handle
 from pathlib import Path
 
 from panda_bench_sim.contract.cdr import typestore
 from panda_bench_sim.contract.compiled import warm_up
 from panda_bench_sim.contract.config import ConfigError
+from panda_bench_sim.contract.fork_server import DRIVER_POLL_S, ForkedProcess, ForkServer, hang_up
 from panda_bench_tasks.run_model import RunResult
 from panda_bench_tasks.runner import run_one
 
@@ -126,11 +125,6 @@ class _Pending:
 
 
 # ---------------------------------------------------------------------------------- local
-def _preload(modules) -> None:
-    for name in modules:
-        importlib.import_module(name)
-
-
 def _warm_worker(conn) -> None:
     """Body of a warm local worker (a fork of the pool's server, which imported what runs need): runs the specs
     that arrive on ``conn``, one at a time, each result sent back, until the driver sends None or hangs up.
@@ -159,8 +153,6 @@ def _warm_worker(conn) -> None:
             return
 
 
-DRIVER_POLL_S = 0.5  # how often a local worker checks that its driver is alive
-REAP_POLL_S = 0.02  # how often a fork server with workers looks for one that ended
 DRIVER_GONE_GRACE_S = 30.0  # after its driver died, how long a worker's run may take to close its bag
 
 
@@ -191,176 +183,27 @@ def _exit_reason(pid: int, code: int | None) -> str:
 
 
 def worker_main(fd: int) -> None:
-    """Body of a local worker process, forked by the pool's :func:`fork_server_main`: the driver's end of its
-    pipe is ``fd``."""
-    os.set_inheritable(fd, False)  # a run's own processes (a graph run's nodes) must not hold the driver's pipe
+    """Body of a local worker process, forked by the pool's fork server: the driver's end of its pipe is ``fd``."""
     _warm_worker(Connection(fd))
 
 
-def _warm_up() -> None:
+def warm_up_runs() -> None:
     """What every run loads on first use and a forked worker inherits: numba's compiler target (~0.5 s of
     imports) and rosbags' Jazzy typestore (~0.1 s)."""
     warm_up()
     typestore()
 
 
-def fork_server_main(fd: int, preload=()) -> None:
-    """Body of a pool's fork server (:class:`_ForkServer`): a fresh interpreter that imports this module and
-    ``preload``, loads what runs need (:func:`_warm_up`), then forks one worker per request on its control pipe
-    ``fd`` (the worker's pipe end comes with the request), tells the driver each worker's pid and, once it is
-    reaped, how it ended. It runs no thread (forking is safe), ignores Ctrl-C (that reaches the workers and the
-    driver: one process group) and exits when the driver hangs up or dies; its workers, watching their parent,
-    stop then too."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    ctl = Connection(fd)
-    driver = os.getppid()
-    _preload(preload)
-    _warm_up()
-    children: set[int] = set()
-    while os.getppid() == driver:
-        try:
-            # while it has workers, often: a worker's exit reaches the driver within REAP_POLL_S
-            request = ctl.recv() if ctl.poll(REAP_POLL_S if children else DRIVER_POLL_S) else ()
-        except (EOFError, OSError):
-            break
-        if request is None:
-            break
-        if request:
-            child_fd = recv_handle(ctl)
-            pid = os.fork()
-            if pid == 0:  # the worker
-                code = 1
-                try:
-                    ctl.close()
-                    signal.signal(signal.SIGINT, signal.default_int_handler)
-                    worker_main(child_fd)
-                    code = 0
-                finally:
-                    sys.stdout.flush()
-                    sys.stderr.flush()
-                    os._exit(code)
-            os.close(child_fd)
-            children.add(pid)
-            ctl.send(("forked", request[1], pid))
-        while children:
-            pid, status = os.waitpid(-1, os.WNOHANG)
-            if pid == 0:
-                break
-            children.discard(pid)
-            try:
-                ctl.send(("exited", pid, os.waitstatus_to_exitcode(status)))
-            except (BrokenPipeError, OSError):
-                return
-
-
-def _hang_up(conn) -> None:
-    """Tell the process at the other end of ``conn`` to stop (None), if it still listens, and close it."""
-    try:
-        conn.send(None)
-    except (BrokenPipeError, OSError):
-        pass
-    conn.close()
-
-
-class _ForkServer:
-    """The driver's side of a fork server: requests go out at once and the answers are read when needed, so a
-    pool starts without waiting for the server to boot (the workers' runs queue in their pipes meanwhile)."""
-
-    def __init__(self, preload=()):
-        self.ctl, child = Pipe(duplex=True)
-        boot = (f"import sys; sys.path[:] = {json.dumps(sys.path)}; "
-                f"from panda_bench_tasks.executors import fork_server_main; fork_server_main({child.fileno()}, "
-                f"{tuple(preload)!r})")
-        # The title says what it is in ps/top, as a multiprocessing process's name would.
-        self.proc = subprocess.Popen([sys.executable, "-c", boot, "panda-bench fork server"],
-                                     pass_fds=(child.fileno(),))
-        child.close()
-        self.pids: dict[int, int] = {}   # worker number → pid
-        self.exits: dict[int, int | None] = {}  # pid → exit code (negative: the signal), None: unknown
-        self.gone = False
-
-    def fork(self, number: int, child_fd: int) -> None:
-        self.ctl.send(("fork", number))
-        send_handle(self.ctl, child_fd, self.proc.pid)
-
-    def read(self, timeout: float | None) -> bool:
-        """Take one answer, waiting up to ``timeout`` s (None: until one comes); False when none came."""
-        if self.gone:
-            return False
-        try:
-            if not self.ctl.poll(timeout):
-                return False
-            kind, a, b = self.ctl.recv()
-        except (EOFError, OSError):  # the server died: the fate of its workers is unknown
-            self.gone = True
-            return False
-        if kind == "forked":
-            self.pids[a] = b
-        else:
-            self.exits[a] = b
-        return True
-
-    def stop(self) -> None:
-        _hang_up(self.ctl)
-        try:
-            self.proc.wait(30.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-
-class _ForkedProcess:
-    """A forked worker as the pool sees it (the calls of subprocess.Popen it uses): its pid and exit code come
-    from the fork server, its parent."""
-
-    def __init__(self, server: _ForkServer, number: int):
-        self.server, self.number = server, number
-
-    @property
-    def pid(self) -> int | None:
-        while self.number not in self.server.pids and self.server.read(None):
-            pass
-        return self.server.pids.get(self.number)
-
-    @property
-    def returncode(self) -> int | None:
-        pid = self.pid
-        return self.server.exits.get(pid)
-
-    def poll(self) -> int | None:
-        while self.server.read(0):
-            pass
-        return self.returncode
-
-    def wait(self, timeout: float | None = None) -> int | None:
-        pid = self.pid
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while pid is not None and pid not in self.server.exits and not self.server.gone:
-            left = None if deadline is None else deadline - time.monotonic()
-            if left is not None and left <= 0:
-                raise subprocess.TimeoutExpired(f"worker {self.number}", timeout)
-            self.server.read(left)
-        return self.returncode
-
-    def kill(self) -> None:
-        pid = self.pid
-        if pid is not None and pid not in self.server.exits:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-
-
 class _Worker:
     """One warm worker process and the run it is on (None: idle). The process is forked by the pool's fork
-    server (:func:`fork_server_main`); it dies with its end of the pipe closed, so the pipe alone tells the
+    server (``contract.fork_server``); it dies with its end of the pipe closed, so the pipe alone tells the
     driver that it is gone."""
 
-    def __init__(self, number: int, server: _ForkServer):
+    def __init__(self, server: ForkServer):
         self.conn, child = Pipe(duplex=True)
-        server.fork(number, child.fileno())
+        number = server.fork(child.fileno())
         child.close()
-        self.proc = _ForkedProcess(server, number)
+        self.proc = ForkedProcess(server, number)
         self.spec = None
 
     def give(self, spec) -> None:
@@ -380,12 +223,12 @@ class _Worker:
         return result
 
     def stop(self) -> None:
-        _hang_up(self.conn)
+        hang_up(self.conn)
 
 
 class LocalExecutor:
     """At most ``jobs`` runs at once, on a pool of ``jobs`` warm worker processes (forks of one fresh
-    interpreter, :func:`fork_server_main`: nothing shared with the driver). The pool starts on entering the
+    interpreter, ``contract.fork_server``: nothing shared with the driver). The pool starts on entering the
     context, so the workers load while the driver still checks the runs, and serves every ``run`` call until
     the context ends. A worker that dies fails only the run it was on and is replaced."""
 
@@ -394,8 +237,7 @@ class LocalExecutor:
             raise ConfigError("--jobs", str(jobs), "need at least 1")
         self.jobs, self.preload = jobs, tuple(preload)
         self._workers: list[_Worker] = []
-        self._started = 0
-        self._server: _ForkServer | None = None
+        self._server: ForkServer | None = None
 
     def __enter__(self):
         while len(self._workers) < self.jobs:
@@ -415,9 +257,9 @@ class LocalExecutor:
 
     def _start_worker(self) -> _Worker:
         if self._server is None or self._server.gone:  # the first, or the last one died: a new one
-            self._server = _ForkServer(self.preload)
-        self._started += 1
-        worker = _Worker(self._started, self._server)
+            self._server = ForkServer(self.preload, warm_up="panda_bench_tasks.executors:warm_up_runs",
+                                      worker="panda_bench_tasks.executors:worker_main")
+        worker = _Worker(self._server)
         self._workers.append(worker)
         return worker
 
@@ -642,7 +484,8 @@ class RunActor:
     (:func:`run_shipped`)."""
 
     def __init__(self, preload=()):
-        _preload(preload)
+        for name in preload:
+            importlib.import_module(name)
 
     def run(self, spec) -> tuple:
         return run_shipped(spec)

@@ -12,6 +12,7 @@ import math
 import re
 import shutil
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -595,7 +596,44 @@ def test_report_workers_fork_from_a_server_that_imported_the_analysis(tmp_path, 
     assert start_forkserver(tmp_path)
     pool = report_pool(2)
     try:
-        assert pool.submit(imported).result(timeout=120) == list(PRELOAD[1:])
+        assert pool.submit(imported).result(timeout=120) == list(PRELOAD)
+    finally:
+        pool.shutdown()
+
+
+def test_the_report_pool_answers_in_order_cancels_what_waits_and_breaks_when_a_worker_dies():
+    """The report's pool (forks of its server): results and a job's own exception come back on their futures;
+    a job no worker has started can be cancelled; a worker killed on its job fails that job and every pending
+    one with BrokenProcessPool naming the signal, and the pool refuses new jobs."""
+    import os
+    import signal
+    from concurrent.futures.process import BrokenProcessPool
+
+    from panda_bench_analysis.workers import JobPool
+
+    pool = JobPool(2)
+    try:
+        pids = {pool.submit(os.getpid).result(timeout=120) for _ in range(6)}
+        assert os.getpid() not in pids and 1 <= len(pids) <= 2
+        assert list(pool.map(abs, [-3, 4, -5])) == [3, 4, 5]
+        assert list(pool.map(pow, range(20), [2] * 20, chunksize=6)) == [k * k for k in range(20)]
+        with pytest.raises(ValueError, match="invalid literal"):
+            pool.submit(int, "x").result(timeout=60)
+        sleeping = [pool.submit(time.sleep, 1.0) for _ in range(2)]
+        deadline = time.monotonic() + 60
+        while not all(f.running() for f in sleeping) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        waiting = pool.submit(abs, -1)  # both workers are busy: it waits
+        assert waiting.cancel() and not any(f.cancel() for f in sleeping)
+        assert [f.result(timeout=60) for f in sleeping] == [None, None] and waiting.cancelled()
+        running = pool.submit(time.sleep, 5.0)
+        killed = pool.submit(signal.raise_signal, signal.SIGKILL)
+        with pytest.raises(BrokenProcessPool, match=r"\(pid \d+\) was killed by SIGKILL while on a job"):
+            killed.result(timeout=60)
+        with pytest.raises(BrokenProcessPool, match="killed by SIGKILL"):
+            running.result(timeout=1)
+        with pytest.raises(BrokenProcessPool):
+            pool.submit(abs, -3)
     finally:
         pool.shutdown()
 

@@ -4,6 +4,7 @@ which runs get figures of their own."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -86,6 +87,27 @@ def test_parallel_lean_analysis_gives_exactly_the_serial_numbers(folder, tmp_pat
     for p in pngs:
         assert ((tmp_path / "serial" / "figures" / p).read_bytes()
                 == (tmp_path / "parallel" / "figures" / p).read_bytes()), p
+
+
+def test_a_script_without_a_main_guard_writes_a_report_on_workers(folder, tmp_path):
+    """A user's script calling analyze() at its top level (no ``if __name__ == "__main__"``): no report worker
+    imports it again (multiprocessing's forkserver did, every worker ran the script's call again and died:
+    BrokenProcessPool), so the script runs once and its report is the command's."""
+    marker = tmp_path / "script_ran"
+    script = tmp_path / "my_report.py"
+    script.write_text(
+        "from panda_bench_analysis.report import analyze\n"
+        f"with open({str(marker)!r}, 'a') as f:\n    f.write('ran\\n')\n"
+        f"print(analyze({str(folder)!r}, {str(tmp_path / 'script')!r}))\n")
+    env = dict(os.environ, PYTHONPATH=str(REPO), PANDA_BENCH_FIGURE_WORKERS="2")
+    done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.strip().endswith("report.html") and marker.read_text() == "ran\n"
+    cli = subprocess.run([sys.executable, "-m", "panda_bench_tasks.cli", "analyze", str(folder), "--out",
+                          str(tmp_path / "cli")], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert cli.returncode == 0, cli.stdout + cli.stderr
+    assert _outputs(tmp_path / "script") == _outputs(tmp_path / "cli")
 
 
 def test_the_lean_suite_holds_metrics_not_arrays(folder):

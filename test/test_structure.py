@@ -19,8 +19,8 @@ LAYERS: dict[str, list[str]] = {
     "panda_bench_sim": [
         "contract", "contract.panda", "contract.config", "contract.events", "contract.topics", "contract.compiled",
         "contract.cdr", "contract.qos", "contract.trajectory", "contract.messages", "contract.bag_format",
-        "contract.physics", "", "kinematics", "dynamics", "limits", "physics_mujoco", "scenario", "core", "pacing",
-        "backlog", "ros_io", "tf", "node",
+        "contract.physics", "contract.fork_server", "", "kinematics", "dynamics", "limits", "physics_mujoco",
+        "scenario", "core", "pacing", "backlog", "ros_io", "tf", "node",
     ],
     # controller cores, their registry and gain files, controller_node
     "panda_bench_controllers": [
