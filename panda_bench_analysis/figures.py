@@ -504,23 +504,31 @@ def _push_warning(ra: RunAnalysis, by_name: dict[str, RunAnalysis]) -> str:
     return "WARNING: " + " and ".join(problems) + " — these deviations compare a falling arm, not a recovery"
 
 
+#: A run's own figures, the longest to draw first: a pool takes its jobs in this order, so that its processes end
+#: at about the same time, with the short ones left for the report's process (:func:`_steal`).
+RUN_FIGURES = ("disturbances", "positions", "efforts", "motion")
+
+
+def _run_figure(kind: str, ra: RunAnalysis, stem: Path, dpi: float, band_rad: float, band_m: float,
+                warning: str) -> tuple[Path, ...] | None:
+    """One of a run's figures (:data:`RUN_FIGURES`), saved as ``<stem>_<kind>``."""
+    path = stem.parent / f"{stem.name}_{kind}"
+    if kind == "disturbances":
+        return fig_disturbances(ra, path, dpi, band_rad, band_m, warning)
+    return {"positions": fig_positions, "efforts": fig_efforts, "motion": fig_motion}[kind](ra, path, dpi)
+
+
 def _run_figures(job) -> dict:
-    """The four figures of one run (a worker process's job: picklable in and out). A run analysed without its
-    samples (:meth:`RunAnalysis.without_samples`) comes as the path of its whole analysis its job saved
-    (:func:`.analysis.saved_analysis`), or as (bag, baseline bag, parameters) and is analysed again here, from
-    its bags."""
-    ra, stem, dpi, band_rad, band_m, warning = job
+    """The figures ``kinds`` (of :data:`RUN_FIGURES`) of one run (a worker process's job: picklable in and out).
+    A run analysed without its samples (:meth:`RunAnalysis.without_samples`) comes as the path of its whole
+    analysis its job saved (:func:`.analysis.saved_analysis`), or as (bag, baseline bag, parameters) and is
+    analysed again here, from its bags."""
+    ra, stem, dpi, band_rad, band_m, warning, kinds = job
     if isinstance(ra, Path):
         ra = saved_analysis(ra)
     elif not isinstance(ra, RunAnalysis):
         ra = reanalyze(*ra)
-    out = {
-        "positions": fig_positions(ra, stem.parent / f"{stem.name}_positions", dpi),
-        "efforts": fig_efforts(ra, stem.parent / f"{stem.name}_efforts", dpi),
-        "disturbances": fig_disturbances(ra, stem.parent / f"{stem.name}_disturbances", dpi, band_rad, band_m,
-                                         warning),
-        "motion": fig_motion(ra, stem.parent / f"{stem.name}_motion", dpi),
-    }
+    out = {kind: _run_figure(kind, ra, stem, dpi, band_rad, band_m, warning) for kind in kinds}
     del ra
     release_memory()
     return out
@@ -543,8 +551,8 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
     by_name = {ra.name: ra for ra in suite.runs}
     runs = (choice or figure_choice(suite)).runs
     used: set[str] = set()
-    jobs = []
-    for ra in runs:
+    parts = []  # (rank in RUN_FIGURES, index in ``runs``, figure job)
+    for i, ra in enumerate(runs):
         stem = _safe(ra.name)
         k = 2
         while stem in used:
@@ -553,7 +561,15 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
         used.add(stem)
         what = ra if not ra.run.lean else ra.saved if ra.saved is not None and ra.saved.is_file() else (
             ra.run.path, ra.baseline_path, suite.params)
-        jobs.append((what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name)))
+        job = (what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name))
+        # A job per figure where the run's analysis comes cheap (saved, or in memory), so that the processes share
+        # a study's figures evenly; one job for the four where it would have to be analysed again from its bags.
+        kinds = [(kind,) for kind in RUN_FIGURES] if not isinstance(what, tuple) else [RUN_FIGURES]
+        for rank, part in enumerate(kinds):
+            parts.append((rank, i, (*job, part)))
+    parts.sort(key=lambda p: p[0])  # every run's longest figure first (a stable sort: the runs' order within)
+    whose = [i for _, i, _ in parts]  # the run of each job
+    jobs = [job for _, _, job in parts]
     own = None
     if pool is None and jobs:
         pool = own = report_pool(figure_workers(len(jobs)))
@@ -568,8 +584,8 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
         if meanwhile is not None:
             meanwhile()
         drawn = _steal(pending, jobs) if pending is not None else map(_run_figures, jobs)
-        for ra, figs in zip(runs, drawn):
-            out[id(ra)] = figs
+        for i, figs in zip(whose, drawn):
+            out.setdefault(id(runs[i]), {}).update(figs)
     finally:
         if own is not None:
             own.shutdown()

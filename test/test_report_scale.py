@@ -152,7 +152,7 @@ def test_a_planned_run_keeps_its_whole_analysis_for_its_figures(folder, tmp_path
     monkeypatch.setattr(figures, "reanalyze", lambda *a: pytest.fail("analysed again"))
     mp = PARAMS.metrics
     out = figures._run_figures((by_name["aic-synthetic-s0"].saved, tmp_path / "s0", PARAMS.figure_dpi,
-                                mp.recovery_band_rad, mp.ee_band_m, ""))
+                                mp.recovery_band_rad, mp.ee_band_m, "", figures.RUN_FIGURES))
     assert out["positions"][0].is_file() and out["disturbances"]
 
 
