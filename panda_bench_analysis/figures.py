@@ -547,29 +547,8 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
     while this process draws the suite's, then calls ``meanwhile()`` (when given) before it waits for them."""
     fig_dir.mkdir(parents=True, exist_ok=True)
     dpi = suite.params.figure_dpi
-    mp = suite.params.metrics
-    by_name = {ra.name: ra for ra in suite.runs}
     runs = (choice or figure_choice(suite)).runs
-    used: set[str] = set()
-    parts = []  # (rank in RUN_FIGURES, index in ``runs``, figure job)
-    for i, ra in enumerate(runs):
-        stem = _safe(ra.name)
-        k = 2
-        while stem in used:
-            stem = f"{_safe(ra.name)}_{k}"
-            k += 1
-        used.add(stem)
-        what = ra if not ra.run.lean else ra.saved if ra.saved is not None and ra.saved.is_file() else (
-            ra.run.path, ra.baseline_path, suite.params)
-        job = (what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name))
-        # A job per figure where the run's analysis comes cheap (saved, or in memory), so that the processes share
-        # a study's figures evenly; one job for the four where it would have to be analysed again from its bags.
-        kinds = [(kind,) for kind in RUN_FIGURES] if not isinstance(what, tuple) else [RUN_FIGURES]
-        for rank, part in enumerate(kinds):
-            parts.append((rank, i, (*job, part)))
-    parts.sort(key=lambda p: p[0])  # every run's longest figure first (a stable sort: the runs' order within)
-    whose = [i for _, i, _ in parts]  # the run of each job
-    jobs = [job for _, _, job in parts]
+    jobs, whose = _figure_jobs(suite, runs, fig_dir)
     own = None
     if pool is None and jobs:
         pool = own = report_pool(figure_workers(len(jobs)))
@@ -590,6 +569,32 @@ def write_figures(suite: SuiteAnalysis, fig_dir: Path, choice: FigureChoice | No
         if own is not None:
             own.shutdown()
     return out
+
+
+def _figure_jobs(suite: SuiteAnalysis, runs: list[RunAnalysis], fig_dir: Path) -> tuple[list, list[int]]:
+    """The jobs of :func:`_run_figures` for ``runs``' own figures, and the index in ``runs`` of each job's run.
+
+    A job per figure where the run's analysis comes cheap (its saved copy, or in memory), so that the processes
+    share a study's figures evenly, every run's longest figure first (:data:`RUN_FIGURES`); one job for the four
+    where it would have to be analysed again from its bags."""
+    dpi, mp = suite.params.figure_dpi, suite.params.metrics
+    by_name = {ra.name: ra for ra in suite.runs}
+    used: set[str] = set()
+    parts = []  # (rank in RUN_FIGURES, index in runs, job)
+    for i, ra in enumerate(runs):
+        stem = _safe(ra.name)
+        k = 2
+        while stem in used:
+            stem = f"{_safe(ra.name)}_{k}"
+            k += 1
+        used.add(stem)
+        what = ra if not ra.run.lean else ra.saved if ra.saved is not None and ra.saved.is_file() else (
+            ra.run.path, ra.baseline_path, suite.params)
+        job = (what, fig_dir / stem, dpi, mp.recovery_band_rad, mp.ee_band_m, _push_warning(ra, by_name))
+        kinds = [(kind,) for kind in RUN_FIGURES] if not isinstance(what, tuple) else [RUN_FIGURES]
+        parts += [(rank, i, (*job, part)) for rank, part in enumerate(kinds)]
+    parts.sort(key=lambda p: p[0])  # a stable sort: the runs' order within each rank
+    return [job for _, _, job in parts], [i for _, i, _ in parts]
 
 
 def _steal(pending: list, jobs: list) -> list:

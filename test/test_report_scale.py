@@ -188,3 +188,22 @@ def test_a_bad_figures_value_is_one_line_before_anything_runs(command, tmp_path)
     assert done.stderr.splitlines() == ["panda-bench: --figures: 'banana': expected auto, all, pushed, none or a "
                                         "whole number of runs N >= 0"]
     assert not (tmp_path / "x").exists()
+
+
+def test_a_saved_runs_figures_are_a_job_each_the_longest_first(folder, tmp_path):
+    """The per-run figures of a run whose analysis was saved are one job per figure (so a pool's processes share
+    them evenly), every run's push responses first; a run that would be analysed again from its bags draws its
+    four in one job (one analysis, not four)."""
+    from panda_bench_analysis import figures
+
+    suite = analyze_folder(folder, PARAMS, None, lambda rows: {"aic-synthetic-s0", "aic-synthetic-s1"}, tmp_path)
+    by_name = {ra.name: ra for ra in suite.runs}
+    runs = [by_name["aic-synthetic-s0"], by_name["aic-synthetic-s2"], by_name["aic-synthetic-s1"]]
+    jobs, whose = figures._figure_jobs(suite, runs, tmp_path / "figures")
+    assert [(runs[i].name, job[-1]) for i, job in zip(whose, jobs)] == [
+        ("aic-synthetic-s0", ("disturbances",)), ("aic-synthetic-s2", figures.RUN_FIGURES),
+        ("aic-synthetic-s1", ("disturbances",)), ("aic-synthetic-s0", ("positions",)),
+        ("aic-synthetic-s1", ("positions",)), ("aic-synthetic-s0", ("efforts",)),
+        ("aic-synthetic-s1", ("efforts",)), ("aic-synthetic-s0", ("motion",)), ("aic-synthetic-s1", ("motion",))]
+    assert all(isinstance(job[0], Path) for i, job in zip(whose, jobs) if i != 1)
+    assert jobs[1][0] == (by_name["aic-synthetic-s2"].run.path, by_name["aic-synthetic-s2"].baseline_path, PARAMS)
