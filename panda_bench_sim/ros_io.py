@@ -10,6 +10,8 @@ import re
 import signal
 import sys
 import tempfile
+import threading
+import time
 
 import numpy as np
 import rclpy
@@ -139,6 +141,34 @@ class Stop:
         signal.signal(signal.SIGTERM, handler)
 
 
+#: Set by panda-bench's launcher for the nodes it starts: its pid (see :func:`stop_with_launcher`).
+LAUNCHER_PID_ENV = "PANDA_BENCH_LAUNCHER_PID"
+LAUNCHER_POLL_S = 0.5  # how often such a node checks that its launcher is alive
+LAUNCHER_GONE_GRACE_S = 10.0  # after its launcher died, how long such a node may take to close (a bag)
+
+
+def stop_with_launcher() -> bool:
+    """A node started by panda-bench's launcher (its parent's pid in ``PANDA_BENCH_LAUNCHER_PID``) stops as on
+    SIGTERM once that launcher is gone, even killed by SIGKILL, which tells no one: reparented, it would wait
+    for ever for a run no one drives (each node has a session of its own, so no signal reaches it). A node a
+    user starts (``ros2 run``, ``ros2 launch``) has no such variable and never stops by itself. Returns whether
+    it watches."""
+    launcher = os.environ.get(LAUNCHER_PID_ENV, "")
+    if not launcher.isdigit() or int(launcher) != os.getppid():
+        return False
+
+    def watch() -> None:
+        while os.getppid() == int(launcher):
+            time.sleep(LAUNCHER_POLL_S)
+        Stop.requested = True
+        # A main thread held inside the executor's C++ never looks at Stop (seen with its peers gone): go anyway.
+        time.sleep(LAUNCHER_GONE_GRACE_S)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    threading.Thread(target=watch, name="panda-bench launcher watch", daemon=True).start()
+    return True
+
+
 def spin_until_stopped(executor, step=None, period: float = 0.05, batch: bool = True) -> None:
     """Spin in short slices until a signal arrives (or ``step`` returns False); ``step`` runs between slices.
 
@@ -167,6 +197,7 @@ def run_node(factory, name: str, args=None) -> int:
     """Shared ``main`` of every node: one clear line and exit 2 on bad configuration, clean SIGINT/SIGTERM."""
     rclpy.init(args=with_sim_time_default(args), signal_handler_options=rclpy.SignalHandlerOptions.NO)
     Stop.install()
+    stop_with_launcher()
     node = None
     try:
         node = factory()

@@ -27,7 +27,7 @@ from panda_bench_sim.contract.config import parameter_file, parameters_from_comm
 from panda_bench_sim.contract.physics import physics_of
 from panda_bench_sim.contract.qos import LATCHED_ALL_QOS, LATCHED_QOS
 from panda_bench_sim.contract.topics import EFFORT_COMMAND, GROUND_TRUTH, JOINT_STATES, ROBOT_DESCRIPTION
-from panda_bench_sim.ros_io import isolated_env, reserve_domain_id
+from panda_bench_sim.ros_io import LAUNCHER_PID_ENV, isolated_env, reserve_domain_id
 
 from .run_model import EXTERNAL, RunResult, RunSpec
 
@@ -138,6 +138,7 @@ class GraphRun:
         else:
             domain, lock = reserve_domain_id()
         env = isolated_env(domain)
+        env[LAUNCHER_PID_ENV] = str(os.getpid())  # the nodes stop should this process die (stop_with_launcher)
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parent.parent),
                                              env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         log_dir = spec.out / "logs" / spec.run_name

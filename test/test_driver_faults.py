@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -65,6 +67,43 @@ def test_killed_driver_takes_its_workers_down_and_the_same_command_completes_the
     assert run_study(load_study(path), reference, jobs=2, executor="local", quiet=True, duration=3.0,
                      engine="inprocess", twins=False).ok
     assert payload_hashes(out) == payload_hashes(reference) and len(payload_hashes(out)) == 6
+
+
+def _children(pid: int) -> set[int]:
+    try:
+        return {int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()}
+    except OSError:
+        return set()
+
+
+def test_a_killed_launchers_nodes_stop_and_leave_a_readable_bag(tmp_path):
+    """`panda-bench run --engine graph` killed by SIGKILL mid-run (no handler runs, and each node has a session
+    of its own, so no signal reaches the nodes): every node sees its launcher gone and stops as on SIGTERM, the
+    recorder closing its bag, instead of waiting for ever for a run no one drives."""
+    from panda_bench_analysis.bag import load_bag
+
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(REPO))  # the launcher takes a ROS domain of its own
+    launcher = subprocess.Popen([sys.executable, "-m", "panda_bench_tasks.cli", "run", "--controller", "aic",
+                                 "--task", "robustness", "--engine", "graph", "--duration", "20", "--out", str(out),
+                                 "--no-twin"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                text=True)
+    sim_s = []  # the launcher's progress lines: "<run>: 2.10/20.00 s sim, ..."
+    threading.Thread(target=lambda: [sim_s.append(float(m.group(1))) for line in launcher.stderr
+                                     if (m := re.search(r": ([0-9.]+)/20\.00 s sim", line))], daemon=True).start()
+    deadline = time.monotonic() + 180
+    while not sim_s or sim_s[-1] < 3.0:  # mid-run: 3 s of sim time recorded (several chunks in the bag)
+        assert launcher.poll() is None and time.monotonic() < deadline, "the run ended before it could be killed"
+        time.sleep(0.05)
+    nodes = _children(launcher.pid)
+    launcher.kill()
+    launcher.wait(timeout=60)
+    deadline = time.monotonic() + 60
+    while any(alive(pid) for pid in nodes):
+        assert time.monotonic() < deadline, f"nodes still running after their launcher was killed: {nodes}"
+        time.sleep(0.1)
+    bag = load_bag(next(out.rglob("*.mcap")).parent)
+    assert 1.0 < bag.t[-1] < 20.0  # what the recorder had when its launcher died, closed as a bag
 
 
 def test_truncated_and_corrupted_bags_are_skipped_with_the_reason_and_the_rest_analysed(tmp_path):
