@@ -24,13 +24,20 @@ def _ppid(pid: int) -> int | None:
         return None
 
 
-def _run_in_flight_on(node, done: set[str]) -> str | None:
+JUST_STARTED_S = 0.3  # the leaderboard's victim started at most this long ago (its runs last about a second)
+
+
+def _run_in_flight_on(node, done: set[str], started_within_s: float | None = None) -> str | None:
     """A run now running in a worker process of ``node`` (a Ray worker is a child of its node's raylet): the
-    actor writes the run's worker.pid into its temporary run folder (executors.run_shipped) when it starts."""
+    actor writes the run's worker.pid into its temporary run folder (executors.run_shipped) when it starts.
+    With ``started_within_s``, only one that started that recently: a run about to return could deliver its
+    result before its node is removed."""
     raylets = {p.process.pid for p in node.all_processes.get("raylet", [])}
     for pid_file in Path(tempfile.gettempdir()).glob("panda-bench-run-*/logs/*/worker.pid"):
         try:
             pid = int(pid_file.read_text().strip() or 0)
+            if started_within_s is not None and time.time() - pid_file.stat().st_mtime > started_within_s:
+                continue
         except (OSError, ValueError):
             continue
         run = pid_file.parent.name
@@ -152,7 +159,7 @@ def test_the_leaderboard_on_a_cluster_losing_a_node_scores_every_run_as_a_local_
             assert driver.is_alive() and time.monotonic() < deadline, outcome
             done = {r["run"] for r in _summary_runs(out / "evaluation")}
             if done:
-                victim = _run_in_flight_on(doomed, done)
+                victim = _run_in_flight_on(doomed, done, JUST_STARTED_S)
             time.sleep(0.02)
         cluster.remove_node(doomed)
         driver.join(timeout=400)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -370,15 +371,18 @@ def test_a_running_daemon_does_not_delay_the_end_of_a_root_namespace_launch(cli,
     assert ros2(cli, "node", "list").returncode == 0  # the daemon is up and has seen the graph
     task = tmp_path / "short.yaml"
     task.write_text(SHORT_TASK)
-    events = listen(cli, "events")
     log = tmp_path / "launch.log"
     proc = launch(cli, log, "controller:=aic", f"task:={task}", f"output:={tmp_path / 'bag'}")
-    cli.spin_until(lambda: seen(events, ev.RUN_FINISHED), 240, "run_finished")
+    # The sim's own line as it sends run_finished: a listener of ours may match the sim only after its short run
+    # (discovery under load), and the launch's end is measured from there.
+    cli.spin_until(lambda: log.exists() and re.search(r"\[sim_node\]: run \w+ at t = ", log.read_text()), 240,
+                   "run_finished")
     finished = time.monotonic()
     wait_exit(proc, log, 60)
     assert time.monotonic() - finished < 5.0, log.read_text()[-3000:]
     assert proc.returncode == 0 and "no parameters from" not in log.read_text(), log.read_text()[-3000:]
-    _, meta = read_bag(tmp_path / "bag")
+    topics, meta = read_bag(tmp_path / "bag")
+    assert [e["status"] for e in bag_events(topics) if e["event"] == ev.RUN_FINISHED] == ["completed"]
     config = parse_metadata_json(meta["custom_data"]["panda_bench"])
     assert set(config["nodes"]) == {"/sim_node", "/controller_node", "/task_node"}
 
