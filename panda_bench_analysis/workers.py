@@ -14,7 +14,6 @@ from __future__ import annotations
 import collections
 import itertools
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -24,7 +23,7 @@ from multiprocessing import Pipe
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 
-from panda_bench_sim.contract.fork_server import ForkedProcess, ForkServer, hang_up
+from panda_bench_sim.contract.fork_server import ForkedProcess, ForkServer, ended_how, hang_up
 
 __all__ = ["PRELOAD", "JobPool", "report_workers", "job_pool", "start_forkserver", "imported"]
 
@@ -251,14 +250,7 @@ class JobPool(Executor):
         except subprocess.TimeoutExpired:  # it closed its pipe but lives on: stop it
             worker.proc.kill()
             code = worker.proc.wait(10.0)
-        if code is not None and code < 0:
-            try:
-                how = f"was killed by {signal.Signals(-code).name}"
-            except ValueError:
-                how = f"was killed by signal {-code}"
-        else:
-            how = f"exited with code {code}"
-        reason = f"a report worker (pid {worker.proc.pid}) {how} while on a job"
+        reason = f"a report worker (pid {worker.proc.pid}) {ended_how(code)} while on a job"
         with self._lock:
             self._broken = reason
             pending = [future] + [w.future for w in self._workers if w.future is not None]

@@ -56,7 +56,7 @@ from pathlib import Path
 from panda_bench_sim.contract.cdr import typestore
 from panda_bench_sim.contract.compiled import warm_up
 from panda_bench_sim.contract.config import ConfigError
-from panda_bench_sim.contract.fork_server import DRIVER_POLL_S, ForkedProcess, ForkServer, hang_up
+from panda_bench_sim.contract.fork_server import DRIVER_POLL_S, ForkedProcess, ForkServer, ended_how, hang_up
 from panda_bench_tasks.run_model import RunResult
 from panda_bench_tasks.runner import run_one
 
@@ -173,13 +173,8 @@ def _stop_with_driver(driver: int) -> None:
 
 
 def _exit_reason(pid: int, code: int | None) -> str:
-    if code is not None and code < 0:
-        try:
-            name = signal.Signals(-code).name
-        except ValueError:
-            name = f"signal {-code}"
-        return f"worker process {pid} was killed by {name} before the run finished"
-    return f"worker process {pid} exited with code {code} before reporting a result"
+    when = "before the run finished" if code is not None and code < 0 else "before reporting a result"
+    return f"worker process {pid} {ended_how(code)} {when}"
 
 
 def worker_main(fd: int) -> None:

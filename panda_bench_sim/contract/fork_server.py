@@ -26,7 +26,7 @@ from multiprocessing import Pipe
 from multiprocessing.connection import Connection
 from multiprocessing.reduction import recv_handle, send_handle
 
-__all__ = ["DRIVER_POLL_S", "REAP_POLL_S", "ForkServer", "ForkedProcess", "hang_up", "serve"]
+__all__ = ["DRIVER_POLL_S", "REAP_POLL_S", "ForkServer", "ForkedProcess", "ended_how", "hang_up", "serve"]
 
 DRIVER_POLL_S = 0.5  # how often an idle server (or a worker) checks that its driver is alive
 REAP_POLL_S = 0.02  # how often a server with workers looks for one that ended
@@ -84,6 +84,17 @@ def serve(fd: int, preload=(), warm_up: str = "", worker: str = "") -> None:
                 ctl.send(("exited", pid, os.waitstatus_to_exitcode(status)))
             except (BrokenPipeError, OSError):
                 return
+
+
+def ended_how(code: int | None) -> str:
+    """How a worker ended, from its exit code (negative: the signal): "was killed by SIGKILL", "exited with
+    code 1"."""
+    if code is not None and code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
 
 
 def hang_up(conn) -> None:
